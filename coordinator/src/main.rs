@@ -1,1 +1,63 @@
-fn main() {}
+//! `meander`: the user's binary. `simulate` runs tracers in one process; the
+//! campaign commands (init, serve, run, status, results, report, slurm) farm them
+//! out.
+
+mod bench_cmd;
+mod simulate_cmd;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "meander",
+    version,
+    about = "Ideal circle microswimmers in crowded media: exact simulation and campaign farm"
+)]
+#[command(allow_negative_numbers = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run independent tracers in this process and print their MSD.
+    Simulate(simulate_cmd::SimulateArgs),
+    /// Measure simulator speed (events per second per core) and memory per tracer.
+    Bench(bench_cmd::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            // One line: what was wrong, and where to look.
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("invalid arguments");
+            eprintln!("{first} (see meander --help)");
+            return ExitCode::from(2);
+        }
+    };
+    let result = match cli.command {
+        Command::Simulate(a) => simulate_cmd::run(a),
+        Command::Bench(a) => bench_cmd::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

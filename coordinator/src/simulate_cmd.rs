@@ -1,0 +1,188 @@
+//! `meander simulate`: one process, no coordinator. Runs independent tracers on a
+//! rayon pool and prints the DESIGN.md contract (`--format json`) or a table.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use serde::Serialize;
+use sim_core::ensemble::TracersSummary;
+use sim_core::{Geometry, MsdRow, Params, Radius, Rule};
+use std::time::Instant;
+
+#[derive(Args, Debug, Clone)]
+pub struct SimulateArgs {
+    /// Interaction rule: wall-follow (the paper's) or specular.
+    #[arg(long, value_parser = parse_rule)]
+    pub rule: Rule,
+    /// Reduced obstacle density n* (discs per unit area, disc radius 1).
+    #[arg(long, allow_negative_numbers = true)]
+    pub density: f64,
+    /// Orbit radius R in units of the disc radius, or "inf" for straight lines.
+    #[arg(long, value_parser = parse_radius, allow_negative_numbers = true)]
+    pub radius: Radius,
+    /// Measured simulated time T per tracer.
+    #[arg(long, allow_negative_numbers = true)]
+    pub time: f64,
+    /// Number of independent tracers (each with its own disorder realisation).
+    #[arg(long)]
+    pub tracers: u64,
+    /// Master seed; tracer i uses seeds derived from (seed, i).
+    #[arg(long)]
+    pub seed: u64,
+    /// "infinite" (the plane) or the side L of a periodic box.
+    #[arg(long = "box", default_value = "infinite", value_parser = parse_geometry)]
+    pub geometry: Geometry,
+    /// Exit-angle range Dmax as a fraction of pi/2 (must be < 1).
+    #[arg(long, default_value_t = 0.9, allow_negative_numbers = true)]
+    pub delta_max_frac: f64,
+    /// MSD lags per decade.
+    #[arg(long, default_value_t = 10)]
+    pub lags_per_decade: u32,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Run each tracer for T0 before measuring.
+    #[arg(long, default_value_t = 0.0)]
+    pub equilibrate: f64,
+    /// Output format.
+    #[arg(long, default_value = "json", value_parser = ["json", "table"])]
+    pub format: String,
+}
+
+fn parse_rule(s: &str) -> Result<Rule, String> {
+    Rule::parse(s).map_err(|e| e.reason)
+}
+fn parse_radius(s: &str) -> Result<Radius, String> {
+    Radius::parse(s).map_err(|e| e.reason)
+}
+fn parse_geometry(s: &str) -> Result<Geometry, String> {
+    Geometry::parse(s).map_err(|e| e.reason)
+}
+
+impl SimulateArgs {
+    pub fn params(&self) -> Params {
+        Params {
+            rule: self.rule,
+            density: self.density,
+            radius: self.radius,
+            time: self.time,
+            equilibrate: self.equilibrate,
+            geometry: self.geometry,
+            delta_max_frac: self.delta_max_frac,
+            lags_per_decade: self.lags_per_decade,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct JsonParams {
+    rule: &'static str,
+    density: f64,
+    radius: Radius,
+    time: f64,
+    tracers: u64,
+    seed: u64,
+    #[serde(rename = "box")]
+    geometry: Geometry,
+    delta_max_frac: f64,
+    lags_per_decade: u32,
+    equilibrate: f64,
+}
+
+#[derive(Serialize)]
+struct JsonOutput<'a> {
+    schema: &'static str,
+    params: JsonParams,
+    ea: &'a [MsdRow],
+    ta: &'a [MsdRow],
+    tracers_summary: TracersSummary,
+    events: u64,
+    wall_seconds: f64,
+    events_per_second: f64,
+}
+
+/// Builds the rayon pool `--threads` asks for.
+pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = threads {
+        anyhow::ensure!(n >= 1, "--threads must be at least 1");
+        b = b.num_threads(n);
+    }
+    b.build().context("could not start the worker threads")
+}
+
+pub fn run(args: SimulateArgs) -> Result<()> {
+    if args.tracers == 0 {
+        anyhow::bail!("--tracers must be at least 1");
+    }
+    let params = args.params();
+    params.validate()?;
+    let pool = thread_pool(args.threads)?;
+    let started = Instant::now();
+    let result = pool.install(|| sim_core::simulate(&params, args.tracers, args.seed))?;
+    let wall = started.elapsed().as_secs_f64();
+    let out = JsonOutput {
+        schema: "meander.simulate/1",
+        params: JsonParams {
+            rule: params.rule.name(),
+            density: params.density,
+            radius: params.radius,
+            time: params.time,
+            tracers: args.tracers,
+            seed: args.seed,
+            geometry: params.geometry,
+            delta_max_frac: params.delta_max_frac,
+            lags_per_decade: params.lags_per_decade,
+            equilibrate: params.equilibrate,
+        },
+        ea: &result.ea,
+        ta: &result.ta,
+        tracers_summary: result.summary,
+        events: result.events,
+        wall_seconds: wall,
+        events_per_second: result.events as f64 / wall.max(1e-9),
+    };
+    if args.format == "json" {
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        print_table(&out);
+    }
+    Ok(())
+}
+
+fn fmt_err(e: Option<f64>) -> String {
+    e.map_or("-".to_string(), |e| format!("{e:.3e}"))
+}
+
+fn print_table(o: &JsonOutput<'_>) {
+    let p = &o.params;
+    println!(
+        "meander simulate: rule {}  n* = {}  R = {}  T = {}  box {}  tracers {}  seed {}  Dmax = {} pi/2",
+        p.rule, p.density, p.radius, p.time, p.geometry, p.tracers, p.seed, p.delta_max_frac
+    );
+    println!(
+        "events {}  ({:.3e}/s over {:.2} s)  never collided {:.1}%  collisions/tracer {:.4e}  time on walls {:.1}%",
+        o.events,
+        o.events_per_second,
+        o.wall_seconds,
+        100.0 * o.tracers_summary.never_collided_fraction,
+        o.tracers_summary.collisions_mean,
+        100.0 * o.tracers_summary.wall_time_fraction
+    );
+    println!();
+    println!(
+        "{:>11}  {:>11} {:>10}  {:>11} {:>10}  {:>9}  {:>12}",
+        "t", "EA msd", "± err", "TA msd", "± err", "TA α2", "TA pairs"
+    );
+    for (ea, ta) in o.ea.iter().zip(o.ta.iter()) {
+        println!(
+            "{:>11.4e}  {:>11.4e} {:>10}  {:>11.4e} {:>10}  {:>9}  {:>12}",
+            ea.t,
+            ea.msd,
+            fmt_err(ea.msd_err),
+            ta.msd,
+            fmt_err(ta.msd_err),
+            ta.alpha2.map_or("-".to_string(), |a| format!("{a:.3}")),
+            ta.count
+        );
+    }
+}

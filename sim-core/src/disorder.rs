@@ -1,0 +1,551 @@
+//! The random obstacles: a Poisson process of unit discs generated procedurally,
+//! cell by cell, from `(disorder seed, cell index)`.
+//!
+//! The obstacle set is a pure function of the seed (and the density and geometry),
+//! never stored: a checkpoint does not carry it and a resumed tracer regenerates
+//! exactly the same discs. Two geometries share the code: the infinite plane, and a
+//! periodic square box of side `L` whose images are translated copies (an image of a
+//! canonical cell gets its own [`ObstacleId`], so the dynamics never needs to know
+//! about wrapping, and positions stay unwrapped for the MSD).
+//!
+//! Queries go through [`ObstacleSource`]. [`CellCache`] is the fast one: a bounded,
+//! direct-mapped cache of generated cells; since a cell's content is a pure function
+//! of its index, the cache can only change speed, never a result. [`BruteForce`]
+//! scans every obstacle and exists to prove that claim in tests.
+
+use crate::math::{Vec2, exp};
+use crate::params::Geometry;
+use crate::seeds::SplitMix64;
+use serde::{Deserialize, Serialize};
+
+/// The name of one disc: the (unwrapped) generation cell it belongs to and its index
+/// there. Ordered, so exact ties between events are broken the same way everywhere.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ObstacleId {
+    pub cell_x: i32,
+    pub cell_y: i32,
+    pub index: u32,
+}
+
+/// One unit disc.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Obstacle {
+    pub centre: Vec2,
+    pub id: ObstacleId,
+}
+
+/// A placeholder value for empty cache slots.
+const NO_OBSTACLE: Obstacle = Obstacle {
+    centre: Vec2 { x: 0.0, y: 0.0 },
+    id: ObstacleId {
+        cell_x: 0,
+        cell_y: 0,
+        index: 0,
+    },
+};
+
+/// An axis-aligned box `[lo, hi]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aabb {
+    pub lo: Vec2,
+    pub hi: Vec2,
+}
+
+impl Aabb {
+    pub fn around(centre: Vec2, half: f64) -> Aabb {
+        Aabb {
+            lo: Vec2::new(centre.x - half, centre.y - half),
+            hi: Vec2::new(centre.x + half, centre.y + half),
+        }
+    }
+    #[inline]
+    pub fn contains(&self, p: Vec2) -> bool {
+        p.x >= self.lo.x && p.x <= self.hi.x && p.y >= self.lo.y && p.y <= self.hi.y
+    }
+}
+
+/// The generator of one disorder realisation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Disorder {
+    seed: u64,
+    density: f64,
+    cell_size: f64,
+    /// Periodic box: (side L, cells per side).
+    periodic: Option<(f64, i64)>,
+    mean_per_cell: f64,
+    empty_probability: f64,
+}
+
+/// Side of a generation cell in the plane. At least 2 (so the neighbours of a disc,
+/// within distance 2, lie in at most 3x3 cells) and large enough at low density that
+/// a cell holds about two discs, which keeps long free flights cheap to search.
+pub fn plane_cell_size(density: f64) -> f64 {
+    if density > 0.0 {
+        (2.0 / density).sqrt().clamp(2.0, 1e4)
+    } else {
+        2.0
+    }
+}
+
+impl Disorder {
+    pub fn new(seed: u64, density: f64, geometry: Geometry) -> Disorder {
+        let (cell_size, periodic) = match geometry {
+            Geometry::Plane => (plane_cell_size(density), None),
+            Geometry::Periodic { side } => {
+                let cells = ((side / plane_cell_size(density)).floor() as i64).max(1);
+                (side / cells as f64, Some((side, cells)))
+            }
+        };
+        let mean_per_cell = density * cell_size * cell_size;
+        Disorder {
+            seed,
+            density,
+            cell_size,
+            periodic,
+            mean_per_cell,
+            empty_probability: exp(-mean_per_cell),
+        }
+    }
+
+    pub fn density(&self) -> f64 {
+        self.density
+    }
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    pub fn cell_size(&self) -> f64 {
+        self.cell_size
+    }
+    pub fn is_empty(&self) -> bool {
+        self.density == 0.0
+    }
+    /// The periodic box side, if any.
+    pub fn box_side(&self) -> Option<f64> {
+        self.periodic.map(|(l, _)| l)
+    }
+
+    /// The generation cell containing a point (unwrapped index).
+    #[inline]
+    pub fn cell_of(&self, p: Vec2) -> (i64, i64) {
+        (
+            (p.x / self.cell_size).floor() as i64,
+            (p.y / self.cell_size).floor() as i64,
+        )
+    }
+
+    /// The discs of canonical cell `(cx, cy)` (inside the box, or any plane cell), in
+    /// generation order: count ~ Poisson(n* h^2) by inversion, then uniform positions.
+    pub fn generate_canonical(&self, cx: i64, cy: i64, mut emit: impl FnMut(u32, Vec2)) {
+        let mut rng = SplitMix64::for_cell(self.seed, cx, cy);
+        let count = poisson(&mut rng, self.mean_per_cell, self.empty_probability);
+        let h = self.cell_size;
+        for k in 0..count {
+            let ux = rng.next_f64();
+            let uy = rng.next_f64();
+            emit(k, Vec2::new((cx as f64 + ux) * h, (cy as f64 + uy) * h));
+        }
+    }
+
+    /// Maps an unwrapped cell to its canonical cell and image offset (in box sides).
+    #[inline]
+    pub fn canonical_cell(&self, x: i64, y: i64) -> ((i64, i64), (i64, i64)) {
+        match self.periodic {
+            None => ((x, y), (0, 0)),
+            Some((_, n)) => (
+                (x.rem_euclid(n), y.rem_euclid(n)),
+                (x.div_euclid(n), y.div_euclid(n)),
+            ),
+        }
+    }
+
+    /// The disc of an image: a canonical disc translated by whole box sides. Both
+    /// sources build images through this one function, so their positions agree bit
+    /// for bit.
+    #[inline]
+    pub fn image(
+        &self,
+        canonical: Vec2,
+        canonical_cell: (i64, i64),
+        wrap: (i64, i64),
+        index: u32,
+    ) -> Obstacle {
+        let (side, n) = self.periodic.unwrap_or((0.0, 0));
+        let centre = Vec2::new(
+            canonical.x + wrap.0 as f64 * side,
+            canonical.y + wrap.1 as f64 * side,
+        );
+        let id = ObstacleId {
+            cell_x: clamp_i32(canonical_cell.0 + wrap.0 * n),
+            cell_y: clamp_i32(canonical_cell.1 + wrap.1 * n),
+            index,
+        };
+        Obstacle { centre, id }
+    }
+
+    /// All discs of an unwrapped cell.
+    pub fn generate_cell(&self, x: i64, y: i64, mut emit: impl FnMut(Obstacle)) {
+        let (canon, wrap) = self.canonical_cell(x, y);
+        self.generate_canonical(canon.0, canon.1, |k, c| emit(self.image(c, canon, wrap, k)));
+    }
+
+    /// Whether a point is in the void (outside every disc).
+    pub fn is_void<S: ObstacleSource>(source: &mut S, p: Vec2) -> bool {
+        let mut free = true;
+        source.visit(Aabb::around(p, 1.0 + 1e-9), None, &mut |o: &Obstacle| {
+            if (o.centre - p).norm2() < 1.0 {
+                free = false;
+            }
+        });
+        free
+    }
+}
+
+#[inline]
+fn clamp_i32(v: i64) -> i32 {
+    v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
+}
+
+/// Poisson sample by inversion (means here are at most a few tens).
+fn poisson(rng: &mut SplitMix64, mean: f64, empty_probability: f64) -> u32 {
+    if mean <= 0.0 {
+        return 0;
+    }
+    let u = rng.next_f64();
+    let mut k = 0u32;
+    let mut p = empty_probability;
+    let mut cdf = p;
+    while u > cdf && k < 10_000 {
+        k += 1;
+        p *= mean / k as f64;
+        cdf += p;
+        if p == 0.0 && cdf < u {
+            break; // only reachable by roundoff in the far tail
+        }
+    }
+    k
+}
+
+/// Where the dynamics gets its obstacles from.
+pub trait ObstacleSource {
+    fn disorder(&self) -> &Disorder;
+    /// Calls `visit` for every disc whose centre lies in `region` (and possibly for
+    /// others), except that discs already reported for `already_seen` may be skipped.
+    fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, visit: impl FnMut(&Obstacle));
+}
+
+const INLINE: usize = 4;
+
+#[derive(Clone)]
+struct Slot {
+    key: (i64, i64),
+    valid: bool,
+    len: u32,
+    inline: [Obstacle; INLINE],
+    overflow: Vec<Obstacle>,
+}
+
+/// A bounded direct-mapped cache of generated cells (`WIDTH x WIDTH` slots).
+pub struct CellCache {
+    disorder: Disorder,
+    slots: Vec<Slot>,
+    /// Cells generated (cache misses), for the benchmarks.
+    pub misses: u64,
+}
+
+const WIDTH: usize = 32;
+
+impl CellCache {
+    pub fn new(disorder: Disorder) -> CellCache {
+        let slot = Slot {
+            key: (0, 0),
+            valid: false,
+            len: 0,
+            inline: [NO_OBSTACLE; INLINE],
+            overflow: Vec::new(),
+        };
+        CellCache {
+            disorder,
+            slots: vec![slot; WIDTH * WIDTH],
+            misses: 0,
+        }
+    }
+
+    /// Heap bytes held by the cache (for the memory figures in BENCHMARKS.md).
+    pub fn memory_bytes(&self) -> usize {
+        self.slots.len() * std::mem::size_of::<Slot>()
+            + self
+                .slots
+                .iter()
+                .map(|s| s.overflow.capacity() * std::mem::size_of::<Obstacle>())
+                .sum::<usize>()
+    }
+
+    #[inline]
+    fn cell(&mut self, x: i64, y: i64) -> &Slot {
+        let index = ((x as usize) & (WIDTH - 1)) * WIDTH + ((y as usize) & (WIDTH - 1));
+        let slot = &mut self.slots[index];
+        if !slot.valid || slot.key != (x, y) {
+            self.misses += 1;
+            slot.key = (x, y);
+            slot.valid = true;
+            slot.len = 0;
+            slot.overflow.clear();
+            let (inline, overflow, len) = (&mut slot.inline, &mut slot.overflow, &mut slot.len);
+            self.disorder.generate_cell(x, y, |o| {
+                if (*len as usize) < INLINE {
+                    inline[*len as usize] = o;
+                } else {
+                    overflow.push(o);
+                }
+                *len += 1;
+            });
+        }
+        &self.slots[index]
+    }
+}
+
+fn cell_range(d: &Disorder, b: &Aabb) -> (i64, i64, i64, i64) {
+    let (x0, y0) = d.cell_of(b.lo);
+    let (x1, y1) = d.cell_of(b.hi);
+    (x0, x1, y0, y1)
+}
+
+impl ObstacleSource for CellCache {
+    fn disorder(&self) -> &Disorder {
+        &self.disorder
+    }
+
+    fn visit(
+        &mut self,
+        region: Aabb,
+        already_seen: Option<Aabb>,
+        mut visit: impl FnMut(&Obstacle),
+    ) {
+        if self.disorder.is_empty() {
+            return;
+        }
+        let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
+        let seen = already_seen.map(|b| cell_range(&self.disorder, &b));
+        for x in x0..=x1 {
+            for y in y0..=y1 {
+                if let Some((sx0, sx1, sy0, sy1)) = seen
+                    && x >= sx0
+                    && x <= sx1
+                    && y >= sy0
+                    && y <= sy1
+                {
+                    continue;
+                }
+                let slot = self.cell(x, y);
+                let n = slot.len as usize;
+                for o in &slot.inline[..n.min(INLINE)] {
+                    visit(o);
+                }
+                for o in &slot.overflow {
+                    visit(o);
+                }
+            }
+        }
+    }
+}
+
+/// Every obstacle of a finite region, scanned in full on every query: slow and
+/// obviously right, the reference the cell cache is tested against.
+pub struct BruteForce {
+    disorder: Disorder,
+    /// Canonical discs with their canonical cell.
+    discs: Vec<(Vec2, (i64, i64), u32)>,
+    /// Plane only: the window the discs were generated in.
+    window: Option<Aabb>,
+    /// Set when a query reached outside the window (the test is then invalid).
+    pub left_window: bool,
+}
+
+impl BruteForce {
+    /// All discs of the box (periodic geometry), or of the plane cells covering
+    /// `[-half_width, half_width]^2`.
+    pub fn new(disorder: Disorder, half_width: f64) -> BruteForce {
+        let mut discs = Vec::new();
+        let window = match disorder.periodic {
+            Some((_, n)) => {
+                for x in 0..n {
+                    for y in 0..n {
+                        disorder.generate_canonical(x, y, |k, c| discs.push((c, (x, y), k)));
+                    }
+                }
+                None
+            }
+            None => {
+                let b = Aabb::around(Vec2::new(0.0, 0.0), half_width);
+                let (x0, x1, y0, y1) = cell_range(&disorder, &b);
+                for x in x0..=x1 {
+                    for y in y0..=y1 {
+                        disorder.generate_canonical(x, y, |k, c| discs.push((c, (x, y), k)));
+                    }
+                }
+                let h = disorder.cell_size();
+                Some(Aabb {
+                    lo: Vec2::new(x0 as f64 * h, y0 as f64 * h),
+                    hi: Vec2::new((x1 + 1) as f64 * h, (y1 + 1) as f64 * h),
+                })
+            }
+        };
+        BruteForce {
+            disorder,
+            discs,
+            window,
+            left_window: false,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.discs.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.discs.is_empty()
+    }
+}
+
+impl ObstacleSource for BruteForce {
+    fn disorder(&self) -> &Disorder {
+        &self.disorder
+    }
+
+    fn visit(
+        &mut self,
+        region: Aabb,
+        already_seen: Option<Aabb>,
+        mut visit: impl FnMut(&Obstacle),
+    ) {
+        if let Some(w) = self.window
+            && !(w.contains(region.lo) && w.contains(region.hi))
+        {
+            self.left_window = true;
+        }
+        let side = self.disorder.box_side();
+        for &(c, cell, k) in &self.discs {
+            let wraps = match side {
+                None => (0..=0, 0..=0),
+                Some(l) => (
+                    ((region.lo.x - c.x) / l).ceil() as i64 - 1
+                        ..=((region.hi.x - c.x) / l).floor() as i64 + 1,
+                    ((region.lo.y - c.y) / l).ceil() as i64 - 1
+                        ..=((region.hi.y - c.y) / l).floor() as i64 + 1,
+                ),
+            };
+            for wx in wraps.0.clone() {
+                for wy in wraps.1.clone() {
+                    let o = self.disorder.image(c, cell, (wx, wy), k);
+                    if region.contains(o.centre)
+                        && !already_seen.is_some_and(|s| s.contains(o.centre))
+                    {
+                        visit(&o);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_are_poisson_with_the_right_mean() {
+        // Mean and variance of the count per unit area over many cells, with a 5 sigma bound.
+        for &n in &[0.05, 0.3, 0.45] {
+            let d = Disorder::new(11, n, Geometry::Plane);
+            let lam = d.mean_per_cell;
+            let cells = 40_000;
+            let (mut s1, mut s2) = (0.0, 0.0);
+            for x in 0..200 {
+                for y in 0..200 {
+                    let mut c = 0.0;
+                    d.generate_canonical(x, y, |_, _| c += 1.0);
+                    s1 += c;
+                    s2 += c * c;
+                }
+            }
+            let mean = s1 / cells as f64;
+            let var = s2 / cells as f64 - mean * mean;
+            let se = (lam / cells as f64).sqrt();
+            assert!((mean - lam).abs() < 5.0 * se, "n={n}: mean {mean} vs {lam}");
+            // Var of the sample variance of a Poisson is about (lam + 2 lam^2)/cells.
+            let se_var = ((lam + 2.0 * lam * lam) / cells as f64).sqrt();
+            assert!(
+                (var - lam).abs() < 5.0 * se_var,
+                "n={n}: var {var} vs {lam}"
+            );
+        }
+    }
+
+    #[test]
+    fn positions_are_uniform_in_their_cell() {
+        let d = Disorder::new(5, 0.3, Geometry::Plane);
+        let h = d.cell_size();
+        let mut bins = [0u32; 10];
+        let mut total = 0;
+        for x in -50..50 {
+            for y in -50..50 {
+                d.generate_canonical(x, y, |_, c| {
+                    let fx = c.x / h - x as f64;
+                    assert!((0.0..1.0).contains(&fx));
+                    bins[(fx * 10.0) as usize] += 1;
+                    total += 1;
+                });
+            }
+        }
+        let expect = total as f64 / 10.0;
+        let chi2: f64 = bins
+            .iter()
+            .map(|&b| (b as f64 - expect).powi(2) / expect)
+            .sum();
+        // 9 degrees of freedom: P(chi2 > 33) < 1e-4.
+        assert!(chi2 < 33.0, "chi2 {chi2}");
+    }
+
+    #[test]
+    fn periodic_images_are_translated_copies() {
+        let d = Disorder::new(3, 0.3, Geometry::Periodic { side: 20.0 });
+        let (_, n) = d.periodic.unwrap_or((0.0, 1));
+        let mut a = Vec::new();
+        d.generate_cell(1, 2, |o| a.push(o));
+        let mut b = Vec::new();
+        d.generate_cell(1 + n, 2 - 2 * n, |o| b.push(o));
+        assert_eq!(a.len(), b.len());
+        for (p, q) in a.iter().zip(&b) {
+            assert!((q.centre.x - p.centre.x - 20.0).abs() < 1e-12);
+            assert!((q.centre.y - p.centre.y + 40.0).abs() < 1e-12);
+            assert_ne!(p.id, q.id);
+        }
+    }
+
+    #[test]
+    fn cache_and_brute_force_report_the_same_discs_in_a_box() {
+        for geometry in [Geometry::Plane, Geometry::Periodic { side: 17.0 }] {
+            let d = Disorder::new(8, 0.3, geometry);
+            let mut cache = CellCache::new(d.clone());
+            let mut brute = BruteForce::new(d, 60.0);
+            let mut seed = SplitMix64::new(1);
+            for _ in 0..200 {
+                let c = Vec2::new(seed.next_f64() * 80.0 - 40.0, seed.next_f64() * 80.0 - 40.0);
+                let region = Aabb::around(c, 0.5 + 8.0 * seed.next_f64());
+                let mut from_cache = Vec::new();
+                cache.visit(region, None, &mut |o: &Obstacle| {
+                    if region.contains(o.centre) {
+                        from_cache.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
+                    }
+                });
+                let mut from_brute = Vec::new();
+                brute.visit(region, None, &mut |o: &Obstacle| {
+                    from_brute.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
+                });
+                from_cache.sort();
+                from_brute.sort();
+                assert_eq!(from_cache, from_brute);
+            }
+            assert!(!brute.left_window);
+        }
+    }
+}

@@ -1,0 +1,191 @@
+//! The two event searches of the dynamics, as pure functions of the obstacles:
+//! where a free orbit next hits a disc, and where a slide on a disc's wall ends
+//! (at its exit angle, or earlier at a corner with a neighbouring disc).
+
+use crate::disorder::{Aabb, Obstacle, ObstacleId, ObstacleSource};
+use crate::geometry::{Approach, Orbit, corner};
+use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
+use serde::{Deserialize, Serialize};
+
+/// How a free orbit ends.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum FreeEnd {
+    /// It reaches a disc after `duration`, at `point`, moving along `velocity`.
+    Hit {
+        obstacle: Obstacle,
+        duration: f64,
+        point: Vec2,
+        velocity: Vec2,
+    },
+    /// It is a full circle that meets no disc: orbited for ever.
+    Orbiting,
+    /// No disc is met before the search horizon (the end of the run).
+    Beyond,
+}
+
+/// Pseudo-angle tolerance: a neighbour whose entry corner lies this little *behind*
+/// the current wall point contains it up to roundoff, so the corner is taken now.
+const BEHIND_TOLERANCE: f64 = 1e-10;
+
+/// The first disc hit by `orbit` within `horizon` (arc length), searching in chunks
+/// of arc so that long flights only ever look at cells near their path. `departed`
+/// is the disc the orbit starts on; `allow_immediate` permits a contact at the very
+/// start (a start point inside a disc by roundoff).
+pub fn find_free_end<S: ObstacleSource>(
+    source: &mut S,
+    orbit: &Orbit,
+    departed: Option<ObstacleId>,
+    horizon: f64,
+    allow_immediate: bool,
+) -> FreeEnd {
+    let full_turn = if orbit.curvature > 0.0 {
+        TAU * orbit.radius()
+    } else {
+        f64::INFINITY
+    };
+    if source.disorder().is_empty() {
+        return if full_turn <= horizon {
+            FreeEnd::Orbiting
+        } else {
+            FreeEnd::Beyond
+        };
+    }
+    let limit = full_turn.min(horizon);
+    let mut best: Option<(f64, Obstacle)> = None;
+    let consider = |o: &Obstacle, best: &mut Option<(f64, Obstacle)>| {
+        let approach = if Some(o.id) == departed {
+            Approach::Departed
+        } else {
+            Approach::Fresh
+        };
+        if let Some(key) = orbit.contact_key(o.centre, approach) {
+            if key == f64::NEG_INFINITY && !allow_immediate {
+                return;
+            }
+            let better = match best {
+                None => true,
+                Some((k, b)) => key < *k || (key == *k && o.id < b.id),
+            };
+            if better {
+                *best = Some((key, *o));
+            }
+        }
+    };
+    let hit = |best: (f64, Obstacle)| {
+        let (key, obstacle) = best;
+        let (point, velocity) = orbit.state_at_key(key);
+        FreeEnd::Hit {
+            obstacle,
+            duration: orbit.arc_length_at_key(key),
+            point,
+            velocity,
+        }
+    };
+    let h = source.disorder().cell_size();
+    if full_turn <= 2.0 * h {
+        // A small circle: one box around it.
+        let r = orbit.radius();
+        source.visit(
+            Aabb::around(orbit.centre(), r + 1.0 + 1e-9),
+            None,
+            |o: &Obstacle| consider(o, &mut best),
+        );
+        if let Some(b) = best
+            && orbit.arc_length_at_key(b.0) <= limit
+        {
+            return hit(b);
+        }
+    } else {
+        let chunk = h;
+        let mut s_from = 0.0;
+        let mut seen: Option<Aabb> = None;
+        loop {
+            let s_to = (s_from + chunk).min(limit);
+            let middle = orbit.position(0.5 * (s_from + s_to));
+            let region = Aabb::around(middle, 0.5 * (s_to - s_from) + 1.0 + 1e-9);
+            source.visit(region, seen, |o: &Obstacle| consider(o, &mut best));
+            if let Some(b) = best
+                && orbit.arc_length_at_key(b.0) <= s_to
+            {
+                return hit(b);
+            }
+            if s_to >= limit {
+                break;
+            }
+            s_from = s_to;
+            seen = Some(region);
+        }
+    }
+    if full_turn <= horizon {
+        FreeEnd::Orbiting
+    } else {
+        FreeEnd::Beyond
+    }
+}
+
+/// How a slide on a wall ends.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum SlideEnd {
+    /// Leaves the disc at polar direction `at` (unit vector from its centre).
+    Exit { at: Vec2 },
+    /// Reaches the neighbour `next` first, continuing on it from polar direction `from`.
+    Corner { next: Obstacle, from: Vec2 },
+}
+
+/// Where the counter-clockwise slide on `disc`, from polar direction `from`,
+/// aiming at polar direction `target`, ends, and after which angle (= time).
+/// `arrived_from` is the disc the slide came from at a corner, which is never taken
+/// as "already behind". `allow_immediate` permits a zero-length slide.
+pub fn find_slide_end<S: ObstacleSource>(
+    source: &mut S,
+    disc: &Obstacle,
+    from: Vec2,
+    target: Vec2,
+    arrived_from: Option<ObstacleId>,
+    allow_immediate: bool,
+) -> (f64, SlideEnd) {
+    let relative = |p: Vec2| Vec2::new(from.dot(p), from.cross(p));
+    let mut best_pa = pseudo_angle(relative(target));
+    let mut best: Option<(Obstacle, Vec2, Vec2, bool)> = None;
+    let centre = disc.centre;
+    source.visit(
+        Aabb::around(centre, 2.0 + 1e-9),
+        None,
+        &mut |o: &Obstacle| {
+            if o.id == disc.id {
+                return;
+            }
+            let offset = o.centre - centre;
+            let d2 = offset.norm2();
+            if d2 >= 4.0 || d2 == 0.0 {
+                return;
+            }
+            let (entry, continue_from) = corner(offset, d2.sqrt());
+            let mut pa = pseudo_angle(relative(entry));
+            let mut forced = false;
+            if pa > 4.0 - BEHIND_TOLERANCE && Some(o.id) != arrived_from && allow_immediate {
+                pa = 0.0;
+                forced = true;
+            }
+            let better =
+                pa < best_pa || (pa == best_pa && best.as_ref().is_none_or(|(b, ..)| o.id < b.id));
+            if better {
+                best_pa = pa;
+                best = Some((*o, entry, continue_from, forced));
+            }
+        },
+    );
+    match best {
+        Some((next, entry, continue_from, forced)) => {
+            let duration = if forced { 0.0 } else { ccw_angle(from, entry) };
+            (
+                duration,
+                SlideEnd::Corner {
+                    next,
+                    from: continue_from,
+                },
+            )
+        }
+        None => (ccw_angle(from, target), SlideEnd::Exit { at: target }),
+    }
+}

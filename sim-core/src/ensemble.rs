@@ -1,0 +1,102 @@
+//! Independent tracers run side by side (rayon) and combined: what `meander
+//! simulate` reports. Tracer `i` gets its own disorder and start seeds derived from
+//! `(seed, i)`, and results are combined in tracer order, so the numbers do not
+//! depend on the number of threads.
+
+use crate::disorder::CellCache;
+use crate::observables::{MsdAccumulator, MsdRow, ensemble_rows};
+use crate::params::Params;
+use crate::seeds::{derive, stream};
+use crate::tracer::{Counters, NoObserver, RunLimit, Seeds, SimError, Tracer};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The seeds of tracer `index` of a `meander simulate` run.
+pub fn simulation_seeds(seed: u64, index: u64) -> Seeds {
+    Seeds {
+        disorder: derive(seed, stream::DISORDER, index),
+        start: derive(seed, stream::START, index),
+    }
+}
+
+/// What one finished tracer leaves behind.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TracerResult {
+    pub ea: MsdAccumulator,
+    pub ta: MsdAccumulator,
+    pub counters: Counters,
+}
+
+impl TracerResult {
+    pub fn of(tracer: &Tracer) -> TracerResult {
+        TracerResult {
+            ea: tracer.sampler().ea.clone(),
+            ta: tracer.sampler().ta.clone(),
+            counters: *tracer.counters(),
+        }
+    }
+}
+
+/// Runs one tracer from its start to the end.
+pub fn run_tracer(params: &Params, seeds: Seeds) -> Result<TracerResult, SimError> {
+    let mut cache = CellCache::new(Tracer::disorder_for(params, &seeds));
+    let mut tracer = Tracer::new(*params, seeds, &mut cache)?;
+    tracer.run(&mut cache, RunLimit::default(), &mut NoObserver);
+    Ok(TracerResult::of(&tracer))
+}
+
+/// Ensemble summary over tracers.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TracersSummary {
+    pub never_collided_fraction: f64,
+    pub collisions_mean: f64,
+    pub wall_time_fraction: f64,
+}
+
+/// The combined result of many tracers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnsembleResult {
+    pub ea: Vec<MsdRow>,
+    pub ta: Vec<MsdRow>,
+    pub summary: TracersSummary,
+    pub events: u64,
+    pub tracers: Vec<TracerResult>,
+}
+
+/// Combines per-group results (tracers here, tasks in a campaign), in the order given.
+pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
+    let ea: Vec<&MsdAccumulator> = results.iter().map(|r| &r.ea).collect();
+    let ta: Vec<&MsdAccumulator> = results.iter().map(|r| &r.ta).collect();
+    let n = results.len().max(1) as f64;
+    let summary = TracersSummary {
+        never_collided_fraction: results
+            .iter()
+            .filter(|r| !r.counters.ever_collided())
+            .count() as f64
+            / n,
+        collisions_mean: results
+            .iter()
+            .map(|r| r.counters.collisions as f64)
+            .sum::<f64>()
+            / n,
+        wall_time_fraction: results.iter().map(|r| r.counters.wall_time).sum::<f64>()
+            / (n * params.time),
+    };
+    EnsembleResult {
+        ea: ensemble_rows(&ea),
+        ta: ensemble_rows(&ta),
+        summary,
+        events: results.iter().map(|r| r.counters.events).sum(),
+        tracers: results,
+    }
+}
+
+/// Runs `tracers` independent tracers on the current rayon pool.
+pub fn simulate(params: &Params, tracers: u64, seed: u64) -> Result<EnsembleResult, SimError> {
+    params.validate()?;
+    let results: Result<Vec<TracerResult>, SimError> = (0..tracers)
+        .into_par_iter()
+        .map(|i| run_tracer(params, simulation_seeds(seed, i)))
+        .collect();
+    Ok(combine(params, results?))
+}

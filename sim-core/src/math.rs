@@ -1,0 +1,331 @@
+//! Small numeric building blocks shared by the whole simulator: 2-vectors, a
+//! double-double time type, a monotone pseudo-angle, and the transcendental
+//! functions.
+//!
+//! Every transcendental call goes through this module and through `libm` (a pure
+//! Rust port of musl's libm) rather than the platform's C library, so a trajectory
+//! is the same bit pattern on every machine, not just on this one.
+
+use serde::{Deserialize, Serialize};
+use std::cmp::Ordering;
+use std::ops::{Add, Mul, Neg, Sub};
+
+pub use std::f64::consts::{PI, TAU};
+
+/// `sin(x)` and `cos(x)` via libm (bit-reproducible across platforms).
+#[inline]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    libm::sincos(x)
+}
+
+/// `atan2(y, x)` via libm.
+#[inline]
+pub fn atan2(y: f64, x: f64) -> f64 {
+    libm::atan2(y, x)
+}
+
+/// `exp(x)` via libm.
+#[inline]
+pub fn exp(x: f64) -> f64 {
+    libm::exp(x)
+}
+
+/// `ln(x)` via libm.
+#[inline]
+pub fn ln(x: f64) -> f64 {
+    libm::log(x)
+}
+
+/// `10^x` via libm.
+#[inline]
+pub fn pow10(x: f64) -> f64 {
+    libm::pow(10.0, x)
+}
+
+/// A point or direction in the plane.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct Vec2 {
+    pub x: f64,
+    pub y: f64,
+}
+
+impl Vec2 {
+    #[inline]
+    pub const fn new(x: f64, y: f64) -> Self {
+        Self { x, y }
+    }
+    #[inline]
+    pub fn dot(self, o: Vec2) -> f64 {
+        self.x * o.x + self.y * o.y
+    }
+    /// z component of the 3D cross product: positive when `o` is counter-clockwise of `self`.
+    #[inline]
+    pub fn cross(self, o: Vec2) -> f64 {
+        self.x * o.y - self.y * o.x
+    }
+    #[inline]
+    pub fn norm2(self) -> f64 {
+        self.dot(self)
+    }
+    #[inline]
+    pub fn norm(self) -> f64 {
+        self.norm2().sqrt()
+    }
+    /// The vector rotated by +90 degrees (the left normal of a direction).
+    #[inline]
+    pub fn perp(self) -> Vec2 {
+        Vec2::new(-self.y, self.x)
+    }
+    /// Rotation by the angle whose cosine and sine are given.
+    #[inline]
+    pub fn rotate(self, cos: f64, sin: f64) -> Vec2 {
+        Vec2::new(self.x * cos - self.y * sin, self.x * sin + self.y * cos)
+    }
+    /// Rotation by an angle in radians.
+    #[inline]
+    pub fn rotate_by(self, angle: f64) -> Vec2 {
+        let (s, c) = sin_cos(angle);
+        self.rotate(c, s)
+    }
+    /// The unit vector along `self`; directions are renormalised after every event
+    /// so that rounding never accumulates in their length.
+    #[inline]
+    pub fn normalized(self) -> Vec2 {
+        let n = self.norm();
+        Vec2::new(self.x / n, self.y / n)
+    }
+    #[inline]
+    pub fn from_angle(angle: f64) -> Vec2 {
+        let (s, c) = sin_cos(angle);
+        Vec2::new(c, s)
+    }
+    #[inline]
+    pub fn is_finite(self) -> bool {
+        self.x.is_finite() && self.y.is_finite()
+    }
+}
+
+impl Add for Vec2 {
+    type Output = Vec2;
+    #[inline]
+    fn add(self, o: Vec2) -> Vec2 {
+        Vec2::new(self.x + o.x, self.y + o.y)
+    }
+}
+impl Sub for Vec2 {
+    type Output = Vec2;
+    #[inline]
+    fn sub(self, o: Vec2) -> Vec2 {
+        Vec2::new(self.x - o.x, self.y - o.y)
+    }
+}
+impl Mul<f64> for Vec2 {
+    type Output = Vec2;
+    #[inline]
+    fn mul(self, k: f64) -> Vec2 {
+        Vec2::new(self.x * k, self.y * k)
+    }
+}
+impl Neg for Vec2 {
+    type Output = Vec2;
+    #[inline]
+    fn neg(self) -> Vec2 {
+        Vec2::new(-self.x, -self.y)
+    }
+}
+
+/// Pseudo-angle of a non-zero vector in `[0, 4)`: a cheap function that is strictly
+/// increasing with the true polar angle in `[0, 2 pi)`, so angular order can be
+/// decided without `atan2`.
+#[inline]
+pub fn pseudo_angle(v: Vec2) -> f64 {
+    let (x, y) = (v.x, v.y);
+    if y >= 0.0 {
+        if x >= 0.0 {
+            y / (x + y)
+        } else {
+            1.0 - x / (-x + y)
+        }
+    } else if x < 0.0 {
+        2.0 - y / (-x - y)
+    } else {
+        3.0 + x / (x - y)
+    }
+}
+
+/// The counter-clockwise angle in `[0, 2 pi)` from unit vector `from` to unit vector `to`.
+#[inline]
+pub fn ccw_angle(from: Vec2, to: Vec2) -> f64 {
+    let a = atan2(from.cross(to), from.dot(to));
+    if a < 0.0 { a + TAU } else { a }
+}
+
+/// A time as an unevaluated sum `hi + lo` of two doubles (double-double).
+///
+/// At t ~ 1e10 an f64 resolves only ~2e-6, which would ruin the MSD at the shortest
+/// lags (0.01) of a long run; the pair keeps ~1e-22 relative precision, so segment
+/// and sample times never drift however long the run.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct Time {
+    pub hi: f64,
+    pub lo: f64,
+}
+
+#[inline]
+fn two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    let bb = s - a;
+    let e = (a - (s - bb)) + (b - bb);
+    (s, e)
+}
+
+#[inline]
+fn quick_two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    (s, b - (s - a))
+}
+
+impl Time {
+    pub const ZERO: Time = Time { hi: 0.0, lo: 0.0 };
+
+    #[inline]
+    pub fn from_f64(x: f64) -> Time {
+        Time { hi: x, lo: 0.0 }
+    }
+
+    /// The exact product `a * b` (error-free via fused multiply-add).
+    #[inline]
+    pub fn product(a: f64, b: f64) -> Time {
+        let p = a * b;
+        let e = a.mul_add(b, -p);
+        Time { hi: p, lo: e }
+    }
+
+    #[inline]
+    pub fn add_f64(self, b: f64) -> Time {
+        let (s, e) = two_sum(self.hi, b);
+        let (hi, lo) = quick_two_sum(s, e + self.lo);
+        Time { hi, lo }
+    }
+
+    #[inline]
+    pub fn add(self, b: Time) -> Time {
+        let (s, e) = two_sum(self.hi, b.hi);
+        let (t, f) = two_sum(self.lo, b.lo);
+        let (s, e) = quick_two_sum(s, e + t);
+        let (hi, lo) = quick_two_sum(s, e + f);
+        Time { hi, lo }
+    }
+
+    /// `self - b` rounded to the nearest f64: exact enough for a duration.
+    #[inline]
+    pub fn minus(self, b: Time) -> f64 {
+        let (s, e) = two_sum(self.hi, -b.hi);
+        s + (e + (self.lo - b.lo))
+    }
+
+    #[inline]
+    pub fn to_f64(self) -> f64 {
+        self.hi + self.lo
+    }
+
+    #[inline]
+    pub fn total_cmp(&self, o: &Time) -> Ordering {
+        match self.hi.total_cmp(&o.hi) {
+            Ordering::Equal => self.lo.total_cmp(&o.lo),
+            ord => ord,
+        }
+    }
+    #[inline]
+    pub fn lt(self, o: Time) -> bool {
+        self.total_cmp(&o) == Ordering::Less
+    }
+    #[inline]
+    pub fn le(self, o: Time) -> bool {
+        self.total_cmp(&o) != Ordering::Greater
+    }
+    #[inline]
+    pub fn min(self, o: Time) -> Time {
+        if self.le(o) { self } else { o }
+    }
+}
+
+/// A sum with Neumaier compensation: adding 10^9 terms loses no more than a few ulps.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct CompensatedSum {
+    pub sum: f64,
+    pub compensation: f64,
+}
+
+impl CompensatedSum {
+    #[inline]
+    pub fn add(&mut self, x: f64) {
+        let t = self.sum + x;
+        if self.sum.abs() >= x.abs() {
+            self.compensation += (self.sum - t) + x;
+        } else {
+            self.compensation += (x - t) + self.sum;
+        }
+        self.sum = t;
+    }
+    #[inline]
+    pub fn merge(&mut self, o: &CompensatedSum) {
+        self.add(o.sum);
+        self.compensation += o.compensation;
+    }
+    #[inline]
+    pub fn value(&self) -> f64 {
+        self.sum + self.compensation
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pseudo_angle_is_monotone_in_the_true_angle() {
+        let mut prev = -1.0;
+        for k in 0..100_000 {
+            let a = TAU * (k as f64) / 100_000.0;
+            let p = pseudo_angle(Vec2::from_angle(a));
+            assert!(p > prev, "not increasing at angle {a}: {p} <= {prev}");
+            assert!((0.0..4.0).contains(&p));
+            prev = p;
+        }
+    }
+
+    #[test]
+    fn ccw_angle_range() {
+        let e = Vec2::new(1.0, 0.0);
+        assert_eq!(ccw_angle(e, e), 0.0);
+        assert!((ccw_angle(e, Vec2::from_angle(-1e-3)) - (TAU - 1e-3)).abs() < 1e-12);
+        assert!((ccw_angle(e, Vec2::new(0.0, 1.0)) - PI / 2.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn double_double_keeps_short_differences_at_long_times() {
+        // 1e10 + 0.01 k for k up to 1e6: f64 alone would be off by ~1e-6.
+        let base = Time::from_f64(1e10);
+        for k in [1u64, 7, 1000, 999_999] {
+            let t = base.add(Time::product(k as f64, 0.01));
+            let d = t.minus(base);
+            let want = k as f64 * 0.01;
+            assert!((d - want).abs() <= want * 4e-16, "{d} vs {want}");
+        }
+        let a = Time::from_f64(5.0).add_f64(1e-20);
+        assert!(Time::from_f64(5.0).lt(a));
+        assert_eq!(a.minus(Time::from_f64(5.0)), 1e-20);
+    }
+
+    #[test]
+    fn compensated_sum_is_accurate() {
+        let mut s = CompensatedSum::default();
+        s.add(1e16);
+        for _ in 0..1000 {
+            s.add(1.0);
+        }
+        s.add(-1e16);
+        assert_eq!(s.value(), 1000.0);
+    }
+}

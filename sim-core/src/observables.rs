@@ -1,0 +1,558 @@
+//! Mean-square displacement observables: the lag grid, mergeable per-lag
+//! accumulators, the sampler that feeds them from a trajectory, and the statistics
+//! across groups of tracers.
+//!
+//! Every pair counted uses two exact positions of the trajectory (no block
+//! averaging). The time average (TA) uses, for each lag `tau`:
+//! * long lags (`tau >= M B`): origins every `tau / M`, so a lag costs `M T / tau`
+//!   samples and a ring of `M` positions, whatever the run length;
+//! * short lags: "bursts" of origins every `B` time units, each followed by one
+//!   sample per short lag.
+//!
+//! The whole sampler holds O(number of lags) = O(log T) positions, and its cost
+//! is about `(short lags + 5) / B` samples per unit time, a bounded fraction of the
+//! events (B grows with the mean free time at low density). The ensemble average
+//! (EA) samples each lag once, from the measurement start.
+//!
+//! A tracer found on a free circle that it will orbit for ever is fast-forwarded:
+//! pairs with their origin on that circle all have `r^2 = 4R^2 sin^2(tau/2R)`, so
+//! they are *counted* (`orbit_pairs`) rather than sampled, and folded in at readout.
+
+use crate::math::{CompensatedSum, Time, Vec2, pow10};
+use crate::params::{Params, Radius, SHORTEST_LAG};
+use serde::{Deserialize, Serialize};
+use std::cmp::{Ordering, Reverse};
+use std::collections::BinaryHeap;
+
+/// Origins per lag for the long-lag TA streams.
+pub const ORIGINS_PER_LAG: u64 = 4;
+
+/// The log-spaced lags `0.01 * 10^(k/K)` up to `t_max`.
+pub fn lag_grid(lags_per_decade: u32, t_max: f64) -> Vec<f64> {
+    let mut taus = Vec::new();
+    for k in 0u32.. {
+        let tau = SHORTEST_LAG * pow10(k as f64 / lags_per_decade as f64);
+        if tau > t_max * (1.0 + 1e-12) || k > 100_000 {
+            break;
+        }
+        taus.push(tau.min(t_max));
+    }
+    taus
+}
+
+/// Burst spacing B: about 256 mean free times (at least 256), and at most T/1024
+/// so that even short runs average over 1000 origins.
+pub fn burst_spacing(params: &Params) -> f64 {
+    let free_time_scale = if params.density > 0.0 {
+        (0.5 / params.density).max(1.0)
+    } else {
+        f64::INFINITY
+    };
+    (256.0 * free_time_scale).min(params.time / 1024.0)
+}
+
+/// Sums for one lag. `merge` is a plain sum, so partial results combine in any
+/// grouping (up to rounding in the compensated sums, which are merged in a fixed
+/// order by every caller).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LagSums {
+    pub count: u64,
+    pub sum_r2: CompensatedSum,
+    pub sum_r4: CompensatedSum,
+    /// Pairs on an eternal free orbit, each with `r^2 = orbit_r2` of its lag.
+    pub orbit_pairs: u64,
+}
+
+impl LagSums {
+    #[inline]
+    pub fn add(&mut self, r2: f64) {
+        self.count += 1;
+        self.sum_r2.add(r2);
+        self.sum_r4.add(r2 * r2);
+    }
+    pub fn merge(&mut self, o: &LagSums) {
+        self.count += o.count;
+        self.sum_r2.merge(&o.sum_r2);
+        self.sum_r4.merge(&o.sum_r4);
+        self.orbit_pairs += o.orbit_pairs;
+    }
+}
+
+/// Per-lag sums over a set of pairs (one tracer, a task, or any union of them).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MsdAccumulator {
+    pub taus: Vec<f64>,
+    /// `r^2` of a pair on an eternal circle at each lag (0 for straight lines).
+    pub orbit_r2: Vec<f64>,
+    pub lags: Vec<LagSums>,
+}
+
+/// Totals of one lag after folding in the orbit pairs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LagTotals {
+    pub count: u64,
+    pub sum_r2: f64,
+    pub sum_r4: f64,
+}
+
+/// Accumulators of different lag grids were merged.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("cannot merge MSD accumulators with different lag grids ({0} vs {1} lags)")]
+pub struct LagGridMismatch(pub usize, pub usize);
+
+impl MsdAccumulator {
+    pub fn new(taus: Vec<f64>, radius: Radius) -> MsdAccumulator {
+        let orbit_r2 = taus
+            .iter()
+            .map(|&t| match radius {
+                Radius::Finite(r) => {
+                    let s = libm::sin(t / (2.0 * r));
+                    4.0 * r * r * s * s
+                }
+                Radius::Infinite => 0.0,
+            })
+            .collect();
+        let lags = vec![LagSums::default(); taus.len()];
+        MsdAccumulator {
+            taus,
+            orbit_r2,
+            lags,
+        }
+    }
+
+    pub fn merge(&mut self, o: &MsdAccumulator) -> Result<(), LagGridMismatch> {
+        if self.taus != o.taus || self.orbit_r2 != o.orbit_r2 {
+            return Err(LagGridMismatch(self.taus.len(), o.taus.len()));
+        }
+        for (a, b) in self.lags.iter_mut().zip(&o.lags) {
+            a.merge(b);
+        }
+        Ok(())
+    }
+
+    pub fn totals(&self, k: usize) -> LagTotals {
+        let l = &self.lags[k];
+        let c2 = self.orbit_r2[k];
+        let n = l.orbit_pairs as f64;
+        LagTotals {
+            count: l.count + l.orbit_pairs,
+            sum_r2: l.sum_r2.value() + n * c2,
+            sum_r4: l.sum_r4.value() + n * c2 * c2,
+        }
+    }
+
+    /// The mean of `r^2` at each lag (NaN where nothing was counted).
+    pub fn msd(&self) -> Vec<f64> {
+        (0..self.taus.len())
+            .map(|k| {
+                let t = self.totals(k);
+                if t.count == 0 {
+                    f64::NAN
+                } else {
+                    t.sum_r2 / t.count as f64
+                }
+            })
+            .collect()
+    }
+}
+
+/// One line of an MSD table: lag, pairs, mean, standard error across groups, and
+/// the non-Gaussian parameter `alpha_2 = <r^4> / (2 <r^2>^2) - 1` (2D).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MsdRow {
+    pub t: f64,
+    pub count: u64,
+    pub msd: f64,
+    /// `None` with fewer than two groups.
+    pub msd_err: Option<f64>,
+    pub alpha2: Option<f64>,
+}
+
+/// Pooled MSD over groups (tracers, or tasks), with the standard error of the mean
+/// from the spread of the groups' own MSDs.
+pub fn ensemble_rows(groups: &[&MsdAccumulator]) -> Vec<MsdRow> {
+    let Some(first) = groups.first() else {
+        return Vec::new();
+    };
+    (0..first.taus.len())
+        .map(|k| {
+            let (mut count, mut r2, mut r4) = (0u64, 0.0, 0.0);
+            let mut means = Vec::with_capacity(groups.len());
+            for g in groups {
+                let t = g.totals(k);
+                count += t.count;
+                r2 += t.sum_r2;
+                r4 += t.sum_r4;
+                if t.count > 0 {
+                    means.push(t.sum_r2 / t.count as f64);
+                }
+            }
+            let msd = if count > 0 {
+                r2 / count as f64
+            } else {
+                f64::NAN
+            };
+            let msd_err = standard_error(&means);
+            let alpha2 = if count > 0 && msd > 0.0 {
+                Some((r4 / count as f64) / (2.0 * msd * msd) - 1.0)
+            } else {
+                None
+            };
+            MsdRow {
+                t: first.taus[k],
+                count,
+                msd,
+                msd_err,
+                alpha2,
+            }
+        })
+        .collect()
+}
+
+/// Standard error of the mean of the values (None for fewer than two).
+pub fn standard_error(values: &[f64]) -> Option<f64> {
+    let n = values.len();
+    if n < 2 {
+        return None;
+    }
+    let mean = values.iter().sum::<f64>() / n as f64;
+    let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1) as f64;
+    Some((var / n as f64).sqrt())
+}
+
+/// A `Time` with a total order, for the sampler's queue.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+struct QueueKey(Time, u32);
+impl Eq for QueueKey {}
+impl PartialOrd for QueueKey {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for QueueKey {
+    fn cmp(&self, o: &Self) -> Ordering {
+        self.0.total_cmp(&o.0).then(self.1.cmp(&o.1))
+    }
+}
+
+/// A long-lag TA stream: samples every `spacing = tau/M`, pairs `M` apart.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct LongStream {
+    lag: usize,
+    spacing: f64,
+    next: u64,
+    ring: Vec<Vec2>,
+}
+
+/// The streams of sample times a trajectory must be evaluated at, and the
+/// accumulators they feed.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Sampler {
+    origin: Time,
+    end: Time,
+    burst: f64,
+    taus: Vec<f64>,
+    ea_next: usize,
+    ea_origin: Vec2,
+    /// Burst origins: next index to record and a ring of the last few.
+    origins_next: u64,
+    origins: Vec<Vec2>,
+    /// Short lags: for each, the burst index whose end sample is pending.
+    short_next: Vec<u64>,
+    long: Vec<LongStream>,
+    queue: BinaryHeap<Reverse<QueueKey>>,
+    pub ea: MsdAccumulator,
+    pub ta: MsdAccumulator,
+    finished: bool,
+}
+
+impl PartialEq for Sampler {
+    fn eq(&self, o: &Self) -> bool {
+        // The queue's internal layout depends on its history; compare its content.
+        self.origin == o.origin
+            && self.end == o.end
+            && self.burst == o.burst
+            && self.taus == o.taus
+            && self.ea_next == o.ea_next
+            && self.ea_origin == o.ea_origin
+            && self.origins_next == o.origins_next
+            && self.origins == o.origins
+            && self.short_next == o.short_next
+            && self.long == o.long
+            && self.queue.clone().into_sorted_vec() == o.queue.clone().into_sorted_vec()
+            && self.ea == o.ea
+            && self.ta == o.ta
+            && self.finished == o.finished
+    }
+}
+
+const EA_STREAM: u32 = 0;
+const ORIGIN_STREAM: u32 = 1;
+const FIRST_SHORT: u32 = 2;
+
+impl Sampler {
+    /// A sampler measuring over `[origin, origin + params.time]`.
+    pub fn new(params: &Params, origin: Time) -> Sampler {
+        let taus = lag_grid(params.lags_per_decade, params.time);
+        let burst = burst_spacing(params);
+        let split = ORIGINS_PER_LAG as f64 * burst;
+        let n_short = taus.iter().take_while(|&&t| t < split).count();
+        let long = taus[n_short..]
+            .iter()
+            .enumerate()
+            .map(|(i, &tau)| LongStream {
+                lag: n_short + i,
+                spacing: tau / ORIGINS_PER_LAG as f64,
+                next: 0,
+                ring: vec![Vec2::default(); ORIGINS_PER_LAG as usize],
+            })
+            .collect();
+        let mut s = Sampler {
+            origin,
+            end: origin.add_f64(params.time),
+            burst,
+            ea_next: 0,
+            ea_origin: Vec2::default(),
+            origins_next: 0,
+            origins: vec![Vec2::default(); ORIGINS_PER_LAG as usize + 2],
+            short_next: vec![0; n_short],
+            long,
+            queue: BinaryHeap::new(),
+            ea: MsdAccumulator::new(taus.clone(), params.radius),
+            ta: MsdAccumulator::new(taus.clone(), params.radius),
+            taus,
+            finished: false,
+        };
+        for id in 0..(FIRST_SHORT as usize + n_short + s.long.len()) as u32 {
+            s.schedule(id);
+        }
+        s
+    }
+
+    pub fn end(&self) -> Time {
+        self.end
+    }
+
+    /// Positions held by the sampler (a measure of its memory).
+    pub fn stored_positions(&self) -> usize {
+        self.origins.len() + self.long.iter().map(|l| l.ring.len()).sum::<usize>()
+    }
+
+    fn burst_time(&self, j: u64) -> Time {
+        self.origin.add(Time::product(j as f64, self.burst))
+    }
+
+    /// The time of stream `id`'s pending sample, if it is within the run.
+    fn stream_time(&self, id: u32) -> Option<Time> {
+        let t = match id {
+            EA_STREAM => self.origin.add_f64(*self.taus.get(self.ea_next)?),
+            ORIGIN_STREAM => self.burst_time(self.origins_next),
+            _ => {
+                let s = (id - FIRST_SHORT) as usize;
+                if s < self.short_next.len() {
+                    self.burst_time(self.short_next[s]).add_f64(self.taus[s])
+                } else {
+                    let l = &self.long[s - self.short_next.len()];
+                    self.origin.add(Time::product(l.next as f64, l.spacing))
+                }
+            }
+        };
+        t.le(self.end).then_some(t)
+    }
+
+    fn schedule(&mut self, id: u32) {
+        if let Some(t) = self.stream_time(id) {
+            self.queue.push(Reverse(QueueKey(t, id)));
+        }
+    }
+
+    /// The earliest pending sample time.
+    #[inline]
+    pub fn next_time(&self) -> Option<Time> {
+        if self.finished {
+            return None;
+        }
+        self.queue.peek().map(|Reverse(QueueKey(t, _))| *t)
+    }
+
+    /// Records the position at [`Sampler::next_time`].
+    pub fn record(&mut self, x: Vec2) {
+        let Some(Reverse(QueueKey(_, id))) = self.queue.pop() else {
+            return;
+        };
+        self.apply(id, x);
+        self.schedule(id);
+    }
+
+    fn apply(&mut self, id: u32, x: Vec2) {
+        match id {
+            EA_STREAM => {
+                let r2 = (x - self.ea_origin).norm2();
+                self.ea.lags[self.ea_next].add(r2);
+                self.ea_next += 1;
+            }
+            ORIGIN_STREAM => {
+                if self.origins_next == 0 {
+                    self.ea_origin = x;
+                }
+                let n = self.origins.len() as u64;
+                self.origins[(self.origins_next % n) as usize] = x;
+                self.origins_next += 1;
+            }
+            _ => {
+                let s = (id - FIRST_SHORT) as usize;
+                if s < self.short_next.len() {
+                    let n = self.origins.len() as u64;
+                    let o = self.origins[(self.short_next[s] % n) as usize];
+                    self.ta.lags[s].add((x - o).norm2());
+                    self.short_next[s] += 1;
+                } else {
+                    let l = &mut self.long[s - self.short_next.len()];
+                    let slot = (l.next % ORIGINS_PER_LAG) as usize;
+                    if l.next >= ORIGINS_PER_LAG {
+                        let r2 = (x - l.ring[slot]).norm2();
+                        self.ta.lags[l.lag].add(r2);
+                    }
+                    l.ring[slot] = x;
+                    l.next += 1;
+                }
+            }
+        }
+    }
+
+    /// The tracer is on a free circle from `since` to the end of the run, with
+    /// positions given by `position`: samples whose pair starts before `since` are
+    /// taken now; every later pair lies on the circle and is only counted.
+    pub fn finish_on_orbit(&mut self, since: Time, position: impl Fn(Time) -> Vec2) {
+        // Sample, in time order, everything that still needs an explicit position:
+        // EA samples, and TA pairs whose origin is before `since`.
+        while let Some(&Reverse(QueueKey(t, id))) = self.queue.peek() {
+            let needed = match id {
+                EA_STREAM => true,
+                // Only the first origin is still needed: it is the EA origin.
+                ORIGIN_STREAM => self.origins_next == 0,
+                _ => {
+                    let s = (id - FIRST_SHORT) as usize;
+                    if s < self.short_next.len() {
+                        self.burst_time(self.short_next[s]).lt(since)
+                    } else {
+                        let l = &self.long[s - self.short_next.len()];
+                        l.next < ORIGINS_PER_LAG
+                            || self
+                                .origin
+                                .add(Time::product((l.next - ORIGINS_PER_LAG) as f64, l.spacing))
+                                .lt(since)
+                    }
+                }
+            };
+            self.queue.pop();
+            if needed {
+                self.apply(id, position(t));
+                self.schedule(id);
+            } else if id > ORIGIN_STREAM {
+                self.count_orbit_pairs(id);
+            }
+        }
+        self.finished = true;
+    }
+
+    /// Counts the remaining pairs of stream `id` (all on the orbit) up to the end.
+    fn count_orbit_pairs(&mut self, id: u32) {
+        let s = (id - FIRST_SHORT) as usize;
+        let (first, lag) = if s < self.short_next.len() {
+            (self.short_next[s], s)
+        } else {
+            let l = &self.long[s - self.short_next.len()];
+            (l.next, l.lag)
+        };
+        let time_of = |j: u64| -> Time {
+            if s < self.short_next.len() {
+                self.burst_time(j).add_f64(self.taus[s])
+            } else {
+                let l = &self.long[s - self.short_next.len()];
+                self.origin.add(Time::product(j as f64, l.spacing))
+            }
+        };
+        // The last index within the run: estimate, then settle it with the exact
+        // comparisons the sampling itself uses.
+        let (offset, spacing) = if s < self.short_next.len() {
+            (self.taus[s], self.burst)
+        } else {
+            (0.0, self.long[s - self.short_next.len()].spacing)
+        };
+        let span = self.end.minus(self.origin) - offset;
+        let mut last = (span / spacing).floor().max(0.0) as u64;
+        while time_of(last + 1).le(self.end) {
+            last += 1;
+        }
+        while last > 0 && !time_of(last).le(self.end) {
+            last -= 1;
+        }
+        if time_of(last).le(self.end) && last >= first {
+            self.ta.lags[lag].orbit_pairs += last - first + 1;
+        }
+    }
+
+    /// True when every sample of the run has been taken or counted.
+    pub fn is_finished(&self) -> bool {
+        self.finished || self.queue.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Rule;
+
+    #[test]
+    fn lag_grid_is_log_spaced_and_ends_at_t() {
+        let g = lag_grid(10, 1000.0);
+        assert_eq!(g.len(), 51);
+        assert!((g[0] - 0.01).abs() < 1e-15);
+        assert!((g[50] - 1000.0).abs() < 1e-9);
+        for w in g.windows(2) {
+            assert!((w[1] / w[0] - 10f64.powf(0.1)).abs() < 1e-12);
+        }
+    }
+
+    /// Feeds a known trajectory x(t) = (t, 0) through the sampler: every pair must
+    /// give r^2 = tau^2 exactly (up to rounding), and the counts must match the design.
+    #[test]
+    fn sampler_pairs_exact_positions_at_every_lag() {
+        let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 50_000.0);
+        let mut s = Sampler::new(&params, Time::from_f64(0.0));
+        let mut samples = 0u64;
+        while let Some(t) = s.next_time() {
+            s.record(Vec2::new(t.to_f64(), 0.0));
+            samples += 1;
+        }
+        let taus = lag_grid(10, 50_000.0);
+        let b = burst_spacing(&params);
+        for (k, tau) in taus.iter().enumerate() {
+            let ta = s.ta.totals(k);
+            let ea = s.ea.totals(k);
+            assert_eq!(ea.count, 1);
+            assert!((ea.sum_r2 - tau * tau).abs() < 1e-9 * tau * tau);
+            assert!(ta.count > 0, "lag {tau}");
+            let mean = ta.sum_r2 / ta.count as f64;
+            assert!(
+                (mean - tau * tau).abs() < 1e-9 * tau * tau,
+                "lag {tau}: {mean}"
+            );
+            let expected = if *tau < 4.0 * b {
+                ((50_000.0 - tau) / b).floor() as u64 + 1
+            } else {
+                ((50_000.0 / (tau / 4.0)).floor() as u64 + 1).saturating_sub(4)
+            };
+            assert!(
+                ta.count.abs_diff(expected) <= 1,
+                "lag {tau}: {} vs {expected}",
+                ta.count
+            );
+        }
+        // The sampling cost is what the design says: (short lags + ~5) per burst.
+        let short = taus.iter().filter(|&&t| t < 4.0 * b).count() as f64;
+        let bound = 50_000.0 / b * (short + 6.0) + taus.len() as f64 + 10.0;
+        assert!((samples as f64) < bound, "{samples} samples, bound {bound}");
+    }
+}

@@ -1,0 +1,440 @@
+//! The physical and numerical parameters of a run, and their validation: every
+//! impossible value is refused with a message that names the parameter, the value
+//! and what would be accepted.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// What happens when the swimmer reaches a disc.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Rule {
+    /// The paper's rule: slide counter-clockwise along the wall, leave at a random angle.
+    WallFollow,
+    /// Magnetotransport: reflect in the normal.
+    Specular,
+}
+
+impl Rule {
+    pub fn name(self) -> &'static str {
+        match self {
+            Rule::WallFollow => "wall-follow",
+            Rule::Specular => "specular",
+        }
+    }
+    pub fn parse(s: &str) -> Result<Rule, ParamError> {
+        match s {
+            "wall-follow" => Ok(Rule::WallFollow),
+            "specular" => Ok(Rule::Specular),
+            other => Err(ParamError::new(
+                "rule",
+                other,
+                "use wall-follow or specular",
+            )),
+        }
+    }
+}
+
+/// The orbit radius: a positive number, or infinity (straight lines). In JSON it is
+/// a number or the string "inf".
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Radius {
+    Finite(f64),
+    Infinite,
+}
+
+impl Radius {
+    pub fn parse(s: &str) -> Result<Radius, ParamError> {
+        match s.trim() {
+            "inf" | "infinity" | "Inf" | "INF" => Ok(Radius::Infinite),
+            t => t
+                .parse::<f64>()
+                .map_err(|_| ParamError::new("radius", s, "give a positive number or inf"))
+                .map(Radius::from_f64),
+        }
+    }
+    pub fn from_f64(r: f64) -> Radius {
+        if r == f64::INFINITY {
+            Radius::Infinite
+        } else {
+            Radius::Finite(r)
+        }
+    }
+    pub fn value(self) -> f64 {
+        match self {
+            Radius::Finite(r) => r,
+            Radius::Infinite => f64::INFINITY,
+        }
+    }
+    /// `1/R`, zero for straight lines.
+    pub fn curvature(self) -> f64 {
+        match self {
+            Radius::Finite(r) => 1.0 / r,
+            Radius::Infinite => 0.0,
+        }
+    }
+}
+
+impl fmt::Display for Radius {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Radius::Finite(r) => write!(f, "{r}"),
+            Radius::Infinite => write!(f, "inf"),
+        }
+    }
+}
+
+impl Serialize for Radius {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Radius::Finite(r) => s.serialize_f64(*r),
+            Radius::Infinite => s.serialize_str("inf"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Radius {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Radius, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Num(f64),
+            Str(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Num(r) => Ok(Radius::from_f64(r)),
+            Raw::Str(s) => Radius::parse(&s).map_err(serde::de::Error::custom),
+        }
+    }
+}
+
+/// Where the discs live.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Geometry {
+    /// The infinite plane.
+    Plane,
+    /// A periodic square box of this side.
+    Periodic { side: f64 },
+}
+
+impl Geometry {
+    pub fn parse(s: &str) -> Result<Geometry, ParamError> {
+        match s.trim() {
+            "infinite" | "plane" => Ok(Geometry::Plane),
+            t => t
+                .parse::<f64>()
+                .map(|side| Geometry::Periodic { side })
+                .map_err(|_| {
+                    ParamError::new("box", s, "give infinite or the side L of a periodic box")
+                }),
+        }
+    }
+}
+
+impl fmt::Display for Geometry {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Geometry::Plane => write!(f, "infinite"),
+            Geometry::Periodic { side } => write!(f, "{side}"),
+        }
+    }
+}
+
+impl Serialize for Geometry {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Geometry::Plane => s.serialize_str("infinite"),
+            Geometry::Periodic { side } => s.serialize_f64(*side),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Geometry {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Geometry, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Num(f64),
+            Str(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Num(side) => Ok(Geometry::Periodic { side }),
+            Raw::Str(s) => Geometry::parse(&s).map_err(serde::de::Error::custom),
+        }
+    }
+}
+
+/// Everything that defines one tracer's run, apart from its seeds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Params {
+    pub rule: Rule,
+    /// Reduced density n* (discs per unit area).
+    pub density: f64,
+    pub radius: Radius,
+    /// Measured time T (after equilibration).
+    pub time: f64,
+    /// Time T0 run before measuring.
+    pub equilibrate: f64,
+    #[serde(rename = "box")]
+    pub geometry: Geometry,
+    /// Dmax as a fraction of pi/2.
+    pub delta_max_frac: f64,
+    /// Lags per decade of the MSD grid.
+    pub lags_per_decade: u32,
+}
+
+/// Densities above this are refused: the void is then far below percolation and the
+/// start point search would mostly fail.
+pub const MAX_DENSITY: f64 = 5.0;
+/// The shortest lag of the MSD grid.
+pub const SHORTEST_LAG: f64 = 0.01;
+
+impl Params {
+    /// The defaults of `meander simulate` around the given physics.
+    pub fn new(rule: Rule, density: f64, radius: Radius, time: f64) -> Params {
+        Params {
+            rule,
+            density,
+            radius,
+            time,
+            equilibrate: 0.0,
+            geometry: Geometry::Plane,
+            delta_max_frac: 0.9,
+            lags_per_decade: 10,
+        }
+    }
+
+    /// Dmax in radians.
+    pub fn delta_max(&self) -> f64 {
+        self.delta_max_frac * std::f64::consts::FRAC_PI_2
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let d = self.density;
+        if !d.is_finite() || d < 0.0 {
+            return Err(ParamError::new("density", d, "must be a number >= 0"));
+        }
+        if d > MAX_DENSITY {
+            return Err(ParamError::new(
+                "density",
+                d,
+                format!(
+                    "must be at most {MAX_DENSITY} (the void no longer percolates above 0.359)"
+                ),
+            ));
+        }
+        match self.radius {
+            Radius::Finite(r) if !(r.is_finite() && r > 0.0) => {
+                return Err(ParamError::new(
+                    "radius",
+                    r,
+                    "must be a number > 0, or inf for straight lines",
+                ));
+            }
+            Radius::Finite(r) if r > 1e12 => {
+                return Err(ParamError::new(
+                    "radius",
+                    r,
+                    "must be at most 1e12; use inf for straight lines",
+                ));
+            }
+            _ => {}
+        }
+        if !(self.time.is_finite() && self.time >= SHORTEST_LAG) {
+            return Err(ParamError::new(
+                "time",
+                self.time,
+                format!("must be a number >= {SHORTEST_LAG} (the shortest lag)"),
+            ));
+        }
+        if self.time > 1e15 {
+            return Err(ParamError::new("time", self.time, "must be at most 1e15"));
+        }
+        if !(self.equilibrate.is_finite() && self.equilibrate >= 0.0) {
+            return Err(ParamError::new(
+                "equilibrate",
+                self.equilibrate,
+                "must be a number >= 0",
+            ));
+        }
+        let f = self.delta_max_frac;
+        if !(f.is_finite() && (0.0..1.0).contains(&f)) {
+            return Err(ParamError::new(
+                "delta-max-frac",
+                f,
+                "must be in [0, 1): Dmax = frac * pi/2 must stay below pi/2 so the swimmer leaves the wall",
+            ));
+        }
+        if self.lags_per_decade == 0 || self.lags_per_decade > 1000 {
+            return Err(ParamError::new(
+                "lags-per-decade",
+                self.lags_per_decade,
+                "must be between 1 and 1000",
+            ));
+        }
+        if let Geometry::Periodic { side } = self.geometry {
+            let orbit = match self.radius {
+                Radius::Finite(r) => 2.0 * r,
+                Radius::Infinite => 0.0,
+            };
+            if !side.is_finite() || side <= orbit + 2.0 {
+                return Err(ParamError::new(
+                    "box",
+                    side,
+                    format!(
+                        "the box side must exceed the orbit diameter 2R plus a disc diameter ({})",
+                        orbit + 2.0
+                    ),
+                ));
+            }
+            if side > 1e9 {
+                return Err(ParamError::new(
+                    "box",
+                    side,
+                    "must be at most 1e9; use infinite for the plane",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A refused parameter: which one, the value given, and what is accepted.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("invalid {name} = {value}: {reason}")]
+pub struct ParamError {
+    pub name: &'static str,
+    pub value: String,
+    pub reason: String,
+}
+
+impl ParamError {
+    pub fn new(
+        name: &'static str,
+        value: impl fmt::Display,
+        reason: impl Into<String>,
+    ) -> ParamError {
+        ParamError {
+            name,
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn base() -> Params {
+        Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 100.0)
+    }
+
+    #[test]
+    fn impossible_parameters_are_refused_with_the_parameter_named() {
+        let cases: Vec<(Params, &str)> = vec![
+            (
+                Params {
+                    density: -0.1,
+                    ..base()
+                },
+                "density",
+            ),
+            (
+                Params {
+                    density: f64::NAN,
+                    ..base()
+                },
+                "density",
+            ),
+            (
+                Params {
+                    radius: Radius::Finite(0.0),
+                    ..base()
+                },
+                "radius",
+            ),
+            (
+                Params {
+                    radius: Radius::Finite(-2.0),
+                    ..base()
+                },
+                "radius",
+            ),
+            (
+                Params {
+                    time: 0.0,
+                    ..base()
+                },
+                "time",
+            ),
+            (
+                Params {
+                    time: -5.0,
+                    ..base()
+                },
+                "time",
+            ),
+            (
+                Params {
+                    delta_max_frac: 1.0,
+                    ..base()
+                },
+                "delta-max-frac",
+            ),
+            (
+                Params {
+                    delta_max_frac: 1.2,
+                    ..base()
+                },
+                "delta-max-frac",
+            ),
+            (
+                Params {
+                    geometry: Geometry::Periodic { side: 3.9 },
+                    ..base()
+                },
+                "box",
+            ),
+            (
+                Params {
+                    geometry: Geometry::Periodic { side: 10.0 },
+                    radius: Radius::Finite(5.0),
+                    ..base()
+                },
+                "box",
+            ),
+        ];
+        for (p, name) in cases {
+            let e = p.validate().expect_err("must be refused");
+            assert_eq!(e.name, name, "{e}");
+            assert!(!e.to_string().is_empty());
+        }
+        assert!(base().validate().is_ok());
+        assert!(
+            Params {
+                radius: Radius::Infinite,
+                geometry: Geometry::Periodic { side: 5.0 },
+                ..base()
+            }
+            .validate()
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn radius_and_box_round_trip_through_json() {
+        let p = Params {
+            radius: Radius::Infinite,
+            geometry: Geometry::Periodic { side: 50.0 },
+            ..base()
+        };
+        let s = serde_json::to_string(&p).unwrap_or_default();
+        assert!(
+            s.contains("\"radius\":\"inf\"") && s.contains("\"box\":50.0"),
+            "{s}"
+        );
+        let back: Params = serde_json::from_str(&s).unwrap_or(base());
+        assert_eq!(back, p);
+    }
+}

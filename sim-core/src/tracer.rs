@@ -1,0 +1,477 @@
+//! One swimmer: its whole state (position, phase, RNG, sampler with all its
+//! accumulators, counters) in one serde struct, and the event loop that advances it.
+//!
+//! Everything the loop needs lives in the struct, and the next event is decided when
+//! a segment starts and stored with it, so a tracer serialised at any point
+//! (mid-flight, mid-slide) and resumed produces the same bits as one never stopped.
+//! The obstacles are not part of the state: they are regenerated from the seed.
+
+use crate::disorder::{Aabb, Disorder, Obstacle, ObstacleId, ObstacleSource};
+use crate::dynamics::{FreeEnd, SlideEnd, find_free_end, find_slide_end};
+use crate::geometry::Orbit;
+use crate::math::{TAU, Time, Vec2};
+use crate::observables::Sampler;
+use crate::params::{Geometry, ParamError, Params, Rule};
+use crate::seeds::tracer_rng;
+use rand::RngExt;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+/// The two seeds of a tracer: its disorder realisation and its start and exit angles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Seeds {
+    pub disorder: u64,
+    pub start: u64,
+}
+
+/// Counts over the measurement window `[T0, T0 + T]` (events: since the start).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Every event (collisions, corners, exits) since t = 0.
+    pub events: u64,
+    pub collisions: u64,
+    pub corners: u64,
+    /// Time spent sliding on walls.
+    pub wall_time: f64,
+    /// The tracer ended on an eternal free orbit.
+    pub orbiting: bool,
+}
+
+impl Counters {
+    pub fn ever_collided(&self) -> bool {
+        self.collisions > 0
+    }
+}
+
+/// The piece of trajectory the swimmer is on, and how it ends.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Segment {
+    Free {
+        start: Vec2,
+        velocity: Vec2,
+        t0: Time,
+        departed: Option<ObstacleId>,
+        end: FreeEnd,
+    },
+    Slide {
+        disc: Obstacle,
+        from: Vec2,
+        theta: Vec2,
+        t0: Time,
+        duration: f64,
+        end: SlideEnd,
+    },
+}
+
+impl Segment {
+    /// When the segment's event happens, if ever.
+    pub fn end_time(&self) -> Option<Time> {
+        match self {
+            Segment::Free {
+                t0,
+                end: FreeEnd::Hit { duration, .. },
+                ..
+            } => Some(t0.add_f64(*duration)),
+            Segment::Free { .. } => None,
+            Segment::Slide { t0, duration, .. } => Some(t0.add_f64(*duration)),
+        }
+    }
+
+    pub fn start_time(&self) -> Time {
+        match self {
+            Segment::Free { t0, .. } | Segment::Slide { t0, .. } => *t0,
+        }
+    }
+
+    /// The exact position at time `t` within the segment.
+    #[inline]
+    pub fn position_at(&self, t: Time, curvature: f64) -> Vec2 {
+        match self {
+            Segment::Free {
+                start,
+                velocity,
+                t0,
+                ..
+            } => Orbit::new(*start, *velocity, curvature).position(t.minus(*t0)),
+            Segment::Slide { disc, from, t0, .. } => disc.centre + from.rotate_by(t.minus(*t0)),
+        }
+    }
+}
+
+/// What happened at an event, for observers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EventKind {
+    Collision,
+    Corner,
+    Exit,
+    /// The swimmer starts an eternal free orbit.
+    Orbiting,
+}
+
+/// Hooks into the event loop (tests check invariants here; production uses
+/// [`NoObserver`], which compiles away).
+pub trait Observer {
+    fn event(&mut self, _t: Time, _at: Vec2, _kind: EventKind, _obstacle: Option<&Obstacle>) {}
+    fn sample(&mut self, _t: Time, _at: Vec2) {}
+    fn segment(&mut self, _segment: &Segment) {}
+}
+
+pub struct NoObserver;
+impl Observer for NoObserver {}
+
+/// How far [`Tracer::run`] may go in one call.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RunLimit {
+    /// Stop at this simulated time (absolute, including equilibration).
+    pub until: Option<f64>,
+    /// Stop after this many events.
+    pub max_events: Option<u64>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunStatus {
+    Finished,
+    Paused,
+}
+
+/// Why a tracer could not be created.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Params(#[from] ParamError),
+    #[error(
+        "no void point found for the start after {tries} tries at density {density}: lower the density"
+    )]
+    NoVoid { tries: u32, density: f64 },
+}
+
+/// Consecutive zero-length events after which roundoff contacts are no longer taken
+/// immediately (a guard against cycling at an exact multiple-disc corner).
+const ZERO_CHAIN_LIMIT: u32 = 64;
+
+/// One swimmer and everything needed to continue it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Tracer {
+    params: Params,
+    seeds: Seeds,
+    time: Time,
+    segment: Segment,
+    rng: Pcg64,
+    sampler: Sampler,
+    counters: Counters,
+    zero_chain: u32,
+    finished: bool,
+}
+
+impl Tracer {
+    /// The disorder realisation of these parameters and seeds.
+    pub fn disorder_for(params: &Params, seeds: &Seeds) -> Disorder {
+        Disorder::new(seeds.disorder, params.density, params.geometry)
+    }
+
+    /// A tracer at a uniform random void point with a uniform random direction.
+    pub fn new<S: ObstacleSource>(
+        params: Params,
+        seeds: Seeds,
+        source: &mut S,
+    ) -> Result<Tracer, SimError> {
+        params.validate()?;
+        let mut rng = tracer_rng(seeds.start);
+        let (lo, size) = match params.geometry {
+            Geometry::Plane => (0.0, 16.0),
+            Geometry::Periodic { side } => (0.0, side),
+        };
+        const TRIES: u32 = 1_000_000;
+        let mut start = None;
+        for _ in 0..TRIES {
+            let p = Vec2::new(
+                lo + size * rng.random::<f64>(),
+                lo + size * rng.random::<f64>(),
+            );
+            if Disorder::is_void(source, p) {
+                start = Some(p);
+                break;
+            }
+        }
+        let Some(start) = start else {
+            return Err(SimError::NoVoid {
+                tries: TRIES,
+                density: params.density,
+            });
+        };
+        let velocity = Vec2::from_angle(TAU * rng.random::<f64>());
+        let sampler = Sampler::new(&params, Time::from_f64(params.equilibrate));
+        let placeholder = Segment::Free {
+            start,
+            velocity,
+            t0: Time::ZERO,
+            departed: None,
+            end: FreeEnd::Beyond,
+        };
+        let mut tracer = Tracer {
+            params,
+            seeds,
+            time: Time::ZERO,
+            segment: placeholder,
+            rng,
+            sampler,
+            counters: Counters::default(),
+            zero_chain: 0,
+            finished: false,
+        };
+        tracer.start_free(source, start, velocity, None, Time::ZERO, &mut NoObserver);
+        Ok(tracer)
+    }
+
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+    pub fn seeds(&self) -> &Seeds {
+        &self.seeds
+    }
+    pub fn sampler(&self) -> &Sampler {
+        &self.sampler
+    }
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+    pub fn segment(&self) -> &Segment {
+        &self.segment
+    }
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+    /// Simulated time reached (including equilibration).
+    pub fn time(&self) -> f64 {
+        self.time.to_f64()
+    }
+    /// Total simulated time of the run (equilibration + measurement).
+    pub fn total_time(&self) -> f64 {
+        self.sampler.end().to_f64()
+    }
+    fn curvature(&self) -> f64 {
+        self.params.radius.curvature()
+    }
+
+    /// Advances the tracer until it finishes or reaches the limit.
+    pub fn run<S: ObstacleSource, O: Observer>(
+        &mut self,
+        source: &mut S,
+        limit: RunLimit,
+        obs: &mut O,
+    ) -> RunStatus {
+        let end = self.sampler.end();
+        let pause_at = limit.until.map(Time::from_f64).filter(|u| u.lt(end));
+        let mut events_left = limit.max_events.unwrap_or(u64::MAX);
+        let kappa = self.curvature();
+        loop {
+            if self.finished {
+                return RunStatus::Finished;
+            }
+            let event_time = self.segment.end_time().filter(|e| e.le(end));
+            // Samples in this segment: before its event (that instant belongs to the
+            // next segment), or up to the end of the run if it is the last one.
+            while let Some(t) = self.sampler.next_time() {
+                let in_segment = match event_time {
+                    Some(e) => t.lt(e),
+                    None => t.le(end),
+                };
+                if !in_segment || pause_at.is_some_and(|u| !t.lt(u)) {
+                    break;
+                }
+                let x = self.segment.position_at(t, kappa);
+                obs.sample(t, x);
+                self.sampler.record(x);
+            }
+            match (event_time, pause_at) {
+                (None, Some(u)) => {
+                    self.time = u;
+                    return RunStatus::Paused;
+                }
+                (None, None) => {
+                    self.close_wall_time(end);
+                    self.time = end;
+                    self.finished = true;
+                    return RunStatus::Finished;
+                }
+                (Some(e), Some(u)) if u.le(e) => {
+                    self.time = u;
+                    return RunStatus::Paused;
+                }
+                (Some(e), _) => {
+                    if events_left == 0 {
+                        self.time = e;
+                        return RunStatus::Paused;
+                    }
+                    events_left -= 1;
+                    self.time = e;
+                    self.transition(source, e, obs);
+                }
+            }
+        }
+    }
+
+    /// Adds the overlap of the current slide with the measurement window.
+    fn close_wall_time(&mut self, until: Time) {
+        if let Segment::Slide { t0, .. } = self.segment {
+            let from = if t0.lt(Time::from_f64(self.params.equilibrate)) {
+                Time::from_f64(self.params.equilibrate)
+            } else {
+                t0
+            };
+            if from.lt(until) {
+                self.counters.wall_time += until.minus(from);
+            }
+        }
+    }
+
+    fn in_window(&self, t: Time) -> bool {
+        Time::from_f64(self.params.equilibrate).le(t)
+    }
+
+    fn transition<S: ObstacleSource, O: Observer>(&mut self, source: &mut S, e: Time, obs: &mut O) {
+        self.counters.events += 1;
+        let counted = self.in_window(e);
+        match self.segment {
+            Segment::Free {
+                end:
+                    FreeEnd::Hit {
+                        obstacle,
+                        point,
+                        velocity,
+                        ..
+                    },
+                ..
+            } => {
+                if counted {
+                    self.counters.collisions += 1;
+                }
+                obs.event(e, point, EventKind::Collision, Some(&obstacle));
+                let normal = (point - obstacle.centre).normalized();
+                match self.params.rule {
+                    Rule::WallFollow => {
+                        self.start_slide(source, obstacle, normal, velocity, None, e, obs)
+                    }
+                    Rule::Specular => {
+                        let reflected =
+                            (velocity - normal * (2.0 * velocity.dot(normal))).normalized();
+                        self.start_free(source, point, reflected, Some(obstacle.id), e, obs);
+                    }
+                }
+            }
+            Segment::Free { .. } => {}
+            Segment::Slide {
+                disc, theta, end, ..
+            } => {
+                self.close_wall_time(e);
+                match end {
+                    SlideEnd::Exit { at } => {
+                        let point = disc.centre + at;
+                        obs.event(e, point, EventKind::Exit, Some(&disc));
+                        self.start_free(source, point, theta, Some(disc.id), e, obs);
+                    }
+                    SlideEnd::Corner { next, from } => {
+                        if counted {
+                            self.counters.corners += 1;
+                        }
+                        obs.event(e, next.centre + from, EventKind::Corner, Some(&next));
+                        self.start_slide(source, next, from, theta, Some(disc.id), e, obs);
+                    }
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn start_slide<S: ObstacleSource, O: Observer>(
+        &mut self,
+        source: &mut S,
+        disc: Obstacle,
+        from: Vec2,
+        theta: Vec2,
+        arrived_from: Option<ObstacleId>,
+        t0: Time,
+        obs: &mut O,
+    ) {
+        let delta = self.params.delta_max() * (2.0 * self.rng.random::<f64>() - 1.0);
+        let target = theta.rotate_by(-delta);
+        let allow = self.zero_chain < ZERO_CHAIN_LIMIT;
+        let (duration, end) = find_slide_end(source, &disc, from, target, arrived_from, allow);
+        self.note_length(duration);
+        self.segment = Segment::Slide {
+            disc,
+            from,
+            theta,
+            t0,
+            duration,
+            end,
+        };
+        obs.segment(&self.segment);
+    }
+
+    fn start_free<S: ObstacleSource, O: Observer>(
+        &mut self,
+        source: &mut S,
+        start: Vec2,
+        velocity: Vec2,
+        departed: Option<ObstacleId>,
+        t0: Time,
+        obs: &mut O,
+    ) {
+        let orbit = Orbit::new(start, velocity, self.curvature());
+        let horizon = self.sampler.end().minus(t0);
+        let allow = self.zero_chain < ZERO_CHAIN_LIMIT;
+        let end = find_free_end(source, &orbit, departed, horizon, allow);
+        if let FreeEnd::Hit { duration, .. } = end {
+            self.note_length(duration);
+        }
+        self.segment = Segment::Free {
+            start,
+            velocity,
+            t0,
+            departed,
+            end,
+        };
+        obs.segment(&self.segment);
+        if end == FreeEnd::Orbiting {
+            obs.event(t0, start, EventKind::Orbiting, None);
+            self.counters.orbiting = true;
+            let kappa = self.curvature();
+            let segment = self.segment;
+            self.sampler
+                .finish_on_orbit(t0, |t| segment.position_at(t, kappa));
+            self.time = self.sampler.end();
+            self.finished = true;
+        }
+    }
+
+    fn note_length(&mut self, duration: f64) {
+        if duration == 0.0 {
+            self.zero_chain += 1
+        } else {
+            self.zero_chain = 0
+        }
+    }
+
+    /// The position now (at [`Tracer::time`]).
+    pub fn position(&self) -> Vec2 {
+        self.segment.position_at(self.time, self.curvature())
+    }
+
+    /// Bytes of the tracer's own state (without the obstacle cache).
+    pub fn memory_bytes(&self) -> usize {
+        std::mem::size_of::<Tracer>()
+            + self.sampler.stored_positions() * std::mem::size_of::<Vec2>()
+            + self.sampler.ea.taus.len() * 2 * 64
+    }
+}
+
+/// The minimum over nearby discs of (distance to centre - 1) at `p`: negative means
+/// inside a disc. For invariant checks.
+pub fn clearance<S: ObstacleSource>(source: &mut S, p: Vec2) -> f64 {
+    let mut worst = f64::INFINITY;
+    source.visit(Aabb::around(p, 1.5), None, &mut |o: &Obstacle| {
+        worst = worst.min((o.centre - p).norm() - 1.0);
+    });
+    worst
+}

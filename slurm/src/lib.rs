@@ -1,0 +1,34 @@
+//! SLURM support for meander: sbatch scripts, submission, array splitting and job states.
+//!
+//! This crate knows nothing of campaigns or HTTP; the coordinator's CLI uses it to
+//! - render the sbatch script of a worker array job ([`script::render_worker_script`]) or
+//!   of the coordinator itself ([`script::render_coordinator_script`]),
+//! - split a large number of workers over several array submissions so that no index
+//!   reaches the cluster's `MaxArraySize` ([`array::split_array`],
+//!   [`config::SlurmConfig::max_array_size`]),
+//! - submit, query and cancel jobs through the [`command::SlurmCommands`] trait, whose
+//!   real implementation [`command::SlurmCli`] runs `sbatch`, `squeue`, `scontrol`,
+//!   `sacct` and `scancel` (a fake implementation lets callers be tested without SLURM),
+//! - parse what those commands print ([`jobs`], [`config`]),
+//! - and, inside a job, find out how much walltime is left ([`walltime`]).
+//!
+//! Dependencies: std, serde and thiserror only.
+
+pub mod array;
+pub mod command;
+pub mod config;
+pub mod jobs;
+pub mod script;
+pub mod walltime;
+
+pub use array::{ArrayError, split_array};
+pub use command::{CommandError, SlurmCli, SlurmCommands};
+pub use config::{ConfigError, SlurmConfig};
+pub use jobs::{
+    ArrayPart, JobInfo, JobParseError, JobRef, JobState, QueueEntry, SacctEntry, SubmittedJob,
+};
+pub use script::{
+    CoordinatorJobSpec, ScriptError, TimeLimit, WorkerJobSpec, render_coordinator_script,
+    render_worker_script, shell_escape,
+};
+pub use walltime::{SlurmEnv, SlurmTimestamp, TimeError, remaining_walltime};

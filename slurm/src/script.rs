@@ -1,0 +1,732 @@
+//! Rendering sbatch scripts: the worker array job and the coordinator job.
+//!
+//! Both scripts follow the same pattern: `#SBATCH` lines, `set -euo pipefail`, then the
+//! program started in the background and waited for (`cmd & wait`), because bash runs a
+//! trap only while it waits. The trap forwards SLURM's pre-timeout signal
+//! (`--signal=B:USR1@lead`, sent to the batch shell only) and SIGTERM to the program, and
+//! the script exits with the program's own exit status.
+//!
+//! Every value that reaches the shell is quoted with [`shell_escape`]; values that reach
+//! `#SBATCH` lines are checked for newlines and control characters, and `%` in paths is
+//! doubled (sbatch reads `%A`, `%a`, `%j`... in `--output` as patterns).
+//!
+//! Time limits ([`TimeLimit`]) are parsed and validated in the forms sbatch takes. Note
+//! that SLURM counts time limits in whole minutes: seconds are rounded up.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// How long a worker waits for the coordinator's URL file to appear, in seconds.
+pub const URL_WAIT_SECONDS: u32 = 300;
+/// The signal lead time used when none is given, in seconds.
+pub const DEFAULT_SIGNAL_LEAD_SECONDS: u32 = 300;
+/// The largest signal lead time SLURM accepts (it is stored in 16 bits).
+pub const MAX_SIGNAL_LEAD_SECONDS: u32 = 65535;
+
+/// Why a script could not be rendered, or a time limit not parsed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ScriptError {
+    /// The time limit text is not one of the forms sbatch takes.
+    #[error(
+        "invalid time limit {input:?}: {reason} (expected HH:MM:SS, MM:SS, D-HH:MM:SS, D-HH:MM, D-HH or minutes)"
+    )]
+    InvalidTimeLimit { input: String, reason: String },
+    /// A field of the spec has a value that cannot go into the script.
+    #[error("invalid {field}: {reason}")]
+    InvalidField { field: &'static str, reason: String },
+    /// The array range is empty or reversed.
+    #[error("invalid array range {start}-{end}: the start must not exceed the end")]
+    InvalidArrayRange { start: u64, end: u64 },
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> ScriptError {
+    ScriptError::InvalidField {
+        field,
+        reason: reason.into(),
+    }
+}
+
+/// A job's time limit, in seconds (at least one).
+///
+/// Parsed from the forms sbatch takes: `MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM`,
+/// `D-HH:MM:SS`. Minutes and seconds after the first field must be below 60, and hours
+/// after a day count below 24. Serialised as the text [`TimeLimit::to_sbatch`] gives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct TimeLimit {
+    seconds: u64,
+}
+
+impl TimeLimit {
+    /// Parses a time limit as given to `sbatch --time`.
+    pub fn parse(input: &str) -> Result<Self, ScriptError> {
+        let seconds =
+            parse_duration_seconds(input).map_err(|reason| ScriptError::InvalidTimeLimit {
+                input: input.to_owned(),
+                reason,
+            })?;
+        if seconds.div_ceil(60) >= u64::from(u32::MAX) {
+            return Err(ScriptError::InvalidTimeLimit {
+                input: input.to_owned(),
+                reason: "it is longer than SLURM can store (2^32 - 1 minutes)".into(),
+            });
+        }
+        Self::from_seconds(seconds).map_err(|_| ScriptError::InvalidTimeLimit {
+            input: input.to_owned(),
+            reason: "a time limit must be positive (0 would mean no limit at all)".into(),
+        })
+    }
+
+    /// A time limit of `seconds` seconds; zero is refused.
+    pub fn from_seconds(seconds: u64) -> Result<Self, ScriptError> {
+        if seconds == 0 {
+            return Err(ScriptError::InvalidTimeLimit {
+                input: "0".into(),
+                reason: "a time limit must be positive (0 would mean no limit at all)".into(),
+            });
+        }
+        Ok(Self { seconds })
+    }
+
+    /// The limit in seconds.
+    pub fn as_seconds(&self) -> u64 {
+        self.seconds
+    }
+
+    /// The limit as sbatch takes it: `HH:MM:SS`, or `D-HH:MM:SS` from one day up.
+    pub fn to_sbatch(&self) -> String {
+        let (d, rem) = (self.seconds / 86_400, self.seconds % 86_400);
+        let (h, m, s) = (rem / 3600, (rem % 3600) / 60, rem % 60);
+        if d > 0 {
+            format!("{d}-{h:02}:{m:02}:{s:02}")
+        } else {
+            format!("{h:02}:{m:02}:{s:02}")
+        }
+    }
+}
+
+impl fmt::Display for TimeLimit {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.to_sbatch())
+    }
+}
+
+impl std::str::FromStr for TimeLimit {
+    type Err = ScriptError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s)
+    }
+}
+
+impl TryFrom<String> for TimeLimit {
+    type Error = ScriptError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        Self::parse(&s)
+    }
+}
+
+impl From<TimeLimit> for String {
+    fn from(t: TimeLimit) -> String {
+        t.to_sbatch()
+    }
+}
+
+fn parse_field(text: &str, what: &str) -> Result<u64, String> {
+    if text.is_empty() {
+        return Err(format!("the {what} field is empty"));
+    }
+    if !text.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(format!("the {what} field {text:?} is not a whole number"));
+    }
+    text.parse::<u64>()
+        .map_err(|_| format!("the {what} field {text:?} is too large"))
+}
+
+fn below(value: u64, limit: u64, what: &str) -> Result<u64, String> {
+    if value >= limit {
+        Err(format!("{what} must be below {limit}, got {value}"))
+    } else {
+        Ok(value)
+    }
+}
+
+/// Parses a SLURM duration (`MM`, `MM:SS`, `HH:MM:SS`, `D-HH[:MM[:SS]]`) into seconds;
+/// the error is the reason, in words. Zero is accepted here.
+pub(crate) fn parse_duration_seconds(input: &str) -> Result<u64, String> {
+    let text = input.trim();
+    if text.is_empty() {
+        return Err("it is empty".into());
+    }
+    let overflow = || "it is too large".to_string();
+    let (days, clock) = match text.split_once('-') {
+        Some((d, rest)) => (Some(parse_field(d, "days")?), rest),
+        None => (None, text),
+    };
+    let parts: Vec<&str> = clock.split(':').collect();
+    let (h, m, s) = match (days, parts.as_slice()) {
+        (None, [m]) => (0, parse_field(m, "minutes")?, 0),
+        (None, [m, s]) => (
+            0,
+            parse_field(m, "minutes")?,
+            below(parse_field(s, "seconds")?, 60, "seconds")?,
+        ),
+        (None, [h, m, s]) => (
+            parse_field(h, "hours")?,
+            below(parse_field(m, "minutes")?, 60, "minutes")?,
+            below(parse_field(s, "seconds")?, 60, "seconds")?,
+        ),
+        (Some(_), [h]) => (below(parse_field(h, "hours")?, 24, "hours")?, 0, 0),
+        (Some(_), [h, m]) => (
+            below(parse_field(h, "hours")?, 24, "hours")?,
+            below(parse_field(m, "minutes")?, 60, "minutes")?,
+            0,
+        ),
+        (Some(_), [h, m, s]) => (
+            below(parse_field(h, "hours")?, 24, "hours")?,
+            below(parse_field(m, "minutes")?, 60, "minutes")?,
+            below(parse_field(s, "seconds")?, 60, "seconds")?,
+        ),
+        _ => return Err("it has too many ':'-separated fields".into()),
+    };
+    days.unwrap_or(0)
+        .checked_mul(86_400)
+        .and_then(|d| h.checked_mul(3600).and_then(|h| d.checked_add(h)))
+        .and_then(|x| m.checked_mul(60).and_then(|m| x.checked_add(m)))
+        .and_then(|x| x.checked_add(s))
+        .ok_or_else(overflow)
+}
+
+/// Quotes `s` for bash: unchanged if it is made of safe characters only, otherwise in
+/// single quotes (with each `'` written as `'\''`). The empty string becomes `''`.
+pub fn shell_escape(s: &str) -> String {
+    let safe = |c: char| c.is_ascii_alphanumeric() || "_-./:=,+@%^".contains(c);
+    if !s.is_empty() && s.chars().all(safe) {
+        return s.to_owned();
+    }
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('\'');
+    for c in s.chars() {
+        if c == '\'' {
+            out.push_str("'\\''");
+        } else {
+            out.push(c);
+        }
+    }
+    out.push('\'');
+    out
+}
+
+/// The spec of a worker array job: what `meander slurm submit` turns into sbatch scripts.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WorkerJobSpec {
+    /// `--job-name`.
+    pub job_name: String,
+    /// How many array elements (workers) in all; see [`crate::split_array`] for
+    /// spreading them over several submissions.
+    pub array_size: u64,
+    /// At most this many elements of one submission run at once (`%K`).
+    pub throttle: Option<u32>,
+    /// `--time`.
+    pub time_limit: TimeLimit,
+    /// `--partition`.
+    pub partition: Option<String>,
+    /// `--account`.
+    pub account: Option<String>,
+    /// `--cpus-per-task` (at least 1).
+    pub cpus_per_task: u32,
+    /// `--mem`, e.g. `4G` or `500M`.
+    pub mem: Option<String>,
+    /// More `#SBATCH` lines, with or without the `#SBATCH ` prefix (e.g. `--qos=long`).
+    #[serde(default)]
+    pub extra_sbatch_lines: Vec<String>,
+    /// SLURM sends USR1 to the batch shell about this long before the time limit (it may
+    /// come up to a minute earlier); must be shorter than the time limit.
+    #[serde(default = "default_signal_lead")]
+    pub signal_lead_seconds: u32,
+    /// The `meander-worker` binary, as seen from the compute nodes.
+    pub worker_command: PathBuf,
+    /// The file where the coordinator writes its URL (`D/coordinator.url`); read when
+    /// each job starts, so a coordinator restarted on another port is found.
+    pub server_url_file: PathBuf,
+    /// The bearer token file (0600) the worker passes to the coordinator.
+    pub token_file: PathBuf,
+    /// Where SLURM writes the jobs' output (`worker-%A_%a.out`); it must exist before
+    /// submission, as sbatch does not create it.
+    pub log_dir: PathBuf,
+    /// `--threads` for the worker; `None` uses `$SLURM_CPUS_PER_TASK`.
+    pub threads: Option<u32>,
+}
+
+fn default_signal_lead() -> u32 {
+    DEFAULT_SIGNAL_LEAD_SECONDS
+}
+
+impl WorkerJobSpec {
+    /// A spec with the conventional paths of campaign folder `dir`: URL file
+    /// `dir/coordinator.url`, token `dir/token`, logs in `dir/slurm-logs`; job name
+    /// `meander-worker`, one CPU per task, no throttle, default signal lead.
+    pub fn for_campaign(
+        dir: &Path,
+        worker_command: PathBuf,
+        time_limit: TimeLimit,
+        array_size: u64,
+    ) -> Self {
+        Self {
+            job_name: "meander-worker".into(),
+            array_size,
+            throttle: None,
+            time_limit,
+            partition: None,
+            account: None,
+            cpus_per_task: 1,
+            mem: None,
+            extra_sbatch_lines: Vec::new(),
+            signal_lead_seconds: DEFAULT_SIGNAL_LEAD_SECONDS,
+            worker_command,
+            server_url_file: dir.join("coordinator.url"),
+            token_file: dir.join("token"),
+            log_dir: dir.join("slurm-logs"),
+            threads: None,
+        }
+    }
+}
+
+/// The spec of the job that runs the coordinator itself (`meander serve`), for clusters
+/// whose login nodes forbid daemons.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CoordinatorJobSpec {
+    /// `--job-name`.
+    pub job_name: String,
+    /// `--time`.
+    pub time_limit: TimeLimit,
+    /// `--partition`.
+    pub partition: Option<String>,
+    /// `--account`.
+    pub account: Option<String>,
+    /// `--cpus-per-task` (at least 1).
+    pub cpus_per_task: u32,
+    /// `--mem`.
+    pub mem: Option<String>,
+    /// More `#SBATCH` lines.
+    #[serde(default)]
+    pub extra_sbatch_lines: Vec<String>,
+    /// SLURM sends TERM to the batch shell this long before the time limit, which
+    /// forwards it so the coordinator shuts down cleanly.
+    #[serde(default = "default_signal_lead")]
+    pub signal_lead_seconds: u32,
+    /// The `meander` binary.
+    pub meander_command: PathBuf,
+    /// The campaign folder (`--dir`).
+    pub campaign_dir: PathBuf,
+    /// The port to listen on; 0 lets the coordinator pick one (it writes the URL to
+    /// `D/coordinator.url` either way).
+    pub port: u16,
+    /// Where SLURM writes the job's output (`coordinator-%j.out`); must exist.
+    pub log_dir: PathBuf,
+}
+
+impl CoordinatorJobSpec {
+    /// A spec for campaign folder `dir`: job name `meander-coordinator`, one CPU,
+    /// port 0, logs in `dir/slurm-logs`, default signal lead.
+    pub fn for_campaign(dir: &Path, meander_command: PathBuf, time_limit: TimeLimit) -> Self {
+        Self {
+            job_name: "meander-coordinator".into(),
+            time_limit,
+            partition: None,
+            account: None,
+            cpus_per_task: 1,
+            mem: None,
+            extra_sbatch_lines: Vec::new(),
+            signal_lead_seconds: DEFAULT_SIGNAL_LEAD_SECONDS,
+            meander_command,
+            campaign_dir: dir.to_path_buf(),
+            port: 0,
+            log_dir: dir.join("slurm-logs"),
+        }
+    }
+}
+
+/// Refuses text that would break out of one `#SBATCH` line (or that no sane value has).
+fn check_line_text(field: &'static str, value: &str) -> Result<(), ScriptError> {
+    if value.is_empty() {
+        return Err(invalid(field, "it is empty"));
+    }
+    if let Some(c) = value.chars().find(|c| c.is_control()) {
+        return Err(invalid(
+            field,
+            format!("{value:?} contains the control character {c:?} (newlines are not allowed)"),
+        ));
+    }
+    Ok(())
+}
+
+fn path_text<'a>(field: &'static str, path: &'a Path) -> Result<&'a str, ScriptError> {
+    let text = path
+        .to_str()
+        .ok_or_else(|| invalid(field, format!("{} is not valid UTF-8", path.display())))?;
+    check_line_text(field, text)?;
+    Ok(text)
+}
+
+fn check_mem(mem: &str) -> Result<(), ScriptError> {
+    let digits = mem.trim_end_matches(['K', 'M', 'G', 'T', 'k', 'm', 'g', 't']);
+    let suffix_len = mem.len() - digits.len();
+    if digits.is_empty() || suffix_len > 1 || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(invalid(
+            "mem",
+            format!("{mem:?} is not a memory size such as 4G, 500M or 2048 (megabytes)"),
+        ));
+    }
+    Ok(())
+}
+
+/// The `#SBATCH` lines both scripts share.
+struct Header<'a> {
+    job_name: &'a str,
+    time_limit: TimeLimit,
+    partition: Option<&'a str>,
+    account: Option<&'a str>,
+    cpus_per_task: u32,
+    mem: Option<&'a str>,
+    output: String,
+    signal: String,
+    extra: &'a [String],
+}
+
+impl Header<'_> {
+    fn render(&self, out: &mut String, array: Option<String>) -> Result<(), ScriptError> {
+        check_line_text("job_name", self.job_name)?;
+        if self.cpus_per_task == 0 {
+            return Err(invalid("cpus_per_task", "it must be at least 1"));
+        }
+        let mut line = |s: String| {
+            out.push_str("#SBATCH ");
+            out.push_str(&s);
+            out.push('\n');
+        };
+        line(format!("--job-name={}", shell_escape(self.job_name)));
+        if let Some(array) = array {
+            line(format!("--array={array}"));
+        }
+        line(format!("--time={}", self.time_limit.to_sbatch()));
+        line("--nodes=1".into());
+        line("--ntasks=1".into());
+        line(format!("--cpus-per-task={}", self.cpus_per_task));
+        if let Some(p) = self.partition {
+            check_line_text("partition", p)?;
+            line(format!("--partition={}", shell_escape(p)));
+        }
+        if let Some(a) = self.account {
+            check_line_text("account", a)?;
+            line(format!("--account={}", shell_escape(a)));
+        }
+        if let Some(m) = self.mem {
+            check_mem(m)?;
+            line(format!("--mem={m}"));
+        }
+        line(format!("--output={}", shell_escape(&self.output)));
+        line(self.signal.clone());
+        for extra in self.extra {
+            check_line_text("extra_sbatch_lines", extra)?;
+            let option = extra
+                .trim()
+                .strip_prefix("#SBATCH")
+                .map(str::trim_start)
+                .unwrap_or(extra.trim());
+            if !option.starts_with('-') {
+                return Err(invalid(
+                    "extra_sbatch_lines",
+                    format!("{extra:?} is not an sbatch option (it should start with '-')"),
+                ));
+            }
+            line(option.to_owned());
+        }
+        Ok(())
+    }
+}
+
+fn check_signal_lead(lead: u32, limit: TimeLimit) -> Result<(), ScriptError> {
+    if lead > MAX_SIGNAL_LEAD_SECONDS {
+        return Err(invalid(
+            "signal_lead_seconds",
+            format!("{lead} is more than SLURM's maximum of {MAX_SIGNAL_LEAD_SECONDS}"),
+        ));
+    }
+    if u64::from(lead) >= limit.as_seconds() {
+        return Err(invalid(
+            "signal_lead_seconds",
+            format!(
+                "{lead} s is not shorter than the time limit {limit}: the job would be told to stop as it starts"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `dir/file` as an `--output` pattern: `%` in the folder doubled so sbatch keeps it.
+fn output_pattern(field: &'static str, dir: &Path, file: &str) -> Result<String, ScriptError> {
+    let dir = path_text(field, dir)?.trim_end_matches('/');
+    Ok(format!("{}/{file}", dir.replace('%', "%%")))
+}
+
+/// The bash that runs `"$@"`-like `cmd` in the background, forwards `signals` to it as
+/// `forward_as`, waits for it across interruptions and exits with its status.
+fn render_run(out: &mut String, cmd: &str, signals: &str, forward_as: &str) {
+    out.push_str(&format!(
+        r#"# Run in the background and wait: bash runs a trap only while it waits. The trap
+# forwards the signal; a trap interrupts `wait`, so wait again until the program is gone.
+pid=""
+forward() {{ if [ -n "$pid" ]; then kill -{forward_as} "$pid" 2>/dev/null || true; fi; }}
+trap forward {signals}
+{cmd} &
+pid=$!
+status=0
+while :; do
+    wait "$pid" && status=0 || status=$?
+    kill -0 "$pid" 2>/dev/null || break
+done
+# The program may have been reaped while the trap ran: ask once more for its status
+# (bash answers 127 if it has already given it).
+wait "$pid" 2>/dev/null && status=0 || {{ rc=$?; [ "$rc" -eq 127 ] || status=$rc; }}
+exit "$status"
+"#
+    ));
+}
+
+/// Renders the sbatch script of one worker array submission covering array indices
+/// `array_range.0..=array_range.1` (see [`crate::split_array`]).
+///
+/// Each element reads the coordinator URL from [`WorkerJobSpec::server_url_file`] when it
+/// starts (waiting up to [`URL_WAIT_SECONDS`] for it), exports `MEANDER_SLURM_JOB_END`
+/// (the job's end time, unix seconds, best effort) and `MEANDER_SLURM_SIGNAL_LEAD`, and
+/// runs `WORKER --server URL --token-file TOKEN --threads N`, forwarding USR1 and TERM to
+/// the worker as USR1.
+pub fn render_worker_script(
+    spec: &WorkerJobSpec,
+    array_range: (u64, u64),
+) -> Result<String, ScriptError> {
+    let (start, end) = array_range;
+    if start > end {
+        return Err(ScriptError::InvalidArrayRange { start, end });
+    }
+    let array = match spec.throttle {
+        Some(0) => return Err(invalid("throttle", "it must be at least 1")),
+        Some(k) => format!("{start}-{end}%{k}"),
+        None => format!("{start}-{end}"),
+    };
+    check_signal_lead(spec.signal_lead_seconds, spec.time_limit)?;
+    let threads = match spec.threads {
+        Some(0) => return Err(invalid("threads", "it must be at least 1")),
+        Some(t) => t.to_string(),
+        None => format!("${{SLURM_CPUS_PER_TASK:-{}}}", spec.cpus_per_task),
+    };
+    let worker = path_text("worker_command", &spec.worker_command)?;
+    let url_file = path_text("server_url_file", &spec.server_url_file)?;
+    let token = path_text("token_file", &spec.token_file)?;
+    let header = Header {
+        job_name: &spec.job_name,
+        time_limit: spec.time_limit,
+        partition: spec.partition.as_deref(),
+        account: spec.account.as_deref(),
+        cpus_per_task: spec.cpus_per_task,
+        mem: spec.mem.as_deref(),
+        output: output_pattern("log_dir", &spec.log_dir, "worker-%A_%a.out")?,
+        signal: format!("--signal=B:USR1@{}", spec.signal_lead_seconds),
+        extra: &spec.extra_sbatch_lines,
+    };
+
+    let mut out = String::from(
+        "#!/bin/bash\n# meander worker array job, generated by meander (slurm crate).\n",
+    );
+    header.render(&mut out, Some(array))?;
+    let lead = spec.signal_lead_seconds;
+    let tries = URL_WAIT_SECONDS / 5;
+    out.push_str(&format!(
+        r#"set -euo pipefail
+
+WORKER={worker}
+URL_FILE={url_file}
+TOKEN={token}
+THREADS="{threads}"
+export MEANDER_SLURM_SIGNAL_LEAD={lead}
+
+# The coordinator writes its URL when it starts (on a new port after a restart): read it
+# now, waiting for a coordinator that is still starting.
+URL=""
+for _ in $(seq 1 {tries}); do
+    if [ -s "$URL_FILE" ]; then
+        IFS= read -r URL < "$URL_FILE" || true
+        [ -n "$URL" ] && break
+    fi
+    sleep 5
+done
+if [ -z "$URL" ]; then
+    echo "meander: no coordinator URL in $URL_FILE after {URL_WAIT_SECONDS} s" >&2
+    exit 1
+fi
+
+# When SLURM will stop this job, in unix seconds (best effort; the worker also gets USR1
+# about MEANDER_SLURM_SIGNAL_LEAD seconds before the limit, perhaps up to a minute early).
+JOB_REF="${{SLURM_JOB_ID:-}}"
+if [ -n "${{SLURM_ARRAY_JOB_ID:-}}" ] && [ -n "${{SLURM_ARRAY_TASK_ID:-}}" ]; then
+    JOB_REF="${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
+fi
+if [ -n "$JOB_REF" ] && END=$(squeue --noheader --jobs="$JOB_REF" --format=%e 2>/dev/null) \
+    && END_UNIX=$(date -d "$END" +%s 2>/dev/null); then
+    export MEANDER_SLURM_JOB_END="$END_UNIX"
+fi
+
+"#
+    ));
+    render_run(
+        &mut out,
+        r#""$WORKER" --server "$URL" --token-file "$TOKEN" --threads "$THREADS""#,
+        "USR1 TERM",
+        "USR1",
+    );
+    Ok(out)
+}
+
+/// Renders the sbatch script of the job that runs `meander serve --dir D --bind
+/// 0.0.0.0:PORT`, forwarding TERM and USR1 to it as TERM (the pre-timeout signal is
+/// `--signal=B:TERM@lead`).
+pub fn render_coordinator_script(spec: &CoordinatorJobSpec) -> Result<String, ScriptError> {
+    check_signal_lead(spec.signal_lead_seconds, spec.time_limit)?;
+    let meander = path_text("meander_command", &spec.meander_command)?;
+    let dir = path_text("campaign_dir", &spec.campaign_dir)?;
+    let header = Header {
+        job_name: &spec.job_name,
+        time_limit: spec.time_limit,
+        partition: spec.partition.as_deref(),
+        account: spec.account.as_deref(),
+        cpus_per_task: spec.cpus_per_task,
+        mem: spec.mem.as_deref(),
+        output: output_pattern("log_dir", &spec.log_dir, "coordinator-%j.out")?,
+        signal: format!("--signal=B:TERM@{}", spec.signal_lead_seconds),
+        extra: &spec.extra_sbatch_lines,
+    };
+    let mut out = String::from(
+        "#!/bin/bash\n# meander coordinator job, generated by meander (slurm crate).\n",
+    );
+    header.render(&mut out, None)?;
+    out.push_str(&format!(
+        r#"set -euo pipefail
+
+MEANDER={meander}
+DIR={dir}
+PORT={port}
+
+# The coordinator writes its URL (this node's address, the port it got) to
+# $DIR/coordinator.url; workers read it when they start.
+"#,
+        port = spec.port
+    ));
+    render_run(
+        &mut out,
+        r#""$MEANDER" serve --dir "$DIR" --bind "0.0.0.0:$PORT""#,
+        "TERM USR1",
+        "TERM",
+    );
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn secs(s: &str) -> u64 {
+        match TimeLimit::parse(s) {
+            Ok(t) => t.as_seconds(),
+            Err(e) => panic!("{s}: {e}"),
+        }
+    }
+
+    fn err(s: &str) -> String {
+        match TimeLimit::parse(s) {
+            Ok(t) => panic!("{s} parsed as {t}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn time_limit_forms() {
+        assert_eq!(secs("01:30:00"), 5400);
+        assert_eq!(secs("48:00:00"), 48 * 3600);
+        assert_eq!(secs("90:30"), 90 * 60 + 30);
+        assert_eq!(secs("2-03:04:05"), 2 * 86400 + 3 * 3600 + 4 * 60 + 5);
+        assert_eq!(secs("1-12"), 36 * 3600);
+        assert_eq!(secs("1-00:30"), 86400 + 1800);
+        assert_eq!(secs("30"), 1800);
+        assert_eq!(secs(" 00:00:01 "), 1);
+    }
+
+    #[test]
+    fn time_limit_errors_say_what_is_wrong() {
+        assert!(err("").contains("empty"));
+        assert!(err("01:60:00").contains("minutes must be below 60"));
+        assert!(err("10:75").contains("seconds must be below 60"));
+        assert!(err("1-24:00:00").contains("hours must be below 24"));
+        assert!(err("1:2:3:4").contains("too many"));
+        assert!(err("1h").contains("not a whole number"));
+        assert!(err("-01:00:00").contains("days field is empty"));
+        assert!(err("00:00:00").contains("positive"));
+        assert!(err("01::00").contains("minutes field is empty"));
+        assert!(err("99999999999999999999:00").contains("too large"));
+        assert!(err("213503982334602-00:00:00").contains("too large"));
+        assert!(err("3000000-00:00:00").contains("longer than SLURM"));
+    }
+
+    #[test]
+    fn time_limit_round_trips() {
+        for s in [
+            "00:00:01",
+            "01:30:00",
+            "23:59:59",
+            "1-00:00:00",
+            "12-01:02:03",
+        ] {
+            assert_eq!(TimeLimit::parse(s).map(|t| t.to_sbatch()), Ok(s.to_owned()));
+        }
+        assert_eq!(
+            TimeLimit::parse("90:00").map(|t| t.to_string()),
+            Ok("01:30:00".into())
+        );
+    }
+
+    fn bash_roundtrip(s: &str) -> String {
+        let script = format!("printf '%s' {}", shell_escape(s));
+        match std::process::Command::new("bash")
+            .arg("-c")
+            .arg(&script)
+            .output()
+        {
+            Ok(o) => String::from_utf8_lossy(&o.stdout).into_owned(),
+            Err(e) => panic!("bash: {e}"),
+        }
+    }
+
+    #[test]
+    fn shell_escape_survives_bash() {
+        let cases = [
+            "plain",
+            "/path/with space/meander-worker",
+            "it's",
+            "'",
+            "''",
+            "a\"b",
+            "$HOME `id` $(id) \\ ; & | * ? ~ ! # <>",
+            "tab\there",
+            "new\nline",
+            "",
+            "ünïcödé dir",
+        ];
+        for s in cases {
+            assert_eq!(bash_roundtrip(s), s, "escaped as {}", shell_escape(s));
+        }
+        assert_eq!(shell_escape("/usr/bin/x"), "/usr/bin/x");
+        assert_eq!(shell_escape("a b"), "'a b'");
+        assert_eq!(shell_escape("it's"), "'it'\\''s'");
+        assert_eq!(shell_escape(""), "''");
+    }
+}

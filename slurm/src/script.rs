@@ -521,9 +521,9 @@ pub fn render_worker_script(
         Some(t) => t.to_string(),
         None => format!("${{SLURM_CPUS_PER_TASK:-{}}}", spec.cpus_per_task),
     };
-    let worker = path_text("worker_command", &spec.worker_command)?;
-    let url_file = path_text("server_url_file", &spec.server_url_file)?;
-    let token = path_text("token_file", &spec.token_file)?;
+    let worker = shell_escape(path_text("worker_command", &spec.worker_command)?);
+    let url_file = shell_escape(path_text("server_url_file", &spec.server_url_file)?);
+    let token = shell_escape(path_text("token_file", &spec.token_file)?);
     let header = Header {
         job_name: &spec.job_name,
         time_limit: spec.time_limit,
@@ -593,8 +593,8 @@ fi
 /// `--signal=B:TERM@lead`).
 pub fn render_coordinator_script(spec: &CoordinatorJobSpec) -> Result<String, ScriptError> {
     check_signal_lead(spec.signal_lead_seconds, spec.time_limit)?;
-    let meander = path_text("meander_command", &spec.meander_command)?;
-    let dir = path_text("campaign_dir", &spec.campaign_dir)?;
+    let meander = shell_escape(path_text("meander_command", &spec.meander_command)?);
+    let dir = shell_escape(path_text("campaign_dir", &spec.campaign_dir)?);
     let header = Header {
         job_name: &spec.job_name,
         time_limit: spec.time_limit,
@@ -619,6 +619,7 @@ PORT={port}
 
 # The coordinator writes its URL (this node's address, the port it got) to
 # $DIR/coordinator.url; workers read it when they start.
+
 "#,
         port = spec.port
     ));

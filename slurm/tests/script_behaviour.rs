@@ -1,0 +1,182 @@
+//! Runs the rendered worker and coordinator scripts with bash (no SLURM) against fake
+//! programs, in a folder whose name has spaces and quotes: the arguments arrive intact,
+//! USR1/TERM reach the program, and the script exits with the program's status.
+
+use slurm::{
+    CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
+};
+use std::fs;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+const FAKE: &str = r#"#!/bin/bash
+here=$(dirname "$0")
+printf '%s\n' "$@" > "$here/args"
+printf '%s\n' "${MEANDER_SLURM_SIGNAL_LEAD:-}" "${MEANDER_SLURM_JOB_END:-}" > "$here/env"
+trap 'echo usr1 > "$here/signal"; exit 3' USR1
+trap 'echo term > "$here/signal"; exit 4' TERM
+touch "$here/started"
+if [ "${FAKE_MODE:-}" = exit5 ]; then exit 5; fi
+for _ in $(seq 1 300); do sleep 0.1; done
+exit 0
+"#;
+
+/// A fresh folder with spaces and a quote in its name, holding an executable `prog`.
+fn setup(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "meander slurm 'it''s' {}-{name}",
+        std::process::id()
+    ));
+    let _ = fs::remove_dir_all(&dir);
+    let write = |p: &Path, text: &str| {
+        if let Err(e) = fs::write(p, text) {
+            panic!("write {}: {e}", p.display());
+        }
+    };
+    if let Err(e) = fs::create_dir_all(dir.join("bin")) {
+        panic!("mkdir {}: {e}", dir.display());
+    }
+    let prog = dir.join("prog");
+    write(&prog, FAKE);
+    write(&dir.join("coordinator.url"), "http://10.0.0.7:4567\n");
+    write(&dir.join("token"), "secret\n");
+    // A fake squeue for the end-time hint.
+    write(
+        &dir.join("bin/squeue"),
+        "#!/bin/sh\necho 2026-12-13T23:59:59\n",
+    );
+    for p in [prog, dir.join("bin/squeue")] {
+        if let Err(e) = fs::set_permissions(&p, fs::Permissions::from_mode(0o755)) {
+            panic!("chmod {}: {e}", p.display());
+        }
+    }
+    dir
+}
+
+fn worker_script(dir: &Path) -> String {
+    let limit = TimeLimit::parse("01:00:00").unwrap_or_else(|e| panic!("{e}"));
+    let mut spec = WorkerJobSpec::for_campaign(dir, dir.join("prog"), limit, 4);
+    spec.signal_lead_seconds = 120;
+    render_worker_script(&spec, (0, 3)).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn spawn(dir: &Path, script: &str, mode: &str, slurm_job: bool) -> Child {
+    let path = dir.join("job.sbatch");
+    if let Err(e) = fs::write(&path, script) {
+        panic!("write script: {e}");
+    }
+    let mut cmd = Command::new("bash");
+    cmd.arg(&path)
+        .env("FAKE_MODE", mode)
+        .env("SLURM_CPUS_PER_TASK", "3")
+        .env("TZ", "UTC")
+        .env_remove("SLURM_ARRAY_JOB_ID")
+        .env_remove("SLURM_ARRAY_TASK_ID");
+    if slurm_job {
+        let path_var = format!(
+            "{}:{}",
+            dir.join("bin").display(),
+            std::env::var("PATH").unwrap_or_default()
+        );
+        cmd.env("SLURM_JOB_ID", "77").env("PATH", path_var);
+    } else {
+        cmd.env_remove("SLURM_JOB_ID");
+    }
+    cmd.spawn().unwrap_or_else(|e| panic!("bash: {e}"))
+}
+
+fn wait_for(path: &Path) {
+    let start = Instant::now();
+    while !path.exists() {
+        if start.elapsed() > Duration::from_secs(10) {
+            panic!("{} never appeared", path.display());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn finish(mut child: Child) -> i32 {
+    let start = Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return status.code().unwrap_or(-1),
+            Ok(None) if start.elapsed() > Duration::from_secs(20) => {
+                let _ = child.kill();
+                panic!("script did not exit");
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => panic!("wait: {e}"),
+        }
+    }
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(child.id().to_string())
+        .status()
+        .map(|s| s.success());
+    assert_eq!(ok.ok(), Some(true), "kill -{sig}");
+}
+
+fn read(path: &Path) -> String {
+    fs::read_to_string(path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()))
+}
+
+#[test]
+fn worker_gets_its_arguments_and_its_exit_status_is_kept() {
+    let dir = setup("args");
+    let code = finish(spawn(&dir, &worker_script(&dir), "exit5", true));
+    assert_eq!(code, 5);
+    let token = dir.join("token");
+    let expected = format!(
+        "--server\nhttp://10.0.0.7:4567\n--token-file\n{}\n--threads\n3\n",
+        token.display()
+    );
+    assert_eq!(read(&dir.join("args")), expected);
+    // MEANDER_SLURM_SIGNAL_LEAD, then MEANDER_SLURM_JOB_END from the (fake) squeue.
+    assert_eq!(read(&dir.join("env")), "120\n1797206399\n");
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn usr1_to_the_batch_shell_reaches_the_worker() {
+    let dir = setup("usr1");
+    let child = spawn(&dir, &worker_script(&dir), "wait", false);
+    wait_for(&dir.join("started"));
+    signal(&child, "USR1");
+    assert_eq!(finish(child), 3);
+    assert_eq!(read(&dir.join("signal")), "usr1\n");
+    // Outside a job there is no end-time hint.
+    assert_eq!(read(&dir.join("env")), "120\n\n");
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn term_to_the_batch_shell_reaches_the_worker_as_usr1() {
+    let dir = setup("term");
+    let child = spawn(&dir, &worker_script(&dir), "wait", false);
+    wait_for(&dir.join("started"));
+    signal(&child, "TERM");
+    assert_eq!(finish(child), 3);
+    assert_eq!(read(&dir.join("signal")), "usr1\n");
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn coordinator_gets_term_and_its_arguments() {
+    let dir = setup("coord");
+    let limit = TimeLimit::parse("02:00:00").unwrap_or_else(|e| panic!("{e}"));
+    let spec = CoordinatorJobSpec::for_campaign(&dir, dir.join("prog"), limit);
+    let script = render_coordinator_script(&spec).unwrap_or_else(|e| panic!("{e}"));
+    let child = spawn(&dir, &script, "wait", false);
+    wait_for(&dir.join("started"));
+    signal(&child, "USR1");
+    assert_eq!(finish(child), 4);
+    assert_eq!(read(&dir.join("signal")), "term\n");
+    let expected = format!("serve\n--dir\n{}\n--bind\n0.0.0.0:0\n", dir.display());
+    assert_eq!(read(&dir.join("args")), expected);
+    let _ = fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,245 @@
+//! Against a real SLURM (`.ci/slurm-up.sh`): submits rendered worker scripts running a
+//! fake worker through [`SlurmCli`], polls squeue/scontrol until done and checks that
+//! every state parses.
+//!
+//! Ignored by default; run with
+//! `MEANDER_SLURM_TESTS=1 cargo test -p slurm --test real_slurm -- --ignored --test-threads=1`.
+//! Without `MEANDER_SLURM_TESTS=1` the tests return at once even when asked to run.
+
+use slurm::{
+    CommandError, JobState, SlurmCli, SlurmCommands, TimeLimit, WorkerJobSpec,
+    render_worker_script, split_array,
+};
+use std::fs;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+fn enabled() -> bool {
+    let on = std::env::var("MEANDER_SLURM_TESTS").as_deref() == Ok("1");
+    if !on {
+        eprintln!("skipped: set MEANDER_SLURM_TESTS=1 to run against a real SLURM");
+    }
+    on
+}
+
+/// A fake meander-worker: records its arguments and environment per array element,
+/// and on USR1 or TERM records the signal and exits 0 (as a worker that checkpointed
+/// and released its task would). `FAKE_SECONDS` is how long it works otherwise.
+const FAKE: &str = r#"#!/bin/bash
+here=$(dirname "$0")
+me="${SLURM_ARRAY_JOB_ID:-x}_${SLURM_ARRAY_TASK_ID:-x}"
+trap 'echo usr1 >> "$here/out/$me.signal"; exit 0' USR1
+trap 'echo term >> "$here/out/$me.signal"; exit 0' TERM
+{ printf '%s\n' "$@"; echo "end=${MEANDER_SLURM_JOB_END:-}"; echo "start=$(date +%s)"; } > "$here/out/$me.args"
+for _ in $(seq 1 $(( ${FAKE_SECONDS:-1} * 10 ))); do sleep 0.1; done
+exit 0
+"#;
+
+fn now() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0)
+}
+
+fn setup(name: &str, seconds: u32) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("meander slurm it {}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    for sub in ["out", "slurm-logs"] {
+        fs::create_dir_all(dir.join(sub)).unwrap_or_else(|e| panic!("mkdir: {e}"));
+    }
+    let fake = FAKE.replace("${FAKE_SECONDS:-1}", &seconds.to_string());
+    fs::write(dir.join("worker"), fake).unwrap_or_else(|e| panic!("write: {e}"));
+    fs::set_permissions(dir.join("worker"), fs::Permissions::from_mode(0o755))
+        .unwrap_or_else(|e| panic!("chmod: {e}"));
+    fs::write(dir.join("coordinator.url"), "http://127.0.0.1:9\n")
+        .unwrap_or_else(|e| panic!("write: {e}"));
+    fs::write(dir.join("token"), "t\n").unwrap_or_else(|e| panic!("write: {e}"));
+    dir
+}
+
+fn spec(dir: &Path, time: &str, lead: u32, n: u64) -> WorkerJobSpec {
+    let limit = TimeLimit::parse(time).unwrap_or_else(|e| panic!("{e}"));
+    let mut s = WorkerJobSpec::for_campaign(dir, dir.join("worker"), limit, n);
+    s.job_name = "meander-it".into();
+    s.signal_lead_seconds = lead;
+    s
+}
+
+/// Polls squeue until every record of `job` is finished; returns the states seen.
+fn wait_done(cli: &SlurmCli, job: u64, timeout: Duration) -> Vec<JobState> {
+    let start = Instant::now();
+    let mut seen = Vec::new();
+    loop {
+        let entries = cli.squeue(&[job]).unwrap_or_else(|e| panic!("squeue: {e}"));
+        for e in &entries {
+            assert!(
+                !matches!(e.state, JobState::Unknown(_)),
+                "unparsed state {:?}",
+                e
+            );
+            assert_eq!(e.job.job_id, job);
+            if !seen.contains(&e.state) {
+                seen.push(e.state.clone());
+            }
+        }
+        if !entries.is_empty() && entries.iter().all(|e| e.state.is_finished()) {
+            return seen;
+        }
+        if start.elapsed() > timeout {
+            panic!("job {job} not done after {timeout:?}; last: {entries:?}");
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    }
+}
+
+fn wait_file(path: &Path, timeout: Duration) {
+    let start = Instant::now();
+    while !path.exists() {
+        if start.elapsed() > timeout {
+            panic!("{} never appeared", path.display());
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+#[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
+fn array_of_worker_scripts_runs_to_completion() {
+    if !enabled() {
+        return;
+    }
+    let cli = SlurmCli::new();
+    let config = cli
+        .scontrol_show_config()
+        .unwrap_or_else(|e| panic!("scontrol show config: {e}"));
+    let max = config.max_array_size().unwrap_or_else(|e| panic!("{e}"));
+    assert!(max >= 4, "MaxArraySize {max}");
+    let chunks = split_array(3, max).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(chunks, vec![(0, 2)]);
+
+    let dir = setup("array", 1);
+    let mut s = spec(&dir, "00:05:00", 60, 3);
+    s.throttle = Some(2);
+    let script = render_worker_script(&s, chunks[0]).unwrap_or_else(|e| panic!("{e}"));
+    let job = cli
+        .submit(&script)
+        .unwrap_or_else(|e| panic!("sbatch: {e}"));
+    assert_eq!(job.cluster, None);
+    let seen = wait_done(&cli, job.job_id, Duration::from_secs(120));
+    eprintln!("states seen: {seen:?}");
+
+    let infos = cli
+        .scontrol_show_job(job.job_id)
+        .unwrap_or_else(|e| panic!("scontrol show job: {e}"));
+    assert_eq!(infos.len(), 3, "{infos:?}");
+    for info in &infos {
+        assert_eq!(info.state, JobState::Completed, "{info:?}");
+        assert_eq!(info.array_job_id, Some(job.job_id));
+        assert_eq!(info.time_limit_seconds, Some(300));
+        assert!(info.end_time.is_some());
+    }
+    let mut tasks: Vec<String> = infos
+        .iter()
+        .filter_map(|i| i.array_task_id.clone())
+        .collect();
+    tasks.sort();
+    assert_eq!(tasks, ["0", "1", "2"]);
+    for t in 0..3 {
+        let args = fs::read_to_string(dir.join(format!("out/{}_{t}.args", job.job_id)))
+            .unwrap_or_else(|e| panic!("element {t} left no args: {e}"));
+        let lines: Vec<&str> = args.lines().collect();
+        assert_eq!(
+            lines[..6],
+            [
+                "--server",
+                "http://127.0.0.1:9",
+                "--token-file",
+                &*dir.join("token").to_string_lossy(),
+                "--threads",
+                "1"
+            ]
+        );
+        // The job end hint is the time limit after the start (give or take a minute).
+        let end: i64 = lines[6].trim_start_matches("end=").parse().unwrap_or(0);
+        let start: i64 = lines[7].trim_start_matches("start=").parse().unwrap_or(0);
+        assert!((end - start - 300).abs() <= 60, "end {end} start {start}");
+        assert!(
+            dir.join(format!("slurm-logs/worker-{}_{t}.out", job.job_id))
+                .exists()
+        );
+    }
+    match cli.sacct(&[job.job_id]) {
+        Err(CommandError::AccountingDisabled { .. }) => eprintln!("sacct: accounting disabled"),
+        Ok(entries) => assert!(entries.iter().all(|e| e.state.is_finished())),
+        Err(e) => panic!("sacct: {e}"),
+    }
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+#[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
+fn scancel_of_a_running_element_signals_the_worker() {
+    if !enabled() {
+        return;
+    }
+    let cli = SlurmCli::new();
+    let dir = setup("scancel", 60);
+    let script = render_worker_script(&spec(&dir, "00:05:00", 60, 1), (0, 0))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let job = cli
+        .submit(&script)
+        .unwrap_or_else(|e| panic!("sbatch: {e}"));
+    wait_file(
+        &dir.join(format!("out/{}_0.args", job.job_id)),
+        Duration::from_secs(60),
+    );
+    let running = cli.squeue(&[job.job_id]).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(running.first().map(|e| &e.state), Some(&JobState::Running));
+    cli.scancel(&[slurm::JobRef::task(job.job_id, 0)])
+        .unwrap_or_else(|e| panic!("scancel: {e}"));
+    let seen = wait_done(&cli, job.job_id, Duration::from_secs(60));
+    let infos = cli
+        .scontrol_show_job(job.job_id)
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(
+        infos.first().map(|i| &i.state),
+        Some(&JobState::Cancelled),
+        "{seen:?}"
+    );
+    let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)))
+        .unwrap_or_else(|e| panic!("the worker saw no signal: {e}"));
+    eprintln!("scancel: the worker saw {signals:?}");
+    let _ = fs::remove_dir_all(&dir);
+}
+
+#[test]
+#[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
+fn the_pre_timeout_signal_reaches_the_worker_before_the_limit() {
+    if !enabled() {
+        return;
+    }
+    let cli = SlurmCli::new();
+    let dir = setup("timeout", 120);
+    // A one-minute limit and a 30 s lead: USR1 comes 30-90 s early, so at once or
+    // within about 30 s; the fake worker then exits 0 before the limit.
+    let script = render_worker_script(&spec(&dir, "00:01:00", 30, 1), (0, 0))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let submitted = now();
+    let job = cli
+        .submit(&script)
+        .unwrap_or_else(|e| panic!("sbatch: {e}"));
+    let seen = wait_done(&cli, job.job_id, Duration::from_secs(150));
+    let took = now() - submitted;
+    let infos = cli
+        .scontrol_show_job(job.job_id)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)))
+        .unwrap_or_else(|e| panic!("the worker saw no signal ({seen:?}, {infos:?}): {e}"));
+    eprintln!("timeout: worker saw {signals:?} after about {took} s; states {seen:?}");
+    assert_eq!(signals, "usr1\n");
+    assert_eq!(infos.first().map(|i| &i.state), Some(&JobState::Completed));
+    assert!(took < 60, "took {took} s");
+    let _ = fs::remove_dir_all(&dir);
+}

@@ -243,3 +243,30 @@ fn the_pre_timeout_signal_reaches_the_worker_before_the_limit() {
     assert!(took < 60, "took {took} s");
     let _ = fs::remove_dir_all(&dir);
 }
+
+#[test]
+#[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
+fn an_index_at_max_array_size_is_refused_with_slurms_message() {
+    if !enabled() {
+        return;
+    }
+    let cli = SlurmCli::new();
+    let max = cli
+        .scontrol_show_config()
+        .map(|c| c.max_array_size().unwrap_or(0))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let dir = setup("maxarray", 1);
+    let mut s = spec(&dir, "00:05:00", 60, max + 1);
+    s.extra_sbatch_lines = vec!["--hold".into()];
+    let script = render_worker_script(&s, (0, max)).unwrap_or_else(|e| panic!("{e}"));
+    match cli.submit(&script) {
+        Err(CommandError::Failed { stderr, .. }) => {
+            assert!(
+                stderr.contains("Invalid job array specification"),
+                "{stderr}"
+            )
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    let _ = fs::remove_dir_all(&dir);
+}

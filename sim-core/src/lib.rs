@@ -1,1 +1,3 @@
 pub fn placeholder_until_written() {}
+
+pub mod percolation;

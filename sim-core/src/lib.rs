@@ -1,3 +1,4 @@
 pub fn placeholder_until_written() {}
 
+pub mod analysis;
 pub mod percolation;

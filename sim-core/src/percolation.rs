@@ -120,8 +120,9 @@ pub struct PercolationConfig {
 }
 
 impl Default for PercolationConfig {
-    /// Defaults measured to take a few seconds in release mode on 2 cores and to give
-    /// `n_c` within a fraction of a per cent of the reference value.
+    /// Defaults measured in release mode on the shared 2-core machine: 10-15 s, and
+    /// `n_c` = 0.35906(53), 0.35923(53), 0.35852(53) for seeds 1, 2, 3 (reference
+    /// 0.3590814), i.e. within 0.2% and within 1.1 error bars.
     fn default() -> Self {
         Self {
             sizes: vec![16.0, 32.0, 64.0, 128.0],

@@ -10,8 +10,11 @@ use std::time::Instant;
 
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// Simulated time per configuration and tracer.
-    #[arg(long, default_value_t = 2e5)]
+    /// Events to simulate per configuration (and per core in the scaling run).
+    #[arg(long, default_value_t = 4_000_000)]
+    pub events: u64,
+    /// Simulated time per tracer (long, as in a real campaign: it sets the lag grid).
+    #[arg(long, default_value_t = 1e10)]
     pub time: f64,
     /// Print JSON instead of a table.
     #[arg(long)]
@@ -24,29 +27,49 @@ struct Row {
     density: f64,
     radius: String,
     events: u64,
+    simulated_time: f64,
     seconds: f64,
     events_per_second: f64,
     ns_per_event: f64,
     tracer_bytes: usize,
     cache_bytes: usize,
+    checkpoint_bytes: usize,
     cores: usize,
     scaling_efficiency: f64,
 }
 
-fn one(params: &Params, index: u64) -> (u64, f64, usize, usize) {
-    let seeds = simulation_seeds(12345, index);
-    let mut cache = CellCache::new(Tracer::disorder_for(params, &seeds));
+struct Measured {
+    events: u64,
+    simulated: f64,
+    seconds: f64,
+    tracer_bytes: usize,
+    cache_bytes: usize,
+    checkpoint_bytes: usize,
+}
+
+/// Runs tracers 0, 1, 2, ... of seed 12345 one after the other until `events` events.
+fn measure(params: &Params, events: u64) -> Measured {
     let started = Instant::now();
-    let Ok(mut tracer) = Tracer::new(*params, seeds, &mut cache) else {
-        return (0, 0.0, 0, 0);
-    };
-    tracer.run(&mut cache, RunLimit::default(), &mut NoObserver);
-    (
-        tracer.counters().events,
-        started.elapsed().as_secs_f64(),
-        tracer.memory_bytes(),
-        cache.memory_bytes(),
-    )
+    let mut m =
+        Measured { events: 0, simulated: 0.0, seconds: 0.0, tracer_bytes: 0, cache_bytes: 0, checkpoint_bytes: 0 };
+    for index in 0..64 {
+        if m.events >= events {
+            break;
+        }
+        let seeds = simulation_seeds(12345, index);
+        let mut cache = CellCache::new(Tracer::disorder_for(params, &seeds));
+        let Ok(mut tracer) = Tracer::new(*params, seeds, &mut cache) else {
+            break;
+        };
+        tracer.run(&mut cache, RunLimit { until: None, max_events: Some(events - m.events) }, &mut NoObserver);
+        m.events += tracer.counters().events;
+        m.simulated += tracer.time();
+        m.tracer_bytes = m.tracer_bytes.max(tracer.memory_bytes());
+        m.cache_bytes = m.cache_bytes.max(cache.memory_bytes());
+        m.checkpoint_bytes = m.checkpoint_bytes.max(serde_json::to_string(&tracer).map_or(0, |s| s.len()));
+    }
+    m.seconds = started.elapsed().as_secs_f64();
+    m
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
@@ -61,58 +84,56 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for (rule, density, radius) in configs {
         let params = Params::new(rule, density, radius, args.time);
         params.validate()?;
-        let (events, seconds, tracer_bytes, cache_bytes) = one(&params, 0);
-        // The same work on every core at once: per-core rate relative to one core.
+        let single = measure(&params, args.events);
+        // The same work on every core at once.
         let started = Instant::now();
-        let parallel: Vec<(u64, f64, usize, usize)> = std::thread::scope(|s| {
-            let handles: Vec<_> = (0..cores as u64)
-                .map(|i| {
-                    let p = params;
-                    s.spawn(move || one(&p, i))
-                })
-                .collect();
-            handles.into_iter().filter_map(|h| h.join().ok()).collect()
+        let parallel_events: u64 = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..cores).map(|_| s.spawn(|| measure(&params, args.events).events)).collect();
+            handles.into_iter().filter_map(|h| h.join().ok()).sum()
         });
         let wall = started.elapsed().as_secs_f64();
-        let par_events: u64 = parallel.iter().map(|r| r.0).sum();
-        let efficiency = (par_events as f64 / wall) / (cores as f64 * events as f64 / seconds);
+        let single_rate = single.events as f64 / single.seconds.max(1e-9);
         rows.push(Row {
             rule: rule.name(),
             density,
             radius: radius.to_string(),
-            events,
-            seconds,
-            events_per_second: events as f64 / seconds,
-            ns_per_event: 1e9 * seconds / events.max(1) as f64,
-            tracer_bytes,
-            cache_bytes,
+            events: single.events,
+            simulated_time: single.simulated,
+            seconds: single.seconds,
+            events_per_second: single_rate,
+            ns_per_event: 1e9 / single_rate.max(1e-9),
+            tracer_bytes: single.tracer_bytes,
+            cache_bytes: single.cache_bytes,
+            checkpoint_bytes: single.checkpoint_bytes,
             cores,
-            scaling_efficiency: efficiency,
+            scaling_efficiency: (parallel_events as f64 / wall) / (cores as f64 * single_rate),
         });
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
-    } else {
+        return Ok(());
+    }
+    println!(
+        "{:<12} {:>6} {:>4} {:>9} {:>10} {:>7} {:>10} {:>7} {:>9} {:>9} {:>9} {:>8}",
+        "rule", "n*", "R", "events", "sim time", "s", "events/s", "ns/ev", "tracer B", "cache B", "ckpt B", "scaling"
+    );
+    for r in &rows {
         println!(
-            "{:<12} {:>7} {:>5} {:>12} {:>8} {:>12} {:>8} {:>10} {:>10} {:>12}",
-            "rule", "n*", "R", "events", "s", "events/s", "ns/ev", "tracer B", "cache B", "scaling"
+            "{:<12} {:>6} {:>4} {:>9} {:>10.3e} {:>7.2} {:>10.3e} {:>7.1} {:>9} {:>9} {:>9} {:>7.0}% ({} cores)",
+            r.rule,
+            r.density,
+            r.radius,
+            r.events,
+            r.simulated_time,
+            r.seconds,
+            r.events_per_second,
+            r.ns_per_event,
+            r.tracer_bytes,
+            r.cache_bytes,
+            r.checkpoint_bytes,
+            100.0 * r.scaling_efficiency,
+            r.cores
         );
-        for r in &rows {
-            println!(
-                "{:<12} {:>7} {:>5} {:>12} {:>8.2} {:>12.3e} {:>8.1} {:>10} {:>10} {:>9.0}% ({} cores)",
-                r.rule,
-                r.density,
-                r.radius,
-                r.events,
-                r.seconds,
-                r.events_per_second,
-                r.ns_per_event,
-                r.tracer_bytes,
-                r.cache_bytes,
-                100.0 * r.scaling_efficiency,
-                r.cores
-            );
-        }
     }
     Ok(())
 }

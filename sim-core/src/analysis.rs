@@ -91,10 +91,7 @@ pub enum AnalysisError {
     NotIncreasing { index: usize },
     /// An option out of range.
     #[error("option {name}: {reason}")]
-    InvalidOption {
-        name: &'static str,
-        reason: &'static str,
-    },
+    InvalidOption { name: &'static str, reason: &'static str },
     /// No usable fit window.
     #[error("no fit window: {0}")]
     NoFitWindow(&'static str),
@@ -111,20 +108,13 @@ type Result<T> = std::result::Result<T, AnalysisError>;
 /// Checks a curve; `positive` demands `msd > 0` (for logarithms), else `msd >= 0`.
 fn validate_with(points: &[MsdPoint], need: usize, positive: bool) -> Result<()> {
     if points.len() < need {
-        return Err(AnalysisError::TooFewPoints {
-            need,
-            got: points.len(),
-        });
+        return Err(AnalysisError::TooFewPoints { need, got: points.len() });
     }
     for (index, p) in points.iter().enumerate() {
         let reason = if !(p.t.is_finite() && p.t > 0.0) {
             Some("t must be finite and positive")
         } else if !(p.msd.is_finite() && (p.msd > 0.0 || (!positive && p.msd == 0.0))) {
-            Some(if positive {
-                "msd must be finite and positive"
-            } else {
-                "msd must be finite and non-negative"
-            })
+            Some(if positive { "msd must be finite and positive" } else { "msd must be finite and non-negative" })
         } else if !(p.msd_err.is_finite() && p.msd_err >= 0.0) {
             Some("msd_err must be finite and non-negative")
         } else {
@@ -174,11 +164,7 @@ pub fn diffusivity_curve(points: &[MsdPoint]) -> Result<Vec<DiffusivityPoint>> {
             let d = (p.msd * q.msd).sqrt() * lr * c;
             let da = (q.msd / p.msd).sqrt() * (0.5 * lr - 1.0) * c;
             let db = (p.msd / q.msd).sqrt() * (0.5 * lr + 1.0) * c;
-            DiffusivityPoint {
-                t: tm,
-                d,
-                d_err: ((da * p.msd_err).powi(2) + (db * q.msd_err).powi(2)).sqrt(),
-            }
+            DiffusivityPoint { t: tm, d, d_err: ((da * p.msd_err).powi(2) + (db * q.msd_err).powi(2)).sqrt() }
         })
         .collect())
 }
@@ -198,11 +184,7 @@ impl Default for ExponentOptions {
     /// 4 values per decade, each from a half-decade window (5 points of a 10 per
     /// decade grid), at least 3 points.
     fn default() -> Self {
-        Self {
-            bins_per_decade: 4.0,
-            window_decades: 0.5,
-            min_points: 3,
-        }
+        Self { bins_per_decade: 4.0, window_decades: 0.5, min_points: 3 }
     }
 }
 
@@ -215,16 +197,10 @@ impl ExponentOptions {
             });
         }
         if !(self.window_decades.is_finite() && self.window_decades > 0.0) {
-            return Err(AnalysisError::InvalidOption {
-                name: "window_decades",
-                reason: "must be finite and positive",
-            });
+            return Err(AnalysisError::InvalidOption { name: "window_decades", reason: "must be finite and positive" });
         }
         if self.min_points < 2 {
-            return Err(AnalysisError::InvalidOption {
-                name: "min_points",
-                reason: "must be at least 2",
-            });
+            return Err(AnalysisError::InvalidOption { name: "min_points", reason: "must be at least 2" });
         }
         Ok(())
     }
@@ -285,22 +261,10 @@ fn fit_line(x: &[f64], y: &[f64], s: &[f64]) -> Option<Line> {
     let a = ym - b * xm;
     let chi2: f64 = (0..n).map(|i| ((y[i] - a - b * x[i]) / s[i]).powi(2)).sum();
     let dof = n - 2;
-    let birge = if dof > 0 {
-        (chi2 / dof as f64).sqrt().max(1.0)
-    } else {
-        1.0
-    };
+    let birge = if dof > 0 { (chi2 / dof as f64).sqrt().max(1.0) } else { 1.0 };
     let b_err = birge / sxx.sqrt();
     let a_err = birge * (1.0 / sw + xm * xm / sxx).sqrt();
-    Some(Line {
-        a,
-        a_err,
-        b,
-        b_err,
-        x_mean: xm,
-        chi2,
-        dof,
-    })
+    Some(Line { a, a_err, b, b_err, x_mean: xm, chi2, dof })
 }
 
 /// Local exponent `gamma(t)` from log-binned windows (see the module docs).
@@ -371,23 +335,14 @@ impl FitOptions {
     /// tracers of a heterogeneous diffusive state, or the ballistic start), which the
     /// fitted intercept absorbs exactly; at least half a decade, at most two.
     pub fn diffusive() -> Self {
-        Self {
-            window: FitWindow::Auto,
-            sigmas: 3.0,
-            gamma_tolerance: 0.1,
-            min_decades: 0.5,
-            max_decades: 2.0,
-        }
+        Self { window: FitWindow::Auto, sigmas: 3.0, gamma_tolerance: 0.1, min_decades: 0.5, max_decades: 2.0 }
     }
 
     /// Defaults for a plateau: `gamma` consistent with 0 within 3 sigma and no slack,
     /// since the constant model has no term to absorb an approach to the plateau; a
     /// statistically flat window biases the plateau by no more than its error.
     pub fn plateau() -> Self {
-        Self {
-            gamma_tolerance: 0.0,
-            ..Self::diffusive()
-        }
+        Self { gamma_tolerance: 0.0, ..Self::diffusive() }
     }
 
     fn check(&self) -> Result<()> {
@@ -403,10 +358,7 @@ impl FitOptions {
             && self.max_decades.is_finite()
             && self.max_decades >= self.min_decades)
         {
-            return bad(
-                "min_decades/max_decades",
-                "need 0 <= min_decades <= max_decades, finite",
-            );
+            return bad("min_decades/max_decades", "need 0 <= min_decades <= max_decades, finite");
         }
         if let FitWindow::Range { t_min, t_max } = self.window
             && !(t_min.is_finite() && t_max.is_finite() && t_min < t_max)
@@ -418,12 +370,7 @@ impl FitOptions {
 }
 
 /// The index range of the fit window and whether it was automatic.
-fn fit_range(
-    points: &[MsdPoint],
-    opts: &FitOptions,
-    target: f64,
-    need: usize,
-) -> Result<(usize, usize, bool)> {
+fn fit_range(points: &[MsdPoint], opts: &FitOptions, target: f64, need: usize) -> Result<(usize, usize, bool)> {
     let (lo, hi, auto) = match opts.window {
         FitWindow::Range { t_min, t_max } => {
             let lo = points.partition_point(|p| p.t < t_min);
@@ -437,23 +384,18 @@ fn fit_range(
             // Latest start whose tail spans min_decades (and holds `need` points).
             let span_ok = |i: usize| (t_last / points[i].t).log10() >= opts.min_decades - 1e-9;
             let Some(mut s) = (0..n).rev().find(|&i| span_ok(i) && n - i >= need.max(3)) else {
-                return Err(AnalysisError::NoFitWindow(
-                    "the curve is shorter than min_decades",
-                ));
+                return Err(AnalysisError::NoFitWindow("the curve is shorter than min_decades"));
             };
             if s < earliest {
-                return Err(AnalysisError::NoFitWindow(
-                    "max_decades is too short for min_decades",
-                ));
+                return Err(AnalysisError::NoFitWindow("max_decades is too short for min_decades"));
             }
             let consistent = |i: usize| {
                 let w = &points[i..];
                 let x: Vec<f64> = w.iter().map(|p| p.t.ln()).collect();
                 let y: Vec<f64> = w.iter().map(|p| p.msd.ln()).collect();
                 let e: Vec<f64> = w.iter().map(|p| sigma(p) / p.msd).collect();
-                fit_line(&x, &y, &e).is_some_and(|l| {
-                    (l.b - target).abs() <= (opts.sigmas * l.b_err).max(opts.gamma_tolerance)
-                })
+                fit_line(&x, &y, &e)
+                    .is_some_and(|l| (l.b - target).abs() <= (opts.sigmas * l.b_err).max(opts.gamma_tolerance))
             };
             if !consistent(s) {
                 return Err(AnalysisError::NoFitWindow(
@@ -663,12 +605,7 @@ pub struct StateContext {
 impl StateContext {
     /// A context with only the orbit radius.
     pub fn new(orbit_radius: f64) -> Self {
-        Self {
-            orbit_radius,
-            never_collided_fraction: None,
-            density: None,
-            n_c: N_C,
-        }
+        Self { orbit_radius, never_collided_fraction: None, density: None, n_c: N_C }
     }
 }
 
@@ -777,11 +714,7 @@ pub fn density_from_never_collided(p0: f64, r: f64) -> Option<f64> {
 }
 
 /// Classifies a grid point's MSD curve (see the module docs).
-pub fn classify_state(
-    points: &[MsdPoint],
-    ctx: &StateContext,
-    opts: &ClassifyOptions,
-) -> Result<Classification> {
+pub fn classify_state(points: &[MsdPoint], ctx: &StateContext, opts: &ClassifyOptions) -> Result<Classification> {
     opts.check()?;
     validate_with(points, 1, false)?;
     if ctx.orbit_radius.is_nan() || ctx.orbit_radius <= 0.0 {
@@ -793,78 +726,50 @@ pub fn classify_state(
     if let Some(p0) = ctx.never_collided_fraction
         && !(0.0..=1.0).contains(&p0)
     {
-        return Err(AnalysisError::InvalidOption {
-            name: "never_collided_fraction",
-            reason: "must be in [0, 1]",
-        });
+        return Err(AnalysisError::InvalidOption { name: "never_collided_fraction", reason: "must be in [0, 1]" });
     }
     if let Some(n) = ctx.density
         && !(n.is_finite() && n >= 0.0)
     {
-        return Err(AnalysisError::InvalidOption {
-            name: "density",
-            reason: "must be finite and non-negative",
-        });
+        return Err(AnalysisError::InvalidOption { name: "density", reason: "must be finite and non-negative" });
     }
     let r = ctx.orbit_radius;
     let free = r.is_finite().then_some(2.0 * r * r);
     let growth = final_growth(points)?;
     let mut ev = StateEvidence {
         final_growth: growth,
-        last_gamma: local_exponent(points, &ExponentOptions::default())
-            .ok()
-            .and_then(|g| g.last().copied()),
+        last_gamma: local_exponent(points, &ExponentOptions::default()).ok().and_then(|g| g.last().copied()),
         plateau: None,
         diffusivity: None,
         free_orbit_msd: free,
         plateau_over_free_orbit: None,
         never_collided_fraction: ctx.never_collided_fraction,
-        density_from_never_collided: ctx
-            .never_collided_fraction
-            .and_then(|p0| density_from_never_collided(p0, r)),
+        density_from_never_collided: ctx.never_collided_fraction.and_then(|p0| density_from_never_collided(p0, r)),
         basis: None,
         reason: String::new(),
     };
     let Some(g) = growth else {
         ev.reason = "the curve spans less than two decades".into();
-        return Ok(Classification {
-            state: MotionState::Undetermined,
-            evidence: ev,
-        });
+        return Ok(Classification { state: MotionState::Undetermined, evidence: ev });
     };
-    let last_decade = FitWindow::Range {
-        t_min: points[points.len() - 1].t / 10.0,
-        t_max: points[points.len() - 1].t,
-    };
+    let last_decade = FitWindow::Range { t_min: points[points.len() - 1].t / 10.0, t_max: points[points.len() - 1].t };
     let (sat, dif) = (opts.saturated(&g), opts.diffusive(&g));
     let state = if sat && dif {
-        ev.reason = format!(
-            "final growth {:.3} +- {:.3} is consistent with both 0 and 1",
-            g.gamma, g.gamma_err
-        );
+        ev.reason = format!("final growth {:.3} +- {:.3} is consistent with both 0 and 1", g.gamma, g.gamma_err);
         MotionState::Undetermined
     } else if dif {
         ev.diffusivity = fit_long_time_diffusivity(points, &opts.diffusive_fit)
             .or_else(|_| {
-                let o = FitOptions {
-                    window: last_decade,
-                    ..opts.diffusive_fit
-                };
+                let o = FitOptions { window: last_decade, ..opts.diffusive_fit };
                 fit_long_time_diffusivity(points, &o)
             })
             .ok();
-        ev.reason = format!(
-            "MSD grows linearly: final growth {:.3} +- {:.3}",
-            g.gamma, g.gamma_err
-        );
+        ev.reason = format!("MSD grows linearly: final growth {:.3} +- {:.3}", g.gamma, g.gamma_err);
         MotionState::Diffusive
     } else if sat {
         ev.plateau = fit_localisation_length(points, &opts.plateau_fit)
             .or_else(|_| {
-                let o = FitOptions {
-                    window: last_decade,
-                    ..opts.plateau_fit
-                };
+                let o = FitOptions { window: last_decade, ..opts.plateau_fit };
                 fit_localisation_length(points, &o)
             })
             .ok();
@@ -872,40 +777,18 @@ pub fn classify_state(
             (Some(p), Some(f)) => Some(p.l2 / f),
             _ => None,
         };
-        let head = format!(
-            "MSD saturates: final growth {:.3} +- {:.3}",
-            g.gamma, g.gamma_err
-        );
+        let head = format!("MSD saturates: final growth {:.3} +- {:.3}", g.gamma, g.gamma_err);
         let (state, basis, why) = if !r.is_finite() {
-            (
-                MotionState::Localised,
-                SaturationBasis::StraightLines,
-                "R = infinity has no orbiting state".to_string(),
-            )
+            (MotionState::Localised, SaturationBasis::StraightLines, "R = infinity has no orbiting state".to_string())
         } else if let Some(n) = ctx.density {
-            let s = if n >= ctx.n_c {
-                MotionState::Localised
-            } else {
-                MotionState::Orbiting
-            };
-            (
-                s,
-                SaturationBasis::Density,
-                format!("density {n} vs n_c = {}", ctx.n_c),
-            )
+            let s = if n >= ctx.n_c { MotionState::Localised } else { MotionState::Orbiting };
+            (s, SaturationBasis::Density, format!("density {n} vs n_c = {}", ctx.n_c))
         } else if let Some(n) = ev.density_from_never_collided {
-            let s = if n >= ctx.n_c {
-                MotionState::Localised
-            } else {
-                MotionState::Orbiting
-            };
+            let s = if n >= ctx.n_c { MotionState::Localised } else { MotionState::Orbiting };
             (
                 s,
                 SaturationBasis::NeverCollided,
-                format!(
-                    "density {n:.4} implied by the never-collided fraction vs n_c = {}",
-                    ctx.n_c
-                ),
+                format!("density {n:.4} implied by the never-collided fraction vs n_c = {}", ctx.n_c),
             )
         } else {
             let ratio = ev.plateau_over_free_orbit;
@@ -913,11 +796,7 @@ pub fn classify_state(
                 Some(q) if (0.5..=2.0).contains(&q) => MotionState::Orbiting,
                 _ => MotionState::Localised,
             };
-            (
-                s,
-                SaturationBasis::Plateau,
-                format!("plateau / 2R^2 = {ratio:?} (heuristic)"),
-            )
+            (s, SaturationBasis::Plateau, format!("plateau / 2R^2 = {ratio:?} (heuristic)"))
         };
         ev.basis = Some(basis);
         ev.reason = format!("{head}; {why}");
@@ -927,18 +806,11 @@ pub fn classify_state(
             "final growth {:.3} +- {:.3} is neither 0 nor 1 ({})",
             g.gamma,
             g.gamma_err,
-            if g.gamma > 1.0 {
-                "superdiffusive"
-            } else {
-                "subdiffusive: run longer"
-            }
+            if g.gamma > 1.0 { "superdiffusive" } else { "subdiffusive: run longer" }
         );
         MotionState::Undetermined
     };
-    Ok(Classification {
-        state,
-        evidence: ev,
-    })
+    Ok(Classification { state, evidence: ev })
 }
 
 /// Whether one task's tracers are trapped (their MSD saturates) or mobile.
@@ -973,10 +845,7 @@ pub fn classify_task(points: &[MsdPoint], opts: &ClassifyOptions) -> Result<Task
         Some(g) if opts.saturated(g) => Mobility::Trapped,
         Some(_) => Mobility::Mobile,
     };
-    Ok(TaskClass {
-        mobility,
-        final_growth: g,
-    })
+    Ok(TaskClass { mobility, final_growth: g })
 }
 
 /// Mean of the curves of several tasks, each task weighing the same, over the lags
@@ -992,11 +861,7 @@ pub fn average_msd(curves: &[&[MsdPoint]]) -> Result<Vec<MsdPoint>> {
     for (ci, c) in curves.iter().enumerate() {
         for i in 0..len {
             if (c[i].t - first[i].t).abs() > 1e-9 * first[i].t {
-                return Err(AnalysisError::LagMismatch {
-                    curve: ci,
-                    t: c[i].t,
-                    expected: first[i].t,
-                });
+                return Err(AnalysisError::LagMismatch { curve: ci, t: c[i].t, expected: first[i].t });
             }
         }
     }
@@ -1007,11 +872,7 @@ pub fn average_msd(curves: &[&[MsdPoint]]) -> Result<Vec<MsdPoint>> {
         .map(|i| {
             let v: Vec<f64> = curves.iter().map(|c| c[i].msd).collect();
             let (msd, sem) = mean_and_sem(&v).unwrap_or((v[0], 0.0));
-            MsdPoint {
-                t: first[i].t,
-                msd,
-                msd_err: sem,
-            }
+            MsdPoint { t: first[i].t, msd, msd_err: sem }
         })
         .collect())
 }
@@ -1044,12 +905,7 @@ pub struct SubsetAverage {
 /// Classifies every task with [`classify_task`] and averages the mobile ones with
 /// [`average_msd`].
 pub fn mobile_average(curves: &[&[MsdPoint]], opts: &ClassifyOptions) -> Result<SubsetAverage> {
-    let mut out = SubsetAverage {
-        msd: Vec::new(),
-        mobile: Vec::new(),
-        trapped: Vec::new(),
-        undetermined: Vec::new(),
-    };
+    let mut out = SubsetAverage { msd: Vec::new(), mobile: Vec::new(), trapped: Vec::new(), undetermined: Vec::new() };
     for (i, c) in curves.iter().enumerate() {
         match classify_task(c, opts)?.mobility {
             Mobility::Mobile => out.mobile.push(i),

@@ -13,6 +13,7 @@
 //! of its index, the cache can only change speed, never a result. [`BruteForce`]
 //! scans every obstacle and exists to prove that claim in tests.
 
+use crate::geometry::corner;
 use crate::math::{Vec2, exp};
 use crate::params::Geometry;
 use crate::seeds::SplitMix64;
@@ -35,14 +36,8 @@ pub struct Obstacle {
 }
 
 /// A placeholder value for empty cache slots.
-const NO_OBSTACLE: Obstacle = Obstacle {
-    centre: Vec2 { x: 0.0, y: 0.0 },
-    id: ObstacleId {
-        cell_x: 0,
-        cell_y: 0,
-        index: 0,
-    },
-};
+const NO_OBSTACLE: Obstacle =
+    Obstacle { centre: Vec2 { x: 0.0, y: 0.0 }, id: ObstacleId { cell_x: 0, cell_y: 0, index: 0 } };
 
 /// An axis-aligned box `[lo, hi]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -53,10 +48,7 @@ pub struct Aabb {
 
 impl Aabb {
     pub fn around(centre: Vec2, half: f64) -> Aabb {
-        Aabb {
-            lo: Vec2::new(centre.x - half, centre.y - half),
-            hi: Vec2::new(centre.x + half, centre.y + half),
-        }
+        Aabb { lo: Vec2::new(centre.x - half, centre.y - half), hi: Vec2::new(centre.x + half, centre.y + half) }
     }
     #[inline]
     pub fn contains(&self, p: Vec2) -> bool {
@@ -80,11 +72,7 @@ pub struct Disorder {
 /// within distance 2, lie in at most 3x3 cells) and large enough at low density that
 /// a cell holds about two discs, which keeps long free flights cheap to search.
 pub fn plane_cell_size(density: f64) -> f64 {
-    if density > 0.0 {
-        (2.0 / density).sqrt().clamp(2.0, 1e4)
-    } else {
-        2.0
-    }
+    if density > 0.0 { (2.0 / density).sqrt().clamp(2.0, 1e4) } else { 2.0 }
 }
 
 impl Disorder {
@@ -97,14 +85,7 @@ impl Disorder {
             }
         };
         let mean_per_cell = density * cell_size * cell_size;
-        Disorder {
-            seed,
-            density,
-            cell_size,
-            periodic,
-            mean_per_cell,
-            empty_probability: exp(-mean_per_cell),
-        }
+        Disorder { seed, density, cell_size, periodic, mean_per_cell, empty_probability: exp(-mean_per_cell) }
     }
 
     pub fn density(&self) -> f64 {
@@ -127,10 +108,7 @@ impl Disorder {
     /// The generation cell containing a point (unwrapped index).
     #[inline]
     pub fn cell_of(&self, p: Vec2) -> (i64, i64) {
-        (
-            (p.x / self.cell_size).floor() as i64,
-            (p.y / self.cell_size).floor() as i64,
-        )
+        ((p.x / self.cell_size).floor() as i64, (p.y / self.cell_size).floor() as i64)
     }
 
     /// The discs of canonical cell `(cx, cy)` (inside the box, or any plane cell), in
@@ -151,10 +129,7 @@ impl Disorder {
     pub fn canonical_cell(&self, x: i64, y: i64) -> ((i64, i64), (i64, i64)) {
         match self.periodic {
             None => ((x, y), (0, 0)),
-            Some((_, n)) => (
-                (x.rem_euclid(n), y.rem_euclid(n)),
-                (x.div_euclid(n), y.div_euclid(n)),
-            ),
+            Some((_, n)) => ((x.rem_euclid(n), y.rem_euclid(n)), (x.div_euclid(n), y.div_euclid(n))),
         }
     }
 
@@ -162,18 +137,9 @@ impl Disorder {
     /// sources build images through this one function, so their positions agree bit
     /// for bit.
     #[inline]
-    pub fn image(
-        &self,
-        canonical: Vec2,
-        canonical_cell: (i64, i64),
-        wrap: (i64, i64),
-        index: u32,
-    ) -> Obstacle {
+    pub fn image(&self, canonical: Vec2, canonical_cell: (i64, i64), wrap: (i64, i64), index: u32) -> Obstacle {
         let (side, n) = self.periodic.unwrap_or((0.0, 0));
-        let centre = Vec2::new(
-            canonical.x + wrap.0 as f64 * side,
-            canonical.y + wrap.1 as f64 * side,
-        );
+        let centre = Vec2::new(canonical.x + wrap.0 as f64 * side, canonical.y + wrap.1 as f64 * side);
         let id = ObstacleId {
             cell_x: clamp_i32(canonical_cell.0 + wrap.0 * n),
             cell_y: clamp_i32(canonical_cell.1 + wrap.1 * n),
@@ -225,12 +191,41 @@ fn poisson(rng: &mut SplitMix64, mean: f64, empty_probability: f64) -> u32 {
     k
 }
 
+/// Where a counter-clockwise slide on a disc meets an overlapping neighbour.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Corner {
+    pub next: Obstacle,
+    /// The corner as a unit vector from the disc's centre.
+    pub entry: Vec2,
+    /// The same point as a unit vector from the neighbour's centre.
+    pub continue_from: Vec2,
+}
+
+/// The corners of `disc` with every disc closer than 2, found by a scan.
+pub fn scan_corners<S: ObstacleSource>(source: &mut S, disc: &Obstacle, out: &mut Vec<Corner>) {
+    out.clear();
+    source.visit(Aabb::around(disc.centre, 2.0 + 1e-9), None, |o: &Obstacle| {
+        if o.id == disc.id {
+            return;
+        }
+        let offset = o.centre - disc.centre;
+        let d2 = offset.norm2();
+        if d2 >= 4.0 || d2 == 0.0 {
+            return;
+        }
+        let (entry, continue_from) = corner(offset, d2.sqrt());
+        out.push(Corner { next: *o, entry, continue_from });
+    });
+}
+
 /// Where the dynamics gets its obstacles from.
 pub trait ObstacleSource {
     fn disorder(&self) -> &Disorder;
     /// Calls `visit` for every disc whose centre lies in `region` (and possibly for
     /// others), except that discs already reported for `already_seen` may be skipped.
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, visit: impl FnMut(&Obstacle));
+    /// The corners of a disc with its overlapping neighbours, in any order.
+    fn corners(&mut self, disc: &Obstacle) -> &[Corner];
 }
 
 const INLINE: usize = 4;
@@ -242,14 +237,21 @@ struct Slot {
     len: u32,
     inline: [Obstacle; INLINE],
     overflow: Vec<Obstacle>,
+    /// Corner lists of the cell's discs, computed on first use (a tracer slides on
+    /// the same discs again and again). Kept allocated across regenerations.
+    corners: Vec<Vec<Corner>>,
+    corners_known: Vec<bool>,
 }
 
 /// A bounded direct-mapped cache of generated cells (`WIDTH x WIDTH` slots).
 pub struct CellCache {
     disorder: Disorder,
     slots: Vec<Slot>,
+    scratch: Vec<Corner>,
     /// Cells generated (cache misses), for the benchmarks.
     pub misses: u64,
+    /// Corner lists computed (corner-cache misses), for the benchmarks.
+    pub corner_scans: u64,
 }
 
 const WIDTH: usize = 32;
@@ -262,27 +264,26 @@ impl CellCache {
             len: 0,
             inline: [NO_OBSTACLE; INLINE],
             overflow: Vec::new(),
+            corners: Vec::new(),
+            corners_known: Vec::new(),
         };
-        CellCache {
-            disorder,
-            slots: vec![slot; WIDTH * WIDTH],
-            misses: 0,
-        }
+        CellCache { disorder, slots: vec![slot; WIDTH * WIDTH], scratch: Vec::new(), misses: 0, corner_scans: 0 }
     }
 
     /// Heap bytes held by the cache (for the memory figures in BENCHMARKS.md).
     pub fn memory_bytes(&self) -> usize {
         self.slots.len() * std::mem::size_of::<Slot>()
-            + self
-                .slots
-                .iter()
-                .map(|s| s.overflow.capacity() * std::mem::size_of::<Obstacle>())
-                .sum::<usize>()
+            + self.slots.iter().map(|s| s.overflow.capacity() * std::mem::size_of::<Obstacle>()).sum::<usize>()
+    }
+
+    #[inline]
+    fn slot_index(x: i64, y: i64) -> usize {
+        ((x as usize) & (WIDTH - 1)) * WIDTH + ((y as usize) & (WIDTH - 1))
     }
 
     #[inline]
     fn cell(&mut self, x: i64, y: i64) -> &Slot {
-        let index = ((x as usize) & (WIDTH - 1)) * WIDTH + ((y as usize) & (WIDTH - 1));
+        let index = Self::slot_index(x, y);
         let slot = &mut self.slots[index];
         if !slot.valid || slot.key != (x, y) {
             self.misses += 1;
@@ -299,6 +300,11 @@ impl CellCache {
                 }
                 *len += 1;
             });
+            slot.corners_known.clear();
+            slot.corners_known.resize(slot.len as usize, false);
+            if slot.corners.len() < slot.len as usize {
+                slot.corners.resize(slot.len as usize, Vec::new());
+            }
         }
         &self.slots[index]
     }
@@ -315,12 +321,29 @@ impl ObstacleSource for CellCache {
         &self.disorder
     }
 
-    fn visit(
-        &mut self,
-        region: Aabb,
-        already_seen: Option<Aabb>,
-        mut visit: impl FnMut(&Obstacle),
-    ) {
+    fn corners(&mut self, disc: &Obstacle) -> &[Corner] {
+        let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
+        let k = disc.id.index as usize;
+        let index = Self::slot_index(x, y);
+        let known = self.cell(x, y).corners_known.get(k).copied().unwrap_or(false);
+        if !known {
+            self.corner_scans += 1;
+            let mut list = std::mem::take(&mut self.slots[index].corners[k]);
+            scan_corners(self, disc, &mut list);
+            // The scan only touches cells next to this one, which live in other slots.
+            let slot = &mut self.slots[index];
+            if slot.key == (x, y) && k < slot.corners.len() {
+                slot.corners[k] = list;
+                slot.corners_known[k] = true;
+            } else {
+                self.scratch = list;
+                return &self.scratch;
+            }
+        }
+        &self.slots[index].corners[k]
+    }
+
+    fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
         if self.disorder.is_empty() {
             return;
         }
@@ -359,6 +382,7 @@ pub struct BruteForce {
     window: Option<Aabb>,
     /// Set when a query reached outside the window (the test is then invalid).
     pub left_window: bool,
+    scratch: Vec<Corner>,
 }
 
 impl BruteForce {
@@ -390,12 +414,7 @@ impl BruteForce {
                 })
             }
         };
-        BruteForce {
-            disorder,
-            discs,
-            window,
-            left_window: false,
-        }
+        BruteForce { disorder, discs, window, left_window: false, scratch: Vec::new() }
     }
 
     pub fn len(&self) -> usize {
@@ -411,12 +430,14 @@ impl ObstacleSource for BruteForce {
         &self.disorder
     }
 
-    fn visit(
-        &mut self,
-        region: Aabb,
-        already_seen: Option<Aabb>,
-        mut visit: impl FnMut(&Obstacle),
-    ) {
+    fn corners(&mut self, disc: &Obstacle) -> &[Corner] {
+        let mut list = std::mem::take(&mut self.scratch);
+        scan_corners(self, disc, &mut list);
+        self.scratch = list;
+        &self.scratch
+    }
+
+    fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
         if let Some(w) = self.window
             && !(w.contains(region.lo) && w.contains(region.hi))
         {
@@ -427,18 +448,14 @@ impl ObstacleSource for BruteForce {
             let wraps = match side {
                 None => (0..=0, 0..=0),
                 Some(l) => (
-                    ((region.lo.x - c.x) / l).ceil() as i64 - 1
-                        ..=((region.hi.x - c.x) / l).floor() as i64 + 1,
-                    ((region.lo.y - c.y) / l).ceil() as i64 - 1
-                        ..=((region.hi.y - c.y) / l).floor() as i64 + 1,
+                    ((region.lo.x - c.x) / l).ceil() as i64 - 1..=((region.hi.x - c.x) / l).floor() as i64 + 1,
+                    ((region.lo.y - c.y) / l).ceil() as i64 - 1..=((region.hi.y - c.y) / l).floor() as i64 + 1,
                 ),
             };
             for wx in wraps.0.clone() {
                 for wy in wraps.1.clone() {
                     let o = self.disorder.image(c, cell, (wx, wy), k);
-                    if region.contains(o.centre)
-                        && !already_seen.is_some_and(|s| s.contains(o.centre))
-                    {
+                    if region.contains(o.centre) && !already_seen.is_some_and(|s| s.contains(o.centre)) {
                         visit(&o);
                     }
                 }
@@ -473,10 +490,7 @@ mod tests {
             assert!((mean - lam).abs() < 5.0 * se, "n={n}: mean {mean} vs {lam}");
             // Var of the sample variance of a Poisson is about (lam + 2 lam^2)/cells.
             let se_var = ((lam + 2.0 * lam * lam) / cells as f64).sqrt();
-            assert!(
-                (var - lam).abs() < 5.0 * se_var,
-                "n={n}: var {var} vs {lam}"
-            );
+            assert!((var - lam).abs() < 5.0 * se_var, "n={n}: var {var} vs {lam}");
         }
     }
 
@@ -497,10 +511,7 @@ mod tests {
             }
         }
         let expect = total as f64 / 10.0;
-        let chi2: f64 = bins
-            .iter()
-            .map(|&b| (b as f64 - expect).powi(2) / expect)
-            .sum();
+        let chi2: f64 = bins.iter().map(|&b| (b as f64 - expect).powi(2) / expect).sum();
         // 9 degrees of freedom: P(chi2 > 33) < 1e-4.
         assert!(chi2 < 33.0, "chi2 {chi2}");
     }

@@ -3,7 +3,7 @@
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
 use crate::disorder::{Aabb, Obstacle, ObstacleId, ObstacleSource};
-use crate::geometry::{Approach, Orbit, corner};
+use crate::geometry::{Approach, Orbit};
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
 
@@ -11,12 +11,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum FreeEnd {
     /// It reaches a disc after `duration`, at `point`, moving along `velocity`.
-    Hit {
-        obstacle: Obstacle,
-        duration: f64,
-        point: Vec2,
-        velocity: Vec2,
-    },
+    Hit { obstacle: Obstacle, duration: f64, point: Vec2, velocity: Vec2 },
     /// It is a full circle that meets no disc: orbited for ever.
     Orbiting,
     /// No disc is met before the search horizon (the end of the run).
@@ -38,26 +33,14 @@ pub fn find_free_end<S: ObstacleSource>(
     horizon: f64,
     allow_immediate: bool,
 ) -> FreeEnd {
-    let full_turn = if orbit.curvature > 0.0 {
-        TAU * orbit.radius()
-    } else {
-        f64::INFINITY
-    };
+    let full_turn = if orbit.curvature > 0.0 { TAU * orbit.radius() } else { f64::INFINITY };
     if source.disorder().is_empty() {
-        return if full_turn <= horizon {
-            FreeEnd::Orbiting
-        } else {
-            FreeEnd::Beyond
-        };
+        return if full_turn <= horizon { FreeEnd::Orbiting } else { FreeEnd::Beyond };
     }
     let limit = full_turn.min(horizon);
     let mut best: Option<(f64, Obstacle)> = None;
     let consider = |o: &Obstacle, best: &mut Option<(f64, Obstacle)>| {
-        let approach = if Some(o.id) == departed {
-            Approach::Departed
-        } else {
-            Approach::Fresh
-        };
+        let approach = if Some(o.id) == departed { Approach::Departed } else { Approach::Fresh };
         if let Some(key) = orbit.contact_key(o.centre, approach) {
             if key == f64::NEG_INFINITY && !allow_immediate {
                 return;
@@ -74,22 +57,13 @@ pub fn find_free_end<S: ObstacleSource>(
     let hit = |best: (f64, Obstacle)| {
         let (key, obstacle) = best;
         let (point, velocity) = orbit.state_at_key(key);
-        FreeEnd::Hit {
-            obstacle,
-            duration: orbit.arc_length_at_key(key),
-            point,
-            velocity,
-        }
+        FreeEnd::Hit { obstacle, duration: orbit.arc_length_at_key(key), point, velocity }
     };
     let h = source.disorder().cell_size();
-    if full_turn <= 2.0 * h {
-        // A small circle: one box around it.
-        let r = orbit.radius();
-        source.visit(
-            Aabb::around(orbit.centre(), r + 1.0 + 1e-9),
-            None,
-            |o: &Obstacle| consider(o, &mut best),
-        );
+    let r = orbit.radius();
+    if (r + 1.0) * (r + 1.0) <= 0.5 * (h + 2.0) * (h + 2.0) {
+        // A small circle: one box around all of it costs less than two chunks.
+        source.visit(Aabb::around(orbit.centre(), r + 1.0 + 1e-9), None, |o: &Obstacle| consider(o, &mut best));
         if let Some(b) = best
             && orbit.arc_length_at_key(b.0) <= limit
         {
@@ -116,11 +90,7 @@ pub fn find_free_end<S: ObstacleSource>(
             seen = Some(region);
         }
     }
-    if full_turn <= horizon {
-        FreeEnd::Orbiting
-    } else {
-        FreeEnd::Beyond
-    }
+    if full_turn <= horizon { FreeEnd::Orbiting } else { FreeEnd::Beyond }
 }
 
 /// How a slide on a wall ends.
@@ -147,44 +117,23 @@ pub fn find_slide_end<S: ObstacleSource>(
     let relative = |p: Vec2| Vec2::new(from.dot(p), from.cross(p));
     let mut best_pa = pseudo_angle(relative(target));
     let mut best: Option<(Obstacle, Vec2, Vec2, bool)> = None;
-    let centre = disc.centre;
-    source.visit(
-        Aabb::around(centre, 2.0 + 1e-9),
-        None,
-        &mut |o: &Obstacle| {
-            if o.id == disc.id {
-                return;
-            }
-            let offset = o.centre - centre;
-            let d2 = offset.norm2();
-            if d2 >= 4.0 || d2 == 0.0 {
-                return;
-            }
-            let (entry, continue_from) = corner(offset, d2.sqrt());
-            let mut pa = pseudo_angle(relative(entry));
-            let mut forced = false;
-            if pa > 4.0 - BEHIND_TOLERANCE && Some(o.id) != arrived_from && allow_immediate {
-                pa = 0.0;
-                forced = true;
-            }
-            let better =
-                pa < best_pa || (pa == best_pa && best.as_ref().is_none_or(|(b, ..)| o.id < b.id));
-            if better {
-                best_pa = pa;
-                best = Some((*o, entry, continue_from, forced));
-            }
-        },
-    );
+    for c in source.corners(disc) {
+        let mut pa = pseudo_angle(relative(c.entry));
+        let mut forced = false;
+        if pa > 4.0 - BEHIND_TOLERANCE && Some(c.next.id) != arrived_from && allow_immediate {
+            pa = 0.0;
+            forced = true;
+        }
+        let better = pa < best_pa || (pa == best_pa && best.as_ref().is_none_or(|(b, ..)| c.next.id < b.id));
+        if better {
+            best_pa = pa;
+            best = Some((c.next, c.entry, c.continue_from, forced));
+        }
+    }
     match best {
         Some((next, entry, continue_from, forced)) => {
             let duration = if forced { 0.0 } else { ccw_angle(from, entry) };
-            (
-                duration,
-                SlideEnd::Corner {
-                    next,
-                    from: continue_from,
-                },
-            )
+            (duration, SlideEnd::Corner { next, from: continue_from })
         }
         None => (ccw_angle(from, target), SlideEnd::Exit { at: target }),
     }

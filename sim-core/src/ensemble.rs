@@ -13,10 +13,7 @@ use serde::{Deserialize, Serialize};
 
 /// The seeds of tracer `index` of a `meander simulate` run.
 pub fn simulation_seeds(seed: u64, index: u64) -> Seeds {
-    Seeds {
-        disorder: derive(seed, stream::DISORDER, index),
-        start: derive(seed, stream::START, index),
-    }
+    Seeds { disorder: derive(seed, stream::DISORDER, index), start: derive(seed, stream::START, index) }
 }
 
 /// What one finished tracer leaves behind.
@@ -29,11 +26,7 @@ pub struct TracerResult {
 
 impl TracerResult {
     pub fn of(tracer: &Tracer) -> TracerResult {
-        TracerResult {
-            ea: tracer.sampler().ea.clone(),
-            ta: tracer.sampler().ta.clone(),
-            counters: *tracer.counters(),
-        }
+        TracerResult { ea: tracer.sampler().ea.clone(), ta: tracer.sampler().ta.clone(), counters: *tracer.counters() }
     }
 }
 
@@ -69,18 +62,9 @@ pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
     let ta: Vec<&MsdAccumulator> = results.iter().map(|r| &r.ta).collect();
     let n = results.len().max(1) as f64;
     let summary = TracersSummary {
-        never_collided_fraction: results
-            .iter()
-            .filter(|r| !r.counters.ever_collided())
-            .count() as f64
-            / n,
-        collisions_mean: results
-            .iter()
-            .map(|r| r.counters.collisions as f64)
-            .sum::<f64>()
-            / n,
-        wall_time_fraction: results.iter().map(|r| r.counters.wall_time).sum::<f64>()
-            / (n * params.time),
+        never_collided_fraction: results.iter().filter(|r| !r.counters.ever_collided()).count() as f64 / n,
+        collisions_mean: results.iter().map(|r| r.counters.collisions as f64).sum::<f64>() / n,
+        wall_time_fraction: results.iter().map(|r| r.counters.wall_time).sum::<f64>() / (n * params.time),
     };
     EnsembleResult {
         ea: ensemble_rows(&ea),
@@ -94,9 +78,7 @@ pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
 /// Runs `tracers` independent tracers on the current rayon pool.
 pub fn simulate(params: &Params, tracers: u64, seed: u64) -> Result<EnsembleResult, SimError> {
     params.validate()?;
-    let results: Result<Vec<TracerResult>, SimError> = (0..tracers)
-        .into_par_iter()
-        .map(|i| run_tracer(params, simulation_seeds(seed, i)))
-        .collect();
+    let results: Result<Vec<TracerResult>, SimError> =
+        (0..tracers).into_par_iter().map(|i| run_tracer(params, simulation_seeds(seed, i))).collect();
     Ok(combine(params, results?))
 }

@@ -38,11 +38,7 @@ pub enum Approach {
 
 impl Orbit {
     pub fn new(start: Vec2, velocity: Vec2, curvature: f64) -> Self {
-        Self {
-            start,
-            velocity,
-            curvature,
-        }
+        Self { start, velocity, curvature }
     }
 
     #[inline]
@@ -84,22 +80,14 @@ impl Orbit {
                 return None; // tangent: touches and leaves
             }
             let key = -big_a / (2.0 * a);
-            return if kappa == 0.0 && key >= 0.0 {
-                None
-            } else {
-                Some(key)
-            };
+            return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };
         }
         let disc = a * a - big_a * c;
         if disc < 0.0 {
             return None;
         }
         let sq = disc.sqrt();
-        let key = if a >= 0.0 {
-            -(a + sq) / c
-        } else {
-            -big_a / (a - sq)
-        };
+        let key = if a >= 0.0 { -(a + sq) / c } else { -big_a / (a - sq) };
         if kappa == 0.0 && key >= 0.0 {
             return None;
         }
@@ -232,28 +220,18 @@ mod tests {
             let start = Vec2::new(0.0, 0.0);
             let orbit = Orbit::new(start, v, kappa);
             // Obstacles placed near the orbit so most cases hit.
-            let s_max = if r.is_finite() {
-                (TAU * r).min(60.0)
-            } else {
-                20.0
-            };
+            let s_max = if r.is_finite() { (TAU * r).min(60.0) } else { 20.0 };
             let along = rng.range(0.0, s_max);
             let off = rng.range(-1.6, 1.6);
             let p = orbit.position(along);
-            let dir = if r.is_finite() {
-                (p - orbit.centre()).normalized()
-            } else {
-                v.perp()
-            };
+            let dir = if r.is_finite() { (p - orbit.centre()).normalized() } else { v.perp() };
             let centre = p + dir * off;
             if (centre - start).norm2() <= 1.0 + 1e-6 {
                 continue;
             }
             let key = orbit.contact_key(centre, Approach::Fresh);
             let full = if r.is_finite() { TAU * r } else { 1e9 };
-            let got = key
-                .map(|k| orbit.arc_length_at_key(k))
-                .filter(|&s| s <= s_max);
+            let got = key.map(|k| orbit.arc_length_at_key(k)).filter(|&s| s <= s_max);
             let want = brute_first_entry(&orbit, centre, s_max, false);
             match (got, want) {
                 (Some(g), Some(w)) => {
@@ -261,10 +239,7 @@ mod tests {
                     assert!((g - w).abs() < tol, "case {case}: R={r} got {g} want {w}");
                     let (pos, _) = orbit.state_at_key(key.unwrap_or(0.0));
                     let dist = (pos - centre).norm();
-                    assert!(
-                        (dist - 1.0).abs() < 1e-9,
-                        "case {case}: contact at distance {dist}"
-                    );
+                    assert!((dist - 1.0).abs() < 1e-9, "case {case}: contact at distance {dist}");
                     checked += 1;
                 }
                 (None, None) => {}
@@ -287,11 +262,7 @@ mod tests {
     fn departed_disc_is_reentered_only_by_circles() {
         let mut rng = TestRng(7);
         for case in 0..2000 {
-            let r = if case % 3 == 0 {
-                f64::INFINITY
-            } else {
-                rng.range(0.05, 20.0)
-            };
+            let r = if case % 3 == 0 { f64::INFINITY } else { rng.range(0.05, 20.0) };
             let kappa = if r.is_finite() { 1.0 / r } else { 0.0 };
             let centre = Vec2::new(0.3, -0.2);
             let normal = Vec2::from_angle(rng.range(0.0, TAU));
@@ -303,12 +274,8 @@ mod tests {
             if r.is_finite() {
                 let s = orbit.arc_length_at_key(key.expect("a circle through a disc re-enters it"));
                 assert!(s > 0.0 && s < TAU * r + 1e-12);
-                let want = brute_first_entry(&orbit, centre, TAU * r, true)
-                    .expect("brute force finds re-entry");
-                assert!(
-                    (s - want).abs() < 1e-6 * (TAU * r).max(1.0),
-                    "case {case}: {s} vs {want}"
-                );
+                let want = brute_first_entry(&orbit, centre, TAU * r, true).expect("brute force finds re-entry");
+                assert!((s - want).abs() < 1e-6 * (TAU * r).max(1.0), "case {case}: {s} vs {want}");
             } else {
                 assert!(key.is_none());
             }
@@ -319,18 +286,9 @@ mod tests {
     fn tangencies_and_grazing_incidence() {
         // A line tangent to the disc (closest approach exactly 1) does not enter it.
         let orbit = Orbit::new(Vec2::new(-5.0, 0.0), Vec2::new(1.0, 0.0), 0.0);
-        assert_eq!(
-            orbit.contact_key(Vec2::new(0.0, 1.0), Approach::Fresh),
-            Some(-1.0 / 5.0)
-        );
-        assert!(
-            orbit
-                .contact_key(Vec2::new(0.0, 1.0 + 1e-12), Approach::Fresh)
-                .is_none()
-        );
-        let key = orbit
-            .contact_key(Vec2::new(0.0, 1.0 - 1e-12), Approach::Fresh)
-            .expect("grazing hit");
+        assert_eq!(orbit.contact_key(Vec2::new(0.0, 1.0), Approach::Fresh), Some(-1.0 / 5.0));
+        assert!(orbit.contact_key(Vec2::new(0.0, 1.0 + 1e-12), Approach::Fresh).is_none());
+        let key = orbit.contact_key(Vec2::new(0.0, 1.0 - 1e-12), Approach::Fresh).expect("grazing hit");
         let s = orbit.arc_length_at_key(key);
         // Entry at x = -sqrt(1 - (1-1e-12)^2) ~ -1.414e-6. Grazing entry is ill-conditioned:
         // an ulp of |q|^2 = 26 shifts s by ulp/(2 sqrt(D)) ~ 4e-9, but the point stays on the circle.
@@ -345,33 +303,21 @@ mod tests {
             let s = circ.arc_length_at_key(k);
             assert!((s - crate::math::PI).abs() < 1e-6);
         }
-        assert!(
-            circ.contact_key(Vec2::new(0.0, 3.0 + 1e-9), Approach::Fresh)
-                .is_none()
-        );
+        assert!(circ.contact_key(Vec2::new(0.0, 3.0 + 1e-9), Approach::Fresh).is_none());
         // A disc enclosing the whole orbit's start region from inside the circle: the
         // orbit of radius 0.1 far from a disc never meets it.
         let tiny = Orbit::new(Vec2::new(0.0, 0.0), Vec2::new(0.0, 1.0), 10.0);
-        assert!(
-            tiny.contact_key(Vec2::new(2.0, 0.0), Approach::Fresh)
-                .is_none()
-        );
+        assert!(tiny.contact_key(Vec2::new(2.0, 0.0), Approach::Fresh).is_none());
     }
 
     #[test]
     fn starting_on_a_boundary_pointing_inward_is_an_immediate_contact() {
         let orbit = Orbit::new(Vec2::new(1.0, 0.0), Vec2::new(-1.0, 0.0), 0.5);
-        assert_eq!(
-            orbit.contact_key(Vec2::new(0.0, 0.0), Approach::Fresh),
-            Some(f64::NEG_INFINITY)
-        );
+        assert_eq!(orbit.contact_key(Vec2::new(0.0, 0.0), Approach::Fresh), Some(f64::NEG_INFINITY));
         assert_eq!(orbit.arc_length_at_key(f64::NEG_INFINITY), 0.0);
         // Roundoff: a start a hair inside counts as on the boundary.
         let inside = Orbit::new(Vec2::new(1.0 - 1e-15, 0.0), Vec2::new(-1.0, 0.0), 0.0);
-        assert_eq!(
-            inside.contact_key(Vec2::new(0.0, 0.0), Approach::Fresh),
-            Some(f64::NEG_INFINITY)
-        );
+        assert_eq!(inside.contact_key(Vec2::new(0.0, 0.0), Approach::Fresh), Some(f64::NEG_INFINITY));
     }
 
     #[test]
@@ -410,10 +356,7 @@ mod tests {
             for &s in &[0.0, 1e-9, 0.3, 17.0, 1e5, 1e10] {
                 let p = o.position(s);
                 let dist = (p - o.centre()).norm();
-                assert!(
-                    (dist - r).abs() <= 1e-9 * r.max(1.0) + 1e-12,
-                    "R={r} s={s} dist={dist}"
-                );
+                assert!((dist - r).abs() <= 1e-9 * r.max(1.0) + 1e-12, "R={r} s={s} dist={dist}");
             }
         }
     }

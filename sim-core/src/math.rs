@@ -141,11 +141,7 @@ impl Neg for Vec2 {
 pub fn pseudo_angle(v: Vec2) -> f64 {
     let (x, y) = (v.x, v.y);
     if y >= 0.0 {
-        if x >= 0.0 {
-            y / (x + y)
-        } else {
-            1.0 - x / (-x + y)
-        }
+        if x >= 0.0 { y / (x + y) } else { 1.0 - x / (-x + y) }
     } else if x < 0.0 {
         2.0 - y / (-x - y)
     } else {
@@ -209,7 +205,7 @@ impl Time {
     }
 
     #[inline]
-    pub fn add(self, b: Time) -> Time {
+    pub fn plus(self, b: Time) -> Time {
         let (s, e) = two_sum(self.hi, b.hi);
         let (t, f) = two_sum(self.lo, b.lo);
         let (s, e) = quick_two_sum(s, e + t);
@@ -308,7 +304,7 @@ mod tests {
         // 1e10 + 0.01 k for k up to 1e6: f64 alone would be off by ~1e-6.
         let base = Time::from_f64(1e10);
         for k in [1u64, 7, 1000, 999_999] {
-            let t = base.add(Time::product(k as f64, 0.01));
+            let t = base.plus(Time::product(k as f64, 0.01));
             let d = t.minus(base);
             let want = k as f64 * 0.01;
             assert!((d - want).abs() <= want * 4e-16, "{d} vs {want}");

@@ -43,11 +43,7 @@ pub fn lag_grid(lags_per_decade: u32, t_max: f64) -> Vec<f64> {
 /// Burst spacing B: about 256 mean free times (at least 256), and at most T/1024
 /// so that even short runs average over 1000 origins.
 pub fn burst_spacing(params: &Params) -> f64 {
-    let free_time_scale = if params.density > 0.0 {
-        (0.5 / params.density).max(1.0)
-    } else {
-        f64::INFINITY
-    };
+    let free_time_scale = if params.density > 0.0 { (0.5 / params.density).max(1.0) } else { f64::INFINITY };
     (256.0 * free_time_scale).min(params.time / 1024.0)
 }
 
@@ -113,11 +109,7 @@ impl MsdAccumulator {
             })
             .collect();
         let lags = vec![LagSums::default(); taus.len()];
-        MsdAccumulator {
-            taus,
-            orbit_r2,
-            lags,
-        }
+        MsdAccumulator { taus, orbit_r2, lags }
     }
 
     pub fn merge(&mut self, o: &MsdAccumulator) -> Result<(), LagGridMismatch> {
@@ -146,11 +138,7 @@ impl MsdAccumulator {
         (0..self.taus.len())
             .map(|k| {
                 let t = self.totals(k);
-                if t.count == 0 {
-                    f64::NAN
-                } else {
-                    t.sum_r2 / t.count as f64
-                }
+                if t.count == 0 { f64::NAN } else { t.sum_r2 / t.count as f64 }
             })
             .collect()
     }
@@ -187,24 +175,11 @@ pub fn ensemble_rows(groups: &[&MsdAccumulator]) -> Vec<MsdRow> {
                     means.push(t.sum_r2 / t.count as f64);
                 }
             }
-            let msd = if count > 0 {
-                r2 / count as f64
-            } else {
-                f64::NAN
-            };
+            let msd = if count > 0 { r2 / count as f64 } else { f64::NAN };
             let msd_err = standard_error(&means);
-            let alpha2 = if count > 0 && msd > 0.0 {
-                Some((r4 / count as f64) / (2.0 * msd * msd) - 1.0)
-            } else {
-                None
-            };
-            MsdRow {
-                t: first.taus[k],
-                count,
-                msd,
-                msd_err,
-                alpha2,
-            }
+            let alpha2 =
+                if count > 0 && msd > 0.0 { Some((r4 / count as f64) / (2.0 * msd * msd) - 1.0) } else { None };
+            MsdRow { t: first.taus[k], count, msd, msd_err, alpha2 }
         })
         .collect()
 }
@@ -339,7 +314,7 @@ impl Sampler {
     }
 
     fn burst_time(&self, j: u64) -> Time {
-        self.origin.add(Time::product(j as f64, self.burst))
+        self.origin.plus(Time::product(j as f64, self.burst))
     }
 
     /// The time of stream `id`'s pending sample, if it is within the run.
@@ -353,7 +328,7 @@ impl Sampler {
                     self.burst_time(self.short_next[s]).add_f64(self.taus[s])
                 } else {
                     let l = &self.long[s - self.short_next.len()];
-                    self.origin.add(Time::product(l.next as f64, l.spacing))
+                    self.origin.plus(Time::product(l.next as f64, l.spacing))
                 }
             }
         };
@@ -438,10 +413,7 @@ impl Sampler {
                     } else {
                         let l = &self.long[s - self.short_next.len()];
                         l.next < ORIGINS_PER_LAG
-                            || self
-                                .origin
-                                .add(Time::product((l.next - ORIGINS_PER_LAG) as f64, l.spacing))
-                                .lt(since)
+                            || self.origin.plus(Time::product((l.next - ORIGINS_PER_LAG) as f64, l.spacing)).lt(since)
                     }
                 }
             };
@@ -470,7 +442,7 @@ impl Sampler {
                 self.burst_time(j).add_f64(self.taus[s])
             } else {
                 let l = &self.long[s - self.short_next.len()];
-                self.origin.add(Time::product(j as f64, l.spacing))
+                self.origin.plus(Time::product(j as f64, l.spacing))
             }
         };
         // The last index within the run: estimate, then settle it with the exact
@@ -535,20 +507,13 @@ mod tests {
             assert!((ea.sum_r2 - tau * tau).abs() < 1e-9 * tau * tau);
             assert!(ta.count > 0, "lag {tau}");
             let mean = ta.sum_r2 / ta.count as f64;
-            assert!(
-                (mean - tau * tau).abs() < 1e-9 * tau * tau,
-                "lag {tau}: {mean}"
-            );
+            assert!((mean - tau * tau).abs() < 1e-9 * tau * tau, "lag {tau}: {mean}");
             let expected = if *tau < 4.0 * b {
                 ((50_000.0 - tau) / b).floor() as u64 + 1
             } else {
                 ((50_000.0 / (tau / 4.0)).floor() as u64 + 1).saturating_sub(4)
             };
-            assert!(
-                ta.count.abs_diff(expected) <= 1,
-                "lag {tau}: {} vs {expected}",
-                ta.count
-            );
+            assert!(ta.count.abs_diff(expected) <= 1, "lag {tau}: {} vs {expected}", ta.count);
         }
         // The sampling cost is what the design says: (short lags + ~5) per burst.
         let short = taus.iter().filter(|&&t| t < 4.0 * b).count() as f64;

@@ -26,11 +26,7 @@ impl Rule {
         match s {
             "wall-follow" => Ok(Rule::WallFollow),
             "specular" => Ok(Rule::Specular),
-            other => Err(ParamError::new(
-                "rule",
-                other,
-                "use wall-follow or specular",
-            )),
+            other => Err(ParamError::new("rule", other, "use wall-follow or specular")),
         }
     }
 }
@@ -54,11 +50,7 @@ impl Radius {
         }
     }
     pub fn from_f64(r: f64) -> Radius {
-        if r == f64::INFINITY {
-            Radius::Infinite
-        } else {
-            Radius::Finite(r)
-        }
+        if r == f64::INFINITY { Radius::Infinite } else { Radius::Finite(r) }
     }
     pub fn value(self) -> f64 {
         match self {
@@ -124,9 +116,7 @@ impl Geometry {
             t => t
                 .parse::<f64>()
                 .map(|side| Geometry::Periodic { side })
-                .map_err(|_| {
-                    ParamError::new("box", s, "give infinite or the side L of a periodic box")
-                }),
+                .map_err(|_| ParamError::new("box", s, "give infinite or the side L of a periodic box")),
         }
     }
 }
@@ -218,25 +208,15 @@ impl Params {
             return Err(ParamError::new(
                 "density",
                 d,
-                format!(
-                    "must be at most {MAX_DENSITY} (the void no longer percolates above 0.359)"
-                ),
+                format!("must be at most {MAX_DENSITY} (the void no longer percolates above 0.359)"),
             ));
         }
         match self.radius {
             Radius::Finite(r) if !(r.is_finite() && r > 0.0) => {
-                return Err(ParamError::new(
-                    "radius",
-                    r,
-                    "must be a number > 0, or inf for straight lines",
-                ));
+                return Err(ParamError::new("radius", r, "must be a number > 0, or inf for straight lines"));
             }
             Radius::Finite(r) if r > 1e12 => {
-                return Err(ParamError::new(
-                    "radius",
-                    r,
-                    "must be at most 1e12; use inf for straight lines",
-                ));
+                return Err(ParamError::new("radius", r, "must be at most 1e12; use inf for straight lines"));
             }
             _ => {}
         }
@@ -251,11 +231,7 @@ impl Params {
             return Err(ParamError::new("time", self.time, "must be at most 1e15"));
         }
         if !(self.equilibrate.is_finite() && self.equilibrate >= 0.0) {
-            return Err(ParamError::new(
-                "equilibrate",
-                self.equilibrate,
-                "must be a number >= 0",
-            ));
+            return Err(ParamError::new("equilibrate", self.equilibrate, "must be a number >= 0"));
         }
         let f = self.delta_max_frac;
         if !(f.is_finite() && (0.0..1.0).contains(&f)) {
@@ -266,11 +242,7 @@ impl Params {
             ));
         }
         if self.lags_per_decade == 0 || self.lags_per_decade > 1000 {
-            return Err(ParamError::new(
-                "lags-per-decade",
-                self.lags_per_decade,
-                "must be between 1 and 1000",
-            ));
+            return Err(ParamError::new("lags-per-decade", self.lags_per_decade, "must be between 1 and 1000"));
         }
         if let Geometry::Periodic { side } = self.geometry {
             let orbit = match self.radius {
@@ -281,18 +253,11 @@ impl Params {
                 return Err(ParamError::new(
                     "box",
                     side,
-                    format!(
-                        "the box side must exceed the orbit diameter 2R plus a disc diameter ({})",
-                        orbit + 2.0
-                    ),
+                    format!("the box side must exceed the orbit diameter 2R plus a disc diameter ({})", orbit + 2.0),
                 ));
             }
             if side > 1e9 {
-                return Err(ParamError::new(
-                    "box",
-                    side,
-                    "must be at most 1e9; use infinite for the plane",
-                ));
+                return Err(ParamError::new("box", side, "must be at most 1e9; use infinite for the plane"));
             }
         }
         Ok(())
@@ -309,16 +274,8 @@ pub struct ParamError {
 }
 
 impl ParamError {
-    pub fn new(
-        name: &'static str,
-        value: impl fmt::Display,
-        reason: impl Into<String>,
-    ) -> ParamError {
-        ParamError {
-            name,
-            value: value.to_string(),
-            reason: reason.into(),
-        }
+    pub fn new(name: &'static str, value: impl fmt::Display, reason: impl Into<String>) -> ParamError {
+        ParamError { name, value: value.to_string(), reason: reason.into() }
     }
 }
 
@@ -333,77 +290,16 @@ mod tests {
     #[test]
     fn impossible_parameters_are_refused_with_the_parameter_named() {
         let cases: Vec<(Params, &str)> = vec![
-            (
-                Params {
-                    density: -0.1,
-                    ..base()
-                },
-                "density",
-            ),
-            (
-                Params {
-                    density: f64::NAN,
-                    ..base()
-                },
-                "density",
-            ),
-            (
-                Params {
-                    radius: Radius::Finite(0.0),
-                    ..base()
-                },
-                "radius",
-            ),
-            (
-                Params {
-                    radius: Radius::Finite(-2.0),
-                    ..base()
-                },
-                "radius",
-            ),
-            (
-                Params {
-                    time: 0.0,
-                    ..base()
-                },
-                "time",
-            ),
-            (
-                Params {
-                    time: -5.0,
-                    ..base()
-                },
-                "time",
-            ),
-            (
-                Params {
-                    delta_max_frac: 1.0,
-                    ..base()
-                },
-                "delta-max-frac",
-            ),
-            (
-                Params {
-                    delta_max_frac: 1.2,
-                    ..base()
-                },
-                "delta-max-frac",
-            ),
-            (
-                Params {
-                    geometry: Geometry::Periodic { side: 3.9 },
-                    ..base()
-                },
-                "box",
-            ),
-            (
-                Params {
-                    geometry: Geometry::Periodic { side: 10.0 },
-                    radius: Radius::Finite(5.0),
-                    ..base()
-                },
-                "box",
-            ),
+            (Params { density: -0.1, ..base() }, "density"),
+            (Params { density: f64::NAN, ..base() }, "density"),
+            (Params { radius: Radius::Finite(0.0), ..base() }, "radius"),
+            (Params { radius: Radius::Finite(-2.0), ..base() }, "radius"),
+            (Params { time: 0.0, ..base() }, "time"),
+            (Params { time: -5.0, ..base() }, "time"),
+            (Params { delta_max_frac: 1.0, ..base() }, "delta-max-frac"),
+            (Params { delta_max_frac: 1.2, ..base() }, "delta-max-frac"),
+            (Params { geometry: Geometry::Periodic { side: 3.9 }, ..base() }, "box"),
+            (Params { geometry: Geometry::Periodic { side: 10.0 }, radius: Radius::Finite(5.0), ..base() }, "box"),
         ];
         for (p, name) in cases {
             let e = p.validate().expect_err("must be refused");
@@ -412,28 +308,17 @@ mod tests {
         }
         assert!(base().validate().is_ok());
         assert!(
-            Params {
-                radius: Radius::Infinite,
-                geometry: Geometry::Periodic { side: 5.0 },
-                ..base()
-            }
-            .validate()
-            .is_ok()
+            Params { radius: Radius::Infinite, geometry: Geometry::Periodic { side: 5.0 }, ..base() }
+                .validate()
+                .is_ok()
         );
     }
 
     #[test]
     fn radius_and_box_round_trip_through_json() {
-        let p = Params {
-            radius: Radius::Infinite,
-            geometry: Geometry::Periodic { side: 50.0 },
-            ..base()
-        };
+        let p = Params { radius: Radius::Infinite, geometry: Geometry::Periodic { side: 50.0 }, ..base() };
         let s = serde_json::to_string(&p).unwrap_or_default();
-        assert!(
-            s.contains("\"radius\":\"inf\"") && s.contains("\"box\":50.0"),
-            "{s}"
-        );
+        assert!(s.contains("\"radius\":\"inf\"") && s.contains("\"box\":50.0"), "{s}");
         let back: Params = serde_json::from_str(&s).unwrap_or(base());
         assert_eq!(back, p);
     }

@@ -124,12 +124,7 @@ impl Default for PercolationConfig {
     /// `n_c` = 0.35906(53), 0.35923(53), 0.35852(53) for seeds 1, 2, 3 (reference
     /// 0.3590814), i.e. within 0.2% and within 1.1 error bars.
     fn default() -> Self {
-        Self {
-            sizes: vec![16.0, 32.0, 64.0, 128.0],
-            samples: 4000,
-            seed: 1,
-            wrapping: Wrapping::Horizontal,
-        }
+        Self { sizes: vec![16.0, 32.0, 64.0, 128.0], samples: 4000, seed: 1, wrapping: Wrapping::Horizontal }
     }
 }
 
@@ -219,11 +214,7 @@ pub fn meandering_density(n_c: f64, r: f64) -> f64 {
 pub fn meandering_line(n_c: f64, n_c_err: f64, radii: &[f64]) -> Vec<MeanderPoint> {
     radii
         .iter()
-        .map(|&r| MeanderPoint {
-            r,
-            n_m: meandering_density(n_c, r),
-            n_m_err: meandering_density(n_c_err, r),
-        })
+        .map(|&r| MeanderPoint { r, n_m: meandering_density(n_c, r), n_m_err: meandering_density(n_c_err, r) })
         .collect()
 }
 
@@ -385,11 +376,7 @@ impl Clusters {
 }
 
 fn check_size(l: f64) -> Result<(), PercolationError> {
-    if l.is_finite() && l >= MIN_BOX_SIDE {
-        Ok(())
-    } else {
-        Err(PercolationError::InvalidSize(l))
-    }
+    if l.is_finite() && l >= MIN_BOX_SIDE { Ok(()) } else { Err(PercolationError::InvalidSize(l)) }
 }
 
 /// Adds the discs `centres` (any real coordinates; they are reduced modulo `l`) to an
@@ -410,12 +397,7 @@ pub fn wrap_events(centres: &[[f64; 2]], l: f64) -> Result<WrapEvents, Percolati
 
 /// Critical disc count of one random sample: uniform discs are added until the first
 /// wrap of the given criterion.
-fn sample_critical_count(
-    cl: &mut Clusters,
-    l: f64,
-    seed: u64,
-    wrapping: Wrapping,
-) -> Result<usize, PercolationError> {
+fn sample_critical_count(cl: &mut Clusters, l: f64, seed: u64, wrapping: Wrapping) -> Result<usize, PercolationError> {
     let mut rng = Pcg64::seed_from_u64(seed);
     cl.reset(l);
     let cap = (MAX_DENSITY * l * l).ceil() as usize;
@@ -433,18 +415,11 @@ fn sample_critical_count(
 
 /// Per-sample critical disc counts of `samples` samples of side `l` (in sample order,
 /// independent of the rayon pool it runs on).
-pub fn critical_counts(
-    l: f64,
-    samples: usize,
-    seed: u64,
-    wrapping: Wrapping,
-) -> Result<Vec<usize>, PercolationError> {
+pub fn critical_counts(l: f64, samples: usize, seed: u64, wrapping: Wrapping) -> Result<Vec<usize>, PercolationError> {
     check_size(l)?;
     (0..samples as u64)
         .into_par_iter()
-        .map_init(Clusters::default, |cl, k| {
-            sample_critical_count(cl, l, sample_seed(seed, l, k), wrapping)
-        })
+        .map_init(Clusters::default, |cl, k| sample_critical_count(cl, l, sample_seed(seed, l, k), wrapping))
         .collect()
 }
 
@@ -528,17 +503,9 @@ fn crossing(sorted_counts: &[usize], l: f64, target: f64) -> f64 {
 /// construction its finite-size shift is of higher order than `L^(-1/nu)` (Newman &
 /// Ziff 2001), so the extrapolation has little to do. Its error is the delta-method
 /// error of a quantile, `sqrt(R (1 - R) / samples) / R'(n_l)`.
-pub fn estimate_size(
-    l: f64,
-    samples: usize,
-    seed: u64,
-    wrapping: Wrapping,
-) -> Result<SizeEstimate, PercolationError> {
+pub fn estimate_size(l: f64, samples: usize, seed: u64, wrapping: Wrapping) -> Result<SizeEstimate, PercolationError> {
     if samples < 2 {
-        return Err(PercolationError::TooFewSamples {
-            need: 2,
-            got: samples,
-        });
+        return Err(PercolationError::TooFewSamples { need: 2, got: samples });
     }
     let mut counts = critical_counts(l, samples, seed, wrapping)?;
     let area = l * l;
@@ -546,19 +513,14 @@ pub fn estimate_size(
     let (n_mean, width) = mean_sd(&dens);
     counts.sort_unstable();
     let mid = samples / 2;
-    let n_median = if samples % 2 == 1 {
-        counts[mid] as f64 / area
-    } else {
-        0.5 * (counts[mid - 1] + counts[mid]) as f64 / area
-    };
+    let n_median =
+        if samples % 2 == 1 { counts[mid] as f64 / area } else { 0.5 * (counts[mid - 1] + counts[mid]) as f64 / area };
     let target = wrapping.universal_value();
     let n_l = crossing(&counts, l, target);
     // Slope of R_L at the crossing over a step of a quarter of the transition width
     // (at least the Poisson smoothing width sqrt(n) / L and one count).
     let h = (0.25 * width).max(n_l.sqrt() / l).max(1.0 / area);
-    let slope = (wrapping_probability(&counts, l, n_l + h)
-        - wrapping_probability(&counts, l, n_l - h))
-        / (2.0 * h);
+    let slope = (wrapping_probability(&counts, l, n_l + h) - wrapping_probability(&counts, l, n_l - h)) / (2.0 * h);
     let n_l_err = if slope > 0.0 {
         (target * (1.0 - target) / samples as f64).sqrt() / slope
     } else {
@@ -569,11 +531,7 @@ pub fn estimate_size(
         .map(|j| {
             let n = n_l + 0.5 * f64::from(j) * width;
             let r = wrapping_probability(&counts, l, n);
-            WrapPoint {
-                n,
-                r,
-                r_err: (r * (1.0 - r) / samples as f64).sqrt(),
-            }
+            WrapPoint { n, r, r_err: (r * (1.0 - r) / samples as f64).sqrt() }
         })
         .filter(|p| p.n > 0.0)
         .collect();
@@ -611,9 +569,7 @@ fn weighted_line(x: &[f64], y: &[f64], s: &[f64]) -> Option<(f64, f64, f64, f64,
     }
     let a = (sw * sxy - sx * sy) / det;
     let c = (sxx * sy - sx * sxy) / det;
-    let chi2 = (0..x.len())
-        .map(|i| ((y[i] - c - a * x[i]) / s[i]).powi(2))
-        .sum();
+    let chi2 = (0..x.len()).map(|i| ((y[i] - c - a * x[i]) / s[i]).powi(2)).sum();
     Some((c, (sxx / det).sqrt(), a, (sw / det).sqrt(), chi2))
 }
 
@@ -625,16 +581,12 @@ pub fn extrapolate(
     seed: u64,
 ) -> Result<PercolationResult, PercolationError> {
     if sizes.len() < 3 {
-        return Err(PercolationError::TooFewSizes {
-            need: 3,
-            got: sizes.len(),
-        });
+        return Err(PercolationError::TooFewSizes { need: 3, got: sizes.len() });
     }
     let x: Vec<f64> = sizes.iter().map(|s| s.l.powf(-1.0 / nu)).collect();
     let y: Vec<f64> = sizes.iter().map(|s| s.n_l).collect();
     let e: Vec<f64> = sizes.iter().map(|s| s.n_l_err).collect();
-    let (c, c_err, a, a_err, chi2) =
-        weighted_line(&x, &y, &e).ok_or(PercolationError::SingularFit)?;
+    let (c, c_err, a, a_err, chi2) = weighted_line(&x, &y, &e).ok_or(PercolationError::SingularFit)?;
     let dof = sizes.len() - 2;
     let birge = (chi2 / dof as f64).sqrt().max(1.0);
     Ok(PercolationResult {
@@ -657,16 +609,10 @@ pub fn extrapolate(
 /// current rayon pool.
 pub fn estimate_threshold(cfg: &PercolationConfig) -> Result<PercolationResult, PercolationError> {
     if cfg.sizes.len() < 3 {
-        return Err(PercolationError::TooFewSizes {
-            need: 3,
-            got: cfg.sizes.len(),
-        });
+        return Err(PercolationError::TooFewSizes { need: 3, got: cfg.sizes.len() });
     }
     if cfg.samples < 2 {
-        return Err(PercolationError::TooFewSamples {
-            need: 2,
-            got: cfg.samples,
-        });
+        return Err(PercolationError::TooFewSamples { need: 2, got: cfg.samples });
     }
     for (i, &l) in cfg.sizes.iter().enumerate() {
         check_size(l)?;
@@ -740,9 +686,7 @@ mod tests {
     #[test]
     fn diagonal_chain_wraps_both_ways() {
         // Discs along the diagonal, 1.2 * sqrt(2) ~ 1.70 apart: winding (1, 1).
-        let diag: Vec<[f64; 2]> = (0..10)
-            .map(|k| [1.2 * f64::from(k), 1.2 * f64::from(k)])
-            .collect();
+        let diag: Vec<[f64; 2]> = (0..10).map(|k| [1.2 * f64::from(k), 1.2 * f64::from(k)]).collect();
         let ev = wrap_events(&diag, 12.0).unwrap();
         assert_eq!(ev.x, Some(10));
         assert_eq!(ev.y, Some(10));
@@ -750,39 +694,17 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_errors() {
-        assert_eq!(
-            wrap_events(&[], 5.0),
-            Err(PercolationError::InvalidSize(5.0))
-        );
-        assert_eq!(
-            wrap_events(&[[f64::NAN, 0.0]], 6.0),
-            Err(PercolationError::InvalidPosition(0))
-        );
-        let mut cfg = PercolationConfig {
-            sizes: vec![8.0, 16.0],
-            samples: 10,
-            ..PercolationConfig::default()
-        };
-        assert!(matches!(
-            estimate_threshold(&cfg),
-            Err(PercolationError::TooFewSizes { .. })
-        ));
+        assert_eq!(wrap_events(&[], 5.0), Err(PercolationError::InvalidSize(5.0)));
+        assert_eq!(wrap_events(&[[f64::NAN, 0.0]], 6.0), Err(PercolationError::InvalidPosition(0)));
+        let mut cfg = PercolationConfig { sizes: vec![8.0, 16.0], samples: 10, ..PercolationConfig::default() };
+        assert!(matches!(estimate_threshold(&cfg), Err(PercolationError::TooFewSizes { .. })));
         cfg.sizes = vec![8.0, 16.0, 8.0];
-        assert_eq!(
-            estimate_threshold(&cfg),
-            Err(PercolationError::DuplicateSize(8.0))
-        );
+        assert_eq!(estimate_threshold(&cfg), Err(PercolationError::DuplicateSize(8.0)));
         cfg.sizes = vec![8.0, 16.0, f64::INFINITY];
-        assert!(matches!(
-            estimate_threshold(&cfg),
-            Err(PercolationError::InvalidSize(_))
-        ));
+        assert!(matches!(estimate_threshold(&cfg), Err(PercolationError::InvalidSize(_))));
         cfg.sizes = vec![8.0, 12.0, 16.0];
         cfg.samples = 1;
-        assert!(matches!(
-            estimate_threshold(&cfg),
-            Err(PercolationError::TooFewSamples { .. })
-        ));
+        assert!(matches!(estimate_threshold(&cfg), Err(PercolationError::TooFewSamples { .. })));
     }
 
     #[test]
@@ -797,12 +719,8 @@ mod tests {
 
     #[test]
     fn same_seed_same_result_on_one_and_two_threads() {
-        let cfg = PercolationConfig {
-            sizes: vec![8.0, 12.0, 16.0],
-            samples: 64,
-            seed: 7,
-            wrapping: Wrapping::Horizontal,
-        };
+        let cfg =
+            PercolationConfig { sizes: vec![8.0, 12.0, 16.0], samples: 64, seed: 7, wrapping: Wrapping::Horizontal };
         let one = estimate_threshold_with_threads(&cfg, 1).unwrap();
         let two = estimate_threshold_with_threads(&cfg, 2).unwrap();
         assert_eq!(one, two);
@@ -834,12 +752,7 @@ mod tests {
         // from the thresholds of e.g. bond or site models), and a transition width
         // that is neither zero nor huge.
         let est = estimate_size(12.0, 400, 11, Wrapping::Horizontal).unwrap();
-        assert!(
-            (est.n_l - N_C_REFERENCE).abs() < 0.03,
-            "n_L = {} +- {}",
-            est.n_l,
-            est.n_l_err
-        );
+        assert!((est.n_l - N_C_REFERENCE).abs() < 0.03, "n_L = {} +- {}", est.n_l, est.n_l_err);
         assert!(est.width > 0.01 && est.width < 0.15, "width {}", est.width);
         assert!((est.n_mean_err - est.width / 20.0).abs() < 1e-12);
         assert!(est.n_l_err > 0.0 && est.n_l_err < 2.0 * est.n_mean_err);

@@ -46,32 +46,15 @@ impl Counters {
 /// The piece of trajectory the swimmer is on, and how it ends.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Segment {
-    Free {
-        start: Vec2,
-        velocity: Vec2,
-        t0: Time,
-        departed: Option<ObstacleId>,
-        end: FreeEnd,
-    },
-    Slide {
-        disc: Obstacle,
-        from: Vec2,
-        theta: Vec2,
-        t0: Time,
-        duration: f64,
-        end: SlideEnd,
-    },
+    Free { start: Vec2, velocity: Vec2, t0: Time, departed: Option<ObstacleId>, end: FreeEnd },
+    Slide { disc: Obstacle, from: Vec2, theta: Vec2, t0: Time, duration: f64, end: SlideEnd },
 }
 
 impl Segment {
     /// When the segment's event happens, if ever.
     pub fn end_time(&self) -> Option<Time> {
         match self {
-            Segment::Free {
-                t0,
-                end: FreeEnd::Hit { duration, .. },
-                ..
-            } => Some(t0.add_f64(*duration)),
+            Segment::Free { t0, end: FreeEnd::Hit { duration, .. }, .. } => Some(t0.add_f64(*duration)),
             Segment::Free { .. } => None,
             Segment::Slide { t0, duration, .. } => Some(t0.add_f64(*duration)),
         }
@@ -87,12 +70,9 @@ impl Segment {
     #[inline]
     pub fn position_at(&self, t: Time, curvature: f64) -> Vec2 {
         match self {
-            Segment::Free {
-                start,
-                velocity,
-                t0,
-                ..
-            } => Orbit::new(*start, *velocity, curvature).position(t.minus(*t0)),
+            Segment::Free { start, velocity, t0, .. } => {
+                Orbit::new(*start, *velocity, curvature).position(t.minus(*t0))
+            }
             Segment::Slide { disc, from, t0, .. } => disc.centre + from.rotate_by(t.minus(*t0)),
         }
     }
@@ -139,9 +119,7 @@ pub enum RunStatus {
 pub enum SimError {
     #[error(transparent)]
     Params(#[from] ParamError),
-    #[error(
-        "no void point found for the start after {tries} tries at density {density}: lower the density"
-    )]
+    #[error("no void point found for the start after {tries} tries at density {density}: lower the density")]
     NoVoid { tries: u32, density: f64 },
 }
 
@@ -170,11 +148,7 @@ impl Tracer {
     }
 
     /// A tracer at a uniform random void point with a uniform random direction.
-    pub fn new<S: ObstacleSource>(
-        params: Params,
-        seeds: Seeds,
-        source: &mut S,
-    ) -> Result<Tracer, SimError> {
+    pub fn new<S: ObstacleSource>(params: Params, seeds: Seeds, source: &mut S) -> Result<Tracer, SimError> {
         params.validate()?;
         let mut rng = tracer_rng(seeds.start);
         let (lo, size) = match params.geometry {
@@ -184,30 +158,18 @@ impl Tracer {
         const TRIES: u32 = 1_000_000;
         let mut start = None;
         for _ in 0..TRIES {
-            let p = Vec2::new(
-                lo + size * rng.random::<f64>(),
-                lo + size * rng.random::<f64>(),
-            );
+            let p = Vec2::new(lo + size * rng.random::<f64>(), lo + size * rng.random::<f64>());
             if Disorder::is_void(source, p) {
                 start = Some(p);
                 break;
             }
         }
         let Some(start) = start else {
-            return Err(SimError::NoVoid {
-                tries: TRIES,
-                density: params.density,
-            });
+            return Err(SimError::NoVoid { tries: TRIES, density: params.density });
         };
         let velocity = Vec2::from_angle(TAU * rng.random::<f64>());
         let sampler = Sampler::new(&params, Time::from_f64(params.equilibrate));
-        let placeholder = Segment::Free {
-            start,
-            velocity,
-            t0: Time::ZERO,
-            departed: None,
-            end: FreeEnd::Beyond,
-        };
+        let placeholder = Segment::Free { start, velocity, t0: Time::ZERO, departed: None, end: FreeEnd::Beyond };
         let mut tracer = Tracer {
             params,
             seeds,
@@ -254,12 +216,7 @@ impl Tracer {
     }
 
     /// Advances the tracer until it finishes or reaches the limit.
-    pub fn run<S: ObstacleSource, O: Observer>(
-        &mut self,
-        source: &mut S,
-        limit: RunLimit,
-        obs: &mut O,
-    ) -> RunStatus {
+    pub fn run<S: ObstacleSource, O: Observer>(&mut self, source: &mut S, limit: RunLimit, obs: &mut O) -> RunStatus {
         let end = self.sampler.end();
         let pause_at = limit.until.map(Time::from_f64).filter(|u| u.lt(end));
         let mut events_left = limit.max_events.unwrap_or(u64::MAX);
@@ -333,36 +290,22 @@ impl Tracer {
         self.counters.events += 1;
         let counted = self.in_window(e);
         match self.segment {
-            Segment::Free {
-                end:
-                    FreeEnd::Hit {
-                        obstacle,
-                        point,
-                        velocity,
-                        ..
-                    },
-                ..
-            } => {
+            Segment::Free { end: FreeEnd::Hit { obstacle, point, velocity, .. }, .. } => {
                 if counted {
                     self.counters.collisions += 1;
                 }
                 obs.event(e, point, EventKind::Collision, Some(&obstacle));
                 let normal = (point - obstacle.centre).normalized();
                 match self.params.rule {
-                    Rule::WallFollow => {
-                        self.start_slide(source, obstacle, normal, velocity, None, e, obs)
-                    }
+                    Rule::WallFollow => self.start_slide(source, obstacle, normal, velocity, None, e, obs),
                     Rule::Specular => {
-                        let reflected =
-                            (velocity - normal * (2.0 * velocity.dot(normal))).normalized();
+                        let reflected = (velocity - normal * (2.0 * velocity.dot(normal))).normalized();
                         self.start_free(source, point, reflected, Some(obstacle.id), e, obs);
                     }
                 }
             }
             Segment::Free { .. } => {}
-            Segment::Slide {
-                disc, theta, end, ..
-            } => {
+            Segment::Slide { disc, theta, end, .. } => {
                 self.close_wall_time(e);
                 match end {
                     SlideEnd::Exit { at } => {
@@ -398,14 +341,7 @@ impl Tracer {
         let allow = self.zero_chain < ZERO_CHAIN_LIMIT;
         let (duration, end) = find_slide_end(source, &disc, from, target, arrived_from, allow);
         self.note_length(duration);
-        self.segment = Segment::Slide {
-            disc,
-            from,
-            theta,
-            t0,
-            duration,
-            end,
-        };
+        self.segment = Segment::Slide { disc, from, theta, t0, duration, end };
         obs.segment(&self.segment);
     }
 
@@ -425,32 +361,21 @@ impl Tracer {
         if let FreeEnd::Hit { duration, .. } = end {
             self.note_length(duration);
         }
-        self.segment = Segment::Free {
-            start,
-            velocity,
-            t0,
-            departed,
-            end,
-        };
+        self.segment = Segment::Free { start, velocity, t0, departed, end };
         obs.segment(&self.segment);
         if end == FreeEnd::Orbiting {
             obs.event(t0, start, EventKind::Orbiting, None);
             self.counters.orbiting = true;
             let kappa = self.curvature();
             let segment = self.segment;
-            self.sampler
-                .finish_on_orbit(t0, |t| segment.position_at(t, kappa));
+            self.sampler.finish_on_orbit(t0, |t| segment.position_at(t, kappa));
             self.time = self.sampler.end();
             self.finished = true;
         }
     }
 
     fn note_length(&mut self, duration: f64) {
-        if duration == 0.0 {
-            self.zero_chain += 1
-        } else {
-            self.zero_chain = 0
-        }
+        if duration == 0.0 { self.zero_chain += 1 } else { self.zero_chain = 0 }
     }
 
     /// The position now (at [`Tracer::time`]).

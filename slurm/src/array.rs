@@ -22,8 +22,7 @@ pub fn split_array(total: u64, max_array_size: u64) -> Result<Vec<(u64, u64)>, A
     if max_array_size == 0 {
         return Err(ArrayError::ArraysDisabled);
     }
-    let mut chunks =
-        Vec::with_capacity(usize::try_from(total.div_ceil(max_array_size)).unwrap_or(0));
+    let mut chunks = Vec::with_capacity(usize::try_from(total.div_ceil(max_array_size)).unwrap_or(0));
     let mut remaining = total;
     while remaining > 0 {
         let size = remaining.min(max_array_size);
@@ -64,10 +63,7 @@ mod tests {
             assert!(chunks.iter().all(|&(a, b)| a == 0 && b < max));
             assert_eq!(chunks.len() as u64, n.div_ceil(max));
         }
-        assert_eq!(
-            split_array(2500, 1001),
-            Ok(vec![(0, 1000), (0, 1000), (0, 497)])
-        );
+        assert_eq!(split_array(2500, 1001), Ok(vec![(0, 1000), (0, 1000), (0, 497)]));
     }
 
     #[test]

@@ -30,11 +30,7 @@ pub enum CommandError {
     },
     /// The program ran and failed.
     #[error("{command} failed ({status}): {stderr}")]
-    Failed {
-        command: String,
-        status: String,
-        stderr: String,
-    },
+    Failed { command: String, status: String, stderr: String },
     /// `sacct` on a cluster without accounting storage.
     #[error("SLURM accounting is disabled on this cluster: sacct cannot be used ({stderr})")]
     AccountingDisabled { stderr: String },
@@ -84,9 +80,7 @@ impl SlurmCli {
 
     /// Commands found in `dir`.
     pub fn with_bin_dir(dir: impl Into<PathBuf>) -> Self {
-        Self {
-            bin_dir: Some(dir.into()),
-        }
+        Self { bin_dir: Some(dir.into()) }
     }
 
     fn program(&self, name: &str) -> PathBuf {
@@ -105,22 +99,13 @@ impl SlurmCli {
     ) -> Result<(bool, String, String, String), CommandError> {
         let mut cmd = Command::new(self.program(name));
         cmd.args(args)
-            .stdin(if stdin.is_some() {
-                Stdio::piped()
-            } else {
-                Stdio::null()
-            })
+            .stdin(if stdin.is_some() { Stdio::piped() } else { Stdio::null() })
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        let io = |source: std::io::Error| CommandError::Io {
-            program: name.to_owned(),
-            source,
-        };
+        let io = |source: std::io::Error| CommandError::Io { program: name.to_owned(), source };
         let mut child = cmd.spawn().map_err(|e| {
             if e.kind() == std::io::ErrorKind::NotFound {
-                CommandError::NotFound {
-                    program: name.to_owned(),
-                }
+                CommandError::NotFound { program: name.to_owned() }
             } else {
                 io(e)
             }
@@ -148,11 +133,7 @@ impl SlurmCli {
         CommandError::Failed {
             command: format!("{name} {}", args.join(" ")).trim_end().to_owned(),
             status,
-            stderr: if stderr.is_empty() {
-                "(no message)".to_owned()
-            } else {
-                stderr
-            },
+            stderr: if stderr.is_empty() { "(no message)".to_owned() } else { stderr },
         }
     }
 
@@ -170,10 +151,7 @@ impl SlurmCli {
 }
 
 fn parse_err(program: &str) -> impl FnOnce(JobParseError) -> CommandError + '_ {
-    move |source| CommandError::Parse {
-        program: program.to_owned(),
-        source,
-    }
+    move |source| CommandError::Parse { program: program.to_owned(), source }
 }
 
 fn id_list(ids: &[u64]) -> String {
@@ -216,12 +194,7 @@ impl SlurmCommands for SlurmCli {
     }
 
     fn scontrol_show_job(&self, job_id: u64) -> Result<Vec<JobInfo>, CommandError> {
-        let args = vec![
-            "show".to_owned(),
-            "job".to_owned(),
-            "-o".to_owned(),
-            job_id.to_string(),
-        ];
+        let args = vec!["show".to_owned(), "job".to_owned(), "-o".to_owned(), job_id.to_string()];
         match self.query("scontrol", &args)? {
             None => Ok(Vec::new()),
             Some(out) => jobs::parse_scontrol_show_job(&out).map_err(parse_err("scontrol")),
@@ -269,14 +242,9 @@ mod tests {
     fn missing_sbatch_is_a_clear_error() {
         let cli = SlurmCli::with_bin_dir("/nonexistent/meander-test-bin");
         let err = cli.submit("#!/bin/bash\n").map(|_| ()).err();
-        let Some(err) = err else {
-            panic!("submitted without sbatch")
-        };
+        let Some(err) = err else { panic!("submitted without sbatch") };
         assert!(matches!(err, CommandError::NotFound { .. }));
-        assert_eq!(
-            err.to_string(),
-            "sbatch not found: is SLURM installed and on PATH?"
-        );
+        assert_eq!(err.to_string(), "sbatch not found: is SLURM installed and on PATH?");
     }
 
     #[test]

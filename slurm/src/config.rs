@@ -38,9 +38,7 @@ impl SlurmConfig {
             if key.is_empty() || key.contains(char::is_whitespace) {
                 continue;
             }
-            entries
-                .entry(key.to_owned())
-                .or_insert_with(|| value.trim().to_owned());
+            entries.entry(key.to_owned()).or_insert_with(|| value.trim().to_owned());
         }
         Self { entries }
     }
@@ -61,10 +59,7 @@ impl SlurmConfig {
             Some(value) => {
                 // Some versions print units after numbers ("300 sec"); take the number.
                 let first = value.split_whitespace().next().unwrap_or("");
-                first.parse().map_err(|_| ConfigError::NotANumber {
-                    key: key.to_owned(),
-                    value: value.to_owned(),
-                })
+                first.parse().map_err(|_| ConfigError::NotANumber { key: key.to_owned(), value: value.to_owned() })
             }
         }
     }

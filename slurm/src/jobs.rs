@@ -28,11 +28,7 @@ pub enum JobParseError {
     InvalidJobId(String),
     /// A line that does not have the expected shape.
     #[error("cannot parse {what} line {line:?}: {reason}")]
-    BadLine {
-        what: &'static str,
-        line: String,
-        reason: String,
-    },
+    BadLine { what: &'static str, line: String, reason: String },
 }
 
 /// The id sbatch gave a new job (for an array: the array job id).
@@ -46,20 +42,13 @@ pub struct SubmittedJob {
 /// Parses the stdout of `sbatch --parsable`: `12345` or `12345;cluster` (the last
 /// non-empty line, should anything come before it).
 pub fn parse_sbatch_parsable(stdout: &str) -> Result<SubmittedJob, JobParseError> {
-    let line = stdout
-        .lines()
-        .map(str::trim)
-        .rfind(|l| !l.is_empty())
-        .ok_or(JobParseError::NoJobId)?;
+    let line = stdout.lines().map(str::trim).rfind(|l| !l.is_empty()).ok_or(JobParseError::NoJobId)?;
     let (id, cluster) = match line.split_once(';') {
         Some((id, cluster)) => (id.trim(), Some(cluster.trim().to_owned())),
         None => (line, None),
     };
     let job_id = parse_u64(id).ok_or_else(|| JobParseError::InvalidJobId(line.to_owned()))?;
-    Ok(SubmittedJob {
-        job_id,
-        cluster: cluster.filter(|c| !c.is_empty()),
-    })
+    Ok(SubmittedJob { job_id, cluster: cluster.filter(|c| !c.is_empty()) })
 }
 
 fn parse_u64(s: &str) -> Option<u64> {
@@ -93,11 +82,7 @@ impl JobState {
     /// Parses a state as squeue `%T` / scontrol / sacct print it (`CANCELLED by 0` and a
     /// trailing `+` are accepted), or squeue's short codes (`PD`, `R`, `CG`, ...).
     pub fn parse(text: &str) -> JobState {
-        let word = text
-            .split_whitespace()
-            .next()
-            .unwrap_or("")
-            .trim_end_matches('+');
+        let word = text.split_whitespace().next().unwrap_or("").trim_end_matches('+');
         match word.to_ascii_uppercase().as_str() {
             "PENDING" | "PD" => JobState::Pending,
             "RUNNING" | "R" => JobState::Running,
@@ -187,20 +172,12 @@ pub struct JobRef {
 impl JobRef {
     /// A whole job.
     pub fn job(job_id: u64) -> Self {
-        JobRef {
-            job_id,
-            array: ArrayPart::Whole,
-            step: None,
-        }
+        JobRef { job_id, array: ArrayPart::Whole, step: None }
     }
 
     /// One array element.
     pub fn task(job_id: u64, task: u64) -> Self {
-        JobRef {
-            job_id,
-            array: ArrayPart::Task(task),
-            step: None,
-        }
+        JobRef { job_id, array: ArrayPart::Task(task), step: None }
     }
 
     /// Parses `123`, `123_4`, `123_[5-9%2]`, `123_[1,3,5-7]`, optionally with `.step`.
@@ -223,11 +200,7 @@ impl JobRef {
                 }
             }
         };
-        Ok(JobRef {
-            job_id: parse_u64(id).ok_or_else(bad)?,
-            array,
-            step,
-        })
+        Ok(JobRef { job_id: parse_u64(id).ok_or_else(bad)?, array, step })
     }
 }
 
@@ -260,16 +233,8 @@ impl fmt::Display for JobRef {
             ArrayPart::Whole => {}
             ArrayPart::Task(t) => write!(f, "_{t}")?,
             ArrayPart::Pending { ranges, throttle } => {
-                let list: Vec<String> = ranges
-                    .iter()
-                    .map(|&(a, b)| {
-                        if a == b {
-                            a.to_string()
-                        } else {
-                            format!("{a}-{b}")
-                        }
-                    })
-                    .collect();
+                let list: Vec<String> =
+                    ranges.iter().map(|&(a, b)| if a == b { a.to_string() } else { format!("{a}-{b}") }).collect();
                 write!(f, "_[{}", list.join(","))?;
                 if let Some(k) = throttle {
                     write!(f, "%{k}")?;
@@ -297,14 +262,10 @@ pub struct QueueEntry {
 pub fn parse_squeue(text: &str) -> Result<Vec<QueueEntry>, JobParseError> {
     let mut out = Vec::new();
     for line in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
-        let bad = |reason: &str| JobParseError::BadLine {
-            what: "squeue",
-            line: line.to_owned(),
-            reason: reason.to_owned(),
-        };
+        let bad =
+            |reason: &str| JobParseError::BadLine { what: "squeue", line: line.to_owned(), reason: reason.to_owned() };
         let mut parts = line.splitn(3, '|');
-        let (Some(id), Some(state), Some(reason)) = (parts.next(), parts.next(), parts.next())
-        else {
+        let (Some(id), Some(state), Some(reason)) = (parts.next(), parts.next(), parts.next()) else {
             return Err(bad("expected three '|'-separated fields (%i|%T|%r)"));
         };
         let job = JobRef::parse(id).map_err(|e| bad(&e.to_string()))?;
@@ -330,18 +291,11 @@ pub struct SacctEntry {
 pub fn parse_sacct(text: &str) -> Result<Vec<SacctEntry>, JobParseError> {
     let mut out = Vec::new();
     for line in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
-        let bad = |reason: String| JobParseError::BadLine {
-            what: "sacct",
-            line: line.to_owned(),
-            reason,
-        };
+        let bad = |reason: String| JobParseError::BadLine { what: "sacct", line: line.to_owned(), reason };
         let Some((id, state)) = line.split_once('|') else {
             return Err(bad("expected JobID|State".into()));
         };
-        out.push(SacctEntry {
-            job: JobRef::parse(id).map_err(|e| bad(e.to_string()))?,
-            state: JobState::parse(state),
-        });
+        out.push(SacctEntry { job: JobRef::parse(id).map_err(|e| bad(e.to_string()))?, state: JobState::parse(state) });
     }
     Ok(out)
 }
@@ -375,10 +329,7 @@ impl JobInfo {
     /// Walltime left, from `TimeLimit - RunTime` (independent of time zones); `None`
     /// when there is no limit.
     pub fn remaining_seconds(&self) -> Option<u64> {
-        Some(
-            self.time_limit_seconds?
-                .saturating_sub(self.run_time_seconds.unwrap_or(0)),
-        )
+        Some(self.time_limit_seconds?.saturating_sub(self.run_time_seconds.unwrap_or(0)))
     }
 }
 
@@ -388,8 +339,7 @@ impl JobInfo {
 fn split_record(line: &str) -> BTreeMap<String, String> {
     let key_like = |k: &str| {
         k.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
-            && k.chars()
-                .all(|c| c.is_ascii_alphanumeric() || "_:/".contains(c))
+            && k.chars().all(|c| c.is_ascii_alphanumeric() || "_:/".contains(c))
     };
     let mut pairs: Vec<(String, String)> = Vec::new();
     for word in line.split(' ') {
@@ -416,15 +366,9 @@ pub fn parse_scontrol_show_job(text: &str) -> Result<Vec<JobInfo>, JobParseError
     let mut out = Vec::new();
     for line in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
         let fields = split_record(line);
-        let bad = |reason: String| JobParseError::BadLine {
-            what: "scontrol show job",
-            line: line.to_owned(),
-            reason,
-        };
+        let bad = |reason: String| JobParseError::BadLine { what: "scontrol show job", line: line.to_owned(), reason };
         let get = |k: &str| fields.get(k).map(String::as_str);
-        let job_id = get("JobId")
-            .and_then(parse_u64)
-            .ok_or_else(|| bad("no numeric JobId".into()))?;
+        let job_id = get("JobId").and_then(parse_u64).ok_or_else(|| bad("no numeric JobId".into()))?;
         let state = JobState::parse(get("JobState").ok_or_else(|| bad("no JobState".into()))?);
         let end_time = match get("EndTime") {
             None | Some("Unknown") | Some("None") | Some("N/A") => None,
@@ -443,9 +387,7 @@ pub fn parse_scontrol_show_job(text: &str) -> Result<Vec<JobInfo>, JobParseError
             array_job_id: get("ArrayJobId").and_then(parse_u64),
             array_task_id: get("ArrayTaskId").map(str::to_owned),
             state,
-            reason: get("Reason")
-                .filter(|r| *r != "None" && !r.is_empty())
-                .map(str::to_owned),
+            reason: get("Reason").filter(|r| *r != "None" && !r.is_empty()).map(str::to_owned),
             end_time,
             time_limit_seconds,
             run_time_seconds,
@@ -462,25 +404,13 @@ mod tests {
 
     #[test]
     fn sbatch_parsable() {
-        assert_eq!(
-            parse_sbatch_parsable("12345\n"),
-            Ok(SubmittedJob {
-                job_id: 12345,
-                cluster: None
-            })
-        );
+        assert_eq!(parse_sbatch_parsable("12345\n"), Ok(SubmittedJob { job_id: 12345, cluster: None }));
         assert_eq!(
             parse_sbatch_parsable("12345;cluster-a\n"),
-            Ok(SubmittedJob {
-                job_id: 12345,
-                cluster: Some("cluster-a".into())
-            })
+            Ok(SubmittedJob { job_id: 12345, cluster: Some("cluster-a".into()) })
         );
         assert_eq!(parse_sbatch_parsable("  \n"), Err(JobParseError::NoJobId));
-        assert!(matches!(
-            parse_sbatch_parsable("Submitted batch job 5"),
-            Err(JobParseError::InvalidJobId(_))
-        ));
+        assert!(matches!(parse_sbatch_parsable("Submitted batch job 5"), Err(JobParseError::InvalidJobId(_))));
     }
 
     #[test]
@@ -490,27 +420,19 @@ mod tests {
         let pending = JobRef::parse("123_[5-9%2]");
         assert_eq!(
             pending.as_ref().map(|j| &j.array),
-            Ok(&ArrayPart::Pending {
-                ranges: vec![(5, 9)],
-                throttle: Some(2)
-            })
+            Ok(&ArrayPart::Pending { ranges: vec![(5, 9)], throttle: Some(2) })
         );
         let list = JobRef::parse("7_[1,3,5-7]");
         assert_eq!(
             list.as_ref().map(|j| &j.array),
-            Ok(&ArrayPart::Pending {
-                ranges: vec![(1, 1), (3, 3), (5, 7)],
-                throttle: None
-            })
+            Ok(&ArrayPart::Pending { ranges: vec![(1, 1), (3, 3), (5, 7)], throttle: None })
         );
         let step = JobRef::parse("123_4.batch");
         assert_eq!(step.as_ref().map(|j| j.step.as_deref()), Ok(Some("batch")));
         for s in ["123_[5-9%2]", "7_[1,3,5-7]", "123_4.batch", "9", "9.extern"] {
             assert_eq!(JobRef::parse(s).map(|j| j.to_string()), Ok(s.to_owned()));
         }
-        for bad in [
-            "", "abc", "12_", "12_x", "12_[9-5]", "12_[1-", "_3", "1.", "12_[a]",
-        ] {
+        for bad in ["", "abc", "12_", "12_x", "12_[9-5]", "12_[1-", "_3", "1.", "12_[a]"] {
             assert!(JobRef::parse(bad).is_err(), "{bad:?} parsed");
         }
     }
@@ -523,10 +445,7 @@ mod tests {
         assert_eq!(JobState::parse("OUT_OF_MEMORY"), JobState::OutOfMemory);
         assert_eq!(JobState::parse("NODE_FAIL"), JobState::NodeFail);
         assert_eq!(JobState::parse("TO"), JobState::Timeout);
-        assert_eq!(
-            JobState::parse("SUSPENDED"),
-            JobState::Unknown("SUSPENDED".into())
-        );
+        assert_eq!(JobState::parse("SUSPENDED"), JobState::Unknown("SUSPENDED".into()));
         assert!(JobState::parse("SUSPENDED").is_active());
         assert!(JobState::parse("BOOT_FAIL").is_finished());
         assert!(JobState::Completing.is_active());
@@ -537,19 +456,14 @@ mod tests {
     #[test]
     fn squeue_fixtures_from_real_slurm() {
         let running = parse_squeue(include_str!("../tests/fixtures/squeue_running.txt"));
-        let Ok(running) = running else {
-            panic!("{running:?}")
-        };
+        let Ok(running) = running else { panic!("{running:?}") };
         assert_eq!(running.len(), 4);
         assert_eq!(
             running[0],
             QueueEntry {
                 job: JobRef {
                     job_id: 6,
-                    array: ArrayPart::Pending {
-                        ranges: vec![(2, 5)],
-                        throttle: Some(2)
-                    },
+                    array: ArrayPart::Pending { ranges: vec![(2, 5)], throttle: Some(2) },
                     step: None
                 },
                 state: JobState::Pending,
@@ -562,9 +476,7 @@ mod tests {
         assert_eq!(running[2].reason, None);
 
         let after = parse_squeue(include_str!("../tests/fixtures/squeue_after_cancel.txt"));
-        let Ok(after) = after else {
-            panic!("{after:?}")
-        };
+        let Ok(after) = after else { panic!("{after:?}") };
         let states: Vec<_> = after.iter().map(|e| e.state.as_str()).collect();
         assert_eq!(
             states,
@@ -591,9 +503,7 @@ mod tests {
 
     #[test]
     fn scontrol_show_job_fixtures() {
-        let arr = parse_scontrol_show_job(include_str!(
-            "../tests/fixtures/scontrol_show_job_array_running.txt"
-        ));
+        let arr = parse_scontrol_show_job(include_str!("../tests/fixtures/scontrol_show_job_array_running.txt"));
         let Ok(arr) = arr else { panic!("{arr:?}") };
         assert_eq!(arr.len(), 3);
         assert_eq!(arr[0].job_id, 6);
@@ -604,25 +514,15 @@ mod tests {
         assert_eq!(arr[1].job_id, 9);
         assert_eq!(arr[1].array_job_id, Some(6));
         assert_eq!(arr[1].state, JobState::Running);
-        assert_eq!(
-            arr[1].end_time.map(|t| t.to_string()),
-            Some("2026-12-13T23:40:21".into())
-        );
+        assert_eq!(arr[1].end_time.map(|t| t.to_string()), Some("2026-12-13T23:40:21".into()));
         assert_eq!(arr[1].time_limit_seconds, Some(300));
         assert_eq!(arr[1].run_time_seconds, Some(1));
         assert_eq!(arr[1].remaining_seconds(), Some(299));
         assert_eq!(arr[1].restarts, Some(0));
-        assert_eq!(
-            arr[1].fields.get("StdOut").map(String::as_str),
-            Some("/tmp/sl/b-6_1.out")
-        );
+        assert_eq!(arr[1].fields.get("StdOut").map(String::as_str), Some("/tmp/sl/b-6_1.out"));
 
-        let cancelled = parse_scontrol_show_job(include_str!(
-            "../tests/fixtures/scontrol_show_job_cancelled.txt"
-        ));
-        let Ok(cancelled) = cancelled else {
-            panic!("{cancelled:?}")
-        };
+        let cancelled = parse_scontrol_show_job(include_str!("../tests/fixtures/scontrol_show_job_cancelled.txt"));
+        let Ok(cancelled) = cancelled else { panic!("{cancelled:?}") };
         assert_eq!(cancelled[0].state, JobState::Cancelled);
         assert_eq!(cancelled[0].time_limit_seconds, Some(86_400));
         assert_eq!(cancelled[0].array_job_id, None);
@@ -634,14 +534,8 @@ mod tests {
                     EndTime=Unknown WorkDir=/tmp/a b/c Command=/tmp/a b/run.sh";
         let info = parse_scontrol_show_job(line);
         let Ok(info) = info else { panic!("{info:?}") };
-        assert_eq!(
-            info[0].fields.get("JobName").map(String::as_str),
-            Some("x y")
-        );
-        assert_eq!(
-            info[0].fields.get("WorkDir").map(String::as_str),
-            Some("/tmp/a b/c")
-        );
+        assert_eq!(info[0].fields.get("JobName").map(String::as_str), Some("x y"));
+        assert_eq!(info[0].fields.get("WorkDir").map(String::as_str), Some("/tmp/a b/c"));
         assert_eq!(info[0].time_limit_seconds, None);
         assert_eq!(info[0].remaining_seconds(), None);
         assert_eq!(info[0].end_time, None);
@@ -653,9 +547,7 @@ mod tests {
     fn sacct() {
         let text = "12|COMPLETED\n12.batch|COMPLETED\n13_1|CANCELLED by 0\n13_[2-5]|PENDING\n";
         let entries = parse_sacct(text);
-        let Ok(entries) = entries else {
-            panic!("{entries:?}")
-        };
+        let Ok(entries) = entries else { panic!("{entries:?}") };
         assert_eq!(entries.len(), 4);
         assert_eq!(entries[1].job.step.as_deref(), Some("batch"));
         assert_eq!(entries[2].state, JobState::Cancelled);

@@ -24,11 +24,9 @@ pub mod walltime;
 pub use array::{ArrayError, split_array};
 pub use command::{CommandError, SlurmCli, SlurmCommands};
 pub use config::{ConfigError, SlurmConfig};
-pub use jobs::{
-    ArrayPart, JobInfo, JobParseError, JobRef, JobState, QueueEntry, SacctEntry, SubmittedJob,
-};
+pub use jobs::{ArrayPart, JobInfo, JobParseError, JobRef, JobState, QueueEntry, SacctEntry, SubmittedJob};
 pub use script::{
-    CoordinatorJobSpec, ScriptError, TimeLimit, WorkerJobSpec, render_coordinator_script,
-    render_worker_script, shell_escape,
+    CoordinatorJobSpec, ScriptError, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
+    shell_escape,
 };
 pub use walltime::{SlurmEnv, SlurmTimestamp, TimeError, remaining_walltime};

@@ -28,9 +28,7 @@ pub const MAX_SIGNAL_LEAD_SECONDS: u32 = 65535;
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ScriptError {
     /// The time limit text is not one of the forms sbatch takes.
-    #[error(
-        "invalid time limit {input:?}: {reason} (expected HH:MM:SS, MM:SS, D-HH:MM:SS, D-HH:MM, D-HH or minutes)"
-    )]
+    #[error("invalid time limit {input:?}: {reason} (expected HH:MM:SS, MM:SS, D-HH:MM:SS, D-HH:MM, D-HH or minutes)")]
     InvalidTimeLimit { input: String, reason: String },
     /// A field of the spec has a value that cannot go into the script.
     #[error("invalid {field}: {reason}")]
@@ -41,10 +39,7 @@ pub enum ScriptError {
 }
 
 fn invalid(field: &'static str, reason: impl Into<String>) -> ScriptError {
-    ScriptError::InvalidField {
-        field,
-        reason: reason.into(),
-    }
+    ScriptError::InvalidField { field, reason: reason.into() }
 }
 
 /// A job's time limit, in seconds (at least one).
@@ -61,11 +56,8 @@ pub struct TimeLimit {
 impl TimeLimit {
     /// Parses a time limit as given to `sbatch --time`.
     pub fn parse(input: &str) -> Result<Self, ScriptError> {
-        let seconds =
-            parse_duration_seconds(input).map_err(|reason| ScriptError::InvalidTimeLimit {
-                input: input.to_owned(),
-                reason,
-            })?;
+        let seconds = parse_duration_seconds(input)
+            .map_err(|reason| ScriptError::InvalidTimeLimit { input: input.to_owned(), reason })?;
         if seconds.div_ceil(60) >= u64::from(u32::MAX) {
             return Err(ScriptError::InvalidTimeLimit {
                 input: input.to_owned(),
@@ -98,11 +90,7 @@ impl TimeLimit {
     pub fn to_sbatch(&self) -> String {
         let (d, rem) = (self.seconds / 86_400, self.seconds % 86_400);
         let (h, m, s) = (rem / 3600, (rem % 3600) / 60, rem % 60);
-        if d > 0 {
-            format!("{d}-{h:02}:{m:02}:{s:02}")
-        } else {
-            format!("{h:02}:{m:02}:{s:02}")
-        }
+        if d > 0 { format!("{d}-{h:02}:{m:02}:{s:02}") } else { format!("{h:02}:{m:02}:{s:02}") }
     }
 }
 
@@ -139,16 +127,11 @@ fn parse_field(text: &str, what: &str) -> Result<u64, String> {
     if !text.bytes().all(|b| b.is_ascii_digit()) {
         return Err(format!("the {what} field {text:?} is not a whole number"));
     }
-    text.parse::<u64>()
-        .map_err(|_| format!("the {what} field {text:?} is too large"))
+    text.parse::<u64>().map_err(|_| format!("the {what} field {text:?} is too large"))
 }
 
 fn below(value: u64, limit: u64, what: &str) -> Result<u64, String> {
-    if value >= limit {
-        Err(format!("{what} must be below {limit}, got {value}"))
-    } else {
-        Ok(value)
-    }
+    if value >= limit { Err(format!("{what} must be below {limit}, got {value}")) } else { Ok(value) }
 }
 
 /// Parses a SLURM duration (`MM`, `MM:SS`, `HH:MM:SS`, `D-HH[:MM[:SS]]`) into seconds;
@@ -166,22 +149,16 @@ pub(crate) fn parse_duration_seconds(input: &str) -> Result<u64, String> {
     let parts: Vec<&str> = clock.split(':').collect();
     let (h, m, s) = match (days, parts.as_slice()) {
         (None, [m]) => (0, parse_field(m, "minutes")?, 0),
-        (None, [m, s]) => (
-            0,
-            parse_field(m, "minutes")?,
-            below(parse_field(s, "seconds")?, 60, "seconds")?,
-        ),
+        (None, [m, s]) => (0, parse_field(m, "minutes")?, below(parse_field(s, "seconds")?, 60, "seconds")?),
         (None, [h, m, s]) => (
             parse_field(h, "hours")?,
             below(parse_field(m, "minutes")?, 60, "minutes")?,
             below(parse_field(s, "seconds")?, 60, "seconds")?,
         ),
         (Some(_), [h]) => (below(parse_field(h, "hours")?, 24, "hours")?, 0, 0),
-        (Some(_), [h, m]) => (
-            below(parse_field(h, "hours")?, 24, "hours")?,
-            below(parse_field(m, "minutes")?, 60, "minutes")?,
-            0,
-        ),
+        (Some(_), [h, m]) => {
+            (below(parse_field(h, "hours")?, 24, "hours")?, below(parse_field(m, "minutes")?, 60, "minutes")?, 0)
+        }
         (Some(_), [h, m, s]) => (
             below(parse_field(h, "hours")?, 24, "hours")?,
             below(parse_field(m, "minutes")?, 60, "minutes")?,
@@ -266,12 +243,7 @@ impl WorkerJobSpec {
     /// A spec with the conventional paths of campaign folder `dir`: URL file
     /// `dir/coordinator.url`, token `dir/token`, logs in `dir/slurm-logs`; job name
     /// `meander-worker`, one CPU per task, no throttle, default signal lead.
-    pub fn for_campaign(
-        dir: &Path,
-        worker_command: PathBuf,
-        time_limit: TimeLimit,
-        array_size: u64,
-    ) -> Self {
+    pub fn for_campaign(dir: &Path, worker_command: PathBuf, time_limit: TimeLimit, array_size: u64) -> Self {
         Self {
             job_name: "meander-worker".into(),
             array_size,
@@ -362,9 +334,7 @@ fn check_line_text(field: &'static str, value: &str) -> Result<(), ScriptError> 
 }
 
 fn path_text<'a>(field: &'static str, path: &'a Path) -> Result<&'a str, ScriptError> {
-    let text = path
-        .to_str()
-        .ok_or_else(|| invalid(field, format!("{} is not valid UTF-8", path.display())))?;
+    let text = path.to_str().ok_or_else(|| invalid(field, format!("{} is not valid UTF-8", path.display())))?;
     check_line_text(field, text)?;
     Ok(text)
 }
@@ -373,10 +343,7 @@ fn check_mem(mem: &str) -> Result<(), ScriptError> {
     let digits = mem.trim_end_matches(['K', 'M', 'G', 'T', 'k', 'm', 'g', 't']);
     let suffix_len = mem.len() - digits.len();
     if digits.is_empty() || suffix_len > 1 || !digits.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(invalid(
-            "mem",
-            format!("{mem:?} is not a memory size such as 4G, 500M or 2048 (megabytes)"),
-        ));
+        return Err(invalid("mem", format!("{mem:?} is not a memory size such as 4G, 500M or 2048 (megabytes)")));
     }
     Ok(())
 }
@@ -429,11 +396,7 @@ impl Header<'_> {
         line(self.signal.clone());
         for extra in self.extra {
             check_line_text("extra_sbatch_lines", extra)?;
-            let option = extra
-                .trim()
-                .strip_prefix("#SBATCH")
-                .map(str::trim_start)
-                .unwrap_or(extra.trim());
+            let option = extra.trim().strip_prefix("#SBATCH").map(str::trim_start).unwrap_or(extra.trim());
             if !option.starts_with('-') {
                 return Err(invalid(
                     "extra_sbatch_lines",
@@ -456,9 +419,7 @@ fn check_signal_lead(lead: u32, limit: TimeLimit) -> Result<(), ScriptError> {
     if u64::from(lead) >= limit.as_seconds() {
         return Err(invalid(
             "signal_lead_seconds",
-            format!(
-                "{lead} s is not shorter than the time limit {limit}: the job would be told to stop as it starts"
-            ),
+            format!("{lead} s is not shorter than the time limit {limit}: the job would be told to stop as it starts"),
         ));
     }
     Ok(())
@@ -502,10 +463,7 @@ exit "$status"
 /// (the job's end time, unix seconds, best effort) and `MEANDER_SLURM_SIGNAL_LEAD`, and
 /// runs `WORKER --server URL --token-file TOKEN --threads N`, forwarding USR1 and TERM to
 /// the worker as USR1.
-pub fn render_worker_script(
-    spec: &WorkerJobSpec,
-    array_range: (u64, u64),
-) -> Result<String, ScriptError> {
+pub fn render_worker_script(spec: &WorkerJobSpec, array_range: (u64, u64)) -> Result<String, ScriptError> {
     let (start, end) = array_range;
     if start > end {
         return Err(ScriptError::InvalidArrayRange { start, end });
@@ -536,9 +494,7 @@ pub fn render_worker_script(
         extra: &spec.extra_sbatch_lines,
     };
 
-    let mut out = String::from(
-        "#!/bin/bash\n# meander worker array job, generated by meander (slurm crate).\n",
-    );
+    let mut out = String::from("#!/bin/bash\n# meander worker array job, generated by meander (slurm crate).\n");
     header.render(&mut out, Some(array))?;
     let lead = spec.signal_lead_seconds;
     let tries = URL_WAIT_SECONDS / 5;
@@ -606,9 +562,7 @@ pub fn render_coordinator_script(spec: &CoordinatorJobSpec) -> Result<String, Sc
         signal: format!("--signal=B:TERM@{}", spec.signal_lead_seconds),
         extra: &spec.extra_sbatch_lines,
     };
-    let mut out = String::from(
-        "#!/bin/bash\n# meander coordinator job, generated by meander (slurm crate).\n",
-    );
+    let mut out = String::from("#!/bin/bash\n# meander coordinator job, generated by meander (slurm crate).\n");
     header.render(&mut out, None)?;
     out.push_str(&format!(
         r#"set -euo pipefail
@@ -623,12 +577,7 @@ PORT={port}
 "#,
         port = spec.port
     ));
-    render_run(
-        &mut out,
-        r#""$MEANDER" serve --dir "$DIR" --bind "0.0.0.0:$PORT""#,
-        "TERM USR1",
-        "TERM",
-    );
+    render_run(&mut out, r#""$MEANDER" serve --dir "$DIR" --bind "0.0.0.0:$PORT""#, "TERM USR1", "TERM");
     Ok(out)
 }
 
@@ -680,28 +629,15 @@ mod tests {
 
     #[test]
     fn time_limit_round_trips() {
-        for s in [
-            "00:00:01",
-            "01:30:00",
-            "23:59:59",
-            "1-00:00:00",
-            "12-01:02:03",
-        ] {
+        for s in ["00:00:01", "01:30:00", "23:59:59", "1-00:00:00", "12-01:02:03"] {
             assert_eq!(TimeLimit::parse(s).map(|t| t.to_sbatch()), Ok(s.to_owned()));
         }
-        assert_eq!(
-            TimeLimit::parse("90:00").map(|t| t.to_string()),
-            Ok("01:30:00".into())
-        );
+        assert_eq!(TimeLimit::parse("90:00").map(|t| t.to_string()), Ok("01:30:00".into()));
     }
 
     fn bash_roundtrip(s: &str) -> String {
         let script = format!("printf '%s' {}", shell_escape(s));
-        match std::process::Command::new("bash")
-            .arg("-c")
-            .arg(&script)
-            .output()
-        {
+        match std::process::Command::new("bash").arg("-c").arg(&script).output() {
             Ok(o) => String::from_utf8_lossy(&o.stdout).into_owned(),
             Err(e) => panic!("bash: {e}"),
         }

@@ -56,14 +56,9 @@ fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
 impl SlurmTimestamp {
     /// Parses `YYYY-MM-DDTHH:MM:SS` (as in `EndTime=`, `StartTime=`).
     pub fn parse(input: &str) -> Result<Self, TimeError> {
-        let err = |reason: &str| TimeError::Timestamp {
-            input: input.to_owned(),
-            reason: reason.to_owned(),
-        };
+        let err = |reason: &str| TimeError::Timestamp { input: input.to_owned(), reason: reason.to_owned() };
         let text = input.trim();
-        let (date, time) = text
-            .split_once('T')
-            .ok_or_else(|| err("no 'T' between date and time"))?;
+        let (date, time) = text.split_once('T').ok_or_else(|| err("no 'T' between date and time"))?;
         let num = |s: &str, len: usize, what: &str| -> Result<u32, TimeError> {
             if s.len() != len || !s.bytes().all(|b| b.is_ascii_digit()) {
                 return Err(err(&format!("the {what} {s:?} is not {len} digits")));
@@ -90,28 +85,14 @@ impl SlurmTimestamp {
         if hour > 23 || minute > 59 || second > 60 {
             return Err(err("the time of day is out of range"));
         }
-        Ok(Self {
-            year,
-            month,
-            day,
-            hour,
-            minute,
-            second,
-        })
+        Ok(Self { year, month, day, hour, minute, second })
     }
 
     /// Unix seconds, reading the timestamp as local time `utc_offset_seconds` east of
     /// UTC (e.g. 3600 for CET).
     pub fn to_unix(&self, utc_offset_seconds: i64) -> i64 {
-        let days = days_from_civil(
-            i64::from(self.year),
-            i64::from(self.month),
-            i64::from(self.day),
-        );
-        days * 86_400
-            + i64::from(self.hour) * 3600
-            + i64::from(self.minute) * 60
-            + i64::from(self.second)
+        let days = days_from_civil(i64::from(self.year), i64::from(self.month), i64::from(self.day));
+        days * 86_400 + i64::from(self.hour) * 3600 + i64::from(self.minute) * 60 + i64::from(self.second)
             - utc_offset_seconds
     }
 
@@ -141,18 +122,12 @@ pub fn remaining_walltime(now_unix: i64, end_unix: i64) -> Duration {
 /// and `Partition_Limit` give `None`.
 pub fn parse_slurm_duration(input: &str) -> Result<Option<u64>, TimeError> {
     let t = input.trim();
-    if ["UNLIMITED", "INFINITE", "NONE", "N/A", "PARTITION_LIMIT"]
-        .iter()
-        .any(|u| t.eq_ignore_ascii_case(u))
-    {
+    if ["UNLIMITED", "INFINITE", "NONE", "N/A", "PARTITION_LIMIT"].iter().any(|u| t.eq_ignore_ascii_case(u)) {
         return Ok(None);
     }
     crate::script::parse_duration_seconds(t)
         .map(Some)
-        .map_err(|reason| TimeError::Duration {
-            input: input.to_owned(),
-            reason,
-        })
+        .map_err(|reason| TimeError::Duration { input: input.to_owned(), reason })
 }
 
 /// Environment variable: the job's end time in unix seconds, set by the worker script.
@@ -218,8 +193,7 @@ impl SlurmEnv {
 
     /// Walltime left at `now_unix`, if the end time is known.
     pub fn remaining(&self, now_unix: i64) -> Option<Duration> {
-        self.job_end_unix
-            .map(|end| remaining_walltime(now_unix, end))
+        self.job_end_unix.map(|end| remaining_walltime(now_unix, end))
     }
 }
 
@@ -232,14 +206,8 @@ mod tests {
     fn timestamps() {
         let t = SlurmTimestamp::parse("2026-12-13T23:59:59");
         assert_eq!(t.map(|t| t.to_unix_utc()), Ok(1_797_206_399));
-        assert_eq!(
-            SlurmTimestamp::parse("1970-01-01T00:00:00").map(|t| t.to_unix_utc()),
-            Ok(0)
-        );
-        assert_eq!(
-            SlurmTimestamp::parse("2024-02-29T12:00:00").map(|t| t.to_unix(3600)),
-            Ok(1_709_204_400)
-        );
+        assert_eq!(SlurmTimestamp::parse("1970-01-01T00:00:00").map(|t| t.to_unix_utc()), Ok(0));
+        assert_eq!(SlurmTimestamp::parse("2024-02-29T12:00:00").map(|t| t.to_unix(3600)), Ok(1_709_204_400));
         assert_eq!(
             SlurmTimestamp::parse("2026-12-13T23:40:21").map(|t| t.to_string()),
             Ok("2026-12-13T23:40:21".into())
@@ -262,10 +230,7 @@ mod tests {
     fn remaining() {
         assert_eq!(remaining_walltime(100, 400), Duration::from_secs(300));
         assert_eq!(remaining_walltime(500, 400), Duration::ZERO);
-        assert_eq!(
-            remaining_walltime(i64::MIN, i64::MAX),
-            Duration::from_secs(i64::MAX as u64)
-        );
+        assert_eq!(remaining_walltime(i64::MIN, i64::MAX), Duration::from_secs(i64::MAX as u64));
     }
 
     #[test]

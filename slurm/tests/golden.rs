@@ -2,15 +2,11 @@
 //! byte for byte. After an intended change, regenerate with
 //! `UPDATE_GOLDEN=1 cargo test -p slurm --test golden` and review the diff.
 
-use slurm::{
-    CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
-};
+use slurm::{CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script};
 use std::path::{Path, PathBuf};
 
 fn golden_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/golden")
-        .join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name)
 }
 
 /// A line-by-line report of how `actual` differs from `expected`.
@@ -32,9 +28,7 @@ fn diff(expected: &str, actual: &str) -> String {
         }
     }
     if out.is_empty() {
-        out.push_str(
-            "(the lines are equal: the difference is in line endings or a final newline)\n",
-        );
+        out.push_str("(the lines are equal: the difference is in line endings or a final newline)\n");
     }
     out
 }
@@ -50,10 +44,7 @@ fn check_golden(name: &str, actual: &str) {
     }
     let expected = match std::fs::read_to_string(&path) {
         Ok(s) => s,
-        Err(e) => panic!(
-            "cannot read {}: {e} (create it with UPDATE_GOLDEN=1)",
-            path.display()
-        ),
+        Err(e) => panic!("cannot read {}: {e} (create it with UPDATE_GOLDEN=1)", path.display()),
     };
     if expected != actual {
         panic!(

@@ -7,8 +7,7 @@
 //! Without `MEANDER_SLURM_TESTS=1` the tests return at once even when asked to run.
 
 use slurm::{
-    CommandError, JobState, SlurmCli, SlurmCommands, TimeLimit, WorkerJobSpec,
-    render_worker_script, split_array,
+    CommandError, JobState, SlurmCli, SlurmCommands, TimeLimit, WorkerJobSpec, render_worker_script, split_array,
 };
 use std::fs;
 use std::os::unix::fs::PermissionsExt;
@@ -37,10 +36,7 @@ exit 0
 "#;
 
 fn now() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs() as i64)
-        .unwrap_or(0)
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0)
 }
 
 fn setup(name: &str, seconds: u32) -> PathBuf {
@@ -51,10 +47,8 @@ fn setup(name: &str, seconds: u32) -> PathBuf {
     }
     let fake = FAKE.replace("${FAKE_SECONDS:-1}", &seconds.to_string());
     fs::write(dir.join("worker"), fake).unwrap_or_else(|e| panic!("write: {e}"));
-    fs::set_permissions(dir.join("worker"), fs::Permissions::from_mode(0o755))
-        .unwrap_or_else(|e| panic!("chmod: {e}"));
-    fs::write(dir.join("coordinator.url"), "http://127.0.0.1:9\n")
-        .unwrap_or_else(|e| panic!("write: {e}"));
+    fs::set_permissions(dir.join("worker"), fs::Permissions::from_mode(0o755)).unwrap_or_else(|e| panic!("chmod: {e}"));
+    fs::write(dir.join("coordinator.url"), "http://127.0.0.1:9\n").unwrap_or_else(|e| panic!("write: {e}"));
     fs::write(dir.join("token"), "t\n").unwrap_or_else(|e| panic!("write: {e}"));
     dir
 }
@@ -74,11 +68,7 @@ fn wait_done(cli: &SlurmCli, job: u64, timeout: Duration) -> Vec<JobState> {
     loop {
         let entries = cli.squeue(&[job]).unwrap_or_else(|e| panic!("squeue: {e}"));
         for e in &entries {
-            assert!(
-                !matches!(e.state, JobState::Unknown(_)),
-                "unparsed state {:?}",
-                e
-            );
+            assert!(!matches!(e.state, JobState::Unknown(_)), "unparsed state {:?}", e);
             assert_eq!(e.job.job_id, job);
             if !seen.contains(&e.state) {
                 seen.push(e.state.clone());
@@ -111,9 +101,7 @@ fn array_of_worker_scripts_runs_to_completion() {
         return;
     }
     let cli = SlurmCli::new();
-    let config = cli
-        .scontrol_show_config()
-        .unwrap_or_else(|e| panic!("scontrol show config: {e}"));
+    let config = cli.scontrol_show_config().unwrap_or_else(|e| panic!("scontrol show config: {e}"));
     let max = config.max_array_size().unwrap_or_else(|e| panic!("{e}"));
     assert!(max >= 4, "MaxArraySize {max}");
     let chunks = split_array(3, max).unwrap_or_else(|e| panic!("{e}"));
@@ -123,16 +111,12 @@ fn array_of_worker_scripts_runs_to_completion() {
     let mut s = spec(&dir, "00:05:00", 60, 3);
     s.throttle = Some(2);
     let script = render_worker_script(&s, chunks[0]).unwrap_or_else(|e| panic!("{e}"));
-    let job = cli
-        .submit(&script)
-        .unwrap_or_else(|e| panic!("sbatch: {e}"));
+    let job = cli.submit(&script).unwrap_or_else(|e| panic!("sbatch: {e}"));
     assert_eq!(job.cluster, None);
     let seen = wait_done(&cli, job.job_id, Duration::from_secs(120));
     eprintln!("states seen: {seen:?}");
 
-    let infos = cli
-        .scontrol_show_job(job.job_id)
-        .unwrap_or_else(|e| panic!("scontrol show job: {e}"));
+    let infos = cli.scontrol_show_job(job.job_id).unwrap_or_else(|e| panic!("scontrol show job: {e}"));
     assert_eq!(infos.len(), 3, "{infos:?}");
     for info in &infos {
         assert_eq!(info.state, JobState::Completed, "{info:?}");
@@ -140,10 +124,7 @@ fn array_of_worker_scripts_runs_to_completion() {
         assert_eq!(info.time_limit_seconds, Some(300));
         assert!(info.end_time.is_some());
     }
-    let mut tasks: Vec<String> = infos
-        .iter()
-        .filter_map(|i| i.array_task_id.clone())
-        .collect();
+    let mut tasks: Vec<String> = infos.iter().filter_map(|i| i.array_task_id.clone()).collect();
     tasks.sort();
     assert_eq!(tasks, ["0", "1", "2"]);
     for t in 0..3 {
@@ -152,23 +133,13 @@ fn array_of_worker_scripts_runs_to_completion() {
         let lines: Vec<&str> = args.lines().collect();
         assert_eq!(
             lines[..6],
-            [
-                "--server",
-                "http://127.0.0.1:9",
-                "--token-file",
-                &*dir.join("token").to_string_lossy(),
-                "--threads",
-                "1"
-            ]
+            ["--server", "http://127.0.0.1:9", "--token-file", &*dir.join("token").to_string_lossy(), "--threads", "1"]
         );
         // The job end hint is the time limit after the start (give or take a minute).
         let end: i64 = lines[6].trim_start_matches("end=").parse().unwrap_or(0);
         let start: i64 = lines[7].trim_start_matches("start=").parse().unwrap_or(0);
         assert!((end - start - 300).abs() <= 60, "end {end} start {start}");
-        assert!(
-            dir.join(format!("slurm-logs/worker-{}_{t}.out", job.job_id))
-                .exists()
-        );
+        assert!(dir.join(format!("slurm-logs/worker-{}_{t}.out", job.job_id)).exists());
     }
     match cli.sacct(&[job.job_id]) {
         Err(CommandError::AccountingDisabled { .. }) => eprintln!("sacct: accounting disabled"),
@@ -186,28 +157,15 @@ fn scancel_of_a_running_element_signals_the_worker() {
     }
     let cli = SlurmCli::new();
     let dir = setup("scancel", 60);
-    let script = render_worker_script(&spec(&dir, "00:05:00", 60, 1), (0, 0))
-        .unwrap_or_else(|e| panic!("{e}"));
-    let job = cli
-        .submit(&script)
-        .unwrap_or_else(|e| panic!("sbatch: {e}"));
-    wait_file(
-        &dir.join(format!("out/{}_0.args", job.job_id)),
-        Duration::from_secs(60),
-    );
+    let script = render_worker_script(&spec(&dir, "00:05:00", 60, 1), (0, 0)).unwrap_or_else(|e| panic!("{e}"));
+    let job = cli.submit(&script).unwrap_or_else(|e| panic!("sbatch: {e}"));
+    wait_file(&dir.join(format!("out/{}_0.args", job.job_id)), Duration::from_secs(60));
     let running = cli.squeue(&[job.job_id]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(running.first().map(|e| &e.state), Some(&JobState::Running));
-    cli.scancel(&[slurm::JobRef::task(job.job_id, 0)])
-        .unwrap_or_else(|e| panic!("scancel: {e}"));
+    cli.scancel(&[slurm::JobRef::task(job.job_id, 0)]).unwrap_or_else(|e| panic!("scancel: {e}"));
     let seen = wait_done(&cli, job.job_id, Duration::from_secs(60));
-    let infos = cli
-        .scontrol_show_job(job.job_id)
-        .unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(
-        infos.first().map(|i| &i.state),
-        Some(&JobState::Cancelled),
-        "{seen:?}"
-    );
+    let infos = cli.scontrol_show_job(job.job_id).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(infos.first().map(|i| &i.state), Some(&JobState::Cancelled), "{seen:?}");
     let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)))
         .unwrap_or_else(|e| panic!("the worker saw no signal: {e}"));
     eprintln!("scancel: the worker saw {signals:?}");
@@ -224,17 +182,12 @@ fn the_pre_timeout_signal_reaches_the_worker_before_the_limit() {
     let dir = setup("timeout", 120);
     // A one-minute limit and a 30 s lead: USR1 comes 30-90 s early, so at once or
     // within about 30 s; the fake worker then exits 0 before the limit.
-    let script = render_worker_script(&spec(&dir, "00:01:00", 30, 1), (0, 0))
-        .unwrap_or_else(|e| panic!("{e}"));
+    let script = render_worker_script(&spec(&dir, "00:01:00", 30, 1), (0, 0)).unwrap_or_else(|e| panic!("{e}"));
     let submitted = now();
-    let job = cli
-        .submit(&script)
-        .unwrap_or_else(|e| panic!("sbatch: {e}"));
+    let job = cli.submit(&script).unwrap_or_else(|e| panic!("sbatch: {e}"));
     let seen = wait_done(&cli, job.job_id, Duration::from_secs(150));
     let took = now() - submitted;
-    let infos = cli
-        .scontrol_show_job(job.job_id)
-        .unwrap_or_else(|e| panic!("{e}"));
+    let infos = cli.scontrol_show_job(job.job_id).unwrap_or_else(|e| panic!("{e}"));
     let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)))
         .unwrap_or_else(|e| panic!("the worker saw no signal ({seen:?}, {infos:?}): {e}"));
     eprintln!("timeout: worker saw {signals:?} after about {took} s; states {seen:?}");
@@ -251,20 +204,14 @@ fn an_index_at_max_array_size_is_refused_with_slurms_message() {
         return;
     }
     let cli = SlurmCli::new();
-    let max = cli
-        .scontrol_show_config()
-        .map(|c| c.max_array_size().unwrap_or(0))
-        .unwrap_or_else(|e| panic!("{e}"));
+    let max = cli.scontrol_show_config().map(|c| c.max_array_size().unwrap_or(0)).unwrap_or_else(|e| panic!("{e}"));
     let dir = setup("maxarray", 1);
     let mut s = spec(&dir, "00:05:00", 60, max + 1);
     s.extra_sbatch_lines = vec!["--hold".into()];
     let script = render_worker_script(&s, (0, max)).unwrap_or_else(|e| panic!("{e}"));
     match cli.submit(&script) {
         Err(CommandError::Failed { stderr, .. }) => {
-            assert!(
-                stderr.contains("Invalid job array specification"),
-                "{stderr}"
-            )
+            assert!(stderr.contains("Invalid job array specification"), "{stderr}")
         }
         other => panic!("expected a refusal, got {other:?}"),
     }

@@ -2,9 +2,7 @@
 //! programs, in a folder whose name has spaces and quotes: the arguments arrive intact,
 //! USR1/TERM reach the program, and the script exits with the program's status.
 
-use slurm::{
-    CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
-};
+use slurm::{CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script};
 use std::fs;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -25,10 +23,7 @@ exit 0
 
 /// A fresh folder with spaces and a quote in its name, holding an executable `prog`.
 fn setup(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "meander slurm 'it''s' {}-{name}",
-        std::process::id()
-    ));
+    let dir = std::env::temp_dir().join(format!("meander slurm 'it''s' {}-{name}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     let write = |p: &Path, text: &str| {
         if let Err(e) = fs::write(p, text) {
@@ -43,10 +38,7 @@ fn setup(name: &str) -> PathBuf {
     write(&dir.join("coordinator.url"), "http://10.0.0.7:4567\n");
     write(&dir.join("token"), "secret\n");
     // A fake squeue for the end-time hint.
-    write(
-        &dir.join("bin/squeue"),
-        "#!/bin/sh\necho 2026-12-13T23:59:59\n",
-    );
+    write(&dir.join("bin/squeue"), "#!/bin/sh\necho 2026-12-13T23:59:59\n");
     for p in [prog, dir.join("bin/squeue")] {
         if let Err(e) = fs::set_permissions(&p, fs::Permissions::from_mode(0o755)) {
             panic!("chmod {}: {e}", p.display());
@@ -75,11 +67,7 @@ fn spawn(dir: &Path, script: &str, mode: &str, slurm_job: bool) -> Child {
         .env_remove("SLURM_ARRAY_JOB_ID")
         .env_remove("SLURM_ARRAY_TASK_ID");
     if slurm_job {
-        let path_var = format!(
-            "{}:{}",
-            dir.join("bin").display(),
-            std::env::var("PATH").unwrap_or_default()
-        );
+        let path_var = format!("{}:{}", dir.join("bin").display(), std::env::var("PATH").unwrap_or_default());
         cmd.env("SLURM_JOB_ID", "77").env("PATH", path_var);
     } else {
         cmd.env_remove("SLURM_JOB_ID");
@@ -113,11 +101,7 @@ fn finish(mut child: Child) -> i32 {
 }
 
 fn signal(child: &Child, sig: &str) {
-    let ok = Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(child.id().to_string())
-        .status()
-        .map(|s| s.success());
+    let ok = Command::new("kill").arg(format!("-{sig}")).arg(child.id().to_string()).status().map(|s| s.success());
     assert_eq!(ok.ok(), Some(true), "kill -{sig}");
 }
 
@@ -131,10 +115,7 @@ fn worker_gets_its_arguments_and_its_exit_status_is_kept() {
     let code = finish(spawn(&dir, &worker_script(&dir), "exit5", true));
     assert_eq!(code, 5);
     let token = dir.join("token");
-    let expected = format!(
-        "--server\nhttp://10.0.0.7:4567\n--token-file\n{}\n--threads\n3\n",
-        token.display()
-    );
+    let expected = format!("--server\nhttp://10.0.0.7:4567\n--token-file\n{}\n--threads\n3\n", token.display());
     assert_eq!(read(&dir.join("args")), expected);
     // MEANDER_SLURM_SIGNAL_LEAD, then MEANDER_SLURM_JOB_END from the (fake) squeue.
     assert_eq!(read(&dir.join("env")), "120\n1797206399\n");

@@ -7,20 +7,11 @@ use rand_pcg::Pcg64;
 /// The simulator's lag grid: `k` per decade from 0.01 to `t_max`.
 fn lags(k: u32, t_max: f64) -> Vec<f64> {
     let n = (k as f64 * (t_max / 0.01).log10()).round() as i32;
-    (0..=n)
-        .map(|i| 0.01 * 10f64.powf(f64::from(i) / f64::from(k)))
-        .collect()
+    (0..=n).map(|i| 0.01 * 10f64.powf(f64::from(i) / f64::from(k))).collect()
 }
 
 fn curve(t_max: f64, rel_err: f64, f: impl Fn(f64) -> f64) -> Vec<MsdPoint> {
-    lags(10, t_max)
-        .into_iter()
-        .map(|t| MsdPoint {
-            t,
-            msd: f(t),
-            msd_err: rel_err * f(t),
-        })
-        .collect()
+    lags(10, t_max).into_iter().map(|t| MsdPoint { t, msd: f(t), msd_err: rel_err * f(t) }).collect()
 }
 
 /// Adds independent Gaussian noise of standard deviation `msd_err` to every point.
@@ -33,10 +24,7 @@ fn noisy(points: &[MsdPoint], seed: u64) -> Vec<MsdPoint> {
             let u: f64 = 1.0 - rng.random::<f64>();
             let v: f64 = rng.random::<f64>();
             let g = (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos();
-            MsdPoint {
-                msd: p.msd + g * p.msd_err,
-                ..*p
-            }
+            MsdPoint { msd: p.msd + g * p.msd_err, ..*p }
         })
         .collect()
 }
@@ -61,14 +49,8 @@ fn check_pulls(pulls: &[f64], what: &str) {
     // For unit-variance pulls the mean has standard error 1/sqrt(m) and the RMS
     // 1/sqrt(2m) (0.05 for m = 200): allow 4 of those above 1, and down to 0.6 below.
     assert!(mean.abs() < 4.0 / m.sqrt(), "{what}: mean pull {mean}");
-    assert!(
-        rms < 1.0 + 4.0 / (2.0 * m).sqrt() && rms > 0.6,
-        "{what}: rms pull {rms}"
-    );
-    assert!(
-        pulls.iter().all(|p| p.abs() < 5.0),
-        "{what}: a pull beyond 5 sigma"
-    );
+    assert!(rms < 1.0 + 4.0 / (2.0 * m).sqrt() && rms > 0.6, "{what}: rms pull {rms}");
+    assert!(pulls.iter().all(|p| p.abs() < 5.0), "{what}: a pull beyond 5 sigma");
 }
 
 #[test]
@@ -136,21 +118,13 @@ fn local_exponent_of_noisy_power_law() {
     }
     check_pulls(&pulls, "gamma");
     // Wider windows: fewer, more precise values.
-    let wide = ExponentOptions {
-        bins_per_decade: 1.0,
-        window_decades: 1.0,
-        min_points: 5,
-    };
+    let wide = ExponentOptions { bins_per_decade: 1.0, window_decades: 1.0, min_points: 5 };
     let g = local_exponent(&noisy(&base, 7), &wide).unwrap();
     // Interior windows hold 10-11 points over a decade: sigma(gamma) ~ 0.01 / sqrt(sum
     // (ln t - mean)^2) ~ 0.004.
     let interior: Vec<_> = g.iter().filter(|p| p.n_points >= 10).collect();
     assert!(interior.len() >= 6);
-    assert!(
-        interior
-            .iter()
-            .all(|p| p.gamma_err < 0.006 && (p.gamma - 0.581).abs() < 3.0 * p.gamma_err)
-    );
+    assert!(interior.iter().all(|p| p.gamma_err < 0.006 && (p.gamma - 0.581).abs() < 3.0 * p.gamma_err));
 }
 
 #[test]
@@ -165,13 +139,7 @@ fn long_time_diffusivity_of_a_persistent_walk() {
     assert!((fit.t_min - 1e3).abs() < 1e-6 && (fit.t_max - 1e5).abs() < 1e-6);
     assert_eq!(fit.n_points, 21);
     // An explicit window.
-    let o = FitOptions {
-        window: FitWindow::Range {
-            t_min: 100.0,
-            t_max: 1000.0,
-        },
-        ..FitOptions::diffusive()
-    };
+    let o = FitOptions { window: FitWindow::Range { t_min: 100.0, t_max: 1000.0 }, ..FitOptions::diffusive() };
     let fit = fit_long_time_diffusivity(&pts, &o).unwrap();
     assert!(!fit.auto_window && fit.n_points == 11 && (fit.d - 0.5).abs() < 1e-9);
 }
@@ -192,15 +160,9 @@ fn long_time_diffusivity_with_noise() {
 #[test]
 fn diffusivity_fit_refuses_non_diffusive_data() {
     let sub = curve(1e5, 1e-3, |t| t.powf(0.581));
-    assert!(matches!(
-        fit_long_time_diffusivity(&sub, &FitOptions::diffusive()),
-        Err(AnalysisError::NoFitWindow(_))
-    ));
+    assert!(matches!(fit_long_time_diffusivity(&sub, &FitOptions::diffusive()), Err(AnalysisError::NoFitWindow(_))));
     let flat = curve(1e5, 1e-3, saturating(5.0, 10.0));
-    assert!(matches!(
-        fit_long_time_diffusivity(&flat, &FitOptions::diffusive()),
-        Err(AnalysisError::NoFitWindow(_))
-    ));
+    assert!(matches!(fit_long_time_diffusivity(&flat, &FitOptions::diffusive()), Err(AnalysisError::NoFitWindow(_))));
 }
 
 #[test]
@@ -219,8 +181,7 @@ fn localisation_length_with_noise() {
     let base = curve(1e5, 0.01, saturating(5.0, 10.0));
     let mut pulls = Vec::new();
     for seed in 0..200 {
-        let fit =
-            fit_localisation_length(&noisy(&base, 1000 + seed), &FitOptions::plateau()).unwrap();
+        let fit = fit_localisation_length(&noisy(&base, 1000 + seed), &FitOptions::plateau()).unwrap();
         pulls.push((fit.l2 - 5.0) / fit.l2_err);
     }
     check_pulls(&pulls, "l2");
@@ -229,10 +190,7 @@ fn localisation_length_with_noise() {
 #[test]
 fn plateau_fit_refuses_a_growing_curve() {
     let lin = curve(1e5, 1e-3, |t| t);
-    assert!(matches!(
-        fit_localisation_length(&lin, &FitOptions::plateau()),
-        Err(AnalysisError::NoFitWindow(_))
-    ));
+    assert!(matches!(fit_localisation_length(&lin, &FitOptions::plateau()), Err(AnalysisError::NoFitWindow(_))));
 }
 
 fn classify(points: &[MsdPoint], ctx: StateContext) -> Classification {
@@ -250,20 +208,14 @@ fn classifier_diffusive_and_undetermined() {
     assert_eq!(c.state, MotionState::Undetermined, "{:?}", c.evidence);
     let g = c.evidence.final_growth.unwrap();
     assert!((g.gamma - 0.581).abs() < 1e-9);
-    let c = classify(
-        &curve(1e5, 1e-3, |t| t * t),
-        StateContext::new(f64::INFINITY),
-    );
+    let c = classify(&curve(1e5, 1e-3, |t| t * t), StateContext::new(f64::INFINITY));
     assert_eq!(c.state, MotionState::Undetermined);
     let c = classify(&curve(0.5, 1e-3, |t| t), StateContext::new(2.0));
     assert_eq!(c.state, MotionState::Undetermined);
     assert!(c.evidence.final_growth.is_none());
     // Errors of 300%: the decade means are known to ~100%, so the final growth
     // (error ~0.6) is consistent with both 0 and 1: undetermined.
-    let c = classify(
-        &curve(1e5, 3.0, saturating(5.0, 10.0)),
-        StateContext::new(2.0),
-    );
+    let c = classify(&curve(1e5, 3.0, saturating(5.0, 10.0)), StateContext::new(2.0));
     assert_eq!(c.state, MotionState::Undetermined, "{:?}", c.evidence);
 }
 
@@ -271,34 +223,19 @@ fn classifier_diffusive_and_undetermined() {
 fn classifier_localised_and_orbiting() {
     let sat = curve(1e5, 1e-3, saturating(5.0, 10.0));
     // Density supplied.
-    let ctx = StateContext {
-        density: Some(0.4),
-        ..StateContext::new(2.0)
-    };
+    let ctx = StateContext { density: Some(0.4), ..StateContext::new(2.0) };
     let c = classify(&sat, ctx);
     assert_eq!(c.state, MotionState::Localised);
     assert_eq!(c.evidence.basis, Some(SaturationBasis::Density));
     let p = c.evidence.plateau.unwrap();
     assert!((p.l2 - 5.0).abs() < 3.0 * p.l2_err);
     assert!((c.evidence.plateau_over_free_orbit.unwrap() - 5.0 / 8.0).abs() < 1e-3);
-    let c = classify(
-        &sat,
-        StateContext {
-            density: Some(0.03),
-            ..ctx
-        },
-    );
+    let c = classify(&sat, StateContext { density: Some(0.03), ..ctx });
     assert_eq!(c.state, MotionState::Orbiting);
     // Never-collided fraction: p0 = exp(-n (A - pi)) with A = 8 pi at R = 2.
     let p0 = |n: f64| (-n * 7.0 * std::f64::consts::PI).exp();
-    for (n, want) in [
-        (0.02, MotionState::Orbiting),
-        (0.42, MotionState::Localised),
-    ] {
-        let ctx = StateContext {
-            never_collided_fraction: Some(p0(n)),
-            ..StateContext::new(2.0)
-        };
+    for (n, want) in [(0.02, MotionState::Orbiting), (0.42, MotionState::Localised)] {
+        let ctx = StateContext { never_collided_fraction: Some(p0(n)), ..StateContext::new(2.0) };
         let c = classify(&sat, ctx);
         assert_eq!(c.state, want);
         assert_eq!(c.evidence.basis, Some(SaturationBasis::NeverCollided));
@@ -308,16 +245,10 @@ fn classifier_localised_and_orbiting() {
     let n = density_from_never_collided((-0.3 * std::f64::consts::PI * 1.25).exp(), 0.5);
     assert!((n.unwrap() - 0.3).abs() < 1e-12);
     // Plateau heuristic: 2 R^2 = 8 at R = 2.
-    let c = classify(
-        &curve(1e5, 1e-3, saturating(8.0, 10.0)),
-        StateContext::new(2.0),
-    );
+    let c = classify(&curve(1e5, 1e-3, saturating(8.0, 10.0)), StateContext::new(2.0));
     assert_eq!(c.state, MotionState::Orbiting);
     assert_eq!(c.evidence.basis, Some(SaturationBasis::Plateau));
-    let c = classify(
-        &curve(1e5, 1e-3, saturating(1.0, 10.0)),
-        StateContext::new(2.0),
-    );
+    let c = classify(&curve(1e5, 1e-3, saturating(1.0, 10.0)), StateContext::new(2.0));
     assert_eq!(c.state, MotionState::Localised);
     // Straight lines cannot orbit.
     let c = classify(&sat, StateContext::new(f64::INFINITY));
@@ -330,22 +261,9 @@ fn classifier_sees_through_free_orbit_oscillations() {
     // Half the tracers on free circles of radius 2 (an undamped oscillation between 0
     // and 4 R^2 that never settles), half circling clusters with plateau 20.
     let r = 2.0f64;
-    let f = move |t: f64| {
-        0.5 * 2.0 * r * r * (1.0 - (t / r).cos()) + 0.5 * 20.0 * (1.0 - (-t / 30.0).exp())
-    };
-    let pts: Vec<MsdPoint> = lags(10, 1e6)
-        .into_iter()
-        .map(|t| MsdPoint {
-            t,
-            msd: f(t),
-            msd_err: 0.0,
-        })
-        .collect();
-    let ctx = StateContext {
-        density: Some(0.03),
-        never_collided_fraction: Some(0.5),
-        ..StateContext::new(r)
-    };
+    let f = move |t: f64| 0.5 * 2.0 * r * r * (1.0 - (t / r).cos()) + 0.5 * 20.0 * (1.0 - (-t / 30.0).exp());
+    let pts: Vec<MsdPoint> = lags(10, 1e6).into_iter().map(|t| MsdPoint { t, msd: f(t), msd_err: 0.0 }).collect();
+    let ctx = StateContext { density: Some(0.03), never_collided_fraction: Some(0.5), ..StateContext::new(r) };
     let c = classify(&pts, ctx);
     assert_eq!(c.state, MotionState::Orbiting, "{:?}", c.evidence);
     assert_eq!(c.evidence.basis, Some(SaturationBasis::Density));
@@ -357,14 +275,8 @@ fn task_classes_and_mobile_average() {
     let trapped = [2.0, 3.0].map(|l2| curve(1e5, 1e-3, saturating(l2, 10.0)));
     let opts = ClassifyOptions::default();
     let all: Vec<&[MsdPoint]> = vec![&mobile[0], &trapped[0], &mobile[1], &trapped[1], &mobile[2]];
-    assert_eq!(
-        classify_task(&trapped[0], &opts).unwrap().mobility,
-        Mobility::Trapped
-    );
-    assert_eq!(
-        classify_task(&mobile[0], &opts).unwrap().mobility,
-        Mobility::Mobile
-    );
+    assert_eq!(classify_task(&trapped[0], &opts).unwrap().mobility, Mobility::Trapped);
+    assert_eq!(classify_task(&mobile[0], &opts).unwrap().mobility, Mobility::Mobile);
     let sub = mobile_average(&all, &opts).unwrap();
     assert_eq!(sub.mobile, vec![0, 2, 4]);
     assert_eq!(sub.trapped, vec![1, 3]);
@@ -373,10 +285,7 @@ fn task_classes_and_mobile_average() {
         let exact = persistent(1.0)(p.t);
         assert!((p.msd - exact).abs() < 1e-12 * exact);
         // sd of (0.9, 1.0, 1.1) is 0.1, divided by sqrt(3).
-        assert!(
-            (p.msd_err - 0.1 / 3f64.sqrt() * exact).abs() < 1e-9 * exact,
-            "{i}"
-        );
+        assert!((p.msd_err - 0.1 / 3f64.sqrt() * exact).abs() < 1e-9 * exact, "{i}");
     }
     // The average of the mobile tasks is diffusive with D = 0.5.
     let d = fit_long_time_diffusivity(&sub.msd, &FitOptions::diffusive()).unwrap();
@@ -400,16 +309,10 @@ fn mean_and_sem_of_estimates() {
 #[test]
 fn bad_input_is_an_error_not_a_panic() {
     let good = curve(10.0, 1e-3, |t| t);
-    assert_eq!(
-        diffusivity_curve(&good[..1]),
-        Err(AnalysisError::TooFewPoints { need: 2, got: 1 })
-    );
+    assert_eq!(diffusivity_curve(&good[..1]), Err(AnalysisError::TooFewPoints { need: 2, got: 1 }));
     let mut bad = good.clone();
     bad[3].t = bad[2].t;
-    assert_eq!(
-        local_exponent(&bad, &ExponentOptions::default()),
-        Err(AnalysisError::NotIncreasing { index: 3 })
-    );
+    assert_eq!(local_exponent(&bad, &ExponentOptions::default()), Err(AnalysisError::NotIncreasing { index: 3 }));
     let mut bad = good.clone();
     bad[5].msd = f64::NAN;
     assert!(matches!(
@@ -418,10 +321,7 @@ fn bad_input_is_an_error_not_a_panic() {
     ));
     let mut bad = good.clone();
     bad[0].msd = 0.0;
-    assert!(matches!(
-        diffusivity_curve(&bad),
-        Err(AnalysisError::InvalidPoint { index: 0, .. })
-    ));
+    assert!(matches!(diffusivity_curve(&bad), Err(AnalysisError::InvalidPoint { index: 0, .. })));
     // ...but a zero MSD is legal for the decade-averaged classification.
     assert!(classify_state(&bad, &StateContext::new(1.0), &ClassifyOptions::default()).is_ok());
     let mut bad = good.clone();
@@ -430,75 +330,30 @@ fn bad_input_is_an_error_not_a_panic() {
         fit_localisation_length(&bad, &FitOptions::plateau()),
         Err(AnalysisError::InvalidPoint { index: 1, .. })
     ));
-    let o = ExponentOptions {
-        bins_per_decade: 0.0,
-        ..ExponentOptions::default()
-    };
-    assert!(matches!(
-        local_exponent(&good, &o),
-        Err(AnalysisError::InvalidOption { .. })
-    ));
-    let o = FitOptions {
-        window: FitWindow::Range {
-            t_min: 5.0,
-            t_max: 1.0,
-        },
-        ..FitOptions::diffusive()
-    };
-    assert!(matches!(
-        fit_long_time_diffusivity(&good, &o),
-        Err(AnalysisError::InvalidOption { .. })
-    ));
-    let o = FitOptions {
-        window: FitWindow::Range {
-            t_min: 1e6,
-            t_max: 1e7,
-        },
-        ..FitOptions::diffusive()
-    };
-    assert!(matches!(
-        fit_long_time_diffusivity(&good, &o),
-        Err(AnalysisError::NoFitWindow(_))
-    ));
+    let o = ExponentOptions { bins_per_decade: 0.0, ..ExponentOptions::default() };
+    assert!(matches!(local_exponent(&good, &o), Err(AnalysisError::InvalidOption { .. })));
+    let o = FitOptions { window: FitWindow::Range { t_min: 5.0, t_max: 1.0 }, ..FitOptions::diffusive() };
+    assert!(matches!(fit_long_time_diffusivity(&good, &o), Err(AnalysisError::InvalidOption { .. })));
+    let o = FitOptions { window: FitWindow::Range { t_min: 1e6, t_max: 1e7 }, ..FitOptions::diffusive() };
+    assert!(matches!(fit_long_time_diffusivity(&good, &o), Err(AnalysisError::NoFitWindow(_))));
     for ctx in [
         StateContext::new(0.0),
         StateContext::new(f64::NAN),
-        StateContext {
-            never_collided_fraction: Some(1.5),
-            ..StateContext::new(1.0)
-        },
-        StateContext {
-            density: Some(-1.0),
-            ..StateContext::new(1.0)
-        },
+        StateContext { never_collided_fraction: Some(1.5), ..StateContext::new(1.0) },
+        StateContext { density: Some(-1.0), ..StateContext::new(1.0) },
     ] {
         assert!(classify_state(&good, &ctx, &ClassifyOptions::default()).is_err());
     }
     assert_eq!(average_msd(&[]), Err(AnalysisError::Empty));
-    let other = curve(10.0, 1e-3, |t| t)
-        .into_iter()
-        .map(|p| MsdPoint { t: p.t * 1.01, ..p })
-        .collect::<Vec<_>>();
-    assert!(matches!(
-        average_msd(&[&good, &other]),
-        Err(AnalysisError::LagMismatch { curve: 1, .. })
-    ));
-    assert!(matches!(
-        final_growth(&[]),
-        Err(AnalysisError::TooFewPoints { .. })
-    ));
+    let other = curve(10.0, 1e-3, |t| t).into_iter().map(|p| MsdPoint { t: p.t * 1.01, ..p }).collect::<Vec<_>>();
+    assert!(matches!(average_msd(&[&good, &other]), Err(AnalysisError::LagMismatch { curve: 1, .. })));
+    assert!(matches!(final_growth(&[]), Err(AnalysisError::TooFewPoints { .. })));
 }
 
 #[test]
 fn serde_round_trip() {
     let pts = curve(1e5, 1e-3, saturating(5.0, 10.0));
-    let c = classify(
-        &pts,
-        StateContext {
-            density: Some(0.4),
-            ..StateContext::new(0.5)
-        },
-    );
+    let c = classify(&pts, StateContext { density: Some(0.4), ..StateContext::new(0.5) });
     let json = serde_json::to_string(&c).unwrap();
     let back: Classification = serde_json::from_str(&json).unwrap();
     assert_eq!(back.state, c.state);

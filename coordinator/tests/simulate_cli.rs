@@ -1,0 +1,135 @@
+//! `meander simulate` as outside scripts see it: the JSON contract of DESIGN.md,
+//! the same bits on any `--threads`, and one-line refusals of bad input.
+
+use std::process::Command;
+
+fn meander(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_meander")).args(args).output().expect("run meander");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+const BASE: &[&str] = &[
+    "simulate",
+    "--rule",
+    "wall-follow",
+    "--density",
+    "0.3",
+    "--radius",
+    "1",
+    "--time",
+    "2000",
+    "--tracers",
+    "6",
+    "--seed",
+    "11",
+];
+
+#[test]
+fn json_output_has_the_contract_keys() {
+    let (code, out, err) = meander(BASE);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    assert_eq!(v["schema"], "meander.simulate/1");
+    for key in ["rule", "density", "radius", "time", "tracers", "seed", "box", "delta_max_frac"] {
+        assert!(!v["params"][key].is_null(), "params.{key} missing");
+    }
+    assert_eq!(v["params"]["box"], "infinite");
+    for series in ["ea", "ta"] {
+        let rows = v[series].as_array().expect("array");
+        assert_eq!(rows.len(), 54, "lags 0.01..2000 at 10 per decade");
+        for row in rows {
+            for key in ["t", "count", "msd", "msd_err", "alpha2"] {
+                assert!(row.get(key).is_some(), "{series} row lacks {key}");
+            }
+        }
+    }
+    for key in ["never_collided_fraction", "collisions_mean", "wall_time_fraction"] {
+        assert!(v["tracers_summary"][key].is_number());
+    }
+    assert!(v["events"].as_u64().unwrap_or(0) > 1000);
+    assert!(v["wall_seconds"].is_number() && v["events_per_second"].is_number());
+    let (_, inf, _) = meander(&[
+        "simulate",
+        "--rule",
+        "specular",
+        "--density",
+        "0.1",
+        "--radius",
+        "inf",
+        "--time",
+        "100",
+        "--tracers",
+        "1",
+        "--seed",
+        "1",
+        "--box",
+        "50",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&inf).expect("json");
+    assert_eq!(v["params"]["radius"], "inf");
+    assert_eq!(v["params"]["box"], 50.0);
+}
+
+#[test]
+fn thread_count_does_not_change_a_bit() {
+    let strip = |s: &str| {
+        let mut v: serde_json::Value = serde_json::from_str(s).expect("json");
+        for k in ["wall_seconds", "events_per_second"] {
+            v[k] = serde_json::Value::Null;
+        }
+        v.to_string()
+    };
+    let runs: Vec<String> = ["1", "2", "4"]
+        .iter()
+        .map(|t| {
+            let mut args = BASE.to_vec();
+            args.extend(["--threads", t]);
+            strip(&meander(&args).1)
+        })
+        .collect();
+    assert_eq!(runs[0], runs[1]);
+    assert_eq!(runs[0], runs[2]);
+}
+
+#[test]
+fn table_format_is_for_people() {
+    let mut args = BASE.to_vec();
+    args.extend(["--format", "table"]);
+    let (code, out, _) = meander(&args);
+    assert_eq!(code, 0);
+    assert!(out.contains("EA msd") && out.contains("TA msd") && out.lines().count() > 50);
+}
+
+#[test]
+fn impossible_input_is_refused_in_one_line() {
+    let cases: &[(&str, &str, &str)] = &[
+        ("--density", "-0.1", "density"),
+        ("--radius", "0", "radius"),
+        ("--time", "0", "time"),
+        ("--time", "-3", "time"),
+        ("--delta-max-frac", "1.0", "delta-max-frac"),
+        ("--box", "3", "box"),
+        ("--radius", "banana", "radius"),
+    ];
+    for (flag, value, name) in cases {
+        let mut args: Vec<&str> = BASE.to_vec();
+        if let Some(i) = args.iter().position(|a| a == flag) {
+            args[i + 1] = value;
+        } else {
+            args.extend([*flag, *value]);
+        }
+        let (code, out, err) = meander(&args);
+        assert_ne!(code, 0, "{flag} {value} was accepted");
+        assert!(out.is_empty());
+        assert_eq!(err.trim().lines().count(), 1, "{flag} {value}: not one line: {err}");
+        assert!(err.contains(name), "{flag} {value}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+    let (code, _, err) = meander(&["simulate", "--bogus"]);
+    assert_ne!(code, 0);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}

@@ -3,7 +3,10 @@
 //! out.
 
 mod bench_cmd;
+mod percolation_cmd;
+mod report;
 mod simulate_cmd;
+mod trajectory_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -26,6 +29,12 @@ enum Command {
     Simulate(simulate_cmd::SimulateArgs),
     /// Measure simulator speed (events per second per core) and memory per tracer.
     Bench(bench_cmd::BenchArgs),
+    /// Figures, fits and states of a campaign's results (the paper's Figs. 3-7).
+    Report(report::ReportArgs),
+    /// Draw the obstacles and the path of one swimmer (as the paper's Fig. 2).
+    Trajectory(trajectory_cmd::TrajectoryArgs),
+    /// Static percolation of the discs: n*_c and the meandering line n*_m(R).
+    Percolation(percolation_cmd::PercolationArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +61,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(a) => simulate_cmd::run(a),
         Command::Bench(a) => bench_cmd::run(a),
+        Command::Report(a) => report::run(a),
+        Command::Trajectory(a) => trajectory_cmd::run(a),
+        Command::Percolation(a) => percolation_cmd::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,440 @@
+//! The paper's figures (Figs. 3-7) for whatever grid the campaign has. A figure the
+//! grid cannot support is skipped with the reason, which index.html shows.
+
+use super::analyse::{Exponents, GAMMA_MAGNETO, N_C, PointReport, points_of, radii, radius_value};
+use super::plot::{
+    Drawing, FigureFiles, Plot, Series, category_color, curve_color, err, padded_range, render, viridis,
+};
+use anyhow::Result;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+use sim_core::Radius;
+use sim_core::analysis::MotionState;
+use std::path::Path;
+
+/// One figure of the report, drawn or skipped.
+#[derive(Debug, Clone, Serialize)]
+pub struct Figure {
+    /// File stem, e.g. `fig5_msd_R0.5`.
+    pub id: String,
+    /// Which figure of the paper it corresponds to.
+    pub paper: String,
+    pub caption: String,
+    /// Data curves drawn (one per density, or per radius).
+    pub curves: usize,
+    pub files: Option<FigureFiles>,
+    /// Why it was not drawn.
+    pub skipped: Option<String>,
+}
+
+pub fn radius_label(r: Radius) -> String {
+    match r {
+        Radius::Finite(x) => format!("{x}"),
+        Radius::Infinite => "inf".into(),
+    }
+}
+
+fn density_label(n: f64) -> String {
+    format!("n* = {n}")
+}
+
+fn draw_or_skip(
+    dir: &Path,
+    id: String,
+    paper: &str,
+    caption: String,
+    plot: Plot,
+    empty_reason: &str,
+) -> Result<Figure> {
+    let curves = plot.curve_count();
+    if curves == 0 {
+        return Ok(Figure {
+            id,
+            paper: paper.into(),
+            caption,
+            curves: 0,
+            files: None,
+            skipped: Some(empty_reason.into()),
+        });
+    }
+    let files = render(dir, &id, (820, 600), &plot)?;
+    Ok(Figure { id, paper: paper.into(), caption, curves, files: Some(files), skipped: None })
+}
+
+/// A family of curves per radius, one per density.
+fn per_density(pts: &[&PointReport], f: impl Fn(&PointReport) -> Vec<(f64, f64, f64)>) -> Vec<Series> {
+    let n = pts.len();
+    pts.iter()
+        .enumerate()
+        .map(|(i, p)| Series { label: density_label(p.density), color: curve_color(i, n), points: f(p) })
+        .collect()
+}
+
+/// Draws every figure into `dir`.
+pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result<Vec<Figure>> {
+    let mut out = Vec::new();
+    let rs = radii(points);
+    for &r in &rs {
+        let pts = points_of(points, r);
+        let rl = radius_label(r);
+        let mut p = Plot::new(&format!("MSD, R = {rl}"), "t [σ/v]", "δr²(t) [σ²]", true, true);
+        p.series = per_density(&pts, |q| q.msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect());
+        out.push(draw_or_skip(
+            dir,
+            format!("fig5_msd_R{rl}"),
+            "Fig. 5a,b",
+            format!("Time-averaged MSD vs t at R = {rl}, one curve per density, with standard errors across tracers."),
+            p,
+            "no positive MSD values at this radius",
+        )?);
+
+        let mut p = Plot::new(&format!("D(t), R = {rl}"), "t [σ/v]", "D(t) = ¼ dδr²/dt [σv]", true, true);
+        p.series = per_density(&pts, |q| q.diffusivity.iter().map(|d| (d.t, d.d, d.d_err)).collect());
+        out.push(draw_or_skip(
+            dir,
+            format!("fig5_dt_R{rl}"),
+            "Fig. 5c,d",
+            format!("Time-dependent diffusivity at R = {rl} (negative values, e.g. of orbit oscillations, cannot be shown on the log scale and are left out)."),
+            p,
+            "no positive D(t) values at this radius",
+        )?);
+
+        let mut p =
+            Plot::new(&format!("local exponent γ(t), R = {rl}"), "t [σ/v]", "γ(t) = d log δr² / d log t", true, false);
+        p.series = per_density(&pts, |q| q.gamma.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect());
+        p.hlines.push((GAMMA_MAGNETO, "2/z = 0.581 (magnetotransport)".into()));
+        out.push(draw_or_skip(
+            dir,
+            format!("fig6a_gamma_R{rl}"),
+            "Fig. 6a",
+            format!("Local exponent from half-decade log windows (4 per decade) at R = {rl}, with its standard error; guide: the magnetotransport value 0.581."),
+            p,
+            "no local exponent could be computed at this radius",
+        )?);
+
+        if pts.iter().any(|q| q.subsets.is_some()) {
+            let mut p = Plot::new(&format!("MSD of mobile tasks, R = {rl}"), "t [σ/v]", "δr²∞(t) [σ²]", true, true);
+            p.series = per_density(&pts, |q| {
+                q.subsets
+                    .as_ref()
+                    .map_or(Vec::new(), |s| s.mobile_msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect())
+            });
+            out.push(draw_or_skip(
+                dir,
+                format!("fig6b_msd_mobile_R{rl}"),
+                "Fig. 6b (subset)",
+                format!("TA MSD averaged over the mobile tasks only (the infinite-cluster average) at R = {rl}; error from the spread across tasks."),
+                p,
+                "no mobile task at this radius",
+            )?);
+            let mut p = Plot::new(&format!("γ∞(t) of mobile tasks, R = {rl}"), "t [σ/v]", "γ∞(t)", true, false);
+            p.series = per_density(&pts, |q| {
+                q.subsets
+                    .as_ref()
+                    .map_or(Vec::new(), |s| s.gamma_inf.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect())
+            });
+            p.hlines.push((GAMMA_MAGNETO, "0.581".into()));
+            out.push(draw_or_skip(
+                dir,
+                format!("fig6b_gamma_inf_R{rl}"),
+                "Fig. 6b",
+                format!("Local exponent γ∞(t) of the mobile-task MSD at R = {rl}."),
+                p,
+                "no mobile task at this radius",
+            )?);
+        }
+    }
+
+    // Fig. 4: D vs n* per radius.
+    let mut p = Plot::new("long-time diffusivity D vs n*", "n*", "D [σv]", false, true);
+    p.markers = true;
+    p.vlines.push((N_C, format!("n*c = {N_C}")));
+    for (i, &r) in rs.iter().enumerate() {
+        let pts = points_of(points, r);
+        p.series.push(Series {
+            label: format!("R = {}", radius_label(r)),
+            color: category_color(i),
+            points: pts.iter().filter_map(|q| q.diffusive_d().map(|(d, e)| (q.density, d, e))).collect(),
+        });
+    }
+    out.push(draw_or_skip(
+        dir,
+        "fig4_d_vs_density".into(),
+        "Fig. 4",
+        "Long-time D (fit MSD = 4Dt + c over the automatic window) of the diffusive points, one curve per radius; the vertical line is n*c.".into(),
+        p,
+        "no grid point is diffusive",
+    )?);
+
+    out.push(map_figure(dir, points)?);
+    out.push(rectification_figure(dir, points, ex)?);
+    Ok(out)
+}
+
+/// Fig. 3: log10 D over (n*, σ/R).
+struct MapDrawing {
+    densities: Vec<f64>,
+    inv_r: Vec<f64>,
+    /// (density index, 1/R index, state, log10 D)
+    cells: Vec<(usize, usize, MotionState, Option<f64>)>,
+    vmin: f64,
+    vmax: f64,
+}
+
+fn edges(v: &[f64]) -> Vec<f64> {
+    let n = v.len();
+    let mut e = Vec::with_capacity(n + 1);
+    let step0 = if n > 1 { v[1] - v[0] } else { 1.0 };
+    e.push(v[0] - 0.5 * step0);
+    for i in 0..n - 1 {
+        e.push(0.5 * (v[i] + v[i + 1]));
+    }
+    let step1 = if n > 1 { v[n - 1] - v[n - 2] } else { 1.0 };
+    e.push(v[n - 1] + 0.5 * step1);
+    e
+}
+
+fn unique_sorted(mut v: Vec<f64>) -> Vec<f64> {
+    v.sort_by(f64::total_cmp);
+    v.dedup_by(|a, b| (*a - *b).abs() <= 1e-12 * a.abs().max(b.abs()));
+    v
+}
+
+fn index_of(v: &[f64], x: f64) -> usize {
+    v.iter().position(|y| (y - x).abs() <= 1e-12 * x.abs().max(y.abs())).unwrap_or(0)
+}
+
+fn state_grey(s: MotionState) -> RGBColor {
+    match s {
+        MotionState::Localised => RGBColor(90, 90, 90),
+        MotionState::Orbiting => RGBColor(185, 185, 185),
+        _ => RGBColor(245, 245, 245),
+    }
+}
+
+impl Drawing for MapDrawing {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
+        area.fill(&WHITE).map_err(err)?;
+        let (w, _) = area.dim_in_pixel();
+        let (main, bar) = area.split_horizontally(w.saturating_sub(120));
+        let xe = edges(&self.densities);
+        let ye = edges(&self.inv_r);
+        let (x0, x1) = (xe[0].max(0.0), xe[xe.len() - 1]);
+        let (y0, y1) = (ye[0].max(0.0), ye[ye.len() - 1]);
+        let mut chart = ChartBuilder::on(&main)
+            .caption("diffusivity map log₁₀ D", ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(48)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("n*")
+            .y_desc("σ/R")
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 16))
+            .draw()
+            .map_err(err)?;
+        let span = (self.vmax - self.vmin).max(1e-12);
+        chart
+            .draw_series(self.cells.iter().map(|&(i, j, s, v)| {
+                let c = match v {
+                    Some(v) => viridis((v - self.vmin) / span),
+                    None => state_grey(s),
+                };
+                Rectangle::new([(xe[i].max(x0), ye[j].max(y0)), (xe[i + 1], ye[j + 1])], c.filled())
+            }))
+            .map_err(err)?;
+        let line = ShapeStyle::from(&BLACK).stroke_width(3);
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(N_C, y0), (N_C, y1)], line)))
+            .map_err(err)?
+            .label("n*c")
+            .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], BLACK.filled()));
+        // n*_m(R) = n*_c/(1+R)^2 as a function of y = 1/R: n*_c y^2/(1+y)^2.
+        let red = RGBColor(200, 30, 30);
+        let curve: Vec<(f64, f64)> = (0..=200)
+            .map(|k| {
+                let y = y0 + (y1 - y0) * k as f64 / 200.0;
+                (N_C * y * y / ((1.0 + y) * (1.0 + y)), y)
+            })
+            .filter(|&(x, _)| x >= x0 && x <= x1)
+            .collect();
+        chart
+            .draw_series(std::iter::once(PathElement::new(curve, ShapeStyle::from(&red).stroke_width(3))))
+            .map_err(err)?
+            .label("n*m(R) = n*c/(1+R)²")
+            .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], red.filled()));
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+        // Colour bar.
+        let mut cb = ChartBuilder::on(&bar)
+            .margin_top(44)
+            .margin_bottom(60)
+            .margin_right(10)
+            .y_label_area_size(58)
+            .build_cartesian_2d(0.0..1.0, self.vmin..self.vmin + span)
+            .map_err(err)?;
+        cb.configure_mesh()
+            .disable_mesh()
+            .disable_x_axis()
+            .y_desc("log₁₀ D")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+        let steps = 64;
+        cb.draw_series((0..steps).map(|k| {
+            let a = self.vmin + span * k as f64 / steps as f64;
+            let b = self.vmin + span * (k + 1) as f64 / steps as f64;
+            Rectangle::new([(0.0, a), (1.0, b)], viridis((k as f64 + 0.5) / steps as f64).filled())
+        }))
+        .map_err(err)?;
+        Ok(())
+    }
+}
+
+fn map_figure(dir: &Path, points: &[PointReport]) -> Result<Figure> {
+    let id = "fig3_diffusivity_map".to_string();
+    let caption = "log₁₀ of the long-time D over (n*, σ/R); cells without a D are grey by state (dark: localised, light: orbiting, near-white: undetermined). Black: n*c; red: n*m(R) = n*c/(1+R)².".to_string();
+    let densities = unique_sorted(points.iter().map(|p| p.density).collect());
+    let inv_r = unique_sorted(points.iter().map(|p| 1.0 / radius_value(p.radius)).collect());
+    let skip = |why: String| Figure {
+        id: id.clone(),
+        paper: "Fig. 3".into(),
+        caption: caption.clone(),
+        curves: 0,
+        files: None,
+        skipped: Some(why),
+    };
+    if densities.len() < 2 || inv_r.len() < 2 {
+        return Ok(skip(format!(
+            "the grid has {} densities and {} radii: a map needs at least 2 of each",
+            densities.len(),
+            inv_r.len()
+        )));
+    }
+    let cells: Vec<_> = points
+        .iter()
+        .map(|p| {
+            (
+                index_of(&densities, p.density),
+                index_of(&inv_r, 1.0 / p.r()),
+                p.state,
+                p.diffusive_d().filter(|(d, _)| *d > 0.0).map(|(d, _)| d.log10()),
+            )
+        })
+        .collect();
+    let (vmin, vmax) = padded_range(cells.iter().filter_map(|c| c.3), true);
+    let m = MapDrawing { densities, inv_r, cells, vmin, vmax };
+    let files = render(dir, &id, (900, 640), &m)?;
+    Ok(Figure { id, paper: "Fig. 3".into(), caption, curves: 0, files: Some(files), skipped: None })
+}
+
+/// Fig. 7: two panels of rectified data.
+struct Rectification {
+    left: Plot,
+    right: Plot,
+}
+
+impl Drawing for Rectification {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
+        let panels = area.split_evenly((1, 2));
+        super::plot::draw_plot(&panels[0], &self.left)?;
+        super::plot::draw_plot(&panels[1], &self.right)
+    }
+}
+
+fn power_with_err(v: f64, e: f64, p: f64) -> (f64, f64) {
+    let y = v.powf(p);
+    (y, (p * v.powf(p - 1.0) * e).abs())
+}
+
+fn rectification_figure(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result<Figure> {
+    let id = "fig7_rectification".to_string();
+    let a = 2.0 * ex.nu - ex.beta;
+    let caption = format!(
+        "Rectification near the meandering transition, ε = (n* − n*m)/n*m. Left: ℓ^(−2/(2ν−β)) = (ℓ²)^(−1/{a:.4}) of saturated points at ε < 0, which vanishes linearly as ε → 0⁻ if ℓ² ~ (−ε)^−(2ν−β) (the paper's text writes the exponent without its sign). Right: D^(1/μ) of diffusive points at ε > 0, linear if D ~ ε^μ. ν = 4/3, β = 5/36 (2D percolation), μ = {} (the paper's value for the wall-follow rule; 1.82 for magnetotransport).",
+        ex.mu
+    );
+    let mut left = Plot::new("ℓ^(−2/(2ν−β)) vs ε < 0", "ε", "ℓ^(−2/(2ν−β))", false, false);
+    let mut right = Plot::new("D^(1/μ) vs ε > 0", "ε", "D^(1/μ)", false, false);
+    left.markers = true;
+    right.markers = true;
+    for (i, &r) in radii(points).iter().enumerate() {
+        if !radius_value(r).is_finite() {
+            continue;
+        }
+        let pts = points_of(points, r);
+        let label = format!("R = {}", radius_label(r));
+        left.series.push(Series {
+            label: label.clone(),
+            color: category_color(i),
+            points: pts
+                .iter()
+                .filter(|q| q.epsilon.is_some_and(|e| e < 0.0))
+                .filter_map(|q| {
+                    let (l2, e) = q.saturated_l2()?;
+                    (l2 > 0.0).then(|| {
+                        let (y, ye) = power_with_err(l2, e, -1.0 / a);
+                        (q.epsilon.unwrap_or(0.0), y, ye)
+                    })
+                })
+                .collect(),
+        });
+        right.series.push(Series {
+            label,
+            color: category_color(i),
+            points: pts
+                .iter()
+                .filter(|q| q.epsilon.is_some_and(|e| e > 0.0))
+                .filter_map(|q| {
+                    let (d, e) = q.diffusive_d()?;
+                    (d > 0.0).then(|| {
+                        let (y, ye) = power_with_err(d, e, 1.0 / ex.mu);
+                        (q.epsilon.unwrap_or(0.0), y, ye)
+                    })
+                })
+                .collect(),
+        });
+    }
+    let curves = left.curve_count() + right.curve_count();
+    if curves == 0 {
+        return Ok(Figure {
+            id,
+            paper: "Fig. 7".into(),
+            caption,
+            curves: 0,
+            files: None,
+            skipped: Some("no saturated point below n*m and no diffusive point above it at a finite radius".into()),
+        });
+    }
+    let files = render(dir, &id, (1200, 520), &Rectification { left, right })?;
+    Ok(Figure { id, paper: "Fig. 7".into(), caption, curves, files: Some(files), skipped: None })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::analyse::meandering_density;
+    use super::*;
+
+    #[test]
+    fn meandering_line_values() {
+        assert!((meandering_density(0.5) - 0.159592).abs() < 1e-6);
+        assert!((meandering_density(2.0) - 0.039898).abs() < 1e-6);
+    }
+
+    #[test]
+    fn cell_edges_are_midpoints() {
+        assert_eq!(edges(&[1.0, 2.0, 4.0]), vec![0.5, 1.5, 3.0, 5.0]);
+        assert_eq!(edges(&[3.0]), vec![2.5, 3.5]);
+    }
+}

@@ -1,0 +1,311 @@
+//! `meander trajectory`: the obstacles and the path of one swimmer (tracer 0 of
+//! `meander simulate` with the same seed), as in the paper's Fig. 2. Free arcs are thin
+//! and blue, wall episodes thick and red.
+//!
+//! The path is exact (from the tracer's segments, `Segment::position_at`) and drawn as
+//! polylines with a bounded error: each arc is sampled so that the chord deviates by at
+//! most `tol`, then a point closer than `tol` to the last kept point is dropped (so the
+//! drawn path stays within about `tol` of the true one). `tol` starts at half a pixel
+//! and is doubled until at most `--max-points` points remain. A free circle is periodic,
+//! so at most one full turn of it is drawn. Only the discs near the path are drawn
+//! (centre within about 4 of a point of the path, at most `--max-discs`, the discs the
+//! swimmer touched first).
+
+use crate::report::plot::{Drawing, err, render_to};
+use anyhow::{Result, bail};
+use clap::Args;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use sim_core::disorder::Aabb;
+use sim_core::math::{Time, Vec2};
+use sim_core::tracer::{EventKind, Segment};
+use sim_core::{
+    CellCache, Geometry, Observer, Obstacle, ObstacleSource, Params, Radius, Rule, RunLimit, Tracer, simulation_seeds,
+};
+use std::collections::HashSet;
+use std::f64::consts::TAU;
+use std::path::PathBuf;
+
+#[derive(Args, Debug, Clone)]
+pub struct TrajectoryArgs {
+    /// Interaction rule: wall-follow or specular.
+    #[arg(long, value_parser = |s: &str| Rule::parse(s).map_err(|e| e.reason))]
+    pub rule: Rule,
+    /// Reduced obstacle density n*.
+    #[arg(long)]
+    pub density: f64,
+    /// Orbit radius R, or "inf".
+    #[arg(long, value_parser = |s: &str| Radius::parse(s).map_err(|e| e.reason))]
+    pub radius: Radius,
+    /// Simulated time of the path.
+    #[arg(long)]
+    pub time: f64,
+    /// Master seed (the path is tracer `--tracer` of `meander simulate --seed S`).
+    #[arg(long)]
+    pub seed: u64,
+    /// Which tracer of that seed.
+    #[arg(long, default_value_t = 0)]
+    pub tracer: u64,
+    /// "infinite" or the side L of a periodic box (the path is drawn unwrapped).
+    #[arg(long = "box", default_value = "infinite", value_parser = |s: &str| Geometry::parse(s).map_err(|e| e.reason))]
+    pub geometry: Geometry,
+    /// Exit-angle range Dmax as a fraction of pi/2.
+    #[arg(long, default_value_t = 0.9)]
+    pub delta_max_frac: f64,
+    /// Most points of the drawn path.
+    #[arg(long, default_value_t = 20_000)]
+    pub max_points: usize,
+    /// Most discs drawn.
+    #[arg(long, default_value_t = 20_000)]
+    pub max_discs: usize,
+    /// Image side in pixels.
+    #[arg(long, default_value_t = 900)]
+    pub size: u32,
+    /// Output file, .svg or .png.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// A segment as drawn: wall or free, and its time span.
+#[derive(Clone, Copy)]
+struct Piece {
+    seg: Segment,
+    wall: bool,
+    t0: Time,
+    duration: f64,
+    /// Radius of curvature of the piece (infinity for straight lines).
+    radius: f64,
+}
+
+struct Recorder {
+    end: Time,
+    free_radius: f64,
+    pieces: Vec<Piece>,
+    touched: Vec<Obstacle>,
+}
+
+impl Recorder {
+    fn piece(&self, seg: &Segment) -> Piece {
+        let t0 = seg.start_time();
+        let end = seg.end_time().map_or(self.end, |e| e.min(self.end));
+        let mut duration = end.minus(t0).max(0.0);
+        let wall = matches!(seg, Segment::Slide { .. });
+        let radius = if wall { 1.0 } else { self.free_radius };
+        if !wall && radius.is_finite() {
+            // A free circle repeats after one turn.
+            duration = duration.min(TAU * radius);
+        }
+        Piece { seg: *seg, wall, t0, duration, radius }
+    }
+}
+
+impl Observer for Recorder {
+    fn segment(&mut self, seg: &Segment) {
+        let p = self.piece(seg);
+        self.pieces.push(p);
+    }
+    fn event(&mut self, _t: Time, _at: Vec2, kind: EventKind, obstacle: Option<&Obstacle>) {
+        if let (EventKind::Collision | EventKind::Corner, Some(o)) = (kind, obstacle) {
+            self.touched.push(*o);
+        }
+    }
+}
+
+/// Positions along a piece with chord error at most `tol` (and at most `max_step` apart
+/// along the path, if given).
+fn sample_piece(p: &Piece, kappa: f64, tol: f64, max_step: Option<f64>, mut f: impl FnMut(Vec2)) {
+    let mut step = if p.radius.is_finite() {
+        // Sagitta r (1 - cos(dtheta / 2)) <= tol.
+        let c = (1.0 - tol / p.radius).clamp(-1.0, 1.0);
+        (2.0 * c.acos() * p.radius).min(0.5 * p.radius)
+    } else {
+        f64::INFINITY
+    };
+    if let Some(m) = max_step {
+        step = step.min(m);
+    }
+    let n = if step.is_finite() { ((p.duration / step).ceil() as usize).max(1) } else { 1 };
+    for k in 0..=n {
+        let t = p.t0.add_f64(p.duration * k as f64 / n as f64);
+        f(p.seg.position_at(t, kappa));
+    }
+}
+
+/// Decimated polylines: runs of equal kind (wall or free), consecutive runs joined.
+struct Path {
+    lines: Vec<(bool, Vec<(f64, f64)>)>,
+    points: usize,
+}
+
+/// One stream of points along the whole path; a point closer than `tol` to the last
+/// kept one is dropped, whatever its kind, so the count is bounded by the path's
+/// extent over `tol`, not by its number of segments. The stretch between two kept
+/// points takes the kind of the later one.
+fn decimate(pieces: &[Piece], kappa: f64, tol: f64) -> Path {
+    let mut lines: Vec<(bool, Vec<(f64, f64)>)> = Vec::new();
+    let mut points = 0;
+    let mut last: Option<(f64, f64)> = None;
+    for p in pieces {
+        sample_piece(p, kappa, tol, None, |x| {
+            let q = (x.x, x.y);
+            if last.is_some_and(|l| (l.0 - q.0).hypot(l.1 - q.1) <= tol) {
+                return;
+            }
+            points += 1;
+            match lines.last_mut() {
+                Some((w, line)) if *w == p.wall => line.push(q),
+                _ => {
+                    lines.push((p.wall, last.into_iter().chain([q]).collect()));
+                }
+            }
+            last = Some(q);
+        });
+    }
+    Path { lines, points }
+}
+
+struct TrajectoryDrawing {
+    title: String,
+    view: (f64, f64, f64),
+    discs: Vec<Vec2>,
+    path: Path,
+}
+
+impl Drawing for TrajectoryDrawing {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
+        area.fill(&WHITE).map_err(err)?;
+        let (cx, cy, half) = self.view;
+        let mut chart = ChartBuilder::on(area)
+            .caption(&self.title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(40)
+            .right_y_label_area_size(40)
+            .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("x [σ]")
+            .y_desc("y [σ]")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+        let (pw, _) = chart.plotting_area().dim_in_pixel();
+        let r_px = (f64::from(pw) / (2.0 * half)).max(1.0);
+        let grey = RGBColor(200, 200, 200);
+        chart.draw_series(self.discs.iter().map(|c| Circle::new((c.x, c.y), r_px, grey.filled()))).map_err(err)?;
+        let free = ShapeStyle::from(&RGBColor(31, 90, 200)).stroke_width(1);
+        let wall = ShapeStyle::from(&RGBColor(215, 30, 30)).stroke_width(3);
+        for (is_wall, line) in &self.path.lines {
+            let s = if *is_wall { wall } else { free };
+            chart.draw_series(std::iter::once(PathElement::new(line.clone(), s))).map_err(err)?;
+        }
+        let first = self.path.lines.first().and_then(|(_, l)| l.first());
+        let last = self.path.lines.last().and_then(|(_, l)| l.last());
+        if let (Some(a), Some(b)) = (first, last) {
+            chart
+                .draw_series([Circle::new(*a, 5.0, RGBColor(0, 150, 0).filled()), Circle::new(*b, 5.0, BLACK.filled())])
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+}
+
+pub fn run(args: TrajectoryArgs) -> Result<()> {
+    if args.max_points < 2 {
+        bail!("--max-points must be at least 2");
+    }
+    if !(64..=8192).contains(&args.size) {
+        bail!("--size must be between 64 and 8192 pixels");
+    }
+    let params = Params {
+        rule: args.rule,
+        density: args.density,
+        radius: args.radius,
+        time: args.time,
+        equilibrate: 0.0,
+        geometry: args.geometry,
+        delta_max_frac: args.delta_max_frac,
+        lags_per_decade: 10,
+    };
+    params.validate()?;
+    let seeds = simulation_seeds(args.seed, args.tracer);
+    let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
+    let mut tracer = Tracer::new(params, seeds, &mut cache)?;
+    let kappa = args.radius.curvature();
+    let free_radius = match args.radius {
+        Radius::Finite(r) => r,
+        Radius::Infinite => f64::INFINITY,
+    };
+    let mut rec = Recorder { end: Time::from_f64(args.time), free_radius, pieces: Vec::new(), touched: Vec::new() };
+    let first = rec.piece(tracer.segment());
+    rec.pieces.push(first);
+    tracer.run(&mut cache, RunLimit::default(), &mut rec);
+
+    // Extent and the cells (side 2) the path passes through.
+    let (mut lo, mut hi) = (Vec2::new(f64::MAX, f64::MAX), Vec2::new(f64::MIN, f64::MIN));
+    let mut cells: HashSet<(i64, i64)> = HashSet::new();
+    for p in &rec.pieces {
+        sample_piece(p, kappa, 0.05, Some(1.0), |x| {
+            lo = Vec2::new(lo.x.min(x.x), lo.y.min(x.y));
+            hi = Vec2::new(hi.x.max(x.x), hi.y.max(x.y));
+            cells.insert(((x.x / 2.0).floor() as i64, (x.y / 2.0).floor() as i64));
+        });
+    }
+    let half = (0.5 * (hi.x - lo.x).max(hi.y - lo.y) + 2.0).max(4.0);
+    let view = (0.5 * (lo.x + hi.x), 0.5 * (lo.y + hi.y), half);
+
+    let mut discs: Vec<Vec2> = Vec::new();
+    let mut seen: HashSet<(u64, u64)> = HashSet::new();
+    let key = |c: Vec2| (c.x.to_bits(), c.y.to_bits());
+    for o in &rec.touched {
+        if discs.len() < args.max_discs && seen.insert(key(o.centre)) {
+            discs.push(o.centre);
+        }
+    }
+    let region = Aabb { lo: Vec2::new(view.0 - half, view.1 - half), hi: Vec2::new(view.0 + half, view.1 + half) };
+    let mut dropped = 0usize;
+    cache.visit(region, None, |o| {
+        let (i, j) = ((o.centre.x / 2.0).floor() as i64, (o.centre.y / 2.0).floor() as i64);
+        let near = (-1..=1).any(|a| (-1..=1).any(|b| cells.contains(&(i + a, j + b))));
+        if near && !seen.contains(&key(o.centre)) {
+            if discs.len() < args.max_discs {
+                seen.insert(key(o.centre));
+                discs.push(o.centre);
+            } else {
+                dropped += 1;
+            }
+        }
+    });
+
+    let mut tol = half / f64::from(args.size);
+    let mut path = decimate(&rec.pieces, kappa, tol);
+    while path.points > args.max_points && tol < half {
+        tol *= 2.0;
+        path = decimate(&rec.pieces, kappa, tol);
+    }
+    let c = tracer.counters();
+    let title = format!(
+        "{} n* = {} R = {} T = {} seed {}: {} collisions",
+        args.rule.name(),
+        args.density,
+        args.radius,
+        args.time,
+        args.seed,
+        c.collisions
+    );
+    let d = TrajectoryDrawing { title, view, discs, path };
+    render_to(&args.out, (args.size, args.size), &d)?;
+    eprintln!(
+        "trajectory: {} segments, {} points kept (tolerance {:.3e}), {} discs drawn{}, {} collisions, wrote {}",
+        rec.pieces.len(),
+        d.path.points,
+        tol,
+        d.discs.len(),
+        if dropped > 0 { format!(" ({dropped} more near the path not drawn: --max-discs)") } else { String::new() },
+        c.collisions,
+        args.out.display()
+    );
+    Ok(())
+}

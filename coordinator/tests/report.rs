@@ -1,0 +1,347 @@
+//! `meander report`, `meander trajectory` and `meander percolation`, run as the user
+//! runs them, on inputs built from real (short) simulations.
+
+use serde_json::{Value, json};
+use sim_core::{Geometry, Params, Radius, Rule};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn meander() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_meander"))
+}
+
+fn run_ok(cmd: &mut Command) -> Output {
+    let out = cmd.output().expect("cannot start meander");
+    assert!(out.status.success(), "meander failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("meander-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn params(density: f64, radius: f64, time: f64) -> Params {
+    Params {
+        rule: Rule::WallFollow,
+        density,
+        radius: Radius::Finite(radius),
+        time,
+        equilibrate: 0.0,
+        geometry: Geometry::Plane,
+        delta_max_frac: 0.9,
+        lags_per_decade: 10,
+    }
+}
+
+const DENSITIES: [f64; 3] = [0.05, 0.2, 0.3];
+
+/// A `meander.results/1` document and a `meander.task-curves/1` document from real
+/// runs: per (n*, R), 3 tasks of 2 tracers each, merged into the point.
+fn synthetic_campaign(radii: &[f64]) -> (Value, Value) {
+    let mut points = Vec::new();
+    let mut tasks = Vec::new();
+    let mut extras = Vec::new();
+    for &r in radii {
+        for &n in &DENSITIES {
+            let p = params(n, r, 1500.0);
+            let whole = sim_core::simulate(&p, 6, 7).unwrap();
+            points.push(json!({
+                "density": n, "radius": r, "tasks_done": 3, "tracers": 6,
+                "ea": whole.ea, "ta": whole.ta,
+            }));
+            extras.push(json!({"density": n, "radius": r,
+                "never_collided_fraction": whole.summary.never_collided_fraction}));
+            for task in 0..3u64 {
+                let t = sim_core::simulate(&p, 2, 100 + task).unwrap();
+                tasks.push(json!({"density": n, "radius": r, "task_id": task, "ta": t.ta}));
+            }
+        }
+    }
+    (
+        json!({"schema": "meander.results/1", "campaign": "test-mini", "points": points}),
+        json!({"schema": "meander.task-curves/1", "tasks": tasks, "points": extras}),
+    )
+}
+
+fn assert_png(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} has no PNG signature", path.display());
+    let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert!(info.width >= 100 && info.height >= 100);
+    // Not a blank image: more than one colour.
+    let first = &buf[..3];
+    assert!(buf.chunks(3).any(|px| px != first), "{} is blank", path.display());
+}
+
+/// Parses an SVG and returns the number of data curves: `<polyline>`s of stroke
+/// width 2 (the report draws data curves, and only them, with that width).
+fn svg_curves(path: &Path) -> usize {
+    let text = std::fs::read_to_string(path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap_or_else(|e| panic!("{} is not valid XML: {e}", path.display()));
+    assert_eq!(doc.root_element().tag_name().name(), "svg");
+    doc.descendants().filter(|n| n.has_tag_name("polyline") && n.attribute("stroke-width") == Some("2")).count()
+}
+
+/// Opens index.html in headless Chromium; returns the DOM, or None (loudly) when
+/// Chromium is absent and MEANDER_REQUIRE_CHROMIUM is unset.
+fn chromium_dom(index: &Path) -> Option<String> {
+    let exe = ["chromium", "chromium-browser"]
+        .into_iter()
+        .find(|c| Command::new(c).arg("--version").output().is_ok_and(|o| o.status.success()));
+    let Some(exe) = exe else {
+        if std::env::var_os("MEANDER_REQUIRE_CHROMIUM").is_some() {
+            panic!("MEANDER_REQUIRE_CHROMIUM is set but chromium is not installed");
+        }
+        eprintln!(
+            "\n!!!!! SKIPPING the headless-Chromium check of index.html: chromium is not installed (apt-get install -y chromium; CI sets MEANDER_REQUIRE_CHROMIUM) !!!!!\n"
+        );
+        return None;
+    };
+    let profile = tmp_dir("chromium-profile");
+    let index = index.canonicalize().unwrap();
+    let out = Command::new(exe)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .args(["--enable-logging=stderr", "--v=0", "--dump-dom"])
+        .arg(format!("file://{}", index.display()))
+        .output()
+        .expect("cannot run chromium");
+    let _ = std::fs::remove_dir_all(&profile);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "chromium failed: {stderr}");
+    let bad: Vec<&str> = stderr.lines().filter(|l| l.contains("Uncaught") || l.contains(":CONSOLE")).collect();
+    assert!(bad.is_empty(), "index.html logged errors in Chromium:\n{}", bad.join("\n"));
+    Some(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+#[test]
+fn report_renders_every_figure_from_a_small_campaign() {
+    let dir = tmp_dir("report");
+    let (results, tasks) = synthetic_campaign(&[0.5, 2.0]);
+    let rfile = dir.join("results.json");
+    let tfile = dir.join("tasks.json");
+    std::fs::write(&rfile, results.to_string()).unwrap();
+    std::fs::write(&tfile, tasks.to_string()).unwrap();
+    let out = dir.join("out");
+    run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out));
+
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["schema"], "meander.report/1");
+    assert_eq!(summary["campaign"], "test-mini");
+    let points = summary["points"].as_array().unwrap();
+    assert_eq!(points.len(), 6);
+    for p in points {
+        let state = p["state"].as_str().unwrap();
+        assert!(["localised", "orbiting", "diffusive", "undetermined"].contains(&state));
+        assert!(p["classification"]["ok"]["evidence"]["reason"].is_string());
+        assert!(!p["msd"].as_array().unwrap().is_empty());
+        assert!(!p["gamma"].as_array().unwrap().is_empty());
+        assert_eq!(p["subsets"]["tasks"].as_array().unwrap().len(), 3);
+        assert!(p["never_collided_fraction"].is_number());
+    }
+
+    let figures = summary["figures"].as_array().unwrap();
+    let ids: Vec<&str> = figures.iter().map(|f| f["id"].as_str().unwrap()).collect();
+    for want in [
+        "fig5_msd_R0.5",
+        "fig5_msd_R2",
+        "fig5_dt_R0.5",
+        "fig5_dt_R2",
+        "fig6a_gamma_R0.5",
+        "fig6a_gamma_R2",
+        "fig6b_msd_mobile_R0.5",
+        "fig6b_gamma_inf_R2",
+        "fig4_d_vs_density",
+        "fig3_diffusivity_map",
+        "fig7_rectification",
+    ] {
+        assert!(ids.contains(&want), "figure {want} missing from {ids:?}");
+    }
+    for f in figures {
+        let id = f["id"].as_str().unwrap();
+        if f["files"].is_null() {
+            // Only the subset figures may be skipped (no mobile task in a short run),
+            // and then with a reason.
+            assert!(id.starts_with("fig6b"), "{id} skipped: {}", f["skipped"]);
+            assert!(f["skipped"].is_string());
+            continue;
+        }
+        let svg = out.join(format!("{id}.svg"));
+        let png = out.join(format!("{id}.png"));
+        assert_png(&png);
+        let curves = svg_curves(&svg);
+        assert_eq!(curves as u64, f["curves"].as_u64().unwrap(), "{id}");
+        if id.starts_with("fig5_msd") || id.starts_with("fig6a") {
+            assert_eq!(curves, DENSITIES.len(), "{id}: one curve per density");
+        }
+    }
+
+    for csv in ["points.csv", "curves.csv", "tasks.csv"] {
+        let text = std::fs::read_to_string(out.join(csv)).unwrap();
+        assert!(text.lines().count() > 1, "{csv} is empty");
+    }
+    let pts = std::fs::read_to_string(out.join("points.csv")).unwrap();
+    let header: Vec<&str> = pts.lines().next().unwrap().split(',').collect();
+    for col in ["density", "radius", "state", "d", "d_err", "d_t_min", "l2", "l2_err"] {
+        assert!(header.contains(&col), "points.csv lacks {col}");
+    }
+
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    for tag in ["<script", "<link", "src="] {
+        assert!(!html.contains(tag), "index.html has {tag}: it must be self-contained");
+    }
+    if let Some(dom) = chromium_dom(&out.join("index.html")) {
+        for id in &ids {
+            assert!(dom.contains(&format!("id=\"{id}\"")), "DOM lacks figure {id}");
+        }
+        let drawn = figures.iter().filter(|f| !f["files"].is_null()).count();
+        assert_eq!(dom.matches("<svg").count(), drawn);
+        assert!(dom.contains("id=\"points\""));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn report_skips_the_map_for_a_single_radius() {
+    let dir = tmp_dir("report-single");
+    let (results, _) = synthetic_campaign(&[1.0]);
+    let rfile = dir.join("results.json");
+    std::fs::write(&rfile, results.to_string()).unwrap();
+    let out = dir.join("out");
+    run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--out").arg(&out));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let map = summary["figures"].as_array().unwrap().iter().find(|f| f["id"] == "fig3_diffusivity_map").unwrap();
+    assert!(map["files"].is_null());
+    assert!(map["skipped"].as_str().unwrap().contains("at least 2"));
+    assert!(!out.join("fig3_diffusivity_map.svg").exists());
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("Skipped: the grid has 3 densities and 1 radii"));
+    assert!(out.join("fig5_msd_R1.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn report_refuses_a_wrong_schema_and_explains_dir_failures() {
+    let dir = tmp_dir("report-bad");
+    let f = dir.join("r.json");
+    std::fs::write(&f, r#"{"schema":"meander.simulate/1","campaign":"x","points":[]}"#).unwrap();
+    let out = meander().arg("report").arg("--results").arg(&f).arg("--out").arg(dir.join("o")).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("meander.results/1"));
+    // --dir goes through `meander results`; whatever that says, the error names it.
+    let out = meander()
+        .arg("report")
+        .arg("--dir")
+        .arg(dir.join("no-such-campaign"))
+        .arg("--out")
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("meander results"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn kept_points(stderr: &str) -> usize {
+    let s = stderr.split(" points kept").next().unwrap();
+    s.rsplit(' ').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn trajectory_draws_a_bounded_file_for_a_long_path() {
+    let dir = tmp_dir("trajectory");
+    for ext in ["svg", "png"] {
+        let f = dir.join(format!("path.{ext}"));
+        let out = run_ok(
+            meander()
+                .args(["trajectory", "--rule", "wall-follow", "--density", "0.25"])
+                .args(["--radius", "1", "--time", "200000", "--seed", "3", "--out"])
+                .arg(&f),
+        );
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let kept = kept_points(&stderr);
+        assert!(kept <= 20_000, "{kept} points kept: {stderr}");
+        assert!(kept > 1000, "{stderr}");
+        let size = std::fs::metadata(&f).unwrap().len();
+        assert!(size < 4_000_000, "{} is {size} bytes", f.display());
+        if ext == "png" {
+            assert_png(&f);
+        } else {
+            let text = std::fs::read_to_string(&f).unwrap();
+            let doc = roxmltree::Document::parse(&text).unwrap();
+            let lines: Vec<_> = doc.descendants().filter(|n| n.has_tag_name("polyline")).collect();
+            // Free arcs (width 1) and wall episodes (width 3) both drawn.
+            assert!(lines.iter().any(|n| n.attribute("stroke-width") == Some("3")));
+            assert!(lines.iter().any(|n| n.attribute("stroke-width") == Some("1")));
+            assert!(doc.descendants().filter(|n| n.has_tag_name("circle")).count() > 10);
+        }
+    }
+    // A short path keeps every sampled point (no decimation needed) and is small.
+    let f = dir.join("short.svg");
+    let out = run_ok(
+        meander()
+            .args(["trajectory", "--rule", "specular", "--density", "0.1"])
+            .args(["--radius", "inf", "--time", "200", "--seed", "1", "--out"])
+            .arg(&f),
+    );
+    assert!(kept_points(&String::from_utf8_lossy(&out.stderr)) >= 2);
+    assert!(std::fs::metadata(&f).unwrap().len() < 500_000);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn percolation_json(args: &[&str]) -> Value {
+    let out = run_ok(meander().arg("percolation").args(args).args(["--format", "json"]));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn percolation_small_run_is_sane_and_has_the_schema() {
+    let v = percolation_json(&["--sizes", "8,12,16", "--samples", "300", "--seed", "5"]);
+    assert_eq!(v["schema"], "meander.percolation/1");
+    for key in ["n_c", "n_c_err", "eta_c", "sizes", "per_size", "meandering", "chi2"] {
+        assert!(!v[key].is_null(), "missing {key}");
+    }
+    let n_c = v["n_c"].as_f64().unwrap();
+    assert!((n_c - 0.359081).abs() < 0.05, "n_c = {n_c}");
+    assert!(v["n_c_err"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["sizes"], json!([8.0, 12.0, 16.0]));
+    let m = v["meandering"].as_array().unwrap();
+    assert_eq!(m.len(), 2);
+    assert_eq!(m[0]["radius"], 0.5);
+    let n_m = m[0]["n_m"].as_f64().unwrap();
+    assert!((n_m - n_c / 2.25).abs() < 1e-12);
+    // Same seed, other thread count: same numbers.
+    let w = percolation_json(&["--sizes", "8,12,16", "--samples", "300", "--seed", "5", "--threads", "1"]);
+    assert_eq!(v["n_c"], w["n_c"]);
+    // Bad input: a clear refusal.
+    let out = meander().args(["percolation", "--sizes", "8,12"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("at least 3"));
+}
+
+/// The issue's acceptance check: the defaults give n*_c within 1% of 0.359081 (on 2
+/// cores in release mode this takes about 10-15 s, so it is not ignored).
+#[test]
+fn percolation_defaults_are_within_one_percent() {
+    let started = std::time::Instant::now();
+    let v = percolation_json(&[]);
+    let n_c = v["n_c"].as_f64().unwrap();
+    eprintln!("defaults: n_c = {n_c} +- {} in {:.1} s", v["n_c_err"], started.elapsed().as_secs_f64());
+    assert!((n_c - 0.359081).abs() < 0.01 * 0.359081, "n_c = {n_c}");
+    assert_eq!(v["sizes"], json!([16.0, 32.0, 64.0, 128.0]));
+}

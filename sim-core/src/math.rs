@@ -209,6 +209,7 @@ impl Time {
     }
 
     #[inline]
+    #[allow(clippy::should_implement_trait)] // exact double-double sum, by value
     pub fn add(self, b: Time) -> Time {
         let (s, e) = two_sum(self.hi, b.hi);
         let (t, f) = two_sum(self.lo, b.lo);

@@ -1,0 +1,208 @@
+//! `meander-worker --server URL --token-file F [--threads N]`: see the crate docs.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Duration;
+use worker::api::{HttpApi, Server};
+use worker::run::{Config, Control, Exit, Fatal};
+use worker::{log, parse_duration};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "meander-worker",
+    version,
+    about = "Leases meander tasks from a coordinator, runs them, checkpoints and reports"
+)]
+#[command(group(clap::ArgGroup::new("coordinator").required(true).args(["server", "server_file"])))]
+struct Args {
+    /// The coordinator's URL, e.g. http://10.0.0.5:8787.
+    #[arg(long)]
+    server: Option<String>,
+    /// A file holding the coordinator's URL (D/coordinator.url), re-read on every call
+    /// so the worker follows a coordinator restarted on a new port.
+    #[arg(long)]
+    server_file: Option<PathBuf>,
+    /// The campaign's token file (D/token, mode 0600).
+    #[arg(long)]
+    token_file: PathBuf,
+    /// Simulation threads (default: SLURM_CPUS_PER_TASK, else all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Exit after this long with nothing to lease while tasks still run elsewhere
+    /// ("never" to wait for them; keep it above the coordinator's lease timeout to pick
+    /// up the tasks of dead workers).
+    #[arg(long, default_value = "30s")]
+    max_idle: String,
+    /// Exit with an error when the coordinator stays unreachable this long.
+    #[arg(long, default_value = "120s", value_parser = parse_duration)]
+    unreachable_timeout: Duration,
+    /// In a time-limited job: stop taking work, checkpoint and release this long before
+    /// the job's end (from MEANDER_SLURM_JOB_END, or squeue's time left).
+    #[arg(long, default_value = "120s", value_parser = parse_duration)]
+    walltime_margin: Duration,
+    /// The name the coordinator shows for this worker (default: host-pid).
+    #[arg(long)]
+    name: Option<String>,
+    /// Wall time of one slice of simulation between looks at signals and clocks.
+    #[arg(long, default_value = "500ms", value_parser = parse_duration, hide = true)]
+    slice: Duration,
+}
+
+fn read_token(path: &PathBuf) -> Result<String> {
+    use std::os::unix::fs::PermissionsExt;
+    let meta = std::fs::metadata(path)
+        .with_context(|| format!("cannot read the token file {}", path.display()))?;
+    let mode = meta.permissions().mode();
+    if mode & 0o077 != 0 {
+        log(&format!(
+            "warning: the token file {} is readable by others (mode {:o}); chmod 600 it",
+            path.display(),
+            mode & 0o777
+        ));
+    }
+    let token = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the token file {}", path.display()))?;
+    let token = token.trim().to_string();
+    if token.is_empty() {
+        bail!("the token file {} is empty", path.display());
+    }
+    Ok(token)
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+/// The job's end in unix seconds: MEANDER_SLURM_JOB_END, else squeue's time left.
+fn job_end() -> Option<i64> {
+    let env = slurm::SlurmEnv::from_env();
+    if let Some(end) = env.job_end_unix {
+        return Some(end);
+    }
+    let job = env.job_ref()?;
+    let out = std::process::Command::new("squeue")
+        .args(["--noheader", "--format=%L", &format!("--jobs={job}")])
+        .stderr(std::process::Stdio::null())
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let left = slurm::walltime::parse_slurm_duration(text.lines().next()?.trim()).ok()??;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()?
+        .as_secs() as i64;
+    Some(now + left as i64)
+}
+
+fn main() -> ExitCode {
+    let args = match Args::try_parse() {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    match real_main(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            log(&format!("error: {e:#}"));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let ctl = Control::new();
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        // A second TERM/INT ends the process at once.
+        signal_hook::flag::register_conditional_shutdown(sig, 1, ctl.stop.clone())?;
+        signal_hook::flag::register(sig, ctl.stop.clone())?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, ctl.stop.clone())?;
+
+    let token = read_token(&args.token_file)?;
+    let server = match (args.server, args.server_file) {
+        (Some(u), _) => Server::Url(u),
+        (None, Some(f)) => Server::File(f),
+        (None, None) => bail!("give --server URL or --server-file FILE"),
+    };
+    let env = slurm::SlurmEnv::from_env();
+    let threads = match args.threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => n,
+        None => env
+            .cpus_per_task
+            .map(|c| c as usize)
+            .filter(|&c| c > 0)
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+    };
+    let max_idle = match args.max_idle.trim() {
+        "never" | "none" | "inf" => None,
+        s => Some(parse_duration(s).map_err(|e| anyhow::anyhow!("--max-idle: {e}"))?),
+    };
+    let job_end_unix = job_end();
+    let cfg = Config {
+        name: args
+            .name
+            .unwrap_or_else(|| format!("{}-{}", hostname(), std::process::id())),
+        threads,
+        max_idle,
+        unreachable_timeout: args.unreachable_timeout,
+        job_end_unix,
+        walltime_margin: args.walltime_margin,
+        slice: args.slice.max(Duration::from_millis(10)),
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("sim-{i}"))
+        .build()
+        .context("cannot start the simulation threads")?;
+    log(&format!(
+        "worker {} starting: {} thread(s), coordinator {}{}",
+        cfg.name,
+        threads,
+        match &server {
+            Server::Url(u) => u.clone(),
+            Server::File(f) => format!("from {}", f.display()),
+        },
+        cfg.walltime_left()
+            .map(|l| format!(", walltime left {} s", l.as_secs()))
+            .unwrap_or_default()
+    ));
+    let api = Arc::new(HttpApi::new(server, &token));
+    match worker::run::run(api, &cfg, &ctl, &pool) {
+        Ok((exit, stats)) => {
+            let why = match exit {
+                Exit::CampaignDone => "the campaign is done",
+                Exit::Idle => "idle for --max-idle",
+                Exit::Signal => "asked to stop",
+                Exit::Walltime => "the job's walltime is nearly over",
+            };
+            log(&format!(
+                "exiting ({why}): {} task(s) done, {} released, {} dropped, {} failed, {} reports",
+                stats.tasks_done,
+                stats.tasks_released,
+                stats.tasks_dropped,
+                stats.tasks_failed,
+                stats.reports
+            ));
+            Ok(())
+        }
+        Err(Fatal::Unreachable(u)) => Err(anyhow::anyhow!(
+            "{u}. Work since the last acknowledged checkpoint will be redone later."
+        )),
+        Err(Fatal::Api(e)) => Err(e.into()),
+    }
+}

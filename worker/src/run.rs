@@ -1,0 +1,417 @@
+//! The worker's loop: lease, run in slices, report, heartbeat, release on a stop.
+
+use crate::api::{Ack, Api, ApiError, LeaseOutcome};
+use crate::protocol::{
+    FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
+};
+use crate::retry::{Backoff, RetryError, Unreachable, retry, sleep_unless};
+use crate::task::TaskRunner;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// How the worker behaves.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub name: String,
+    pub threads: usize,
+    /// Exit after this long without a task while others still run (None: wait on).
+    pub max_idle: Option<Duration>,
+    pub unreachable_timeout: Duration,
+    /// The job's end (unix seconds), if the worker runs in a time-limited job.
+    pub job_end_unix: Option<i64>,
+    /// Stop taking work, and checkpoint + release, this long before the job's end.
+    pub walltime_margin: Duration,
+    /// Wall time of one slice of simulation (signals and stops are seen between slices).
+    pub slice: Duration,
+}
+
+/// Why the worker stopped (all of them are a clean exit).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Exit {
+    /// The campaign has nothing left.
+    CampaignDone,
+    /// Nothing to lease for `--max-idle`.
+    Idle,
+    /// A signal asked it to stop.
+    Signal,
+    /// The job's walltime is nearly over.
+    Walltime,
+}
+
+/// What ended the worker with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum Fatal {
+    #[error(transparent)]
+    Unreachable(#[from] Unreachable),
+    #[error(transparent)]
+    Api(#[from] ApiError),
+}
+
+/// What can interrupt the work: signals (set from handlers) and the job's walltime.
+pub struct Control {
+    pub stop: Arc<AtomicBool>,
+}
+
+impl Control {
+    pub fn new() -> Control {
+        Control {
+            stop: Arc::new(AtomicBool::new(false)),
+        }
+    }
+    fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+}
+
+impl Default for Control {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn now_unix() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0)
+}
+
+impl Config {
+    /// Walltime left in the job, if it is time-limited.
+    pub fn walltime_left(&self) -> Option<Duration> {
+        self.job_end_unix
+            .map(|end| slurm::remaining_walltime(now_unix(), end))
+    }
+    fn walltime_low(&self) -> bool {
+        self.walltime_left()
+            .is_some_and(|l| l <= self.walltime_margin)
+    }
+}
+
+/// Totals over the worker's life, for its last log line.
+#[derive(Debug, Default, Clone)]
+pub struct Stats {
+    pub tasks_done: u64,
+    pub tasks_released: u64,
+    pub tasks_dropped: u64,
+    pub tasks_failed: u64,
+    pub reports: u64,
+}
+
+/// Leases and runs tasks until the campaign is done, a stop, or a fatal error.
+pub fn run(
+    api: Arc<dyn Api>,
+    cfg: &Config,
+    ctl: &Control,
+    pool: &rayon::ThreadPool,
+) -> Result<(Exit, Stats), Fatal> {
+    let mut stats = Stats::default();
+    let mut idle_since: Option<Instant> = None;
+    let mut idle_backoff = Backoff::new(Duration::from_millis(250), Duration::from_secs(5));
+    loop {
+        if ctl.stopped() {
+            return Ok((Exit::Signal, stats));
+        }
+        if cfg.walltime_low() {
+            crate::log(&format!(
+                "walltime left {:.0} s is under the margin {:.0} s: taking no more work",
+                cfg.walltime_left().unwrap_or_default().as_secs_f64(),
+                cfg.walltime_margin.as_secs_f64()
+            ));
+            return Ok((Exit::Walltime, stats));
+        }
+        let req = LeaseRequest {
+            worker: cfg.name.clone(),
+            threads: cfg.threads as u32,
+        };
+        let outcome = match retry(
+            "lease a task",
+            cfg.unreachable_timeout,
+            Some(&ctl.stop),
+            || api.lease(&req),
+        ) {
+            Ok(o) => o,
+            Err(RetryError::Stopped) => return Ok((Exit::Signal, stats)),
+            Err(RetryError::Unreachable(u)) => return Err(u.into()),
+            Err(RetryError::Api(e)) => return Err(e.into()),
+        };
+        match outcome {
+            LeaseOutcome::Nothing { pending: false } => {
+                crate::log("the campaign is done: nothing left to lease");
+                return Ok((Exit::CampaignDone, stats));
+            }
+            LeaseOutcome::Nothing { pending: true } => {
+                let since = *idle_since.get_or_insert_with(Instant::now);
+                if cfg.max_idle.is_some_and(|m| since.elapsed() >= m) {
+                    crate::log(&format!(
+                        "no task to lease for {:.0} s (--max-idle): exiting",
+                        since.elapsed().as_secs_f64()
+                    ));
+                    return Ok((Exit::Idle, stats));
+                }
+                if sleep_unless(idle_backoff.next_delay(), Some(&ctl.stop)) {
+                    return Ok((Exit::Signal, stats));
+                }
+            }
+            LeaseOutcome::Leased(lease) => {
+                idle_since = None;
+                idle_backoff.reset();
+                match run_lease(&api, cfg, ctl, pool, &lease, &mut stats)? {
+                    LeaseEnd::Finished | LeaseEnd::Lost | LeaseEnd::Failed => {}
+                    LeaseEnd::Released(exit) => return Ok((exit, stats)),
+                }
+            }
+        }
+    }
+}
+
+enum LeaseEnd {
+    Finished,
+    /// The coordinator gave the task to someone else (409).
+    Lost,
+    Failed,
+    /// Checkpointed and released because of a stop.
+    Released(Exit),
+}
+
+/// Sends heartbeats for one lease from its own thread until dropped.
+struct Heartbeat {
+    stop_tx: Option<mpsc::Sender<()>>,
+    handle: Option<std::thread::JoinHandle<()>>,
+    lost: Arc<AtomicBool>,
+}
+
+impl Heartbeat {
+    fn start(api: Arc<dyn Api>, lease_id: i64, every: Duration) -> Heartbeat {
+        let (stop_tx, stop_rx) = mpsc::channel::<()>();
+        let lost = Arc::new(AtomicBool::new(false));
+        let flag = lost.clone();
+        let handle = std::thread::Builder::new()
+            .name("heartbeat".into())
+            .spawn(move || {
+                let req = HeartbeatRequest { lease_id };
+                while let Err(mpsc::RecvTimeoutError::Timeout) = stop_rx.recv_timeout(every) {
+                    match api.heartbeat(&req) {
+                        Ok(Ack::Accepted) => {}
+                        Ok(Ack::Stale) => {
+                            flag.store(true, Ordering::Relaxed);
+                            return;
+                        }
+                        // The main loop sees unreachability when it reports.
+                        Err(e) => crate::log(&format!("heartbeat failed: {e}")),
+                    }
+                }
+            })
+            .expect("cannot start the heartbeat thread");
+        Heartbeat {
+            stop_tx: Some(stop_tx),
+            handle: Some(handle),
+            lost,
+        }
+    }
+    fn lost(&self) -> bool {
+        self.lost.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for Heartbeat {
+    fn drop(&mut self) {
+        drop(self.stop_tx.take());
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn fmt_secs(d: Duration) -> String {
+    let s = d.as_secs();
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else if s >= 60 {
+        format!("{}m{:02}s", s / 60, s % 60)
+    } else {
+        format!("{:.1}s", d.as_secs_f64())
+    }
+}
+
+fn run_lease(
+    api: &Arc<dyn Api>,
+    cfg: &Config,
+    ctl: &Control,
+    pool: &rayon::ThreadPool,
+    lease: &LeaseResponse,
+    stats: &mut Stats,
+) -> Result<LeaseEnd, Fatal> {
+    let spec = &lease.task;
+    let task_id = spec.task_id;
+    let lease_id = lease.lease_id;
+    let resumed = lease.checkpoint.is_some();
+    crate::log(&format!(
+        "task {task_id}: n* = {} R = {} seed {} ({} tracers, T = {}){}",
+        spec.density,
+        spec.params.radius,
+        spec.seed_index,
+        spec.tracers,
+        spec.params.time,
+        if resumed { ", from its checkpoint" } else { "" }
+    ));
+    let heartbeat = Heartbeat::start(
+        api.clone(),
+        lease_id,
+        Duration::from_millis(lease.heartbeat_ms.max(100)),
+    );
+    let built = pool.install(|| {
+        std::panic::catch_unwind(|| TaskRunner::new(spec, lease.checkpoint.as_deref()))
+    });
+    let mut runner = match built {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => return fail(api, cfg, lease, e.to_string(), stats),
+        Err(p) => return fail(api, cfg, lease, panic_text(&p), stats),
+    };
+    let checkpoint_every = Duration::from_millis(spec.checkpoint_every_ms.max(100));
+    let started = Instant::now();
+    let (t_start, e_start) = (runner.simulated_time(), runner.events());
+    let mut last_report = Instant::now();
+    let mut seq: u64 = 0;
+    loop {
+        let stepped = pool.install(|| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                runner.advance(cfg.slice, cfg.threads)
+            }))
+        });
+        if let Err(p) = stepped {
+            return fail(api, cfg, lease, panic_text(&p), stats);
+        }
+        let done = runner.is_finished();
+        if heartbeat.lost() && !done {
+            crate::log(&format!(
+                "task {task_id}: the lease is no longer ours (409 on heartbeat): dropping it"
+            ));
+            stats.tasks_dropped += 1;
+            return Ok(LeaseEnd::Lost);
+        }
+        let stop = if ctl.stopped() {
+            Some(Exit::Signal)
+        } else if cfg.walltime_low() {
+            Some(Exit::Walltime)
+        } else {
+            None
+        };
+        if !(done || stop.is_some() || last_report.elapsed() >= checkpoint_every) {
+            continue;
+        }
+        seq += 1;
+        let checkpoint = runner.checkpoint();
+        let report = ReportRequest {
+            lease_id,
+            task_id,
+            seq,
+            snapshot: runner.snapshot(),
+            checkpoint,
+            done,
+        };
+        // On a stop, do not wait the whole unreachable timeout: the job is ending.
+        let limit = if stop.is_some() {
+            cfg.unreachable_timeout.min(Duration::from_secs(20))
+        } else {
+            cfg.unreachable_timeout
+        };
+        let ack = match retry("report progress", limit, None, || api.report(&report)) {
+            Ok(a) => a,
+            Err(RetryError::Api(ApiError::Refused { status, body })) => {
+                // The coordinator will not take this report: give the task back.
+                let reason = format!("report refused: HTTP {status}: {body}");
+                return fail(api, cfg, lease, reason, stats);
+            }
+            Err(RetryError::Api(e)) => return Err(e.into()),
+            Err(RetryError::Unreachable(u)) => return Err(u.into()),
+            Err(RetryError::Stopped) => unreachable!("report retries ignore stop"),
+        };
+        stats.reports += 1;
+        if ack == Ack::Stale {
+            crate::log(&format!(
+                "task {task_id}: report {seq} refused as stale (409): someone else owns the task now; dropping it"
+            ));
+            stats.tasks_dropped += 1;
+            return Ok(LeaseEnd::Lost);
+        }
+        last_report = Instant::now();
+        let wall = started.elapsed();
+        let rate = (runner.simulated_time() - t_start) / wall.as_secs_f64().max(1e-9);
+        let eta = crate::task::eta(runner.simulated_time(), runner.total_time(), rate)
+            .map(fmt_secs)
+            .unwrap_or_else(|| "?".into());
+        crate::log(&format!(
+            "task {task_id}: {:.1}% (t = {:.4e} of {:.4e}), {:.3e} events/s, ETA {eta}{}",
+            100.0 * runner.simulated_time() / runner.total_time().max(1e-300),
+            runner.simulated_time(),
+            runner.total_time(),
+            (runner.events() - e_start) as f64 / wall.as_secs_f64().max(1e-9),
+            if done { ", done" } else { "" }
+        ));
+        if done {
+            stats.tasks_done += 1;
+            return Ok(LeaseEnd::Finished);
+        }
+        if let Some(exit) = stop {
+            let rel = ReleaseRequest {
+                lease_id,
+                task_id,
+                checkpoint: report.checkpoint.clone(),
+                seq,
+            };
+            match retry("release the task", limit, None, || api.release(&rel)) {
+                Ok(_) => {
+                    stats.tasks_released += 1;
+                    crate::log(&format!(
+                        "task {task_id}: checkpointed at t = {:.4e} and released",
+                        runner.simulated_time()
+                    ));
+                }
+                // Not fatal: the report was acknowledged, the lease will expire.
+                Err(e) => crate::log(&format!(
+                    "task {task_id}: could not release ({e}); its lease will expire and it resumes from the reported checkpoint"
+                )),
+            }
+            return Ok(LeaseEnd::Released(exit));
+        }
+    }
+}
+
+fn panic_text(p: &Box<dyn std::any::Any + Send>) -> String {
+    let msg = p
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into());
+    format!("the simulation panicked: {msg}")
+}
+
+fn fail(
+    api: &Arc<dyn Api>,
+    cfg: &Config,
+    lease: &LeaseResponse,
+    reason: String,
+    stats: &mut Stats,
+) -> Result<LeaseEnd, Fatal> {
+    crate::log(&format!("task {}: failed: {reason}", lease.task.task_id));
+    stats.tasks_failed += 1;
+    let req = FailRequest {
+        lease_id: lease.lease_id,
+        task_id: lease.task.task_id,
+        reason,
+    };
+    match retry("report a failure", cfg.unreachable_timeout, None, || {
+        api.fail(&req)
+    }) {
+        Ok(_) => Ok(LeaseEnd::Failed),
+        Err(RetryError::Unreachable(u)) => Err(u.into()),
+        Err(RetryError::Api(e)) => {
+            crate::log(&format!("the failure report was refused: {e}"));
+            Ok(LeaseEnd::Failed)
+        }
+        Err(RetryError::Stopped) => Ok(LeaseEnd::Failed),
+    }
+}

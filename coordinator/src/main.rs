@@ -3,6 +3,7 @@
 //! out.
 
 mod bench_cmd;
+mod run_cmd;
 mod simulate_cmd;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +27,8 @@ enum Command {
     Simulate(simulate_cmd::SimulateArgs),
     /// Measure simulator speed (events per second per core) and memory per tracer.
     Bench(bench_cmd::BenchArgs),
+    /// Run a campaign on this machine: init or resume, serve, N workers, progress.
+    Run(run_cmd::RunArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(a) => simulate_cmd::run(a),
         Command::Bench(a) => bench_cmd::run(a),
+        Command::Run(a) => run_cmd::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,526 @@
+//! `meander run SPEC --workers N [--dir D]`: the laptop mode. Initialises (or resumes)
+//! the campaign folder, starts `meander serve` on a free loopback port and N local
+//! `meander-worker` processes, shows a live progress bar, and on Ctrl-C stops the
+//! workers (which checkpoint and release their tasks) and then the coordinator.
+//! Running the same command again resumes.
+//!
+//! Everything runs as child processes, each in its own process group so that Ctrl-C
+//! reaches this process only and the shutdown happens in order.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Deserialize;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// The campaign spec (TOML).
+    pub spec: PathBuf,
+    /// Local worker processes (default: one per core).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Simulation threads per worker.
+    #[arg(long, default_value_t = 1)]
+    pub threads_per_worker: usize,
+    /// The campaign folder (default: ./runs/<campaign name>).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// The coordinator's lease timeout (passed to `meander serve`).
+    #[arg(long)]
+    pub lease_timeout: Option<String>,
+}
+
+/// The parts of the campaign spec `meander run` itself uses.
+#[derive(Deserialize, Debug)]
+struct SpecSummary {
+    name: String,
+    time: f64,
+    #[serde(default)]
+    equilibrate: f64,
+    #[serde(default)]
+    run: RunSummary,
+}
+
+#[derive(Deserialize, Debug)]
+struct RunSummary {
+    #[serde(default = "four")]
+    tracers_per_task: u32,
+}
+
+impl Default for RunSummary {
+    fn default() -> Self {
+        RunSummary {
+            tracers_per_task: four(),
+        }
+    }
+}
+
+/// The spec's default (schemas::RunSpec).
+fn four() -> u32 {
+    4
+}
+
+/// The parts of `meander.status/1` the progress bar shows.
+#[derive(Deserialize, Debug, Default)]
+struct Status {
+    tasks: Counts,
+    points: Vec<PointStatus>,
+    /// Events so far, if the coordinator reports them.
+    #[serde(default)]
+    events: Option<f64>,
+}
+
+#[derive(Deserialize, Debug, Default, Clone, Copy)]
+struct Counts {
+    queued: u64,
+    running: u64,
+    done: u64,
+    failed: u64,
+}
+
+#[derive(Deserialize, Debug)]
+struct PointStatus {
+    simulated_time: f64,
+}
+
+impl Counts {
+    fn total(&self) -> u64 {
+        self.queued + self.running + self.done + self.failed
+    }
+    fn finished(&self) -> bool {
+        self.queued == 0 && self.running == 0
+    }
+}
+
+fn sibling_binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the meander executable")?;
+    let path = exe.with_file_name(name);
+    if !path.exists() {
+        bail!(
+            "cannot find {name} next to {} (build the workspace: cargo build --release --workspace)",
+            exe.display()
+        );
+    }
+    Ok(path)
+}
+
+fn terminate(child: &Child) {
+    // SAFETY: kill(2) with a pid we spawned and still own (not yet reaped).
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+    }
+}
+
+/// Waits for `child` up to `limit`, then kills it. True if it exited by itself.
+fn wait_or_kill(child: &mut Child, limit: Duration) -> bool {
+    let end = Instant::now() + limit;
+    while Instant::now() < end {
+        if let Ok(Some(_)) = child.try_wait() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    false
+}
+
+fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    let path = logs.join(name);
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("cannot open {}", path.display()))
+}
+
+struct Http {
+    agent: ureq::Agent,
+    base: String,
+    auth: String,
+}
+
+impl Http {
+    fn status(&self) -> Result<Status> {
+        let mut resp = self
+            .agent
+            .get(format!("{}/v1/status", self.base))
+            .header("Authorization", &self.auth)
+            .call()?;
+        if resp.status().as_u16() != 200 {
+            bail!("GET /v1/status: HTTP {}", resp.status());
+        }
+        Ok(resp.body_mut().read_json()?)
+    }
+    fn health(&self) -> bool {
+        self.agent
+            .get(format!("{}/health", self.base))
+            .call()
+            .is_ok_and(|r| r.status().as_u16() == 200)
+    }
+}
+
+fn fmt_duration(secs: f64) -> String {
+    if !secs.is_finite() {
+        return "?".into();
+    }
+    let s = secs.round() as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else if s >= 60 {
+        format!("{}m{:02}s", s / 60, s % 60)
+    } else {
+        format!("{s}s")
+    }
+}
+
+pub fn run(a: RunArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.spec)
+        .with_context(|| format!("cannot read {}", a.spec.display()))?;
+    // Only what the progress bar needs; `meander init` validates the whole spec.
+    let spec: SpecSummary =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", a.spec.display()))?;
+    let dir = a
+        .dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(&spec.name));
+    let workers = a
+        .workers
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    if a.threads_per_worker == 0 {
+        bail!("--threads-per-worker must be at least 1");
+    }
+    let meander = std::env::current_exe().context("cannot find the meander executable")?;
+    let worker_bin = sibling_binary("meander-worker")?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone())?;
+    }
+
+    // 1. init, or check that an existing folder has the same spec (resume).
+    let init = Command::new(&meander)
+        .arg("init")
+        .arg(&a.spec)
+        .arg("--dir")
+        .arg(&dir)
+        .stdin(Stdio::null())
+        .output()
+        .context("cannot run meander init")?;
+    if !init.status.success() {
+        bail!(
+            "meander init failed: {}",
+            String::from_utf8_lossy(&init.stderr).trim()
+        );
+    }
+    let said = String::from_utf8_lossy(&init.stdout);
+    if !said.trim().is_empty() {
+        eprintln!("{}", said.trim());
+    }
+
+    // 2. the coordinator, on a free loopback port.
+    let url_file = dir.join("coordinator.url");
+    let _ = std::fs::remove_file(&url_file);
+    let mut serve = Command::new(&meander);
+    serve
+        .arg("serve")
+        .arg("--dir")
+        .arg(&dir)
+        .args(["--bind", "127.0.0.1:0"]);
+    if let Some(t) = &a.lease_timeout {
+        serve.args(["--lease-timeout", t]);
+    }
+    let mut coordinator = serve
+        .stdin(Stdio::null())
+        .stdout(log_file(&dir, "coordinator.log")?)
+        .stderr(log_file(&dir, "coordinator.log")?)
+        .process_group(0)
+        .spawn()
+        .context("cannot start meander serve")?;
+    let token = std::fs::read_to_string(dir.join("token"))
+        .with_context(|| format!("cannot read {}", dir.join("token").display()))?;
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(10)))
+        .build()
+        .into();
+    let started = Instant::now();
+    let http = loop {
+        if let Ok(Some(st)) = coordinator.try_wait() {
+            bail!(
+                "meander serve exited ({st}) before it was ready: see {}",
+                dir.join("logs/coordinator.log").display()
+            );
+        }
+        if let Ok(u) = std::fs::read_to_string(&url_file)
+            && !u.trim().is_empty()
+        {
+            let base = u.trim().trim_end_matches('/').to_string();
+            let base = if base.contains("://") {
+                base
+            } else {
+                format!("http://{base}")
+            };
+            let h = Http {
+                agent: agent.clone(),
+                base,
+                auth: format!("Bearer {}", token.trim()),
+            };
+            if h.health() {
+                break h;
+            }
+        }
+        if started.elapsed() > Duration::from_secs(30) || stop.load(Ordering::Relaxed) {
+            terminate(&coordinator);
+            wait_or_kill(&mut coordinator, Duration::from_secs(5));
+            bail!(
+                "the coordinator did not start within 30 s: see its log in {}/logs",
+                dir.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+
+    // 3. the workers.
+    let spawn_worker = |i: usize| -> Result<Child> {
+        Command::new(&worker_bin)
+            .arg("--server-file")
+            .arg(&url_file)
+            .arg("--token-file")
+            .arg(dir.join("token"))
+            .args(["--threads", &a.threads_per_worker.to_string()])
+            .args(["--max-idle", "never", "--name", &format!("local-{i}")])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log_file(&dir, &format!("worker-{i}.log"))?)
+            .process_group(0)
+            .spawn()
+            .context("cannot start meander-worker")
+    };
+    let mut children: Vec<Option<Child>> = Vec::new();
+    for i in 0..workers {
+        children.push(Some(spawn_worker(i)?));
+    }
+    eprintln!(
+        "campaign {} in {}: coordinator {}, {workers} worker(s) (logs in {}/logs)",
+        spec.name,
+        dir.display(),
+        http.base,
+        dir.display()
+    );
+
+    // 4. progress until done, Ctrl-C, or every worker gone.
+    let per_task_time = (spec.time + spec.equilibrate) * f64::from(spec.run.tracers_per_task);
+    let tty = console_is_tty();
+    let bar = if tty {
+        let b = ProgressBar::new(0);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {pos}/{len} tasks  {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        b.enable_steady_tick(Duration::from_millis(200));
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut last_line = Instant::now();
+    let mut rate: Option<(Instant, f64, Option<f64>)> = None;
+    let (mut sim_rate, mut ev_rate) = (0.0f64, None::<f64>);
+    let mut final_counts = Counts::default();
+    let mut failures = 0usize;
+    let outcome = loop {
+        if stop.load(Ordering::Relaxed) {
+            break Outcome::Interrupted;
+        }
+        if let Ok(Some(st)) = coordinator.try_wait() {
+            break Outcome::CoordinatorDied(st.to_string());
+        }
+        for (i, slot) in children.iter_mut().enumerate() {
+            if let Some(c) = slot
+                && let Ok(Some(st)) = c.try_wait()
+            {
+                if !st.success() {
+                    failures += 1;
+                    bar.println(format!(
+                        "worker {i} exited ({st}): see {}",
+                        dir.join(format!("logs/worker-{i}.log")).display()
+                    ));
+                }
+                *slot = None;
+            }
+        }
+        match http.status() {
+            Ok(s) => {
+                let sim: f64 = s.points.iter().map(|p| p.simulated_time).sum();
+                let now = Instant::now();
+                if let Some((t0, sim0, ev0)) = rate {
+                    let dt = now.duration_since(t0).as_secs_f64();
+                    if dt >= 2.0 {
+                        let r = (sim - sim0) / dt;
+                        sim_rate = if sim_rate == 0.0 {
+                            r
+                        } else {
+                            0.7 * sim_rate + 0.3 * r
+                        };
+                        ev_rate = match (s.events, ev0) {
+                            (Some(e), Some(e0)) => Some((e - e0) / dt),
+                            _ => None,
+                        };
+                        rate = Some((now, sim, s.events));
+                    }
+                } else {
+                    rate = Some((now, sim, s.events));
+                }
+                let total = s.tasks.total();
+                let goal = per_task_time * total as f64;
+                let eta = if sim_rate > 0.0 {
+                    fmt_duration((goal - sim).max(0.0) / sim_rate)
+                } else {
+                    "?".into()
+                };
+                let msg = format!(
+                    "sim time {:.3e}/{:.3e} ({:.1}%)  {}  running {}  failed {}  ETA {eta}",
+                    sim,
+                    goal,
+                    100.0 * sim / goal.max(1e-300),
+                    match ev_rate {
+                        Some(e) => format!("{e:.3e} events/s"),
+                        None => format!("{sim_rate:.3e} sim-time/s"),
+                    },
+                    s.tasks.running,
+                    s.tasks.failed,
+                );
+                bar.set_length(total);
+                bar.set_position(s.tasks.done + s.tasks.failed);
+                bar.set_message(msg.clone());
+                if !tty && last_line.elapsed() >= Duration::from_secs(10) {
+                    eprintln!("{}/{} tasks  {msg}", s.tasks.done + s.tasks.failed, total);
+                    last_line = Instant::now();
+                }
+                final_counts = s.tasks;
+                if s.tasks.finished() {
+                    break Outcome::Done;
+                }
+            }
+            Err(e) => bar.println(format!("cannot read the coordinator's status: {e:#}")),
+        }
+        if children.iter().all(Option::is_none) {
+            break Outcome::WorkersGone;
+        }
+        sleep_unless(Duration::from_millis(500), &stop);
+    };
+    bar.finish_and_clear();
+
+    // 5. shut down in order: workers (they checkpoint and release), then the coordinator.
+    let grace = match outcome {
+        Outcome::Done => Duration::from_secs(15),
+        _ => Duration::from_secs(30),
+    };
+    if !matches!(outcome, Outcome::Done) {
+        for c in children.iter().flatten() {
+            terminate(c);
+        }
+    }
+    let end = Instant::now() + grace;
+    for c in children.iter_mut().flatten() {
+        let left = end.saturating_duration_since(Instant::now());
+        if !wait_or_kill_after_term(c, left) {
+            eprintln!(
+                "a worker did not stop within {} s and was killed",
+                grace.as_secs()
+            );
+        }
+    }
+    terminate(&coordinator);
+    if !wait_or_kill(&mut coordinator, Duration::from_secs(15)) {
+        eprintln!("the coordinator did not stop within 15 s and was killed");
+    }
+
+    let results = format!("meander results --dir {} --format csv", dir.display());
+    match outcome {
+        Outcome::Done => {
+            eprintln!(
+                "campaign {} complete: {} task(s) done, {} failed, in {}",
+                spec.name,
+                final_counts.done,
+                final_counts.failed,
+                fmt_duration(started.elapsed().as_secs_f64())
+            );
+            eprintln!(
+                "results are in {} (campaign.db); print them with:",
+                dir.display()
+            );
+            eprintln!("  {results}");
+            if final_counts.failed > 0 {
+                eprintln!(
+                    "{} task(s) failed: see meander status --dir {}",
+                    final_counts.failed,
+                    dir.display()
+                );
+            }
+            Ok(())
+        }
+        Outcome::Interrupted => {
+            eprintln!(
+                "stopped: the workers checkpointed and released their tasks. Run the same command again to resume; results so far: {results}"
+            );
+            Ok(())
+        }
+        Outcome::CoordinatorDied(st) => bail!(
+            "the coordinator exited ({st}): see {}/logs/coordinator.log; run the same command again to resume",
+            dir.display()
+        ),
+        Outcome::WorkersGone => bail!(
+            "every worker exited ({failures} with an error) before the campaign was done: see {}/logs; run the same command again to resume",
+            dir.display()
+        ),
+    }
+}
+
+enum Outcome {
+    Done,
+    Interrupted,
+    CoordinatorDied(String),
+    WorkersGone,
+}
+
+/// Waits for a worker; on a clean finish it exits by itself (the campaign is done),
+/// else it was sent SIGTERM. Sends SIGTERM halfway through the grace time if needed.
+fn wait_or_kill_after_term(c: &mut Child, limit: Duration) -> bool {
+    let half = limit / 2;
+    let start = Instant::now();
+    while start.elapsed() < half {
+        if let Ok(Some(_)) = c.try_wait() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    terminate(c);
+    wait_or_kill(c, limit - half)
+}
+
+fn sleep_unless(d: Duration, stop: &AtomicBool) {
+    let end = Instant::now() + d;
+    while Instant::now() < end && !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+fn console_is_tty() -> bool {
+    use std::io::IsTerminal;
+    std::io::stderr().is_terminal()
+}

@@ -184,7 +184,7 @@ struct Heartbeat {
 }
 
 impl Heartbeat {
-    fn start(api: Arc<dyn Api>, lease_id: i64, every: Duration) -> Heartbeat {
+    fn start(api: Arc<dyn Api>, lease_id: String, every: Duration) -> Heartbeat {
         let (stop_tx, stop_rx) = mpsc::channel::<()>();
         let lost = Arc::new(AtomicBool::new(false));
         let flag = lost.clone();
@@ -246,7 +246,7 @@ fn run_lease(
 ) -> Result<LeaseEnd, Fatal> {
     let spec = &lease.task;
     let task_id = spec.task_id;
-    let lease_id = lease.lease_id;
+    let lease_id = lease.lease_id.clone();
     let resumed = lease.checkpoint.is_some();
     crate::log(&format!(
         "task {task_id}: n* = {} R = {} seed {} ({} tracers, T = {}){}",
@@ -259,7 +259,7 @@ fn run_lease(
     ));
     let heartbeat = Heartbeat::start(
         api.clone(),
-        lease_id,
+        lease_id.clone(),
         Duration::from_millis(lease.heartbeat_ms.max(100)),
     );
     let built = pool.install(|| {
@@ -305,7 +305,7 @@ fn run_lease(
         seq += 1;
         let checkpoint = runner.checkpoint();
         let report = ReportRequest {
-            lease_id,
+            lease_id: lease_id.clone(),
             task_id,
             seq,
             snapshot: runner.snapshot(),
@@ -356,11 +356,12 @@ fn run_lease(
             return Ok(LeaseEnd::Finished);
         }
         if let Some(exit) = stop {
+            // The checkpoint went with the report just acknowledged.
             let rel = ReleaseRequest {
-                lease_id,
+                lease_id: lease_id.clone(),
                 task_id,
-                checkpoint: report.checkpoint.clone(),
-                seq,
+                checkpoint: None,
+                seq: seq + 1,
             };
             match retry("release the task", limit, None, || api.release(&rel)) {
                 Ok(_) => {
@@ -399,7 +400,7 @@ fn fail(
     crate::log(&format!("task {}: failed: {reason}", lease.task.task_id));
     stats.tasks_failed += 1;
     let req = FailRequest {
-        lease_id: lease.lease_id,
+        lease_id: lease.lease_id.clone(),
         task_id: lease.task.task_id,
         reason,
     };

@@ -5,7 +5,8 @@
 //! (in this process or, from its checkpoint, in another) gives the same bits.
 
 use crate::protocol::{
-    CHECKPOINT_SCHEMA, SNAPSHOT_SCHEMA, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds,
+    CHECKPOINT_SCHEMA, SNAPSHOT_SCHEMA, SnapshotCounters, TaskCheckpoint, TaskSnapshot, TaskSpec,
+    task_tracer_seeds,
 };
 use rayon::prelude::*;
 use sim_core::{CellCache, NoObserver, RunLimit, Tracer};
@@ -41,7 +42,7 @@ pub enum TaskError {
 }
 
 pub struct TaskRunner {
-    task_id: i64,
+    task_id: u64,
     slots: Vec<Slot>,
 }
 
@@ -49,7 +50,9 @@ impl TaskRunner {
     /// The task's tracers: from `checkpoint` (a TaskCheckpoint JSON string) when given,
     /// else new ones. Built on the current rayon pool.
     pub fn new(spec: &TaskSpec, checkpoint: Option<&str>) -> Result<TaskRunner, TaskError> {
-        let seeds = task_tracer_seeds(spec);
+        let seeds: Vec<sim_core::Seeds> = (0..spec.tracers)
+            .map(|j| task_tracer_seeds(spec.disorder_seed, j))
+            .collect();
         let tracers: Vec<Option<Tracer>> = match checkpoint {
             Some(text) => {
                 let cp: TaskCheckpoint = serde_json::from_str(text)
@@ -142,8 +145,23 @@ impl TaskRunner {
             events: self.events(),
             ea,
             ta,
-            counters: self.slots.iter().map(|s| *s.tracer.counters()).collect(),
+            counters: self.counters(),
         }
+    }
+
+    fn counters(&self) -> SnapshotCounters {
+        let mut c = SnapshotCounters {
+            tracers: self.slots.len() as u32,
+            ..SnapshotCounters::default()
+        };
+        for s in &self.slots {
+            let t = s.tracer.counters();
+            c.collisions += t.collisions;
+            c.never_collided += u32::from(!t.ever_collided());
+            c.wall_time += t.wall_time;
+            c.finished += u32::from(s.tracer.is_finished());
+        }
+        c
     }
 
     /// The checkpoint, as the JSON string the coordinator stores (serialised straight

@@ -13,8 +13,8 @@ use worker::run::{Config, Control, Exit, run};
 #[derive(Default)]
 struct State {
     queue: VecDeque<(TaskSpec, Option<String>)>,
-    running: BTreeMap<i64, (TaskSpec, Option<String>, u64)>,
-    done: BTreeMap<i64, String>,
+    running: BTreeMap<String, (TaskSpec, Option<String>, u64)>,
+    done: BTreeMap<u64, String>,
     next_lease: i64,
     reports: u64,
     /// Set `stop` once this many reports were accepted.
@@ -37,8 +37,9 @@ impl Api for Fake {
         match s.queue.pop_front() {
             Some((task, checkpoint)) => {
                 s.next_lease += 1;
-                let id = s.next_lease;
-                s.running.insert(id, (task.clone(), checkpoint.clone(), 0));
+                let id = format!("lease-{}", s.next_lease);
+                s.running
+                    .insert(id.clone(), (task.clone(), checkpoint.clone(), 0));
                 Ok(LeaseOutcome::Leased(Box::new(LeaseResponse {
                     lease_id: id,
                     task,
@@ -89,8 +90,9 @@ impl Api for Fake {
     }
     fn release(&self, req: &ReleaseRequest) -> Result<Ack, ApiError> {
         let mut s = self.0.lock().unwrap();
-        let (task, _, _) = s.running.remove(&req.lease_id).unwrap();
-        s.queue.push_front((task, Some(req.checkpoint.clone())));
+        let (task, cp, seq) = s.running.remove(&req.lease_id).unwrap();
+        assert!(req.seq > seq, "release seq must advance");
+        s.queue.push_front((task, req.checkpoint.clone().or(cp)));
         s.releases += 1;
         Ok(Ack::Accepted)
     }
@@ -99,16 +101,16 @@ impl Api for Fake {
     }
 }
 
-fn task(id: i64, density: f64) -> TaskSpec {
+fn task(id: u64, density: f64) -> TaskSpec {
     let params = Params::new(Rule::WallFollow, density, Radius::Finite(2.0), 2e5);
     TaskSpec {
         task_id: id,
         density,
         radius: params.radius,
-        seed_index: id as u64,
+        seed_index: id as u32,
         params,
         tracers: 3,
-        disorder_seed: 1000 + id as u64,
+        disorder_seed: 1000 + id,
         checkpoint_every_ms: 50,
     }
 }
@@ -144,7 +146,7 @@ fn tasks() -> Vec<TaskSpec> {
     vec![task(1, 0.1), task(2, 0.3)]
 }
 
-fn uninterrupted() -> BTreeMap<i64, String> {
+fn uninterrupted() -> BTreeMap<u64, String> {
     let f = fake(tasks());
     let (exit, stats) = run(f.clone(), &config(), &Control::new(), &pool()).unwrap();
     assert_eq!(exit, Exit::CampaignDone);

@@ -3,7 +3,14 @@
 //! out.
 
 mod bench_cmd;
+mod bench_farm;
+mod db;
+mod folder;
+mod init_cmd;
+mod lease_core;
+mod server;
 mod simulate_cmd;
+mod status_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -26,6 +33,16 @@ enum Command {
     Simulate(simulate_cmd::SimulateArgs),
     /// Measure simulator speed (events per second per core) and memory per tracer.
     Bench(bench_cmd::BenchArgs),
+    /// Create a campaign folder from a spec (or check / extend an existing one).
+    Init(init_cmd::InitArgs),
+    /// Serve a campaign's tasks to workers over HTTP (the coordinator).
+    Serve(server::ServeArgs),
+    /// Show a campaign's progress per grid point (reads the database directly).
+    Status(status_cmd::StatusArgs),
+    /// Print a campaign's merged MSD per grid point as CSV or JSON.
+    Results(status_cmd::ResultsArgs),
+    /// Load-test a coordinator with many simulated workers (loopback only).
+    BenchFarm(bench_farm::BenchFarmArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +69,11 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(a) => simulate_cmd::run(a),
         Command::Bench(a) => bench_cmd::run(a),
+        Command::Init(a) => init_cmd::run(a),
+        Command::Serve(a) => server::run(a),
+        Command::Status(a) => status_cmd::run_status(a),
+        Command::Results(a) => status_cmd::run_results(a),
+        Command::BenchFarm(a) => bench_farm::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,447 @@
+//! The campaign database: opening (WAL, busy timeout, embedded migrations),
+//! enumeration, and the writes that persist the lease core's decisions. Runtime
+//! queries only (no build-time DATABASE_URL).
+
+use crate::lease_core::{
+    Core, Lease, LeaseGrant, ReleaseDecision, ReportAccept, Requeue, TaskEntry, TaskState,
+};
+use anyhow::{Context, Result, bail};
+use schemas::{CampaignSpec, GridPoint, TaskKey, task_disorder_seed};
+use sim_core::Radius;
+use sqlx::migrate::{Migration, MigrationType, Migrator};
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
+use sqlx::{ConnectOptions, Connection, QueryBuilder, Row, SqlStr, Sqlite, SqliteConnection};
+use std::borrow::Cow;
+use std::path::Path;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+pub const DB_FILE: &str = "campaign.db";
+
+/// Milliseconds since the Unix epoch.
+pub fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+fn migrator() -> Migrator {
+    Migrator::with_migrations(vec![Migration::new(
+        1,
+        Cow::Borrowed("campaign"),
+        MigrationType::Simple,
+        SqlStr::from_static(include_str!("../migrations/0001_campaign.sql")),
+        false,
+    )])
+}
+
+/// Opens (or creates) the database for writing, migrated.
+pub async fn open_rw(path: &Path, create: bool) -> Result<SqliteConnection> {
+    let opts = SqliteConnectOptions::new()
+        .filename(path)
+        .create_if_missing(create)
+        .journal_mode(SqliteJournalMode::Wal)
+        // FULL: a report is on disk (WAL fsynced) before it is acknowledged.
+        .synchronous(SqliteSynchronous::Full)
+        .busy_timeout(Duration::from_secs(10))
+        .foreign_keys(true)
+        .disable_statement_logging();
+    let mut conn = opts
+        .connect()
+        .await
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    migrator()
+        .run_direct(None, &mut conn, false)
+        .await
+        .with_context(|| format!("cannot migrate {}", path.display()))?;
+    Ok(conn)
+}
+
+/// Opens the database for reading only (works beside a running coordinator).
+pub async fn open_ro(path: &Path) -> Result<SqliteConnection> {
+    if !path.exists() {
+        bail!(
+            "{} does not exist: create the campaign with `meander init SPEC --dir {}`",
+            path.display(),
+            path.parent()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default()
+        );
+    }
+    let base = SqliteConnectOptions::new()
+        .filename(path)
+        .busy_timeout(Duration::from_secs(10))
+        .disable_statement_logging();
+    match base.clone().read_only(true).connect().await {
+        Ok(c) => Ok(c),
+        // A WAL database whose -shm file is gone (no coordinator running) cannot be
+        // opened read-only; opening it read-write only recreates that file.
+        Err(_) => base
+            .connect()
+            .await
+            .with_context(|| format!("cannot open {}", path.display())),
+    }
+}
+
+pub async fn get_meta(conn: &mut SqliteConnection, key: &'static str) -> Result<Option<String>> {
+    Ok(
+        sqlx::query_scalar::<_, String>("SELECT value FROM meta WHERE key = ?")
+            .bind(key)
+            .fetch_optional(&mut *conn)
+            .await?,
+    )
+}
+
+/// The campaign's spec as stored.
+pub async fn load_spec(conn: &mut SqliteConnection) -> Result<CampaignSpec> {
+    let text = get_meta(conn, "spec")
+        .await?
+        .context("the database has no campaign spec (was `meander init` interrupted?)")?;
+    CampaignSpec::from_toml(&text).context("the stored campaign spec does not parse")
+}
+
+/// Grid points by point id (index).
+pub async fn load_points(conn: &mut SqliteConnection) -> Result<Vec<GridPoint>> {
+    let rows = sqlx::query_as::<_, (i64, f64, String)>(
+        "SELECT point_id, density, radius FROM points ORDER BY point_id",
+    )
+    .fetch_all(&mut *conn)
+    .await?;
+    rows.into_iter()
+        .enumerate()
+        .map(|(i, (id, density, radius))| {
+            if id != i as i64 {
+                bail!("point ids are not contiguous at {id}");
+            }
+            let radius =
+                Radius::parse(&radius).map_err(|e| anyhow::anyhow!("point {id}: {e:?}"))?;
+            Ok(GridPoint { density, radius })
+        })
+        .collect()
+}
+
+const BATCH: usize = 5000;
+
+async fn insert_points(conn: &mut SqliteConnection, points: &[(usize, GridPoint)]) -> Result<()> {
+    for chunk in points.chunks(BATCH) {
+        let mut qb: QueryBuilder<Sqlite> =
+            QueryBuilder::new("INSERT INTO points (point_id, density, radius) ");
+        qb.push_values(chunk, |mut b, (id, p)| {
+            b.push_bind(*id as i64)
+                .push_bind(p.density)
+                .push_bind(p.radius.to_string());
+        });
+        qb.build().execute(&mut *conn).await?;
+    }
+    Ok(())
+}
+
+async fn insert_tasks(
+    conn: &mut SqliteConnection,
+    master_seed: u64,
+    points: &[GridPoint],
+    tasks: &[TaskKey],
+) -> Result<()> {
+    for chunk in tasks.chunks(BATCH) {
+        let mut qb: QueryBuilder<Sqlite> =
+            QueryBuilder::new("INSERT INTO tasks (task_id, point_id, seed_index, disorder_seed) ");
+        qb.push_values(chunk, |mut b, t| {
+            let seed = task_disorder_seed(master_seed, points[t.point], t.seed_index);
+            b.push_bind(t.task_id as i64)
+                .push_bind(t.point as i64)
+                .push_bind(t.seed_index as i64)
+                .push_bind(seed as i64);
+        });
+        qb.build().execute(&mut *conn).await?;
+    }
+    Ok(())
+}
+
+async fn put_spec(conn: &mut SqliteConnection, spec: &CampaignSpec) -> Result<()> {
+    for (k, v) in [
+        ("spec", spec.to_toml()),
+        ("name", spec.name.clone()),
+        ("schema", "meander.campaign-db/1".to_string()),
+    ] {
+        sqlx::query("INSERT INTO meta (key, value) VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET value = excluded.value")
+            .bind(k)
+            .bind(v)
+            .execute(&mut *conn)
+            .await?;
+    }
+    Ok(())
+}
+
+/// Writes a new campaign: spec, points and every task, in one transaction.
+pub async fn create_campaign(conn: &mut SqliteConnection, spec: &CampaignSpec) -> Result<u64> {
+    let points = spec.points();
+    let tasks = schemas::enumerate_tasks(spec);
+    let mut tx = conn.begin().await?;
+    put_spec(&mut tx, spec).await?;
+    let indexed: Vec<(usize, GridPoint)> = points.iter().copied().enumerate().collect();
+    insert_points(&mut tx, &indexed).await?;
+    insert_tasks(&mut tx, spec.seed, &points, &tasks).await?;
+    tx.commit().await?;
+    Ok(tasks.len() as u64)
+}
+
+/// Adds the new points and seeds of `new` (an extension of the stored spec), in one
+/// transaction. New tasks get the next ids, in the same seed-major order.
+pub async fn extend_campaign(
+    conn: &mut SqliteConnection,
+    new: &CampaignSpec,
+) -> Result<(u64, u64)> {
+    let mut tx = conn.begin().await?;
+    let mut points = load_points(&mut tx).await?;
+    let mut added_points = Vec::new();
+    for p in new.points() {
+        if !points.iter().any(|q| q.key() == p.key()) {
+            added_points.push((points.len(), p));
+            points.push(p);
+        }
+    }
+    insert_points(&mut tx, &added_points).await?;
+    let existing: Vec<(i64, i64)> = sqlx::query_as("SELECT point_id, seed_index FROM tasks")
+        .fetch_all(&mut *tx)
+        .await?;
+    let have: std::collections::HashSet<(i64, i64)> = existing.into_iter().collect();
+    let mut next: u64 =
+        sqlx::query_scalar::<_, i64>("SELECT COALESCE(MAX(task_id) + 1, 0) FROM tasks")
+            .fetch_one(&mut *tx)
+            .await? as u64;
+    let wanted: Vec<usize> = new
+        .points()
+        .iter()
+        .map(|p| {
+            points
+                .iter()
+                .position(|q| q.key() == p.key())
+                .expect("just added")
+        })
+        .collect();
+    let mut tasks = Vec::new();
+    for seed_index in 0..new.grid.seeds {
+        for &point in &wanted {
+            if !have.contains(&(point as i64, seed_index as i64)) {
+                tasks.push(TaskKey {
+                    task_id: next,
+                    point,
+                    seed_index,
+                });
+                next += 1;
+            }
+        }
+    }
+    insert_tasks(&mut tx, new.seed, &points, &tasks).await?;
+    put_spec(&mut tx, new).await?;
+    tx.commit().await?;
+    Ok((added_points.len() as u64, tasks.len() as u64))
+}
+
+/// The lease core as the database has it (task id = index).
+pub async fn load_core(
+    conn: &mut SqliteConnection,
+    max_attempts: u32,
+    lease_timeout_ms: u64,
+) -> Result<Core> {
+    type Row = (
+        i64,
+        i64,
+        i64,
+        String,
+        i64,
+        Option<String>,
+        Option<String>,
+        Option<i64>,
+        Option<i64>,
+        Option<String>,
+        f64,
+    );
+    let rows = sqlx::query_as::<_, Row>(
+        "SELECT task_id, point_id, seed_index, state, attempts, lease_id, worker, lease_expires_ms, seq, reason, simulated_time FROM tasks ORDER BY task_id",
+    )
+    .fetch_all(&mut *conn)
+    .await?;
+    let mut entries = Vec::with_capacity(rows.len());
+    for (
+        i,
+        (id, point, seed_index, state, attempts, lease_id, worker, expires, seq, reason, time),
+    ) in rows.into_iter().enumerate()
+    {
+        if id != i as i64 {
+            bail!("task ids are not contiguous at {id}");
+        }
+        let state = match state.as_str() {
+            "queued" => TaskState::Queued,
+            "running" => TaskState::Running(Lease {
+                lease_id: lease_id.context("a running task without lease")?,
+                worker: worker.unwrap_or_default(),
+                expires_ms: expires.unwrap_or(0) as u64,
+                seq: seq.map(|s| s as u64),
+            }),
+            "done" => TaskState::Done,
+            _ => TaskState::Failed {
+                reason: reason.unwrap_or_default(),
+            },
+        };
+        entries.push(TaskEntry {
+            state,
+            attempts: attempts as u32,
+            simulated_time: time,
+            seed_index: seed_index as u32,
+            point: point as u32,
+        });
+    }
+    Ok(Core::new(entries, max_attempts, lease_timeout_ms))
+}
+
+/// Persists a lease; returns the task's latest checkpoint.
+pub async fn apply_lease(
+    conn: &mut SqliteConnection,
+    g: &LeaseGrant,
+    now: u64,
+) -> Result<Option<String>> {
+    let cp = sqlx::query_scalar::<_, Option<String>>(
+        "UPDATE tasks SET state = 'running', lease_id = ?, worker = ?, lease_expires_ms = ?, seq = NULL, updated_ms = ? WHERE task_id = ? RETURNING checkpoint",
+    )
+    .bind(&g.lease.lease_id)
+    .bind(&g.lease.worker)
+    .bind(g.lease.expires_ms as i64)
+    .bind(now as i64)
+    .bind(g.task_id as i64)
+    .fetch_one(&mut *conn)
+    .await?;
+    Ok(cp)
+}
+
+/// What an accepted report stores besides the decision.
+pub struct ReportData<'a> {
+    pub snapshot: &'a str,
+    pub checkpoint: &'a str,
+    pub events: u64,
+    pub d_estimate: Option<f64>,
+}
+
+/// Persists an accepted report: snapshot, checkpoint and lease renewal (or
+/// completion) in one statement, so one transaction.
+pub async fn apply_report(
+    conn: &mut SqliteConnection,
+    r: &ReportAccept,
+    data: &ReportData<'_>,
+    now: u64,
+) -> Result<()> {
+    sqlx::query(
+        "UPDATE tasks SET snapshot = ?, checkpoint = ?, simulated_time = ?, events = ?, d_estimate = ?, seq = ?, updated_ms = ?,
+           state = CASE WHEN ? THEN 'done' ELSE state END,
+           lease_id = CASE WHEN ? THEN NULL ELSE lease_id END,
+           lease_expires_ms = CASE WHEN ? THEN NULL ELSE ? END
+         WHERE task_id = ?",
+    )
+    .bind(data.snapshot)
+    .bind(data.checkpoint)
+    .bind(r.simulated_time)
+    .bind(data.events as i64)
+    .bind(data.d_estimate)
+    .bind(r.seq as i64)
+    .bind(now as i64)
+    .bind(r.done)
+    .bind(r.done)
+    .bind(r.done)
+    .bind(r.expires_ms as i64)
+    .bind(r.task_id as i64)
+    .execute(&mut *conn)
+    .await?;
+    Ok(())
+}
+
+pub async fn apply_heartbeat(
+    conn: &mut SqliteConnection,
+    task_id: u64,
+    expires_ms: u64,
+) -> Result<()> {
+    sqlx::query("UPDATE tasks SET lease_expires_ms = ? WHERE task_id = ?")
+        .bind(expires_ms as i64)
+        .bind(task_id as i64)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+pub async fn apply_release(
+    conn: &mut SqliteConnection,
+    r: &ReleaseDecision,
+    checkpoint: Option<&str>,
+    now: u64,
+) -> Result<()> {
+    sqlx::query(
+        "UPDATE tasks SET state = 'queued', lease_id = NULL, worker = NULL, lease_expires_ms = NULL, seq = NULL, updated_ms = ?,
+           checkpoint = CASE WHEN ? THEN ? ELSE checkpoint END
+         WHERE task_id = ?",
+    )
+    .bind(now as i64)
+    .bind(r.keep_checkpoint && checkpoint.is_some())
+    .bind(checkpoint)
+    .bind(r.task_id as i64)
+    .execute(&mut *conn)
+    .await?;
+    Ok(())
+}
+
+/// Persists re-queues (expired leases, failures), all in one transaction.
+pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u64) -> Result<()> {
+    let mut tx = conn.begin().await?;
+    for r in rs {
+        sqlx::query(
+            "UPDATE tasks SET state = CASE WHEN ? IS NULL THEN 'queued' ELSE 'failed' END, reason = ?, attempts = ?,
+               lease_id = NULL, worker = NULL, lease_expires_ms = NULL, seq = NULL, updated_ms = ?
+             WHERE task_id = ?",
+        )
+        .bind(r.failed.as_deref())
+        .bind(r.failed.as_deref())
+        .bind(r.attempts as i64)
+        .bind(now as i64)
+        .bind(r.task_id as i64)
+        .execute(&mut *tx)
+        .await?;
+    }
+    tx.commit().await?;
+    Ok(())
+}
+
+/// `PRAGMA integrity_check` ("ok" when healthy).
+pub async fn integrity_check(conn: &mut SqliteConnection) -> Result<String> {
+    Ok(sqlx::query_scalar::<_, String>("PRAGMA integrity_check")
+        .fetch_one(&mut *conn)
+        .await?)
+}
+
+/// Per-task rows for status and results, in task-id order.
+pub struct TaskRow {
+    pub task_id: u64,
+    pub point_id: usize,
+    pub state: String,
+    pub simulated_time: f64,
+    pub d_estimate: Option<f64>,
+    pub snapshot: Option<String>,
+}
+
+pub async fn task_rows(conn: &mut SqliteConnection, with_snapshots: bool) -> Result<Vec<TaskRow>> {
+    let sql: &'static str = if with_snapshots {
+        "SELECT task_id, point_id, state, simulated_time, d_estimate, snapshot FROM tasks ORDER BY task_id"
+    } else {
+        "SELECT task_id, point_id, state, simulated_time, d_estimate, NULL FROM tasks ORDER BY task_id"
+    };
+    let rows = sqlx::query(sql).fetch_all(&mut *conn).await?;
+    rows.into_iter()
+        .map(|r| {
+            Ok(TaskRow {
+                task_id: r.try_get::<i64, _>(0)? as u64,
+                point_id: r.try_get::<i64, _>(1)? as usize,
+                state: r.try_get(2)?,
+                simulated_time: r.try_get(3)?,
+                d_estimate: r.try_get(4)?,
+                snapshot: r.try_get(5)?,
+            })
+        })
+        .collect()
+}

@@ -1,0 +1,140 @@
+//! `meander init SPEC --dir D [--extend]`: creates a campaign folder (database,
+//! token, spec copy) with every task enumerated, atomically; or checks / extends an
+//! existing one.
+
+use crate::db;
+use crate::folder;
+use anyhow::{Context, Result, bail};
+use schemas::CampaignSpec;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct InitArgs {
+    /// The campaign spec (TOML).
+    pub spec: PathBuf,
+    /// The campaign folder to create (or check, or extend).
+    #[arg(long)]
+    pub dir: PathBuf,
+    /// Allow adding seeds or grid points to an existing campaign.
+    #[arg(long)]
+    pub extend: bool,
+}
+
+pub fn read_spec(path: &Path) -> Result<CampaignSpec> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    CampaignSpec::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+pub fn run(a: InitArgs) -> Result<()> {
+    let spec = read_spec(&a.spec)?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let msg = rt.block_on(init(&spec, &a.dir, a.extend))?;
+    println!("{msg}");
+    Ok(())
+}
+
+/// What `init` did, in one line for the user.
+pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String> {
+    if dir.join(db::DB_FILE).exists() {
+        return reinit(spec, dir, extend).await;
+    }
+    let start = Instant::now();
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
+    let base = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "campaign".into());
+    let tmp = parent.join(format!(".{base}.init-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let built = build(spec, &tmp).await;
+    let tasks = match built {
+        Ok(n) => n,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    // Move into place: the whole folder if it is new, else file by file with the
+    // database last (its presence is what marks a campaign).
+    let moved = if dir.exists() {
+        ["token", folder::SPEC_COPY, db::DB_FILE]
+            .iter()
+            .try_for_each(|f| std::fs::rename(tmp.join(f), dir.join(f)))
+            .and_then(|_| std::fs::remove_dir(&tmp))
+    } else {
+        std::fs::rename(&tmp, dir)
+    };
+    if let Err(e) = moved {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e).with_context(|| format!("cannot create {}", dir.display()));
+    }
+    Ok(format!(
+        "created campaign {:?} in {}: {} tasks over {} grid points ({} seeds each) in {:.2} s",
+        spec.name,
+        dir.display(),
+        tasks,
+        spec.points().len(),
+        spec.grid.seeds,
+        start.elapsed().as_secs_f64()
+    ))
+}
+
+async fn build(spec: &CampaignSpec, tmp: &Path) -> Result<u64> {
+    std::fs::create_dir_all(tmp)?;
+    folder::write_token(&tmp.join("token"))?;
+    folder::write_atomic(&tmp.join(folder::SPEC_COPY), spec.to_toml().as_bytes())?;
+    let mut conn = db::open_rw(&tmp.join(db::DB_FILE), true).await?;
+    let n = db::create_campaign(&mut conn, spec).await?;
+    use sqlx::Connection;
+    conn.close().await?;
+    Ok(n)
+}
+
+async fn reinit(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String> {
+    let _lock = folder::lock(dir)
+        .map_err(|e| anyhow::anyhow!("{e}: stop it before extending the campaign"))?;
+    let mut conn = db::open_rw(&dir.join(db::DB_FILE), false).await?;
+    let old = db::load_spec(&mut conn).await?;
+    let diffs = old.differences(spec);
+    if diffs.is_empty() {
+        return Ok(format!(
+            "nothing to do: {} already holds campaign {:?} with this spec ({} tasks)",
+            dir.display(),
+            old.name,
+            old.task_count()
+        ));
+    }
+    let listing = diffs
+        .iter()
+        .map(|d| format!("  {d}"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    if !extend {
+        bail!(
+            "{} holds campaign {:?} with another spec:\n{listing}\nrun with --extend to add seeds or grid points (nothing else can change in an existing campaign)",
+            dir.display(),
+            old.name
+        );
+    }
+    if let Err(why) = old.check_extension(spec) {
+        bail!("cannot extend campaign {:?}: {why}", old.name);
+    }
+    let (points, tasks) = db::extend_campaign(&mut conn, spec).await?;
+    use sqlx::Connection;
+    conn.close().await?;
+    folder::write_atomic(&dir.join(folder::SPEC_COPY), spec.to_toml().as_bytes())?;
+    Ok(format!(
+        "extended campaign {:?} in {}: {tasks} new tasks, {points} new grid points\n{listing}",
+        spec.name,
+        dir.display()
+    ))
+}

@@ -1,0 +1,539 @@
+//! `meander serve --dir D`: the coordinator. One SQLite connection, owned with the
+//! lease core behind one lock: every request is decided by the core, persisted in one
+//! transaction, and only then applied to the core and acknowledged.
+
+use crate::db::{self, ReportData};
+use crate::folder;
+use crate::lease_core::{Core, Refusal};
+use crate::status_cmd::{long_time_d, status_doc};
+use anyhow::{Context, Result};
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use schemas::{
+    CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest,
+    HeartbeatResponse, LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest,
+    ReportRequest, ReportResponse, TaskCheckpoint, TaskSpec,
+};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use sqlx::{Connection, SqliteConnection};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::Mutex;
+
+#[derive(clap::Args, Debug)]
+pub struct ServeArgs {
+    /// The campaign folder (made by `meander init`).
+    #[arg(long)]
+    pub dir: PathBuf,
+    /// Address to listen on. Default: the address of the last run (from
+    /// D/coordinator.url) if it is free, else 127.0.0.1 on a free port.
+    #[arg(long)]
+    pub bind: Option<String>,
+    /// A lease ends this long after its last report or heartbeat.
+    #[arg(long, default_value = "30s")]
+    pub lease_timeout: String,
+    /// How often workers are asked to send heartbeats.
+    #[arg(long, default_value = "5s")]
+    pub heartbeat: String,
+}
+
+struct Inner {
+    core: Core,
+    conn: SqliteConnection,
+}
+
+struct Shared {
+    inner: Mutex<Inner>,
+    token: String,
+    spec: CampaignSpec,
+    points: Vec<GridPoint>,
+    /// (point id, seed index) of each task, fixed while serving.
+    tasks: Vec<(u32, u32)>,
+    heartbeat_ms: u64,
+    lease_timeout_ms: u64,
+}
+
+impl Shared {
+    fn task_spec(&self, task_id: u64) -> Option<TaskSpec> {
+        let &(point, seed) = self.tasks.get(task_id as usize)?;
+        Some(
+            self.spec
+                .task_spec(task_id, self.points[point as usize], seed),
+        )
+    }
+}
+
+/// An answer other than 200.
+struct ApiError(StatusCode, String);
+
+impl ApiError {
+    fn bad(msg: impl Into<String>) -> ApiError {
+        ApiError(StatusCode::BAD_REQUEST, msg.into())
+    }
+    fn conflict(r: Refusal) -> ApiError {
+        ApiError(StatusCode::CONFLICT, r.to_string())
+    }
+    fn internal(e: anyhow::Error) -> ApiError {
+        eprintln!("meander serve: internal error: {e:#}");
+        ApiError(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("internal error: {e:#}"),
+        )
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.0, axum::Json(ErrorResponse { error: self.1 })).into_response()
+    }
+}
+
+type ApiResult = Result<Response, ApiError>;
+
+fn ok<T: Serialize>(body: &T) -> Response {
+    axum::Json(body).into_response()
+}
+
+/// Checks the bearer token and parses the body as `T`.
+fn parse<T: DeserializeOwned>(
+    s: &Shared,
+    headers: &HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<T, ApiError> {
+    authorise(s, headers)?;
+    let body = body.map_err(|e| {
+        let status = e.status();
+        if status == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError(
+                status,
+                format!("request body larger than {MAX_BODY_BYTES} bytes"),
+            )
+        } else {
+            ApiError(
+                StatusCode::BAD_REQUEST,
+                format!("cannot read the request body: {e}"),
+            )
+        }
+    })?;
+    serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
+}
+
+fn authorise(s: &Shared, headers: &HeaderMap) -> Result<(), ApiError> {
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .unwrap_or("");
+    // Constant time in the token's length.
+    let (a, b) = (given.as_bytes(), s.token.as_bytes());
+    let same = a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0;
+    if same {
+        Ok(())
+    } else {
+        Err(ApiError(
+            StatusCode::UNAUTHORIZED,
+            "missing or wrong bearer token (see the campaign folder's token file)".into(),
+        ))
+    }
+}
+
+fn with_campaign_header(mut r: Response, done: bool) -> Response {
+    r.headers_mut().insert(
+        CAMPAIGN_HEADER,
+        HeaderValue::from_static(if done { "done" } else { "pending" }),
+    );
+    r
+}
+
+async fn health() -> Response {
+    ok(&OkResponse { ok: true })
+}
+
+async fn lease(
+    State(s): State<Arc<Shared>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let req: LeaseRequest = parse(&s, &headers, body)?;
+    let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
+    let mut g = s.inner.lock().await;
+    let now = db::now_ms();
+    let Some(grant) = g.core.decide_lease(now, &req.worker, &lease_id) else {
+        let done = g.core.campaign_done();
+        return Ok(with_campaign_header(
+            StatusCode::NO_CONTENT.into_response(),
+            done,
+        ));
+    };
+    let checkpoint = db::apply_lease(&mut g.conn, &grant, now)
+        .await
+        .map_err(ApiError::internal)?;
+    g.core.apply_lease(&grant);
+    let done = g.core.campaign_done();
+    drop(g);
+    let task = s.task_spec(grant.task_id).expect("leased tasks exist");
+    let resp = LeaseResponse {
+        lease_id,
+        task,
+        checkpoint,
+        lease_timeout_ms: s.lease_timeout_ms,
+        heartbeat_ms: s.heartbeat_ms,
+    };
+    Ok(with_campaign_header(ok(&resp), done))
+}
+
+/// Parses a checkpoint for a task off the async threads when it is large.
+async fn checked_checkpoint(
+    task: TaskSpec,
+    text: String,
+) -> Result<(TaskCheckpoint, String), ApiError> {
+    let small = text.len() < 256 * 1024;
+    let work = move || {
+        TaskCheckpoint::from_json_for(&text, &task)
+            .map(|c| (c, text))
+            .map_err(|e| ApiError::bad(e.to_string()))
+    };
+    if small {
+        work()
+    } else {
+        tokio::task::spawn_blocking(work)
+            .await
+            .map_err(|e| ApiError::internal(e.into()))?
+    }
+}
+
+async fn report(
+    State(s): State<Arc<Shared>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let req: ReportRequest = parse(&s, &headers, body)?;
+    if req.snapshot.task_id != req.task_id {
+        return Err(ApiError::bad(format!(
+            "the snapshot is for task {}, the report for task {}",
+            req.snapshot.task_id, req.task_id
+        )));
+    }
+    let task = s
+        .task_spec(req.task_id)
+        .ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
+    let (cp, cp_text) = checked_checkpoint(task, req.checkpoint).await?;
+    // The snapshot must be the checkpoint's own: what is merged is what resumes.
+    let snapshot = req.snapshot.to_json();
+    if schemas::TaskSnapshot::of(req.task_id, &cp.tracers).to_json() != snapshot {
+        return Err(ApiError::bad(
+            "the snapshot does not match the checkpoint's tracers (build it with TaskSnapshot::of)",
+        ));
+    }
+    if req.done && !cp.all_finished() {
+        return Err(ApiError::bad(
+            "done = true but some tracers have not finished",
+        ));
+    }
+    let data = ReportData {
+        snapshot: &snapshot,
+        checkpoint: &cp_text,
+        events: req.snapshot.events,
+        d_estimate: long_time_d(&req.snapshot.ta),
+    };
+    let mut g = s.inner.lock().await;
+    let now = db::now_ms();
+    let accept = g
+        .core
+        .decide_report(
+            now,
+            &req.lease_id,
+            req.task_id,
+            req.seq,
+            req.snapshot.simulated_time,
+            req.done,
+        )
+        .map_err(ApiError::conflict)?;
+    db::apply_report(&mut g.conn, &accept, &data, now)
+        .await
+        .map_err(ApiError::internal)?;
+    g.core.apply_report(&accept);
+    drop(g);
+    Ok(ok(&ReportResponse {
+        accepted: true,
+        lease_expires_ms: if accept.done { 0 } else { s.lease_timeout_ms },
+    }))
+}
+
+async fn heartbeat(
+    State(s): State<Arc<Shared>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let req: HeartbeatRequest = parse(&s, &headers, body)?;
+    let mut g = s.inner.lock().await;
+    let now = db::now_ms();
+    let (id, expires) = g
+        .core
+        .decide_heartbeat(now, &req.lease_id)
+        .map_err(ApiError::conflict)?;
+    db::apply_heartbeat(&mut g.conn, id, expires)
+        .await
+        .map_err(ApiError::internal)?;
+    g.core.apply_heartbeat(id, expires);
+    Ok(ok(&HeartbeatResponse {
+        lease_expires_ms: s.lease_timeout_ms,
+    }))
+}
+
+async fn release(
+    State(s): State<Arc<Shared>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let req: ReleaseRequest = parse(&s, &headers, body)?;
+    let checkpoint = match req.checkpoint {
+        Some(text) => {
+            let task = s
+                .task_spec(req.task_id)
+                .ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
+            Some(checked_checkpoint(task, text).await?.1)
+        }
+        None => None,
+    };
+    let mut g = s.inner.lock().await;
+    let now = db::now_ms();
+    let d = g
+        .core
+        .decide_release(
+            now,
+            &req.lease_id,
+            req.task_id,
+            req.seq,
+            checkpoint.is_some(),
+        )
+        .map_err(ApiError::conflict)?;
+    db::apply_release(&mut g.conn, &d, checkpoint.as_deref(), now)
+        .await
+        .map_err(ApiError::internal)?;
+    g.core.apply_release(&d);
+    Ok(ok(&OkResponse { ok: true }))
+}
+
+async fn fail(
+    State(s): State<Arc<Shared>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let req: FailRequest = parse(&s, &headers, body)?;
+    let mut g = s.inner.lock().await;
+    let now = db::now_ms();
+    let r = g
+        .core
+        .decide_fail(now, &req.lease_id, req.task_id, &req.reason)
+        .map_err(ApiError::conflict)?;
+    db::apply_requeues(&mut g.conn, std::slice::from_ref(&r), now)
+        .await
+        .map_err(ApiError::internal)?;
+    g.core.apply_requeue(&r);
+    match &r.failed {
+        Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
+        None => eprintln!(
+            "meander serve: task {} failed on {} (attempt {}), re-queued: {}",
+            r.task_id, "a worker", r.attempts, req.reason
+        ),
+    }
+    Ok(ok(&OkResponse { ok: true }))
+}
+
+async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
+    authorise(&s, &headers)?;
+    let mut g = s.inner.lock().await;
+    let doc = status_doc(&mut g.conn).await.map_err(ApiError::internal)?;
+    Ok(ok(&doc))
+}
+
+async fn not_found() -> ApiError {
+    ApiError(
+        StatusCode::NOT_FOUND,
+        "no such route (see schemas::wire for the API)".into(),
+    )
+}
+
+fn router(s: Arc<Shared>) -> Router {
+    Router::new()
+        .route("/health", get(health))
+        .route("/v1/lease", post(lease))
+        .route("/v1/report", post(report))
+        .route("/v1/heartbeat", post(heartbeat))
+        .route("/v1/release", post(release))
+        .route("/v1/fail", post(fail))
+        .route("/v1/status", get(status))
+        .fallback(not_found)
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .with_state(s)
+}
+
+/// Re-queues expired leases once a second.
+async fn expiry_tick(s: Arc<Shared>) {
+    let mut every = tokio::time::interval(Duration::from_secs(1));
+    every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        every.tick().await;
+        let mut g = s.inner.lock().await;
+        let now = db::now_ms();
+        let expired = g.core.decide_expire(now);
+        if expired.is_empty() {
+            continue;
+        }
+        if let Err(e) = db::apply_requeues(&mut g.conn, &expired, now).await {
+            eprintln!("meander serve: cannot re-queue expired leases: {e:#}");
+            continue;
+        }
+        for r in &expired {
+            g.core.apply_requeue(r);
+            match &r.failed {
+                Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
+                None => eprintln!(
+                    "meander serve: task {}: lease expired (attempt {}), re-queued",
+                    r.task_id, r.attempts
+                ),
+            }
+        }
+    }
+}
+
+async fn shutdown_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
+    let mut int = signal(SignalKind::interrupt()).expect("SIGINT handler");
+    tokio::select! {
+        _ = term.recv() => {},
+        _ = int.recv() => {},
+    }
+}
+
+fn previous_address(dir: &Path) -> Option<String> {
+    let url = std::fs::read_to_string(dir.join(folder::URL_FILE)).ok()?;
+    let addr = url.trim().strip_prefix("http://")?.trim_end_matches('/');
+    // Only reuse an address this machine can bind (a loopback or numeric one).
+    addr.parse::<SocketAddr>().ok().map(|a| a.to_string())
+}
+
+fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most buf.len() bytes into buf.
+    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if rc != 0 {
+        return "localhost".into();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
+pub fn run(a: ServeArgs) -> Result<()> {
+    let lease_timeout_ms = schemas::parse_duration_ms(&a.lease_timeout)
+        .map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
+    let heartbeat_ms = schemas::parse_duration_ms(&a.heartbeat)
+        .map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?;
+    if lease_timeout_ms < 1000 {
+        anyhow::bail!("--lease-timeout: at least 1s");
+    }
+    if heartbeat_ms == 0 || heartbeat_ms >= lease_timeout_ms {
+        anyhow::bail!(
+            "--heartbeat: must be shorter than --lease-timeout ({})",
+            a.lease_timeout
+        );
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(serve(a, lease_timeout_ms, heartbeat_ms))
+}
+
+async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result<()> {
+    let dir = a.dir;
+    let db_path = dir.join(db::DB_FILE);
+    if !db_path.exists() {
+        anyhow::bail!(
+            "{} is not a campaign folder (no {}): run `meander init SPEC --dir {}` first",
+            dir.display(),
+            db::DB_FILE,
+            dir.display()
+        );
+    }
+    let _lock = folder::lock(&dir)?;
+    let token = folder::read_token(&dir)?;
+    let mut conn = db::open_rw(&db_path, false).await?;
+    let check = db::integrity_check(&mut conn).await?;
+    if check != "ok" {
+        anyhow::bail!("{}: integrity check failed: {check}", db_path.display());
+    }
+    let spec = db::load_spec(&mut conn).await?;
+    let points = db::load_points(&mut conn).await?;
+    let mut core = db::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;
+    let now = db::now_ms();
+    core.grace(now);
+    let tasks = (0..core.len() as u64)
+        .map(|id| {
+            let t = core.task(id).expect("in range");
+            (t.point, t.seed_index)
+        })
+        .collect();
+    let counts = core.counts();
+
+    let listener = match a.bind.clone().or_else(|| previous_address(&dir)) {
+        Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
+            Ok(l) => l,
+            Err(e) if a.bind.is_none() => {
+                eprintln!(
+                    "meander serve: the last address {addr} is taken ({e}); picking a free port"
+                );
+                tokio::net::TcpListener::bind("127.0.0.1:0").await?
+            }
+            Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
+        },
+        None => tokio::net::TcpListener::bind("127.0.0.1:0").await?,
+    };
+    let local = listener.local_addr()?;
+    let url = if local.ip().is_unspecified() {
+        format!("http://{}:{}", hostname(), local.port())
+    } else {
+        format!("http://{local}")
+    };
+    let shared = Arc::new(Shared {
+        inner: Mutex::new(Inner { core, conn }),
+        token,
+        spec,
+        points,
+        tasks,
+        heartbeat_ms,
+        lease_timeout_ms,
+    });
+    folder::write_atomic(
+        &dir.join(folder::PID_FILE),
+        format!("{}\n", std::process::id()).as_bytes(),
+    )?;
+    folder::write_atomic(&dir.join(folder::URL_FILE), format!("{url}\n").as_bytes())?;
+    println!(
+        "meander serve: campaign {:?} at {url} ({} done, {} running, {} queued, {} failed)",
+        shared.spec.name, counts.done, counts.running, counts.queued, counts.failed
+    );
+    let tick = tokio::spawn(expiry_tick(shared.clone()));
+    axum::serve(listener, router(shared.clone()))
+        .with_graceful_shutdown(shutdown_signal())
+        .await
+        .context("the HTTP server stopped")?;
+    tick.abort();
+    let _ = std::fs::remove_file(dir.join(folder::PID_FILE));
+    let inner = Arc::try_unwrap(shared).ok().map(|s| s.inner.into_inner());
+    if let Some(inner) = inner {
+        inner.conn.close().await?;
+    }
+    println!("meander serve: stopped");
+    Ok(())
+}

@@ -1,0 +1,323 @@
+//! `meander status` and `meander results`: read the campaign database directly
+//! (read-only; with or without a running coordinator).
+
+use crate::db;
+use anyhow::{Context, Result, bail};
+use schemas::{GridPoint, TaskSnapshot};
+use serde::Serialize;
+use sim_core::observables::{ensemble_rows, standard_error};
+use sim_core::{MsdAccumulator, MsdRow, Radius};
+use sqlx::SqliteConnection;
+use std::cmp::Ordering;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct StatusArgs {
+    /// The campaign folder.
+    #[arg(long)]
+    pub dir: PathBuf,
+    /// Print the `meander.status/1` JSON document instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResultsFormat {
+    Csv,
+    Json,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ResultsArgs {
+    /// The campaign folder.
+    #[arg(long)]
+    pub dir: PathBuf,
+    #[arg(long, value_enum, default_value = "csv")]
+    pub format: ResultsFormat,
+}
+
+#[derive(Serialize, Debug, Clone, Copy, Default, PartialEq)]
+pub struct TaskCounts {
+    pub queued: u64,
+    pub running: u64,
+    pub done: u64,
+    pub failed: u64,
+}
+
+impl TaskCounts {
+    fn add(&mut self, state: &str) {
+        match state {
+            "queued" => self.queued += 1,
+            "running" => self.running += 1,
+            "done" => self.done += 1,
+            _ => self.failed += 1,
+        }
+    }
+}
+
+#[derive(Serialize, Debug)]
+pub struct PointStatus {
+    pub density: f64,
+    pub radius: Radius,
+    pub queued: u64,
+    pub running: u64,
+    pub done: u64,
+    pub failed: u64,
+    pub simulated_time: f64,
+    pub d_estimate: Option<f64>,
+    pub d_err: Option<f64>,
+}
+
+#[derive(Serialize, Debug)]
+pub struct StatusDoc {
+    pub schema: &'static str,
+    pub campaign: String,
+    pub tasks: TaskCounts,
+    pub points: Vec<PointStatus>,
+}
+
+#[derive(Serialize, Debug)]
+pub struct PointResult {
+    pub density: f64,
+    pub radius: Radius,
+    pub tasks_done: u64,
+    pub tracers: u64,
+    pub ea: Vec<MsdRow>,
+    pub ta: Vec<MsdRow>,
+}
+
+#[derive(Serialize, Debug)]
+pub struct ResultsDoc {
+    pub schema: &'static str,
+    pub campaign: String,
+    pub points: Vec<PointResult>,
+}
+
+/// The long-time diffusion coefficient of one task: the mean of `MSD(t) / (4 t)`
+/// over the TA lags in the last decade of lags that have data (`t >= t_last / 10`).
+/// The campaign's estimate at a point is the mean over its tasks, and its error
+/// the standard error of that mean across tasks (independent disorders).
+pub fn long_time_d(ta: &MsdAccumulator) -> Option<f64> {
+    let msd = ta.msd();
+    let last = (0..msd.len())
+        .rev()
+        .find(|&k| ta.totals(k).count > 0 && msd[k].is_finite())?;
+    let t_last = ta.taus[last];
+    let ds: Vec<f64> = (0..=last)
+        .filter(|&k| ta.taus[k] >= t_last / 10.0 && ta.totals(k).count > 0 && msd[k].is_finite())
+        .map(|k| msd[k] / (4.0 * ta.taus[k]))
+        .collect();
+    (!ds.is_empty()).then(|| ds.iter().sum::<f64>() / ds.len() as f64)
+}
+
+/// Point order of every output: by radius (inf last), then density.
+fn point_order(points: &[GridPoint]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..points.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (pa, pb) = (points[a], points[b]);
+        pa.radius
+            .value()
+            .total_cmp(&pb.radius.value())
+            .then(pa.density.total_cmp(&pb.density))
+            .then(Ordering::Equal)
+    });
+    order
+}
+
+async fn campaign_name(conn: &mut SqliteConnection) -> Result<String> {
+    Ok(db::get_meta(conn, "name").await?.unwrap_or_default())
+}
+
+pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
+    let points = db::load_points(conn).await?;
+    let rows = db::task_rows(conn, false).await?;
+    let mut counts = vec![TaskCounts::default(); points.len()];
+    let mut time = vec![0.0f64; points.len()];
+    let mut ds: Vec<Vec<f64>> = vec![Vec::new(); points.len()];
+    let mut total = TaskCounts::default();
+    for r in &rows {
+        counts[r.point_id].add(&r.state);
+        total.add(&r.state);
+        time[r.point_id] += r.simulated_time;
+        if let Some(d) = r.d_estimate {
+            ds[r.point_id].push(d);
+        }
+    }
+    let points = point_order(&points)
+        .into_iter()
+        .map(|i| {
+            let p = points[i];
+            let c = counts[i];
+            let d = &ds[i];
+            PointStatus {
+                density: p.density,
+                radius: p.radius,
+                queued: c.queued,
+                running: c.running,
+                done: c.done,
+                failed: c.failed,
+                simulated_time: time[i],
+                d_estimate: (!d.is_empty()).then(|| d.iter().sum::<f64>() / d.len() as f64),
+                d_err: standard_error(d),
+            }
+        })
+        .collect();
+    Ok(StatusDoc {
+        schema: "meander.status/1",
+        campaign: campaign_name(conn).await?,
+        tasks: total,
+        points,
+    })
+}
+
+pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
+    let points = db::load_points(conn).await?;
+    let rows = db::task_rows(conn, true).await?;
+    let mut snaps: Vec<Vec<TaskSnapshot>> = (0..points.len()).map(|_| Vec::new()).collect();
+    let mut done = vec![0u64; points.len()];
+    for r in rows {
+        if r.state == "done" {
+            done[r.point_id] += 1;
+        }
+        if let Some(s) = r.snapshot {
+            let snap = TaskSnapshot::from_json(&s)
+                .with_context(|| format!("task {}: stored snapshot does not parse", r.task_id))?;
+            snaps[r.point_id].push(snap);
+        }
+    }
+    let out = point_order(&points)
+        .into_iter()
+        .map(|i| {
+            let s = &snaps[i];
+            let ea: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ea).collect();
+            let ta: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ta).collect();
+            PointResult {
+                density: points[i].density,
+                radius: points[i].radius,
+                tasks_done: done[i],
+                tracers: s.iter().map(|x| x.counters.tracers as u64).sum(),
+                ea: ensemble_rows(&ea),
+                ta: ensemble_rows(&ta),
+            }
+        })
+        .collect();
+    Ok(ResultsDoc {
+        schema: "meander.results/1",
+        campaign: campaign_name(conn).await?,
+        points: out,
+    })
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?)
+}
+
+fn db_path(dir: &std::path::Path) -> PathBuf {
+    dir.join(db::DB_FILE)
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.4e}")).unwrap_or_else(|| "-".into())
+}
+
+pub fn run_status(a: StatusArgs) -> Result<()> {
+    let doc = runtime()?.block_on(async {
+        let mut conn = db::open_ro(&db_path(&a.dir)).await?;
+        status_doc(&mut conn).await
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(());
+    }
+    let t = doc.tasks;
+    let all = t.queued + t.running + t.done + t.failed;
+    println!(
+        "campaign {}: {} tasks: {} done, {} running, {} queued, {} failed",
+        doc.campaign, all, t.done, t.running, t.queued, t.failed
+    );
+    println!(
+        "{:>10} {:>8} {:>7} {:>7} {:>7} {:>7} {:>12} {:>11} {:>10}",
+        "density", "radius", "queued", "running", "done", "failed", "sim time", "D", "D err"
+    );
+    for p in &doc.points {
+        println!(
+            "{:>10} {:>8} {:>7} {:>7} {:>7} {:>7} {:>12.4e} {:>11} {:>10}",
+            p.density,
+            p.radius.to_string(),
+            p.queued,
+            p.running,
+            p.done,
+            p.failed,
+            p.simulated_time,
+            opt(p.d_estimate),
+            opt(p.d_err)
+        );
+    }
+    Ok(())
+}
+
+pub fn run_results(a: ResultsArgs) -> Result<()> {
+    let doc = runtime()?.block_on(async {
+        let mut conn = db::open_ro(&db_path(&a.dir)).await?;
+        results_doc(&mut conn).await
+    })?;
+    match a.format {
+        ResultsFormat::Json => println!("{}", serde_json::to_string(&doc)?),
+        ResultsFormat::Csv => {
+            let f = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
+            println!("density,radius,kind,t,count,msd,msd_err,alpha2,tasks_done,tracers");
+            for p in &doc.points {
+                for (kind, rows) in [("ea", &p.ea), ("ta", &p.ta)] {
+                    for r in rows.iter() {
+                        println!(
+                            "{},{},{kind},{},{},{},{},{},{},{}",
+                            p.density,
+                            p.radius,
+                            r.t,
+                            r.count,
+                            if r.msd.is_finite() {
+                                r.msd.to_string()
+                            } else {
+                                String::new()
+                            },
+                            f(r.msd_err),
+                            f(r.alpha2),
+                            p.tasks_done,
+                            p.tracers
+                        );
+                    }
+                }
+            }
+        }
+    }
+    if doc.points.is_empty() {
+        bail!("the campaign has no grid points");
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn d_from_a_diffusive_msd() {
+        let taus: Vec<f64> = (0..30).map(|k| 0.01 * 10f64.powf(k as f64 / 5.0)).collect();
+        let mut acc = MsdAccumulator::new(taus.clone(), Radius::Infinite);
+        for (k, &t) in taus.iter().enumerate() {
+            if t > 500.0 {
+                continue; // lags beyond the run have no data
+            }
+            acc.lags[k].add(4.0 * 0.25 * t);
+            acc.lags[k].add(4.0 * 0.25 * t);
+        }
+        let d = long_time_d(&acc).unwrap();
+        assert!((d - 0.25).abs() < 1e-12, "{d}");
+        assert_eq!(
+            long_time_d(&MsdAccumulator::new(taus, Radius::Infinite)),
+            None
+        );
+    }
+}

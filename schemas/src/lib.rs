@@ -1,0 +1,75 @@
+//! The serde types every meander process shares: the campaign spec (TOML), the
+//! tasks it enumerates, the coordinator's HTTP protocol (lease, report, heartbeat,
+//! release, fail), the checkpoint envelope and the result snapshot.
+//!
+//! Versioning: the HTTP routes carry the protocol version (`/v1/...`,
+//! [`PROTOCOL_VERSION`]); the documents that are stored or forwarded verbatim
+//! ([`TaskCheckpoint`], [`TaskSnapshot`], the campaign spec) carry a `schema` string
+//! that is checked on reading: an unknown version is refused with a clear error.
+//! Every type refuses unknown fields.
+//!
+//! Checkpoints hold `Pcg64` generators (u128 state): serialise them with
+//! [`TaskCheckpoint::to_json`] / [`TaskCheckpoint::from_json`] (typed, straight to a
+//! string), never through `serde_json::Value`.
+
+pub mod spec;
+pub mod wire;
+
+pub use spec::{
+    CampaignSpec, DensityAxis, GridPoint, GridSpec, RadiusAxis, RunSpec, Scale, SpecError, TaskKey,
+    enumerate_tasks, parse_duration_ms, point_hash, task_disorder_seed, task_tracer_seeds,
+};
+pub use wire::*;
+
+/// The HTTP protocol version: routes are `/v{PROTOCOL_VERSION}/...`.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Declares a unit type that serialises as one fixed schema string and refuses any
+/// other on reading, naming both.
+macro_rules! schema_tag {
+    ($(#[$m:meta])* $name:ident, $value:literal) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+        pub struct $name;
+
+        impl $name {
+            pub const VALUE: &'static str = $value;
+        }
+
+        impl serde::Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str($value)
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<$name, D::Error> {
+                let s = String::deserialize(d)?;
+                if s == $value {
+                    Ok($name)
+                } else {
+                    Err(serde::de::Error::custom(format!(
+                        "unsupported schema version \"{s}\" (this build reads \"{}\")",
+                        $value
+                    )))
+                }
+            }
+        }
+    };
+}
+
+schema_tag!(
+    /// `schema = "meander.campaign/1"` (optional in the TOML file).
+    CampaignSchema,
+    "meander.campaign/1"
+);
+schema_tag!(
+    /// The schema of [`TaskCheckpoint`].
+    CheckpointSchema,
+    "meander.checkpoint/1"
+);
+schema_tag!(
+    /// The schema of [`TaskSnapshot`].
+    SnapshotSchema,
+    "meander.snapshot/1"
+);

@@ -1,0 +1,723 @@
+//! The campaign spec (TOML), its validation, and the tasks it enumerates.
+
+use crate::CampaignSchema;
+use crate::wire::TaskSpec;
+use serde::{Deserialize, Serialize};
+use sim_core::seeds::{derive, stream};
+use sim_core::{Geometry, Params, Radius, Rule, Seeds};
+use std::fmt;
+
+/// A refused spec: which field and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("campaign spec: `{field}`: {reason}")]
+pub struct SpecError {
+    pub field: String,
+    pub reason: String,
+}
+
+impl SpecError {
+    pub fn new(field: impl Into<String>, reason: impl Into<String>) -> SpecError {
+        SpecError {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The largest campaign `meander init` accepts.
+pub const MAX_TASKS: u64 = 100_000_000;
+
+/// A campaign, as written in `campaign.toml` (DESIGN.md).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignSpec {
+    #[serde(default)]
+    pub schema: CampaignSchema,
+    pub name: String,
+    pub rule: Rule,
+    /// Simulated time per tracer.
+    pub time: f64,
+    #[serde(rename = "box", default = "plane")]
+    pub geometry: Geometry,
+    /// Master seed of every task's disorder and starts.
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_delta_max_frac")]
+    pub delta_max_frac: f64,
+    #[serde(default = "default_lags_per_decade")]
+    pub lags_per_decade: u32,
+    #[serde(default)]
+    pub equilibrate: f64,
+    pub grid: GridSpec,
+    #[serde(default)]
+    pub run: RunSpec,
+}
+
+fn plane() -> Geometry {
+    Geometry::Plane
+}
+fn default_delta_max_frac() -> f64 {
+    0.9
+}
+fn default_lags_per_decade() -> u32 {
+    10
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    pub density: DensityAxis,
+    pub radius: RadiusAxis,
+    /// Disorder realisations per grid point: one task each.
+    pub seeds: u32,
+}
+
+/// `density = [..]` or `density = { from, to, steps, scale }`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum DensityAxis {
+    List(Vec<f64>),
+    Range(DensityRange),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DensityRange {
+    pub from: f64,
+    pub to: f64,
+    pub steps: u32,
+    #[serde(default)]
+    pub scale: Scale,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scale {
+    #[default]
+    Lin,
+    Log,
+}
+
+/// `radius = [0.5, 2.0, "inf"]` or a single value.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum RadiusAxis {
+    One(Radius),
+    List(Vec<Radius>),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    /// Independent starts in each task's disorder.
+    #[serde(default = "default_tracers")]
+    pub tracers_per_task: u32,
+    /// How often a worker checkpoints and reports: "500ms", "30s", "5m", "1h".
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: String,
+    /// Crashes (expired leases, failures) before a task is marked failed.
+    #[serde(default = "default_max_attempts")]
+    pub max_attempts: u32,
+}
+
+fn default_tracers() -> u32 {
+    4
+}
+fn default_checkpoint_every() -> String {
+    "60s".into()
+}
+fn default_max_attempts() -> u32 {
+    3
+}
+
+impl Default for RunSpec {
+    fn default() -> RunSpec {
+        RunSpec {
+            tracers_per_task: default_tracers(),
+            checkpoint_every: default_checkpoint_every(),
+            max_attempts: default_max_attempts(),
+        }
+    }
+}
+
+/// One (density, radius) of the grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridPoint {
+    pub density: f64,
+    pub radius: Radius,
+}
+
+impl GridPoint {
+    /// Identity of the point: the bits of its coordinates.
+    pub fn key(&self) -> (u64, u64) {
+        (self.density.to_bits(), self.radius.value().to_bits())
+    }
+}
+
+impl fmt::Display for GridPoint {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "density {} radius {}", self.density, self.radius)
+    }
+}
+
+/// One task of the enumeration: its grid point (index into [`CampaignSpec::points`])
+/// and its disorder realisation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TaskKey {
+    pub task_id: u64,
+    pub point: usize,
+    pub seed_index: u32,
+}
+
+impl CampaignSpec {
+    /// Parses a TOML spec and validates it.
+    pub fn from_toml(text: &str) -> Result<CampaignSpec, SpecError> {
+        let spec: CampaignSpec = toml::from_str(text).map_err(|e| {
+            let msg = e.message().to_string();
+            let field = e
+                .span()
+                .map(|s| locate(text, s.start))
+                .unwrap_or_else(|| "spec".into());
+            SpecError::new(field, msg)
+        })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// The spec as TOML (what `meander init` stores).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a campaign spec always serialises")
+    }
+
+    /// The grid points, radius outermost, in the order written.
+    pub fn points(&self) -> Vec<GridPoint> {
+        let densities = self.grid.density.values();
+        self.grid
+            .radius
+            .values()
+            .into_iter()
+            .flat_map(|radius| {
+                densities
+                    .iter()
+                    .map(move |&density| GridPoint { density, radius })
+            })
+            .collect()
+    }
+
+    /// The parameters of every tracer at this point.
+    pub fn params(&self, p: GridPoint) -> Params {
+        Params {
+            rule: self.rule,
+            density: p.density,
+            radius: p.radius,
+            time: self.time,
+            equilibrate: self.equilibrate,
+            geometry: self.geometry,
+            delta_max_frac: self.delta_max_frac,
+            lags_per_decade: self.lags_per_decade,
+        }
+    }
+
+    /// Milliseconds between checkpoints.
+    pub fn checkpoint_every_ms(&self) -> u64 {
+        parse_duration_ms(&self.run.checkpoint_every).unwrap_or(60_000)
+    }
+
+    pub fn task_count(&self) -> u64 {
+        self.points().len() as u64 * self.grid.seeds as u64
+    }
+
+    /// The full task description handed to a worker.
+    pub fn task_spec(&self, task_id: u64, p: GridPoint, seed_index: u32) -> TaskSpec {
+        TaskSpec {
+            task_id,
+            density: p.density,
+            radius: p.radius,
+            seed_index,
+            params: self.params(p),
+            tracers: self.run.tracers_per_task,
+            disorder_seed: task_disorder_seed(self.seed, p, seed_index),
+            checkpoint_every_ms: self.checkpoint_every_ms(),
+        }
+    }
+
+    /// Checks every field and every grid point's parameters.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        if self.name.trim().is_empty() {
+            return Err(SpecError::new("name", "must not be empty"));
+        }
+        if self.name.chars().any(|c| c.is_control()) {
+            return Err(SpecError::new(
+                "name",
+                "must not contain control characters",
+            ));
+        }
+        if !(self.time.is_finite() && self.time > 0.0) {
+            return Err(SpecError::new("time", "must be a positive number"));
+        }
+        if self.grid.seeds == 0 {
+            return Err(SpecError::new("grid.seeds", "must be at least 1"));
+        }
+        if self.run.tracers_per_task == 0 {
+            return Err(SpecError::new("run.tracers_per_task", "must be at least 1"));
+        }
+        if self.run.max_attempts == 0 {
+            return Err(SpecError::new("run.max_attempts", "must be at least 1"));
+        }
+        match parse_duration_ms(&self.run.checkpoint_every) {
+            Ok(0) => {
+                return Err(SpecError::new(
+                    "run.checkpoint_every",
+                    "must be longer than 0",
+                ));
+            }
+            Ok(_) => {}
+            Err(reason) => return Err(SpecError::new("run.checkpoint_every", reason)),
+        }
+        if let DensityAxis::Range(r) = &self.grid.density {
+            if r.steps == 0 {
+                return Err(SpecError::new("grid.density.steps", "must be at least 1"));
+            }
+            if r.steps > 1 && r.from == r.to {
+                return Err(SpecError::new(
+                    "grid.density",
+                    "from and to are equal: use steps = 1",
+                ));
+            }
+            if r.scale == Scale::Log && !(r.from > 0.0 && r.to > 0.0) {
+                return Err(SpecError::new(
+                    "grid.density",
+                    "a log scale needs from > 0 and to > 0",
+                ));
+            }
+        }
+        let densities = self.grid.density.values();
+        if densities.is_empty() {
+            return Err(SpecError::new("grid.density", "list at least one density"));
+        }
+        if let Some(d) = first_duplicate(&densities) {
+            return Err(SpecError::new("grid.density", format!("{d} appears twice")));
+        }
+        let radii = self.grid.radius.values();
+        if radii.is_empty() {
+            return Err(SpecError::new("grid.radius", "list at least one radius"));
+        }
+        let radius_values: Vec<f64> = radii.iter().map(|r| r.value()).collect();
+        if let Some(r) = first_duplicate(&radius_values) {
+            return Err(SpecError::new("grid.radius", format!("{r} appears twice")));
+        }
+        let tasks = self.task_count();
+        if tasks > MAX_TASKS {
+            return Err(SpecError::new(
+                "grid",
+                format!("{tasks} tasks is more than the limit of {MAX_TASKS}"),
+            ));
+        }
+        for p in self.points() {
+            self.params(p).validate().map_err(|e| {
+                let field = match e.name {
+                    "density" => "grid.density",
+                    "radius" => "grid.radius",
+                    other => other,
+                };
+                SpecError::new(field, format!("{p}: {} ({})", e.reason, e.value))
+            })?;
+        }
+        Ok(())
+    }
+
+    /// What differs between two specs, one line per field (empty when equal).
+    pub fn differences(&self, new: &CampaignSpec) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut cmp = |field: &str, a: String, b: String| {
+            if a != b {
+                out.push(format!("{field}: {a} -> {b}"));
+            }
+        };
+        cmp("name", self.name.clone(), new.name.clone());
+        cmp("rule", self.rule.name().into(), new.rule.name().into());
+        cmp("time", self.time.to_string(), new.time.to_string());
+        cmp("box", self.geometry.to_string(), new.geometry.to_string());
+        cmp("seed", self.seed.to_string(), new.seed.to_string());
+        cmp(
+            "delta_max_frac",
+            self.delta_max_frac.to_string(),
+            new.delta_max_frac.to_string(),
+        );
+        cmp(
+            "lags_per_decade",
+            self.lags_per_decade.to_string(),
+            new.lags_per_decade.to_string(),
+        );
+        cmp(
+            "equilibrate",
+            self.equilibrate.to_string(),
+            new.equilibrate.to_string(),
+        );
+        cmp(
+            "grid.density",
+            format!("{:?}", self.grid.density.values()),
+            format!("{:?}", new.grid.density.values()),
+        );
+        let radii = |s: &CampaignSpec| {
+            let v: Vec<String> = s
+                .grid
+                .radius
+                .values()
+                .iter()
+                .map(|r| r.to_string())
+                .collect();
+            format!("[{}]", v.join(", "))
+        };
+        cmp("grid.radius", radii(self), radii(new));
+        cmp(
+            "grid.seeds",
+            self.grid.seeds.to_string(),
+            new.grid.seeds.to_string(),
+        );
+        cmp(
+            "run.tracers_per_task",
+            self.run.tracers_per_task.to_string(),
+            new.run.tracers_per_task.to_string(),
+        );
+        cmp(
+            "run.checkpoint_every",
+            self.run.checkpoint_every.clone(),
+            new.run.checkpoint_every.clone(),
+        );
+        cmp(
+            "run.max_attempts",
+            self.run.max_attempts.to_string(),
+            new.run.max_attempts.to_string(),
+        );
+        out
+    }
+
+    /// Why `new` is not an extension of `self` (only new seeds or new grid points,
+    /// and run settings that do not change any result), or `Ok` if it is.
+    pub fn check_extension(&self, new: &CampaignSpec) -> Result<(), String> {
+        let fixed = [
+            "name",
+            "rule",
+            "time",
+            "box",
+            "seed",
+            "delta_max_frac",
+            "lags_per_decade",
+            "equilibrate",
+            "run.tracers_per_task",
+        ];
+        for d in self.differences(new) {
+            let field = d.split(':').next().unwrap_or("");
+            if fixed.contains(&field) {
+                return Err(format!(
+                    "{d}: changing {field} would change the results of tasks already run; start a new campaign folder instead"
+                ));
+            }
+        }
+        if new.grid.seeds < self.grid.seeds {
+            return Err(format!(
+                "grid.seeds: {} -> {}: an extension cannot remove seeds",
+                self.grid.seeds, new.grid.seeds
+            ));
+        }
+        let new_points: Vec<(u64, u64)> = new.points().iter().map(GridPoint::key).collect();
+        for p in self.points() {
+            if !new_points.contains(&p.key()) {
+                return Err(format!(
+                    "grid: the point ({p}) is gone: an extension cannot remove grid points"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The field at a byte offset of the TOML text (the key of that line), for errors.
+fn locate(text: &str, offset: usize) -> String {
+    let mut section = String::new();
+    let mut key = String::new();
+    let mut pos = 0;
+    for line in text.split_inclusive('\n') {
+        let t = line.trim();
+        if t.starts_with('[') {
+            section = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            key.clear();
+        } else if let Some((k, _)) = t.split_once('=') {
+            key = k.trim().to_string();
+        }
+        if offset < pos + line.len() {
+            break;
+        }
+        pos += line.len();
+    }
+    match (section.is_empty(), key.is_empty()) {
+        (true, true) => "spec".into(),
+        (true, false) => key,
+        (false, true) => section,
+        (false, false) => format!("{section}.{key}"),
+    }
+}
+
+fn first_duplicate(values: &[f64]) -> Option<f64> {
+    values
+        .iter()
+        .enumerate()
+        .find(|(i, v)| values[..*i].iter().any(|w| w.to_bits() == v.to_bits()))
+        .map(|(_, v)| *v)
+}
+
+impl DensityAxis {
+    pub fn values(&self) -> Vec<f64> {
+        match self {
+            DensityAxis::List(v) => v.clone(),
+            DensityAxis::Range(r) => {
+                if r.steps <= 1 {
+                    return vec![r.from; r.steps as usize];
+                }
+                let n = (r.steps - 1) as f64;
+                (0..r.steps)
+                    .map(|i| {
+                        if i == r.steps - 1 {
+                            return r.to;
+                        }
+                        let f = i as f64 / n;
+                        match r.scale {
+                            Scale::Lin => r.from + (r.to - r.from) * f,
+                            Scale::Log => (r.from.ln() + (r.to.ln() - r.from.ln()) * f).exp(),
+                        }
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
+impl RadiusAxis {
+    pub fn values(&self) -> Vec<Radius> {
+        match self {
+            RadiusAxis::One(r) => vec![*r],
+            RadiusAxis::List(v) => v.clone(),
+        }
+    }
+}
+
+/// Every task of the spec, in queue order: seed index outermost, so every grid point
+/// gets its first results early. `task_id = seed_index * points + point`.
+pub fn enumerate_tasks(spec: &CampaignSpec) -> Vec<TaskKey> {
+    let points = spec.points().len();
+    (0..spec.grid.seeds)
+        .flat_map(|seed_index| {
+            (0..points).map(move |point| TaskKey {
+                task_id: seed_index as u64 * points as u64 + point as u64,
+                point,
+                seed_index,
+            })
+        })
+        .collect()
+}
+
+const POINT_STREAM: u64 = 0x706f_696e_74; // "point"
+
+/// A stable hash of a grid point (the bits of its density and radius).
+pub fn point_hash(p: GridPoint) -> u64 {
+    let (d, r) = p.key();
+    derive(d, POINT_STREAM, r)
+}
+
+/// The disorder seed of task `(point, seed_index)` of a campaign with this master
+/// seed: `derive(derive(master, point_hash, 0), DISORDER, seed_index)`.
+pub fn task_disorder_seed(master_seed: u64, p: GridPoint, seed_index: u32) -> u64 {
+    derive(
+        derive(master_seed, point_hash(p), 0),
+        stream::DISORDER,
+        seed_index as u64,
+    )
+}
+
+/// The seeds of tracer `j` of a task: all tracers share the task's disorder and each
+/// has its own start.
+pub fn task_tracer_seeds(task_disorder_seed: u64, j: u32) -> Seeds {
+    Seeds {
+        disorder: task_disorder_seed,
+        start: derive(task_disorder_seed, stream::START, j as u64),
+    }
+}
+
+/// A humane duration in milliseconds: "500ms", "30s", "1.5s", "5m", "1h".
+pub fn parse_duration_ms(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .ok_or_else(|| format!("\"{s}\" has no unit: write e.g. 500ms, 30s, 5m or 1h"))?;
+    let (num, unit) = t.split_at(split);
+    let value: f64 = num
+        .parse()
+        .map_err(|_| format!("\"{s}\" does not start with a number (e.g. 30s)"))?;
+    let scale = match unit.trim() {
+        "ms" => 1.0,
+        "s" => 1e3,
+        "m" | "min" => 60e3,
+        "h" => 3600e3,
+        other => {
+            return Err(format!(
+                "unknown unit \"{other}\" in \"{s}\": use ms, s, m or h"
+            ));
+        }
+    };
+    let ms = value * scale;
+    if !ms.is_finite() || ms > 1e15 {
+        return Err(format!("\"{s}\" is too long"));
+    }
+    Ok(ms.round() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const FIG3: &str = r#"
+name = "fig3-mini"
+rule = "wall-follow"
+time = 1e3
+box = "infinite"
+[grid]
+density = [0.02, 0.04, 0.08]
+radius  = [0.5, 2.0, "inf"]
+seeds   = 4
+[run]
+tracers_per_task = 2
+checkpoint_every = "500ms"
+"#;
+
+    fn err(text: &str) -> SpecError {
+        CampaignSpec::from_toml(text).expect_err("spec should be refused")
+    }
+
+    #[test]
+    fn parses_the_design_example_with_defaults() {
+        let s = CampaignSpec::from_toml(FIG3).unwrap();
+        assert_eq!(s.points().len(), 9);
+        assert_eq!(s.task_count(), 36);
+        assert_eq!(s.seed, 0);
+        assert_eq!(s.delta_max_frac, 0.9);
+        assert_eq!(s.lags_per_decade, 10);
+        assert_eq!(s.run.max_attempts, 3);
+        assert_eq!(s.checkpoint_every_ms(), 500);
+        assert_eq!(s.points()[8].radius, Radius::Infinite);
+        // Round trip through the stored TOML.
+        let back = CampaignSpec::from_toml(&s.to_toml()).unwrap();
+        assert_eq!(back, s);
+        assert!(s.differences(&back).is_empty());
+    }
+
+    #[test]
+    fn integers_ranges_and_single_radius() {
+        let s = CampaignSpec::from_toml(
+            "name='a'\nrule='specular'\ntime=100\nbox=50\n[grid]\ndensity={from=0.01,to=1,steps=3,scale='log'}\nradius='inf'\nseeds=1\n",
+        )
+        .unwrap();
+        let d = s.grid.density.values();
+        assert_eq!(d.len(), 3);
+        assert!((d[1] - 0.1).abs() < 1e-12);
+        assert_eq!(d[2], 1.0);
+        assert_eq!(s.geometry, Geometry::Periodic { side: 50.0 });
+        assert_eq!(s.time, 100.0);
+    }
+
+    #[test]
+    fn bad_specs_name_field_and_reason() {
+        let e = err(&FIG3.replace("time = 1e3", "time = -1"));
+        assert_eq!(e.field, "time");
+        let e = err(&FIG3.replace("seeds   = 4", "seeds = 0"));
+        assert_eq!(e.field, "grid.seeds");
+        let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, -0.04]"));
+        assert_eq!(e.field, "grid.density");
+        assert!(e.reason.contains("-0.04"), "{e}");
+        let e = err(&FIG3.replace("[0.5, 2.0, \"inf\"]", "[0.0]"));
+        assert_eq!(e.field, "grid.radius");
+        let e = err(&FIG3.replace("\"500ms\"", "\"5 parsecs\""));
+        assert_eq!(e.field, "run.checkpoint_every");
+        let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.02]"));
+        assert!(e.reason.contains("twice"), "{e}");
+        let e = err(&FIG3.replace("wall-follow", "bounce"));
+        assert_eq!(e.field, "rule");
+        let e = err(&FIG3.replace("[run]", "[run]\nmax_attempts = 0"));
+        assert_eq!(e.field, "run.max_attempts");
+    }
+
+    #[test]
+    fn unknown_fields_and_versions_are_refused() {
+        let e = err(&FIG3.replace("[run]", "[run]\nlease_timeout = \"30s\""));
+        assert!(e.reason.contains("lease_timeout"), "{e}");
+        assert_eq!(e.field, "run.lease_timeout");
+        let e = err(&format!("colour = 'red'\n{FIG3}"));
+        assert!(e.reason.contains("colour"), "{e}");
+        let e = err(&format!("schema = 'meander.campaign/9'\n{FIG3}"));
+        assert!(e.reason.contains("meander.campaign/9"), "{e}");
+        CampaignSpec::from_toml(&format!("schema = 'meander.campaign/1'\n{FIG3}")).unwrap();
+    }
+
+    #[test]
+    fn durations() {
+        assert_eq!(parse_duration_ms("500ms"), Ok(500));
+        assert_eq!(parse_duration_ms("30s"), Ok(30_000));
+        assert_eq!(parse_duration_ms("1.5s"), Ok(1_500));
+        assert_eq!(parse_duration_ms("5m"), Ok(300_000));
+        assert_eq!(parse_duration_ms("1h"), Ok(3_600_000));
+        assert!(parse_duration_ms("30").is_err());
+        assert!(parse_duration_ms("s").is_err());
+        assert!(parse_duration_ms("3d").is_err());
+    }
+
+    #[test]
+    fn enumeration_is_round_robin_and_seeds_are_stable() {
+        let s = CampaignSpec::from_toml(FIG3).unwrap();
+        let tasks = enumerate_tasks(&s);
+        assert_eq!(tasks.len(), 36);
+        // Every point first with seed 0, then seed 1, ...
+        for (i, t) in tasks.iter().enumerate() {
+            assert_eq!(t.task_id, i as u64);
+            assert_eq!(t.point, i % 9);
+            assert_eq!(t.seed_index as usize, i / 9);
+        }
+        let pts = s.points();
+        let a = task_disorder_seed(0, pts[0], 0);
+        assert_ne!(a, task_disorder_seed(0, pts[0], 1));
+        assert_ne!(a, task_disorder_seed(0, pts[1], 0));
+        assert_ne!(a, task_disorder_seed(1, pts[0], 0));
+        // Pinned: a change here silently changes every campaign's numbers.
+        assert_eq!(a, 0x7648_7222_840d_f8df, "pinned value changed: {a:#x}");
+        let t0 = task_tracer_seeds(a, 0);
+        let t1 = task_tracer_seeds(a, 1);
+        assert_eq!(t0.disorder, a);
+        assert_eq!(t1.disorder, a);
+        assert_ne!(t0.start, t1.start);
+        let spec = s.task_spec(0, pts[0], 0);
+        assert_eq!(spec.disorder_seed, a);
+        assert_eq!(spec.tracers, 2);
+        assert_eq!(spec.checkpoint_every_ms, 500);
+    }
+
+    #[test]
+    fn extension_rules() {
+        let old = CampaignSpec::from_toml(FIG3).unwrap();
+        let more_seeds =
+            CampaignSpec::from_toml(&FIG3.replace("seeds   = 4", "seeds = 8")).unwrap();
+        assert!(old.check_extension(&more_seeds).is_ok());
+        let more_points =
+            CampaignSpec::from_toml(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.04, 0.08, 0.3]"))
+                .unwrap();
+        assert!(old.check_extension(&more_points).is_ok());
+        let fewer =
+            CampaignSpec::from_toml(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.04]")).unwrap();
+        assert!(old.check_extension(&fewer).unwrap_err().contains("gone"));
+        let longer = CampaignSpec::from_toml(&FIG3.replace("time = 1e3", "time = 2e3")).unwrap();
+        let why = old.check_extension(&longer).unwrap_err();
+        assert!(why.starts_with("time: 1000 -> 2000"), "{why}");
+        assert_eq!(
+            old.differences(&longer),
+            vec!["time: 1000 -> 2000".to_string()]
+        );
+    }
+}

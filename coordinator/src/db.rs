@@ -2,9 +2,7 @@
 //! enumeration, and the writes that persist the lease core's decisions. Runtime
 //! queries only (no build-time DATABASE_URL).
 
-use crate::lease_core::{
-    Core, Lease, LeaseGrant, ReleaseDecision, ReportAccept, Requeue, TaskEntry, TaskState,
-};
+use crate::lease_core::{Core, Lease, LeaseGrant, ReleaseDecision, ReportAccept, Requeue, TaskEntry, TaskState};
 use anyhow::{Context, Result, bail};
 use schemas::{CampaignSpec, GridPoint, TaskKey, task_disorder_seed};
 use sim_core::Radius;
@@ -19,10 +17,7 @@ pub const DB_FILE: &str = "campaign.db";
 
 /// Milliseconds since the Unix epoch.
 pub fn now_ms() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_millis() as u64)
-        .unwrap_or(0)
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0)
 }
 
 fn migrator() -> Migrator {
@@ -46,10 +41,7 @@ pub async fn open_rw(path: &Path, create: bool) -> Result<SqliteConnection> {
         .busy_timeout(Duration::from_secs(10))
         .foreign_keys(true)
         .disable_statement_logging();
-    let mut conn = opts
-        .connect()
-        .await
-        .with_context(|| format!("cannot open {}", path.display()))?;
+    let mut conn = opts.connect().await.with_context(|| format!("cannot open {}", path.display()))?;
     migrator()
         .run_direct(None, &mut conn, false)
         .await
@@ -63,58 +55,46 @@ pub async fn open_ro(path: &Path) -> Result<SqliteConnection> {
         bail!(
             "{} does not exist: create the campaign with `meander init SPEC --dir {}`",
             path.display(),
-            path.parent()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default()
+            path.parent().map(|p| p.display().to_string()).unwrap_or_default()
         );
     }
-    let base = SqliteConnectOptions::new()
-        .filename(path)
-        .busy_timeout(Duration::from_secs(10))
-        .disable_statement_logging();
+    let base =
+        SqliteConnectOptions::new().filename(path).busy_timeout(Duration::from_secs(10)).disable_statement_logging();
     match base.clone().read_only(true).connect().await {
         Ok(c) => Ok(c),
         // A WAL database whose -shm file is gone (no coordinator running) cannot be
         // opened read-only; opening it read-write only recreates that file.
-        Err(_) => base
-            .connect()
-            .await
-            .with_context(|| format!("cannot open {}", path.display())),
+        Err(_) => base.connect().await.with_context(|| format!("cannot open {}", path.display())),
     }
 }
 
 pub async fn get_meta(conn: &mut SqliteConnection, key: &'static str) -> Result<Option<String>> {
-    Ok(
-        sqlx::query_scalar::<_, String>("SELECT value FROM meta WHERE key = ?")
-            .bind(key)
-            .fetch_optional(&mut *conn)
-            .await?,
-    )
+    Ok(sqlx::query_scalar::<_, String>("SELECT value FROM meta WHERE key = ?")
+        .bind(key)
+        .fetch_optional(&mut *conn)
+        .await?)
 }
 
 /// The campaign's spec as stored.
 pub async fn load_spec(conn: &mut SqliteConnection) -> Result<CampaignSpec> {
-    let text = get_meta(conn, "spec")
-        .await?
-        .context("the database has no campaign spec (was `meander init` interrupted?)")?;
+    let text =
+        get_meta(conn, "spec").await?.context("the database has no campaign spec (was `meander init` interrupted?)")?;
     CampaignSpec::from_toml(&text).context("the stored campaign spec does not parse")
 }
 
 /// Grid points by point id (index).
 pub async fn load_points(conn: &mut SqliteConnection) -> Result<Vec<GridPoint>> {
-    let rows = sqlx::query_as::<_, (i64, f64, String)>(
-        "SELECT point_id, density, radius FROM points ORDER BY point_id",
-    )
-    .fetch_all(&mut *conn)
-    .await?;
+    let rows =
+        sqlx::query_as::<_, (i64, f64, String)>("SELECT point_id, density, radius FROM points ORDER BY point_id")
+            .fetch_all(&mut *conn)
+            .await?;
     rows.into_iter()
         .enumerate()
         .map(|(i, (id, density, radius))| {
             if id != i as i64 {
                 bail!("point ids are not contiguous at {id}");
             }
-            let radius =
-                Radius::parse(&radius).map_err(|e| anyhow::anyhow!("point {id}: {e:?}"))?;
+            let radius = Radius::parse(&radius).map_err(|e| anyhow::anyhow!("point {id}: {e:?}"))?;
             Ok(GridPoint { density, radius })
         })
         .collect()
@@ -124,12 +104,9 @@ const BATCH: usize = 5000;
 
 async fn insert_points(conn: &mut SqliteConnection, points: &[(usize, GridPoint)]) -> Result<()> {
     for chunk in points.chunks(BATCH) {
-        let mut qb: QueryBuilder<Sqlite> =
-            QueryBuilder::new("INSERT INTO points (point_id, density, radius) ");
+        let mut qb: QueryBuilder<Sqlite> = QueryBuilder::new("INSERT INTO points (point_id, density, radius) ");
         qb.push_values(chunk, |mut b, (id, p)| {
-            b.push_bind(*id as i64)
-                .push_bind(p.density)
-                .push_bind(p.radius.to_string());
+            b.push_bind(*id as i64).push_bind(p.density).push_bind(p.radius.to_string());
         });
         qb.build().execute(&mut *conn).await?;
     }
@@ -158,16 +135,16 @@ async fn insert_tasks(
 }
 
 async fn put_spec(conn: &mut SqliteConnection, spec: &CampaignSpec) -> Result<()> {
-    for (k, v) in [
-        ("spec", spec.to_toml()),
-        ("name", spec.name.clone()),
-        ("schema", "meander.campaign-db/1".to_string()),
-    ] {
-        sqlx::query("INSERT INTO meta (key, value) VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET value = excluded.value")
-            .bind(k)
-            .bind(v)
-            .execute(&mut *conn)
-            .await?;
+    for (k, v) in
+        [("spec", spec.to_toml()), ("name", spec.name.clone()), ("schema", "meander.campaign-db/1".to_string())]
+    {
+        sqlx::query(
+            "INSERT INTO meta (key, value) VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+        )
+        .bind(k)
+        .bind(v)
+        .execute(&mut *conn)
+        .await?;
     }
     Ok(())
 }
@@ -187,10 +164,7 @@ pub async fn create_campaign(conn: &mut SqliteConnection, spec: &CampaignSpec) -
 
 /// Adds the new points and seeds of `new` (an extension of the stored spec), in one
 /// transaction. New tasks get the next ids, in the same seed-major order.
-pub async fn extend_campaign(
-    conn: &mut SqliteConnection,
-    new: &CampaignSpec,
-) -> Result<(u64, u64)> {
+pub async fn extend_campaign(conn: &mut SqliteConnection, new: &CampaignSpec) -> Result<(u64, u64)> {
     let mut tx = conn.begin().await?;
     let mut points = load_points(&mut tx).await?;
     let mut added_points = Vec::new();
@@ -201,33 +175,19 @@ pub async fn extend_campaign(
         }
     }
     insert_points(&mut tx, &added_points).await?;
-    let existing: Vec<(i64, i64)> = sqlx::query_as("SELECT point_id, seed_index FROM tasks")
-        .fetch_all(&mut *tx)
-        .await?;
+    let existing: Vec<(i64, i64)> =
+        sqlx::query_as("SELECT point_id, seed_index FROM tasks").fetch_all(&mut *tx).await?;
     let have: std::collections::HashSet<(i64, i64)> = existing.into_iter().collect();
-    let mut next: u64 =
-        sqlx::query_scalar::<_, i64>("SELECT COALESCE(MAX(task_id) + 1, 0) FROM tasks")
-            .fetch_one(&mut *tx)
-            .await? as u64;
-    let wanted: Vec<usize> = new
-        .points()
-        .iter()
-        .map(|p| {
-            points
-                .iter()
-                .position(|q| q.key() == p.key())
-                .expect("just added")
-        })
-        .collect();
+    let mut next: u64 = sqlx::query_scalar::<_, i64>("SELECT COALESCE(MAX(task_id) + 1, 0) FROM tasks")
+        .fetch_one(&mut *tx)
+        .await? as u64;
+    let wanted: Vec<usize> =
+        new.points().iter().map(|p| points.iter().position(|q| q.key() == p.key()).expect("just added")).collect();
     let mut tasks = Vec::new();
     for seed_index in 0..new.grid.seeds {
         for &point in &wanted {
             if !have.contains(&(point as i64, seed_index as i64)) {
-                tasks.push(TaskKey {
-                    task_id: next,
-                    point,
-                    seed_index,
-                });
+                tasks.push(TaskKey { task_id: next, point, seed_index });
                 next += 1;
             }
         }
@@ -239,34 +199,17 @@ pub async fn extend_campaign(
 }
 
 /// The lease core as the database has it (task id = index).
-pub async fn load_core(
-    conn: &mut SqliteConnection,
-    max_attempts: u32,
-    lease_timeout_ms: u64,
-) -> Result<Core> {
-    type Row = (
-        i64,
-        i64,
-        i64,
-        String,
-        i64,
-        Option<String>,
-        Option<String>,
-        Option<i64>,
-        Option<i64>,
-        Option<String>,
-        f64,
-    );
+pub async fn load_core(conn: &mut SqliteConnection, max_attempts: u32, lease_timeout_ms: u64) -> Result<Core> {
+    type Row =
+        (i64, i64, i64, String, i64, Option<String>, Option<String>, Option<i64>, Option<i64>, Option<String>, f64);
     let rows = sqlx::query_as::<_, Row>(
         "SELECT task_id, point_id, seed_index, state, attempts, lease_id, worker, lease_expires_ms, seq, reason, simulated_time FROM tasks ORDER BY task_id",
     )
     .fetch_all(&mut *conn)
     .await?;
     let mut entries = Vec::with_capacity(rows.len());
-    for (
-        i,
-        (id, point, seed_index, state, attempts, lease_id, worker, expires, seq, reason, time),
-    ) in rows.into_iter().enumerate()
+    for (i, (id, point, seed_index, state, attempts, lease_id, worker, expires, seq, reason, time)) in
+        rows.into_iter().enumerate()
     {
         if id != i as i64 {
             bail!("task ids are not contiguous at {id}");
@@ -280,9 +223,7 @@ pub async fn load_core(
                 seq: seq.map(|s| s as u64),
             }),
             "done" => TaskState::Done,
-            _ => TaskState::Failed {
-                reason: reason.unwrap_or_default(),
-            },
+            _ => TaskState::Failed { reason: reason.unwrap_or_default() },
         };
         entries.push(TaskEntry {
             state,
@@ -296,11 +237,7 @@ pub async fn load_core(
 }
 
 /// Persists a lease; returns the task's latest checkpoint.
-pub async fn apply_lease(
-    conn: &mut SqliteConnection,
-    g: &LeaseGrant,
-    now: u64,
-) -> Result<Option<String>> {
+pub async fn apply_lease(conn: &mut SqliteConnection, g: &LeaseGrant, now: u64) -> Result<Option<String>> {
     let cp = sqlx::query_scalar::<_, Option<String>>(
         "UPDATE tasks SET state = 'running', lease_id = ?, worker = ?, lease_expires_ms = ?, seq = NULL, updated_ms = ? WHERE task_id = ? RETURNING checkpoint",
     )
@@ -354,11 +291,7 @@ pub async fn apply_report(
     Ok(())
 }
 
-pub async fn apply_heartbeat(
-    conn: &mut SqliteConnection,
-    task_id: u64,
-    expires_ms: u64,
-) -> Result<()> {
+pub async fn apply_heartbeat(conn: &mut SqliteConnection, task_id: u64, expires_ms: u64) -> Result<()> {
     sqlx::query("UPDATE tasks SET lease_expires_ms = ? WHERE task_id = ?")
         .bind(expires_ms as i64)
         .bind(task_id as i64)
@@ -410,9 +343,7 @@ pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u6
 
 /// `PRAGMA integrity_check` ("ok" when healthy).
 pub async fn integrity_check(conn: &mut SqliteConnection) -> Result<String> {
-    Ok(sqlx::query_scalar::<_, String>("PRAGMA integrity_check")
-        .fetch_one(&mut *conn)
-        .await?)
+    Ok(sqlx::query_scalar::<_, String>("PRAGMA integrity_check").fetch_one(&mut *conn).await?)
 }
 
 /// Per-task rows for status and results, in task-id order.

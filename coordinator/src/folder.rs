@@ -37,8 +37,7 @@ pub fn write_token(path: &Path) -> Result<()> {
 
 pub fn read_token(dir: &Path) -> Result<String> {
     let path = dir.join(TOKEN_FILE);
-    let t = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
+    let t = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let t = t.trim().to_string();
     if t.is_empty() {
         bail!("{} is empty", path.display());
@@ -48,14 +47,10 @@ pub fn read_token(dir: &Path) -> Result<String> {
 
 /// Writes a file atomically: a temporary file beside it, fsynced, then renamed.
 pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_default();
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
     {
-        let mut f =
-            File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+        let mut f = File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
         f.write_all(data)?;
         f.sync_all()?;
     }
@@ -79,11 +74,7 @@ pub fn lock(dir: &Path) -> Result<FolderLock> {
     let rc = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
     if rc != 0 {
         let pid = std::fs::read_to_string(dir.join(PID_FILE)).unwrap_or_default();
-        bail!(
-            "a coordinator is serving {} (pid {})",
-            dir.display(),
-            pid.trim()
-        );
+        bail!("a coordinator is serving {} (pid {})", dir.display(), pid.trim());
     }
     Ok(FolderLock(f))
 }

@@ -22,16 +22,13 @@ pub struct InitArgs {
 }
 
 pub fn read_spec(path: &Path) -> Result<CampaignSpec> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     CampaignSpec::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
 pub fn run(a: InitArgs) -> Result<()> {
     let spec = read_spec(&a.spec)?;
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let msg = rt.block_on(init(&spec, &a.dir, a.extend))?;
     println!("{msg}");
     Ok(())
@@ -47,12 +44,8 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent)
-        .with_context(|| format!("cannot create {}", parent.display()))?;
-    let base = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| "campaign".into());
+    std::fs::create_dir_all(&parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    let base = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "campaign".into());
     let tmp = parent.join(format!(".{base}.init-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let built = build(spec, &tmp).await;
@@ -100,8 +93,7 @@ async fn build(spec: &CampaignSpec, tmp: &Path) -> Result<u64> {
 }
 
 async fn reinit(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String> {
-    let _lock = folder::lock(dir)
-        .map_err(|e| anyhow::anyhow!("{e}: stop it before extending the campaign"))?;
+    let _lock = folder::lock(dir).map_err(|e| anyhow::anyhow!("{e}: stop it before extending the campaign"))?;
     let mut conn = db::open_rw(&dir.join(db::DB_FILE), false).await?;
     let old = db::load_spec(&mut conn).await?;
     let diffs = old.differences(spec);
@@ -113,11 +105,7 @@ async fn reinit(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String>
             old.task_count()
         ));
     }
-    let listing = diffs
-        .iter()
-        .map(|d| format!("  {d}"))
-        .collect::<Vec<_>>()
-        .join("\n");
+    let listing = diffs.iter().map(|d| format!("  {d}")).collect::<Vec<_>>().join("\n");
     if !extend {
         bail!(
             "{} holds campaign {:?} with another spec:\n{listing}\nrun with --extend to add seeds or grid points (nothing else can change in an existing campaign)",

@@ -213,12 +213,7 @@ impl Core {
         })
     }
 
-    fn held(
-        &self,
-        now: Ms,
-        lease_id: &str,
-        task_id: Option<u64>,
-    ) -> Result<(u64, &Lease), Refusal> {
+    fn held(&self, now: Ms, lease_id: &str, task_id: Option<u64>) -> Result<(u64, &Lease), Refusal> {
         let &id = self.leases.get(lease_id).ok_or(Refusal::UnknownLease)?;
         if let Some(t) = task_id
             && t != id
@@ -252,18 +247,9 @@ impl Core {
         let last_time = self.tasks[id as usize].simulated_time;
         // Written as a negation so that a NaN is refused too.
         if !(simulated_time >= last_time) {
-            return Err(Refusal::TimeBackwards {
-                got: simulated_time,
-                last: last_time,
-            });
+            return Err(Refusal::TimeBackwards { got: simulated_time, last: last_time });
         }
-        Ok(ReportAccept {
-            task_id: id,
-            seq,
-            simulated_time,
-            done,
-            expires_ms: now + self.lease_timeout_ms,
-        })
+        Ok(ReportAccept { task_id: id, seq, simulated_time, done, expires_ms: now + self.lease_timeout_ms })
     }
 
     /// The renewed expiry of a heartbeat.
@@ -282,29 +268,15 @@ impl Core {
     ) -> Result<ReleaseDecision, Refusal> {
         let (id, lease) = self.held(now, lease_id, Some(task_id))?;
         let advances = lease.seq.is_none_or(|last| seq > last);
-        Ok(ReleaseDecision {
-            task_id: id,
-            keep_checkpoint: has_checkpoint && advances,
-            seq,
-        })
+        Ok(ReleaseDecision { task_id: id, keep_checkpoint: has_checkpoint && advances, seq })
     }
 
     fn after_crash(&self, id: u64, reason: String) -> Requeue {
         let attempts = self.tasks[id as usize].attempts + 1;
-        Requeue {
-            task_id: id,
-            attempts,
-            failed: (attempts >= self.max_attempts).then_some(reason),
-        }
+        Requeue { task_id: id, attempts, failed: (attempts >= self.max_attempts).then_some(reason) }
     }
 
-    pub fn decide_fail(
-        &self,
-        now: Ms,
-        lease_id: &str,
-        task_id: u64,
-        reason: &str,
-    ) -> Result<Requeue, Refusal> {
+    pub fn decide_fail(&self, now: Ms, lease_id: &str, task_id: u64, reason: &str) -> Result<Requeue, Refusal> {
         let (id, _) = self.held(now, lease_id, Some(task_id))?;
         let attempts = self.tasks[id as usize].attempts + 1;
         Ok(self.after_crash(id, format!("failed {attempts} times, last: {reason}")))
@@ -359,9 +331,7 @@ impl Core {
         self.tasks[r.task_id as usize].attempts = r.attempts;
         let state = match &r.failed {
             None => TaskState::Queued,
-            Some(reason) => TaskState::Failed {
-                reason: reason.clone(),
-            },
+            Some(reason) => TaskState::Failed { reason: reason.clone() },
         };
         self.set_state(r.task_id, state);
     }
@@ -390,15 +360,7 @@ mod tests {
         g
     }
 
-    fn report(
-        c: &mut Core,
-        now: Ms,
-        l: &str,
-        task: u64,
-        seq: u64,
-        t: f64,
-        done: bool,
-    ) -> Result<(), Refusal> {
+    fn report(c: &mut Core, now: Ms, l: &str, task: u64, seq: u64, t: f64, done: bool) -> Result<(), Refusal> {
         let r = c.decide_report(now, l, task, seq, t, done)?;
         c.apply_report(&r);
         Ok(())
@@ -415,20 +377,9 @@ mod tests {
         report(&mut c, 20, "a", 0, 2, 10.0, true).unwrap();
         assert_eq!(c.task(0).unwrap().state, TaskState::Done);
         // The lease is gone once done.
-        assert_eq!(
-            report(&mut c, 30, "a", 0, 3, 10.0, false),
-            Err(Refusal::UnknownLease)
-        );
+        assert_eq!(report(&mut c, 30, "a", 0, 3, 10.0, false), Err(Refusal::UnknownLease));
         assert!(!c.campaign_done());
-        assert_eq!(
-            c.counts(),
-            Counts {
-                queued: 2,
-                running: 1,
-                done: 1,
-                failed: 0
-            }
-        );
+        assert_eq!(c.counts(), Counts { queued: 2, running: 1, done: 1, failed: 0 });
     }
 
     #[test]
@@ -436,29 +387,11 @@ mod tests {
         let mut c = core(2, 2);
         lease(&mut c, 0, "a");
         report(&mut c, 1, "a", 0, 1, 5.0, false).unwrap();
-        assert_eq!(
-            report(&mut c, 2, "a", 0, 1, 5.0, false),
-            Err(Refusal::StaleSeq { got: 1, last: 1 })
-        );
-        assert_eq!(
-            report(&mut c, 2, "a", 0, 2, 4.0, false),
-            Err(Refusal::TimeBackwards {
-                got: 4.0,
-                last: 5.0
-            })
-        );
-        assert!(matches!(
-            report(&mut c, 2, "a", 0, 2, f64::NAN, false),
-            Err(Refusal::TimeBackwards { .. })
-        ));
-        assert_eq!(
-            report(&mut c, 2, "a", 1, 2, 6.0, false),
-            Err(Refusal::WrongTask(1))
-        );
-        assert_eq!(
-            report(&mut c, 2, "zz", 0, 2, 6.0, false),
-            Err(Refusal::UnknownLease)
-        );
+        assert_eq!(report(&mut c, 2, "a", 0, 1, 5.0, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
+        assert_eq!(report(&mut c, 2, "a", 0, 2, 4.0, false), Err(Refusal::TimeBackwards { got: 4.0, last: 5.0 }));
+        assert!(matches!(report(&mut c, 2, "a", 0, 2, f64::NAN, false), Err(Refusal::TimeBackwards { .. })));
+        assert_eq!(report(&mut c, 2, "a", 1, 2, 6.0, false), Err(Refusal::WrongTask(1)));
+        assert_eq!(report(&mut c, 2, "zz", 0, 2, 6.0, false), Err(Refusal::UnknownLease));
         // Nothing refused changed anything.
         assert_eq!(c.task(0).unwrap().simulated_time, 5.0);
         report(&mut c, 3, "a", 0, 7, 6.0, false).unwrap();
@@ -479,23 +412,12 @@ mod tests {
             assert_eq!(ex.len(), 1);
             assert_eq!(ex[0].attempts, round);
             // A report after expiry (before the tick) is refused too.
-            assert_eq!(
-                report(&mut c, now + 2000, &g.lease.lease_id, 0, 1, 1.0, false),
-                Err(Refusal::Expired)
-            );
+            assert_eq!(report(&mut c, now + 2000, &g.lease.lease_id, 0, 1, 1.0, false), Err(Refusal::Expired));
             c.apply_requeue(&ex[0]);
             // The old lease is dead for good.
-            assert_eq!(
-                report(&mut c, now + 2001, &g.lease.lease_id, 0, 1, 1.0, false),
-                Err(Refusal::UnknownLease)
-            );
+            assert_eq!(report(&mut c, now + 2001, &g.lease.lease_id, 0, 1, 1.0, false), Err(Refusal::UnknownLease));
         }
-        assert_eq!(
-            c.task(0).unwrap().state,
-            TaskState::Failed {
-                reason: "lease expired 3 times".into()
-            }
-        );
+        assert_eq!(c.task(0).unwrap().state, TaskState::Failed { reason: "lease expired 3 times".into() });
         assert!(c.campaign_done());
         assert!(c.decide_lease(100_000, "w", "x").is_none());
     }
@@ -506,10 +428,7 @@ mod tests {
         lease(&mut c, 0, "a");
         report(&mut c, 1, "a", 0, 4, 3.0, false).unwrap();
         let r = c.decide_release(2, "a", 0, 4, true).unwrap();
-        assert!(
-            !r.keep_checkpoint,
-            "a release checkpoint at the last seq adds nothing"
-        );
+        assert!(!r.keep_checkpoint, "a release checkpoint at the last seq adds nothing");
         let r2 = c.decide_release(2, "a", 0, 5, true).unwrap();
         assert!(r2.keep_checkpoint);
         c.apply_release(&r);
@@ -517,10 +436,7 @@ mod tests {
         assert_eq!(c.task(0).unwrap().simulated_time, 3.0);
         assert_eq!(lease(&mut c, 3, "b").task_id, 0);
         // A new lease starts its seq afresh; time still may not go back.
-        assert!(matches!(
-            report(&mut c, 4, "b", 0, 1, 2.0, false),
-            Err(Refusal::TimeBackwards { .. })
-        ));
+        assert!(matches!(report(&mut c, 4, "b", 0, 1, 2.0, false), Err(Refusal::TimeBackwards { .. })));
         report(&mut c, 4, "b", 0, 1, 3.5, false).unwrap();
     }
 

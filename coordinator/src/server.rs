@@ -15,9 +15,9 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use schemas::{
-    CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest,
-    HeartbeatResponse, LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest,
-    ReportRequest, ReportResponse, TaskCheckpoint, TaskSpec,
+    CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
+    LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest, ReportRequest, ReportResponse,
+    TaskCheckpoint, TaskSpec,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -64,10 +64,7 @@ struct Shared {
 impl Shared {
     fn task_spec(&self, task_id: u64) -> Option<TaskSpec> {
         let &(point, seed) = self.tasks.get(task_id as usize)?;
-        Some(
-            self.spec
-                .task_spec(task_id, self.points[point as usize], seed),
-        )
+        Some(self.spec.task_spec(task_id, self.points[point as usize], seed))
     }
 }
 
@@ -83,10 +80,7 @@ impl ApiError {
     }
     fn internal(e: anyhow::Error) -> ApiError {
         eprintln!("meander serve: internal error: {e:#}");
-        ApiError(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("internal error: {e:#}"),
-        )
+        ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error: {e:#}"))
     }
 }
 
@@ -112,15 +106,9 @@ fn parse<T: DeserializeOwned>(
     let body = body.map_err(|e| {
         let status = e.status();
         if status == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError(
-                status,
-                format!("request body larger than {MAX_BODY_BYTES} bytes"),
-            )
+            ApiError(status, format!("request body larger than {MAX_BODY_BYTES} bytes"))
         } else {
-            ApiError(
-                StatusCode::BAD_REQUEST,
-                format!("cannot read the request body: {e}"),
-            )
+            ApiError(StatusCode::BAD_REQUEST, format!("cannot read the request body: {e}"))
         }
     })?;
     serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
@@ -146,10 +134,7 @@ fn authorise(s: &Shared, headers: &HeaderMap) -> Result<(), ApiError> {
 }
 
 fn with_campaign_header(mut r: Response, done: bool) -> Response {
-    r.headers_mut().insert(
-        CAMPAIGN_HEADER,
-        HeaderValue::from_static(if done { "done" } else { "pending" }),
-    );
+    r.headers_mut().insert(CAMPAIGN_HEADER, HeaderValue::from_static(if done { "done" } else { "pending" }));
     r
 }
 
@@ -157,25 +142,16 @@ async fn health() -> Response {
     ok(&OkResponse { ok: true })
 }
 
-async fn lease(
-    State(s): State<Arc<Shared>>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> ApiResult {
+async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: LeaseRequest = parse(&s, &headers, body)?;
     let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
     let mut g = s.inner.lock().await;
     let now = db::now_ms();
     let Some(grant) = g.core.decide_lease(now, &req.worker, &lease_id) else {
         let done = g.core.campaign_done();
-        return Ok(with_campaign_header(
-            StatusCode::NO_CONTENT.into_response(),
-            done,
-        ));
+        return Ok(with_campaign_header(StatusCode::NO_CONTENT.into_response(), done));
     };
-    let checkpoint = db::apply_lease(&mut g.conn, &grant, now)
-        .await
-        .map_err(ApiError::internal)?;
+    let checkpoint = db::apply_lease(&mut g.conn, &grant, now).await.map_err(ApiError::internal)?;
     g.core.apply_lease(&grant);
     let done = g.core.campaign_done();
     drop(g);
@@ -191,30 +167,15 @@ async fn lease(
 }
 
 /// Parses a checkpoint for a task off the async threads when it is large.
-async fn checked_checkpoint(
-    task: TaskSpec,
-    text: String,
-) -> Result<(TaskCheckpoint, String), ApiError> {
+async fn checked_checkpoint(task: TaskSpec, text: String) -> Result<(TaskCheckpoint, String), ApiError> {
     let small = text.len() < 256 * 1024;
     let work = move || {
-        TaskCheckpoint::from_json_for(&text, &task)
-            .map(|c| (c, text))
-            .map_err(|e| ApiError::bad(e.to_string()))
+        TaskCheckpoint::from_json_for(&text, &task).map(|c| (c, text)).map_err(|e| ApiError::bad(e.to_string()))
     };
-    if small {
-        work()
-    } else {
-        tokio::task::spawn_blocking(work)
-            .await
-            .map_err(|e| ApiError::internal(e.into()))?
-    }
+    if small { work() } else { tokio::task::spawn_blocking(work).await.map_err(|e| ApiError::internal(e.into()))? }
 }
 
-async fn report(
-    State(s): State<Arc<Shared>>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> ApiResult {
+async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: ReportRequest = parse(&s, &headers, body)?;
     if req.snapshot.task_id != req.task_id {
         return Err(ApiError::bad(format!(
@@ -222,9 +183,7 @@ async fn report(
             req.snapshot.task_id, req.task_id
         )));
     }
-    let task = s
-        .task_spec(req.task_id)
-        .ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
+    let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
     let (cp, cp_text) = checked_checkpoint(task, req.checkpoint).await?;
     // The snapshot must be the checkpoint's own: what is merged is what resumes.
     let snapshot = req.snapshot.to_json();
@@ -234,9 +193,7 @@ async fn report(
         ));
     }
     if req.done && !cp.all_finished() {
-        return Err(ApiError::bad(
-            "done = true but some tracers have not finished",
-        ));
+        return Err(ApiError::bad("done = true but some tracers have not finished"));
     }
     let data = ReportData {
         snapshot: &snapshot,
@@ -248,58 +205,29 @@ async fn report(
     let now = db::now_ms();
     let accept = g
         .core
-        .decide_report(
-            now,
-            &req.lease_id,
-            req.task_id,
-            req.seq,
-            req.snapshot.simulated_time,
-            req.done,
-        )
+        .decide_report(now, &req.lease_id, req.task_id, req.seq, req.snapshot.simulated_time, req.done)
         .map_err(ApiError::conflict)?;
-    db::apply_report(&mut g.conn, &accept, &data, now)
-        .await
-        .map_err(ApiError::internal)?;
+    db::apply_report(&mut g.conn, &accept, &data, now).await.map_err(ApiError::internal)?;
     g.core.apply_report(&accept);
     drop(g);
-    Ok(ok(&ReportResponse {
-        accepted: true,
-        lease_expires_ms: if accept.done { 0 } else { s.lease_timeout_ms },
-    }))
+    Ok(ok(&ReportResponse { accepted: true, lease_expires_ms: if accept.done { 0 } else { s.lease_timeout_ms } }))
 }
 
-async fn heartbeat(
-    State(s): State<Arc<Shared>>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> ApiResult {
+async fn heartbeat(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: HeartbeatRequest = parse(&s, &headers, body)?;
     let mut g = s.inner.lock().await;
     let now = db::now_ms();
-    let (id, expires) = g
-        .core
-        .decide_heartbeat(now, &req.lease_id)
-        .map_err(ApiError::conflict)?;
-    db::apply_heartbeat(&mut g.conn, id, expires)
-        .await
-        .map_err(ApiError::internal)?;
+    let (id, expires) = g.core.decide_heartbeat(now, &req.lease_id).map_err(ApiError::conflict)?;
+    db::apply_heartbeat(&mut g.conn, id, expires).await.map_err(ApiError::internal)?;
     g.core.apply_heartbeat(id, expires);
-    Ok(ok(&HeartbeatResponse {
-        lease_expires_ms: s.lease_timeout_ms,
-    }))
+    Ok(ok(&HeartbeatResponse { lease_expires_ms: s.lease_timeout_ms }))
 }
 
-async fn release(
-    State(s): State<Arc<Shared>>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> ApiResult {
+async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: ReleaseRequest = parse(&s, &headers, body)?;
     let checkpoint = match req.checkpoint {
         Some(text) => {
-            let task = s
-                .task_spec(req.task_id)
-                .ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
+            let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
             Some(checked_checkpoint(task, text).await?.1)
         }
         None => None,
@@ -308,36 +236,19 @@ async fn release(
     let now = db::now_ms();
     let d = g
         .core
-        .decide_release(
-            now,
-            &req.lease_id,
-            req.task_id,
-            req.seq,
-            checkpoint.is_some(),
-        )
+        .decide_release(now, &req.lease_id, req.task_id, req.seq, checkpoint.is_some())
         .map_err(ApiError::conflict)?;
-    db::apply_release(&mut g.conn, &d, checkpoint.as_deref(), now)
-        .await
-        .map_err(ApiError::internal)?;
+    db::apply_release(&mut g.conn, &d, checkpoint.as_deref(), now).await.map_err(ApiError::internal)?;
     g.core.apply_release(&d);
     Ok(ok(&OkResponse { ok: true }))
 }
 
-async fn fail(
-    State(s): State<Arc<Shared>>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> ApiResult {
+async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: FailRequest = parse(&s, &headers, body)?;
     let mut g = s.inner.lock().await;
     let now = db::now_ms();
-    let r = g
-        .core
-        .decide_fail(now, &req.lease_id, req.task_id, &req.reason)
-        .map_err(ApiError::conflict)?;
-    db::apply_requeues(&mut g.conn, std::slice::from_ref(&r), now)
-        .await
-        .map_err(ApiError::internal)?;
+    let r = g.core.decide_fail(now, &req.lease_id, req.task_id, &req.reason).map_err(ApiError::conflict)?;
+    db::apply_requeues(&mut g.conn, std::slice::from_ref(&r), now).await.map_err(ApiError::internal)?;
     g.core.apply_requeue(&r);
     match &r.failed {
         Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
@@ -357,10 +268,7 @@ async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
 }
 
 async fn not_found() -> ApiError {
-    ApiError(
-        StatusCode::NOT_FOUND,
-        "no such route (see schemas::wire for the API)".into(),
-    )
+    ApiError(StatusCode::NOT_FOUND, "no such route (see schemas::wire for the API)".into())
 }
 
 fn router(s: Arc<Shared>) -> Router {
@@ -397,10 +305,9 @@ async fn expiry_tick(s: Arc<Shared>) {
             g.core.apply_requeue(r);
             match &r.failed {
                 Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
-                None => eprintln!(
-                    "meander serve: task {}: lease expired (attempt {}), re-queued",
-                    r.task_id, r.attempts
-                ),
+                None => {
+                    eprintln!("meander serve: task {}: lease expired (attempt {}), re-queued", r.task_id, r.attempts)
+                }
             }
         }
     }
@@ -435,23 +342,16 @@ fn hostname() -> String {
 }
 
 pub fn run(a: ServeArgs) -> Result<()> {
-    let lease_timeout_ms = schemas::parse_duration_ms(&a.lease_timeout)
-        .map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
-    let heartbeat_ms = schemas::parse_duration_ms(&a.heartbeat)
-        .map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?;
+    let lease_timeout_ms =
+        schemas::parse_duration_ms(&a.lease_timeout).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
+    let heartbeat_ms = schemas::parse_duration_ms(&a.heartbeat).map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?;
     if lease_timeout_ms < 1000 {
         anyhow::bail!("--lease-timeout: at least 1s");
     }
     if heartbeat_ms == 0 || heartbeat_ms >= lease_timeout_ms {
-        anyhow::bail!(
-            "--heartbeat: must be shorter than --lease-timeout ({})",
-            a.lease_timeout
-        );
+        anyhow::bail!("--heartbeat: must be shorter than --lease-timeout ({})", a.lease_timeout);
     }
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(serve(a, lease_timeout_ms, heartbeat_ms))
 }
 
@@ -490,9 +390,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
             Ok(l) => l,
             Err(e) if a.bind.is_none() => {
-                eprintln!(
-                    "meander serve: the last address {addr} is taken ({e}); picking a free port"
-                );
+                eprintln!("meander serve: the last address {addr} is taken ({e}); picking a free port");
                 tokio::net::TcpListener::bind("127.0.0.1:0").await?
             }
             Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
@@ -514,10 +412,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         heartbeat_ms,
         lease_timeout_ms,
     });
-    folder::write_atomic(
-        &dir.join(folder::PID_FILE),
-        format!("{}\n", std::process::id()).as_bytes(),
-    )?;
+    folder::write_atomic(&dir.join(folder::PID_FILE), format!("{}\n", std::process::id()).as_bytes())?;
     folder::write_atomic(&dir.join(folder::URL_FILE), format!("{url}\n").as_bytes())?;
     println!(
         "meander serve: campaign {:?} at {url} ({} done, {} running, {} queued, {} failed)",

@@ -99,9 +99,7 @@ pub struct ResultsDoc {
 /// the standard error of that mean across tasks (independent disorders).
 pub fn long_time_d(ta: &MsdAccumulator) -> Option<f64> {
     let msd = ta.msd();
-    let last = (0..msd.len())
-        .rev()
-        .find(|&k| ta.totals(k).count > 0 && msd[k].is_finite())?;
+    let last = (0..msd.len()).rev().find(|&k| ta.totals(k).count > 0 && msd[k].is_finite())?;
     let t_last = ta.taus[last];
     let ds: Vec<f64> = (0..=last)
         .filter(|&k| ta.taus[k] >= t_last / 10.0 && ta.totals(k).count > 0 && msd[k].is_finite())
@@ -115,11 +113,7 @@ fn point_order(points: &[GridPoint]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..points.len()).collect();
     order.sort_by(|&a, &b| {
         let (pa, pb) = (points[a], points[b]);
-        pa.radius
-            .value()
-            .total_cmp(&pb.radius.value())
-            .then(pa.density.total_cmp(&pb.density))
-            .then(Ordering::Equal)
+        pa.radius.value().total_cmp(&pb.radius.value()).then(pa.density.total_cmp(&pb.density)).then(Ordering::Equal)
     });
     order
 }
@@ -162,12 +156,7 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
             }
         })
         .collect();
-    Ok(StatusDoc {
-        schema: "meander.status/1",
-        campaign: campaign_name(conn).await?,
-        tasks: total,
-        points,
-    })
+    Ok(StatusDoc { schema: "meander.status/1", campaign: campaign_name(conn).await?, tasks: total, points })
 }
 
 pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
@@ -201,17 +190,11 @@ pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
             }
         })
         .collect();
-    Ok(ResultsDoc {
-        schema: "meander.results/1",
-        campaign: campaign_name(conn).await?,
-        points: out,
-    })
+    Ok(ResultsDoc { schema: "meander.results/1", campaign: campaign_name(conn).await?, points: out })
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?)
+    Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
 }
 
 fn db_path(dir: &std::path::Path) -> PathBuf {
@@ -277,11 +260,7 @@ pub fn run_results(a: ResultsArgs) -> Result<()> {
                             p.radius,
                             r.t,
                             r.count,
-                            if r.msd.is_finite() {
-                                r.msd.to_string()
-                            } else {
-                                String::new()
-                            },
+                            if r.msd.is_finite() { r.msd.to_string() } else { String::new() },
                             f(r.msd_err),
                             f(r.alpha2),
                             p.tasks_done,
@@ -315,9 +294,6 @@ mod tests {
         }
         let d = long_time_d(&acc).unwrap();
         assert!((d - 0.25).abs() < 1e-12, "{d}");
-        assert_eq!(
-            long_time_d(&MsdAccumulator::new(taus, Radius::Infinite)),
-            None
-        );
+        assert_eq!(long_time_d(&MsdAccumulator::new(taus, Radius::Infinite)), None);
     }
 }

@@ -16,8 +16,8 @@ pub mod spec;
 pub mod wire;
 
 pub use spec::{
-    CampaignSpec, DensityAxis, GridPoint, GridSpec, RadiusAxis, RunSpec, Scale, SpecError, TaskKey,
-    enumerate_tasks, parse_duration_ms, point_hash, task_disorder_seed, task_tracer_seeds,
+    CampaignSpec, DensityAxis, GridPoint, GridSpec, RadiusAxis, RunSpec, Scale, SpecError, TaskKey, enumerate_tasks,
+    parse_duration_ms, point_hash, task_disorder_seed, task_tracer_seeds,
 };
 pub use wire::*;
 

@@ -17,10 +17,7 @@ pub struct SpecError {
 
 impl SpecError {
     pub fn new(field: impl Into<String>, reason: impl Into<String>) -> SpecError {
-        SpecError {
-            field: field.into(),
-            reason: reason.into(),
-        }
+        SpecError { field: field.into(), reason: reason.into() }
     }
 }
 
@@ -174,10 +171,7 @@ impl CampaignSpec {
     pub fn from_toml(text: &str) -> Result<CampaignSpec, SpecError> {
         let spec: CampaignSpec = toml::from_str(text).map_err(|e| {
             let msg = e.message().to_string();
-            let field = e
-                .span()
-                .map(|s| locate(text, s.start))
-                .unwrap_or_else(|| "spec".into());
+            let field = e.span().map(|s| locate(text, s.start)).unwrap_or_else(|| "spec".into());
             SpecError::new(field, msg)
         })?;
         spec.validate()?;
@@ -196,11 +190,7 @@ impl CampaignSpec {
             .radius
             .values()
             .into_iter()
-            .flat_map(|radius| {
-                densities
-                    .iter()
-                    .map(move |&density| GridPoint { density, radius })
-            })
+            .flat_map(|radius| densities.iter().map(move |&density| GridPoint { density, radius }))
             .collect()
     }
 
@@ -247,10 +237,7 @@ impl CampaignSpec {
             return Err(SpecError::new("name", "must not be empty"));
         }
         if self.name.chars().any(|c| c.is_control()) {
-            return Err(SpecError::new(
-                "name",
-                "must not contain control characters",
-            ));
+            return Err(SpecError::new("name", "must not contain control characters"));
         }
         if !(self.time.is_finite() && self.time > 0.0) {
             return Err(SpecError::new("time", "must be a positive number"));
@@ -266,10 +253,7 @@ impl CampaignSpec {
         }
         match parse_duration_ms(&self.run.checkpoint_every) {
             Ok(0) => {
-                return Err(SpecError::new(
-                    "run.checkpoint_every",
-                    "must be longer than 0",
-                ));
+                return Err(SpecError::new("run.checkpoint_every", "must be longer than 0"));
             }
             Ok(_) => {}
             Err(reason) => return Err(SpecError::new("run.checkpoint_every", reason)),
@@ -279,16 +263,10 @@ impl CampaignSpec {
                 return Err(SpecError::new("grid.density.steps", "must be at least 1"));
             }
             if r.steps > 1 && r.from == r.to {
-                return Err(SpecError::new(
-                    "grid.density",
-                    "from and to are equal: use steps = 1",
-                ));
+                return Err(SpecError::new("grid.density", "from and to are equal: use steps = 1"));
             }
             if r.scale == Scale::Log && !(r.from > 0.0 && r.to > 0.0) {
-                return Err(SpecError::new(
-                    "grid.density",
-                    "a log scale needs from > 0 and to > 0",
-                ));
+                return Err(SpecError::new("grid.density", "a log scale needs from > 0 and to > 0"));
             }
         }
         let densities = self.grid.density.values();
@@ -308,10 +286,7 @@ impl CampaignSpec {
         }
         let tasks = self.task_count();
         if tasks > MAX_TASKS {
-            return Err(SpecError::new(
-                "grid",
-                format!("{tasks} tasks is more than the limit of {MAX_TASKS}"),
-            ));
+            return Err(SpecError::new("grid", format!("{tasks} tasks is more than the limit of {MAX_TASKS}")));
         }
         for p in self.points() {
             self.params(p).validate().map_err(|e| {
@@ -339,57 +314,19 @@ impl CampaignSpec {
         cmp("time", self.time.to_string(), new.time.to_string());
         cmp("box", self.geometry.to_string(), new.geometry.to_string());
         cmp("seed", self.seed.to_string(), new.seed.to_string());
-        cmp(
-            "delta_max_frac",
-            self.delta_max_frac.to_string(),
-            new.delta_max_frac.to_string(),
-        );
-        cmp(
-            "lags_per_decade",
-            self.lags_per_decade.to_string(),
-            new.lags_per_decade.to_string(),
-        );
-        cmp(
-            "equilibrate",
-            self.equilibrate.to_string(),
-            new.equilibrate.to_string(),
-        );
-        cmp(
-            "grid.density",
-            format!("{:?}", self.grid.density.values()),
-            format!("{:?}", new.grid.density.values()),
-        );
+        cmp("delta_max_frac", self.delta_max_frac.to_string(), new.delta_max_frac.to_string());
+        cmp("lags_per_decade", self.lags_per_decade.to_string(), new.lags_per_decade.to_string());
+        cmp("equilibrate", self.equilibrate.to_string(), new.equilibrate.to_string());
+        cmp("grid.density", format!("{:?}", self.grid.density.values()), format!("{:?}", new.grid.density.values()));
         let radii = |s: &CampaignSpec| {
-            let v: Vec<String> = s
-                .grid
-                .radius
-                .values()
-                .iter()
-                .map(|r| r.to_string())
-                .collect();
+            let v: Vec<String> = s.grid.radius.values().iter().map(|r| r.to_string()).collect();
             format!("[{}]", v.join(", "))
         };
         cmp("grid.radius", radii(self), radii(new));
-        cmp(
-            "grid.seeds",
-            self.grid.seeds.to_string(),
-            new.grid.seeds.to_string(),
-        );
-        cmp(
-            "run.tracers_per_task",
-            self.run.tracers_per_task.to_string(),
-            new.run.tracers_per_task.to_string(),
-        );
-        cmp(
-            "run.checkpoint_every",
-            self.run.checkpoint_every.clone(),
-            new.run.checkpoint_every.clone(),
-        );
-        cmp(
-            "run.max_attempts",
-            self.run.max_attempts.to_string(),
-            new.run.max_attempts.to_string(),
-        );
+        cmp("grid.seeds", self.grid.seeds.to_string(), new.grid.seeds.to_string());
+        cmp("run.tracers_per_task", self.run.tracers_per_task.to_string(), new.run.tracers_per_task.to_string());
+        cmp("run.checkpoint_every", self.run.checkpoint_every.clone(), new.run.checkpoint_every.clone());
+        cmp("run.max_attempts", self.run.max_attempts.to_string(), new.run.max_attempts.to_string());
         out
     }
 
@@ -424,9 +361,7 @@ impl CampaignSpec {
         let new_points: Vec<(u64, u64)> = new.points().iter().map(GridPoint::key).collect();
         for p in self.points() {
             if !new_points.contains(&p.key()) {
-                return Err(format!(
-                    "grid: the point ({p}) is gone: an extension cannot remove grid points"
-                ));
+                return Err(format!("grid: the point ({p}) is gone: an extension cannot remove grid points"));
             }
         }
         Ok(())
@@ -460,11 +395,7 @@ fn locate(text: &str, offset: usize) -> String {
 }
 
 fn first_duplicate(values: &[f64]) -> Option<f64> {
-    values
-        .iter()
-        .enumerate()
-        .find(|(i, v)| values[..*i].iter().any(|w| w.to_bits() == v.to_bits()))
-        .map(|(_, v)| *v)
+    values.iter().enumerate().find(|(i, v)| values[..*i].iter().any(|w| w.to_bits() == v.to_bits())).map(|(_, v)| *v)
 }
 
 impl DensityAxis {
@@ -528,20 +459,13 @@ pub fn point_hash(p: GridPoint) -> u64 {
 /// The disorder seed of task `(point, seed_index)` of a campaign with this master
 /// seed: `derive(derive(master, point_hash, 0), DISORDER, seed_index)`.
 pub fn task_disorder_seed(master_seed: u64, p: GridPoint, seed_index: u32) -> u64 {
-    derive(
-        derive(master_seed, point_hash(p), 0),
-        stream::DISORDER,
-        seed_index as u64,
-    )
+    derive(derive(master_seed, point_hash(p), 0), stream::DISORDER, seed_index as u64)
 }
 
 /// The seeds of tracer `j` of a task: all tracers share the task's disorder and each
 /// has its own start.
 pub fn task_tracer_seeds(task_disorder_seed: u64, j: u32) -> Seeds {
-    Seeds {
-        disorder: task_disorder_seed,
-        start: derive(task_disorder_seed, stream::START, j as u64),
-    }
+    Seeds { disorder: task_disorder_seed, start: derive(task_disorder_seed, stream::START, j as u64) }
 }
 
 /// A humane duration in milliseconds: "500ms", "30s", "1.5s", "5m", "1h".
@@ -551,18 +475,14 @@ pub fn parse_duration_ms(s: &str) -> Result<u64, String> {
         .find(|c: char| !(c.is_ascii_digit() || c == '.'))
         .ok_or_else(|| format!("\"{s}\" has no unit: write e.g. 500ms, 30s, 5m or 1h"))?;
     let (num, unit) = t.split_at(split);
-    let value: f64 = num
-        .parse()
-        .map_err(|_| format!("\"{s}\" does not start with a number (e.g. 30s)"))?;
+    let value: f64 = num.parse().map_err(|_| format!("\"{s}\" does not start with a number (e.g. 30s)"))?;
     let scale = match unit.trim() {
         "ms" => 1.0,
         "s" => 1e3,
         "m" | "min" => 60e3,
         "h" => 3600e3,
         other => {
-            return Err(format!(
-                "unknown unit \"{other}\" in \"{s}\": use ms, s, m or h"
-            ));
+            return Err(format!("unknown unit \"{other}\" in \"{s}\": use ms, s, m or h"));
         }
     };
     let ms = value * scale;
@@ -702,22 +622,16 @@ checkpoint_every = "500ms"
     #[test]
     fn extension_rules() {
         let old = CampaignSpec::from_toml(FIG3).unwrap();
-        let more_seeds =
-            CampaignSpec::from_toml(&FIG3.replace("seeds   = 4", "seeds = 8")).unwrap();
+        let more_seeds = CampaignSpec::from_toml(&FIG3.replace("seeds   = 4", "seeds = 8")).unwrap();
         assert!(old.check_extension(&more_seeds).is_ok());
         let more_points =
-            CampaignSpec::from_toml(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.04, 0.08, 0.3]"))
-                .unwrap();
+            CampaignSpec::from_toml(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.04, 0.08, 0.3]")).unwrap();
         assert!(old.check_extension(&more_points).is_ok());
-        let fewer =
-            CampaignSpec::from_toml(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.04]")).unwrap();
+        let fewer = CampaignSpec::from_toml(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, 0.04]")).unwrap();
         assert!(old.check_extension(&fewer).unwrap_err().contains("gone"));
         let longer = CampaignSpec::from_toml(&FIG3.replace("time = 1e3", "time = 2e3")).unwrap();
         let why = old.check_extension(&longer).unwrap_err();
         assert!(why.starts_with("time: 1000 -> 2000"), "{why}");
-        assert_eq!(
-            old.differences(&longer),
-            vec!["time: 1000 -> 2000".to_string()]
-        );
+        assert_eq!(old.differences(&longer), vec!["time: 1000 -> 2000".to_string()]);
     }
 }

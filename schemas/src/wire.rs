@@ -79,11 +79,7 @@ pub struct TaskCheckpoint {
 
 impl TaskCheckpoint {
     pub fn new(task_id: u64, tracers: Vec<Tracer>) -> TaskCheckpoint {
-        TaskCheckpoint {
-            schema: CheckpointSchema,
-            task_id,
-            tracers,
-        }
+        TaskCheckpoint { schema: CheckpointSchema, task_id, tracers }
     }
 
     /// Typed serialisation straight to a string (keeps the u128 RNG states exact).
@@ -106,21 +102,13 @@ impl TaskCheckpoint {
 
     pub fn check(&self, task: &TaskSpec) -> Result<(), CheckpointError> {
         if self.task_id != task.task_id {
-            return Err(CheckpointError::WrongTask {
-                expected: task.task_id,
-                found: self.task_id,
-            });
+            return Err(CheckpointError::WrongTask { expected: task.task_id, found: self.task_id });
         }
         if self.tracers.len() != task.tracers as usize {
-            return Err(CheckpointError::TracerCount {
-                expected: task.tracers,
-                found: self.tracers.len(),
-            });
+            return Err(CheckpointError::TracerCount { expected: task.tracers, found: self.tracers.len() });
         }
         for (j, t) in self.tracers.iter().enumerate() {
-            if *t.params() != task.params
-                || *t.seeds() != task_tracer_seeds(task.disorder_seed, j as u32)
-            {
+            if *t.params() != task.params || *t.seeds() != task_tracer_seeds(task.disorder_seed, j as u32) {
                 return Err(CheckpointError::WrongTracer(j));
             }
         }
@@ -169,15 +157,10 @@ impl TaskSnapshot {
         let mut ea = first.sampler().ea.clone();
         let mut ta = first.sampler().ta.clone();
         for t in &tracers[1..] {
-            ea.merge(&t.sampler().ea)
-                .expect("tracers of one task share a lag grid");
-            ta.merge(&t.sampler().ta)
-                .expect("tracers of one task share a lag grid");
+            ea.merge(&t.sampler().ea).expect("tracers of one task share a lag grid");
+            ta.merge(&t.sampler().ta).expect("tracers of one task share a lag grid");
         }
-        let mut counters = SnapshotCounters {
-            tracers: tracers.len() as u32,
-            ..SnapshotCounters::default()
-        };
+        let mut counters = SnapshotCounters { tracers: tracers.len() as u32, ..SnapshotCounters::default() };
         let mut events = 0;
         let mut simulated_time = 0.0;
         for t in tracers {
@@ -189,15 +172,7 @@ impl TaskSnapshot {
             events += c.events;
             simulated_time += t.time();
         }
-        TaskSnapshot {
-            schema: SnapshotSchema,
-            task_id,
-            simulated_time,
-            events,
-            ea,
-            ta,
-            counters,
-        }
+        TaskSnapshot { schema: SnapshotSchema, task_id, simulated_time, events, ea, ta, counters }
     }
 
     pub fn to_json(&self) -> String {
@@ -324,18 +299,9 @@ mod tests {
     #[test]
     fn checkpoint_round_trip_resumes_bit_for_bit() {
         let task = task();
-        let mut pairs: Vec<(Tracer, CellCache)> = (0..task.tracers)
-            .map(|j| task.new_tracer(j).unwrap())
-            .collect();
+        let mut pairs: Vec<(Tracer, CellCache)> = (0..task.tracers).map(|j| task.new_tracer(j).unwrap()).collect();
         for (t, c) in pairs.iter_mut() {
-            t.run(
-                c,
-                RunLimit {
-                    until: Some(37.5),
-                    max_events: None,
-                },
-                &mut NoObserver,
-            );
+            t.run(c, RunLimit { until: Some(37.5), max_events: None }, &mut NoObserver);
         }
         let cp = TaskCheckpoint::new(task.task_id, pairs.iter().map(|p| p.0.clone()).collect());
         let text = cp.to_json();
@@ -378,42 +344,24 @@ mod tests {
             Err(CheckpointError::Parse(_))
         ));
         let other = TaskCheckpoint::new(7, tracers.clone()).to_json();
-        assert!(matches!(
-            TaskCheckpoint::from_json_for(&other, &task),
-            Err(CheckpointError::WrongTask { .. })
-        ));
+        assert!(matches!(TaskCheckpoint::from_json_for(&other, &task), Err(CheckpointError::WrongTask { .. })));
         let short = TaskCheckpoint::new(0, tracers[..2].to_vec()).to_json();
-        assert!(matches!(
-            TaskCheckpoint::from_json_for(&short, &task),
-            Err(CheckpointError::TracerCount { .. })
-        ));
-        let swapped = TaskCheckpoint::new(
-            0,
-            vec![tracers[1].clone(), tracers[0].clone(), tracers[2].clone()],
-        )
-        .to_json();
-        assert_eq!(
-            TaskCheckpoint::from_json_for(&swapped, &task),
-            Err(CheckpointError::WrongTracer(0))
-        );
+        assert!(matches!(TaskCheckpoint::from_json_for(&short, &task), Err(CheckpointError::TracerCount { .. })));
+        let swapped =
+            TaskCheckpoint::new(0, vec![tracers[1].clone(), tracers[0].clone(), tracers[2].clone()]).to_json();
+        assert_eq!(TaskCheckpoint::from_json_for(&swapped, &task), Err(CheckpointError::WrongTracer(0)));
         let v9 = good.replace("meander.checkpoint/1", "meander.checkpoint/9");
         let e = TaskCheckpoint::from_json(&v9).unwrap_err().to_string();
-        assert!(
-            e.contains("unsupported schema version \"meander.checkpoint/9\""),
-            "{e}"
-        );
+        assert!(e.contains("unsupported schema version \"meander.checkpoint/9\""), "{e}");
     }
 
     #[test]
     fn wire_types_refuse_unknown_fields() {
-        let e = serde_json::from_str::<LeaseRequest>(r#"{"worker":"a","threads":2,"x":1}"#)
-            .unwrap_err()
-            .to_string();
+        let e = serde_json::from_str::<LeaseRequest>(r#"{"worker":"a","threads":2,"x":1}"#).unwrap_err().to_string();
         assert!(e.contains("unknown field `x`"), "{e}");
         let ok: LeaseRequest = serde_json::from_str(r#"{"worker":"a","threads":2}"#).unwrap();
         assert_eq!(ok.threads, 2);
-        let r: ReleaseRequest =
-            serde_json::from_str(r#"{"lease_id":"l","task_id":1,"seq":3}"#).unwrap();
+        let r: ReleaseRequest = serde_json::from_str(r#"{"lease_id":"l","task_id":1,"seq":3}"#).unwrap();
         assert_eq!(r.checkpoint, None);
     }
 }

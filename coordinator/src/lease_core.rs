@@ -245,8 +245,8 @@ impl Core {
             return Err(Refusal::StaleSeq { got: seq, last });
         }
         let last_time = self.tasks[id as usize].simulated_time;
-        // Written as a negation so that a NaN is refused too.
-        if !(simulated_time >= last_time) {
+        // NaN is refused too.
+        if simulated_time.is_nan() || simulated_time < last_time {
             return Err(Refusal::TimeBackwards { got: simulated_time, last: last_time });
         }
         Ok(ReportAccept { task_id: id, seq, simulated_time, done, expires_ms: now + self.lease_timeout_ms })

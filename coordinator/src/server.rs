@@ -252,10 +252,9 @@ async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Byt
     g.core.apply_requeue(&r);
     match &r.failed {
         Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
-        None => eprintln!(
-            "meander serve: task {} failed on {} (attempt {}), re-queued: {}",
-            r.task_id, "a worker", r.attempts, req.reason
-        ),
+        None => {
+            eprintln!("meander serve: task {} failed (attempt {}), re-queued: {}", r.task_id, r.attempts, req.reason)
+        }
     }
     Ok(ok(&OkResponse { ok: true }))
 }

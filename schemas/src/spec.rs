@@ -448,7 +448,7 @@ pub fn enumerate_tasks(spec: &CampaignSpec) -> Vec<TaskKey> {
         .collect()
 }
 
-const POINT_STREAM: u64 = 0x706f_696e_74; // "point"
+const POINT_STREAM: u64 = 0x0070_6f69_6e74; // "point"
 
 /// A stable hash of a grid point (the bits of its density and radius).
 pub fn point_hash(p: GridPoint) -> u64 {

@@ -55,9 +55,7 @@ struct RunSummary {
 
 impl Default for RunSummary {
     fn default() -> Self {
-        RunSummary {
-            tracers_per_task: four(),
-        }
+        RunSummary { tracers_per_task: four() }
     }
 }
 
@@ -102,10 +100,7 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe().context("cannot find the meander executable")?;
     let path = exe.with_file_name(name);
     if !path.exists() {
-        bail!(
-            "cannot find {name} next to {} (build the workspace: cargo build --release --workspace)",
-            exe.display()
-        );
+        bail!("cannot find {name} next to {} (build the workspace: cargo build --release --workspace)", exe.display());
     }
     Ok(path)
 }
@@ -150,21 +145,14 @@ struct Http {
 
 impl Http {
     fn status(&self) -> Result<Status> {
-        let mut resp = self
-            .agent
-            .get(format!("{}/v1/status", self.base))
-            .header("Authorization", &self.auth)
-            .call()?;
+        let mut resp = self.agent.get(format!("{}/v1/status", self.base)).header("Authorization", &self.auth).call()?;
         if resp.status().as_u16() != 200 {
             bail!("GET /v1/status: HTTP {}", resp.status());
         }
         Ok(resp.body_mut().read_json()?)
     }
     fn health(&self) -> bool {
-        self.agent
-            .get(format!("{}/health", self.base))
-            .call()
-            .is_ok_and(|r| r.status().as_u16() == 200)
+        self.agent.get(format!("{}/health", self.base)).call().is_ok_and(|r| r.status().as_u16() == 200)
     }
 }
 
@@ -183,18 +171,11 @@ fn fmt_duration(secs: f64) -> String {
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&a.spec)
-        .with_context(|| format!("cannot read {}", a.spec.display()))?;
+    let text = std::fs::read_to_string(&a.spec).with_context(|| format!("cannot read {}", a.spec.display()))?;
     // Only what the progress bar needs; `meander init` validates the whole spec.
-    let spec: SpecSummary =
-        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", a.spec.display()))?;
-    let dir = a
-        .dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(&spec.name));
-    let workers = a
-        .workers
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let spec: SpecSummary = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", a.spec.display()))?;
+    let dir = a.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&spec.name));
+    let workers = a.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if workers == 0 {
         bail!("--workers must be at least 1");
     }
@@ -219,10 +200,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         .output()
         .context("cannot run meander init")?;
     if !init.status.success() {
-        bail!(
-            "meander init failed: {}",
-            String::from_utf8_lossy(&init.stderr).trim()
-        );
+        bail!("meander init failed: {}", String::from_utf8_lossy(&init.stderr).trim());
     }
     let said = String::from_utf8_lossy(&init.stdout);
     if !said.trim().is_empty() {
@@ -233,11 +211,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let url_file = dir.join("coordinator.url");
     let _ = std::fs::remove_file(&url_file);
     let mut serve = Command::new(&meander);
-    serve
-        .arg("serve")
-        .arg("--dir")
-        .arg(&dir)
-        .args(["--bind", "127.0.0.1:0"]);
+    serve.arg("serve").arg("--dir").arg(&dir).args(["--bind", "127.0.0.1:0"]);
     if let Some(t) = &a.lease_timeout {
         serve.args(["--lease-timeout", t]);
     }
@@ -267,16 +241,8 @@ pub fn run(a: RunArgs) -> Result<()> {
             && !u.trim().is_empty()
         {
             let base = u.trim().trim_end_matches('/').to_string();
-            let base = if base.contains("://") {
-                base
-            } else {
-                format!("http://{base}")
-            };
-            let h = Http {
-                agent: agent.clone(),
-                base,
-                auth: format!("Bearer {}", token.trim()),
-            };
+            let base = if base.contains("://") { base } else { format!("http://{base}") };
+            let h = Http { agent: agent.clone(), base, auth: format!("Bearer {}", token.trim()) };
             if h.health() {
                 break h;
             }
@@ -284,10 +250,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         if started.elapsed() > Duration::from_secs(30) || stop.load(Ordering::Relaxed) {
             terminate(&coordinator);
             wait_or_kill(&mut coordinator, Duration::from_secs(5));
-            bail!(
-                "the coordinator did not start within 30 s: see its log in {}/logs",
-                dir.display()
-            );
+            bail!("the coordinator did not start within 30 s: see its log in {}/logs", dir.display());
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -326,11 +289,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     let bar = if tty {
         let b = ProgressBar::new(0);
         b.set_style(
-            ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {pos}/{len} tasks  {msg}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
+            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {pos}/{len} tasks  {msg}")
+                .expect("valid template")
+                .progress_chars("=> "),
         );
         b.enable_steady_tick(Duration::from_millis(200));
         b
@@ -371,11 +332,7 @@ pub fn run(a: RunArgs) -> Result<()> {
                     let dt = now.duration_since(t0).as_secs_f64();
                     if dt >= 2.0 {
                         let r = (sim - sim0) / dt;
-                        sim_rate = if sim_rate == 0.0 {
-                            r
-                        } else {
-                            0.7 * sim_rate + 0.3 * r
-                        };
+                        sim_rate = if sim_rate == 0.0 { r } else { 0.7 * sim_rate + 0.3 * r };
                         ev_rate = match (s.events, ev0) {
                             (Some(e), Some(e0)) => Some((e - e0) / dt),
                             _ => None,
@@ -387,11 +344,7 @@ pub fn run(a: RunArgs) -> Result<()> {
                 }
                 let total = s.tasks.total();
                 let goal = per_task_time * total as f64;
-                let eta = if sim_rate > 0.0 {
-                    fmt_duration((goal - sim).max(0.0) / sim_rate)
-                } else {
-                    "?".into()
-                };
+                let eta = if sim_rate > 0.0 { fmt_duration((goal - sim).max(0.0) / sim_rate) } else { "?".into() };
                 let msg = format!(
                     "sim time {:.3e}/{:.3e} ({:.1}%)  {}  running {}  failed {}  ETA {eta}",
                     sim,
@@ -439,10 +392,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     for c in children.iter_mut().flatten() {
         let left = end.saturating_duration_since(Instant::now());
         if !wait_or_kill_after_term(c, left) {
-            eprintln!(
-                "a worker did not stop within {} s and was killed",
-                grace.as_secs()
-            );
+            eprintln!("a worker did not stop within {} s and was killed", grace.as_secs());
         }
     }
     terminate(&coordinator);
@@ -460,17 +410,10 @@ pub fn run(a: RunArgs) -> Result<()> {
                 final_counts.failed,
                 fmt_duration(started.elapsed().as_secs_f64())
             );
-            eprintln!(
-                "results are in {} (campaign.db); print them with:",
-                dir.display()
-            );
+            eprintln!("results are in {} (campaign.db); print them with:", dir.display());
             eprintln!("  {results}");
             if final_counts.failed > 0 {
-                eprintln!(
-                    "{} task(s) failed: see meander status --dir {}",
-                    final_counts.failed,
-                    dir.display()
-                );
+                eprintln!("{} task(s) failed: see meander status --dir {}", final_counts.failed, dir.display());
             }
             Ok(())
         }

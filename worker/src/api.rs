@@ -2,8 +2,8 @@
 //! against a fake, and its ureq implementation.
 
 use crate::protocol::{
-    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest,
-    ReportRequest, ReportResponse,
+    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
+    ReportResponse,
 };
 use std::path::PathBuf;
 use std::time::Duration;
@@ -61,22 +61,14 @@ impl Server {
     pub fn base_url(&self) -> Result<String, ApiError> {
         let raw = match self {
             Server::Url(u) => u.clone(),
-            Server::File(p) => std::fs::read_to_string(p).map_err(|e| {
-                ApiError::Transient(format!(
-                    "cannot read the server URL from {}: {e}",
-                    p.display()
-                ))
-            })?,
+            Server::File(p) => std::fs::read_to_string(p)
+                .map_err(|e| ApiError::Transient(format!("cannot read the server URL from {}: {e}", p.display())))?,
         };
         let url = raw.trim().trim_end_matches('/').to_string();
         if url.is_empty() {
             return Err(ApiError::Transient("the server URL file is empty".into()));
         }
-        if url.contains("://") {
-            Ok(url)
-        } else {
-            Ok(format!("http://{url}"))
-        }
+        if url.contains("://") { Ok(url) } else { Ok(format!("http://{url}")) }
     }
 }
 
@@ -95,18 +87,10 @@ impl HttpApi {
             .timeout_connect(Some(Duration::from_secs(10)))
             .build()
             .into();
-        HttpApi {
-            agent,
-            server,
-            auth: format!("Bearer {}", token.trim()),
-        }
+        HttpApi { agent, server, auth: format!("Bearer {}", token.trim()) }
     }
 
-    fn post<B: serde::Serialize>(
-        &self,
-        path: &str,
-        body: &B,
-    ) -> Result<ureq::http::Response<ureq::Body>, ApiError> {
+    fn post<B: serde::Serialize>(&self, path: &str, body: &B) -> Result<ureq::http::Response<ureq::Body>, ApiError> {
         let url = format!("{}{path}", self.server.base_url()?);
         self.agent
             .post(&url)
@@ -119,19 +103,10 @@ impl HttpApi {
         let status = resp.status().as_u16();
         match status {
             200..=299 => Ok(Response(resp)),
-            409 => Err(ApiError::Refused {
-                status,
-                body: String::new(),
-            }),
+            409 => Err(ApiError::Refused { status, body: String::new() }),
             401 | 403 => Err(ApiError::Unauthorized(body_text(&mut resp))),
-            400..=499 => Err(ApiError::Refused {
-                status,
-                body: body_text(&mut resp),
-            }),
-            _ => Err(ApiError::Transient(format!(
-                "HTTP {status}: {}",
-                body_text(&mut resp)
-            ))),
+            400..=499 => Err(ApiError::Refused { status, body: body_text(&mut resp) }),
+            _ => Err(ApiError::Transient(format!("HTTP {status}: {}", body_text(&mut resp)))),
         }
     }
 
@@ -147,12 +122,7 @@ impl HttpApi {
 struct Response(ureq::http::Response<ureq::Body>);
 
 fn body_text(resp: &mut ureq::http::Response<ureq::Body>) -> String {
-    let text = resp
-        .body_mut()
-        .with_config()
-        .limit(4096)
-        .read_to_string()
-        .unwrap_or_default();
+    let text = resp.body_mut().with_config().limit(4096).read_to_string().unwrap_or_default();
     text.trim().chars().take(500).collect()
 }
 

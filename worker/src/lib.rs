@@ -16,15 +16,9 @@ pub mod task;
 
 /// One progress line on stderr.
 pub fn log(msg: &str) {
-    let t = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let (h, m, s) = ((t / 3600) % 24, (t / 60) % 60, t % 60);
-    eprintln!(
-        "{h:02}:{m:02}:{s:02} meander-worker[{}]: {msg}",
-        std::process::id()
-    );
+    eprintln!("{h:02}:{m:02}:{s:02} meander-worker[{}]: {msg}", std::process::id());
 }
 
 /// Parses a duration: `500ms`, `30s`, `2m`, `1h`, `1d` or a plain number of seconds.
@@ -34,10 +28,7 @@ pub fn parse_duration(s: &str) -> Result<std::time::Duration, String> {
         Some(i) => t.split_at(i),
         None => (t, "s"),
     };
-    let v: f64 = num
-        .trim()
-        .parse()
-        .map_err(|_| format!("{s:?} is not a duration (use e.g. 500ms, 30s, 2m, 1h)"))?;
+    let v: f64 = num.trim().parse().map_err(|_| format!("{s:?} is not a duration (use e.g. 500ms, 30s, 2m, 1h)"))?;
     let scale = match unit.trim() {
         "ms" => 1e-3,
         "s" | "sec" => 1.0,
@@ -45,9 +36,7 @@ pub fn parse_duration(s: &str) -> Result<std::time::Duration, String> {
         "h" => 3600.0,
         "d" => 86400.0,
         u => {
-            return Err(format!(
-                "unknown unit {u:?} in {s:?} (use ms, s, m, h or d)"
-            ));
+            return Err(format!("unknown unit {u:?} in {s:?} (use ms, s, m, h or d)"));
         }
     };
     if !(v.is_finite() && v >= 0.0) {

@@ -53,8 +53,7 @@ struct Args {
 
 fn read_token(path: &PathBuf) -> Result<String> {
     use std::os::unix::fs::PermissionsExt;
-    let meta = std::fs::metadata(path)
-        .with_context(|| format!("cannot read the token file {}", path.display()))?;
+    let meta = std::fs::metadata(path).with_context(|| format!("cannot read the token file {}", path.display()))?;
     let mode = meta.permissions().mode();
     if mode & 0o077 != 0 {
         log(&format!(
@@ -63,8 +62,8 @@ fn read_token(path: &PathBuf) -> Result<String> {
             mode & 0o777
         ));
     }
-    let token = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the token file {}", path.display()))?;
+    let token =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read the token file {}", path.display()))?;
     let token = token.trim().to_string();
     if token.is_empty() {
         bail!("the token file {} is empty", path.display());
@@ -95,10 +94,7 @@ fn job_end() -> Option<i64> {
         .ok()?;
     let text = String::from_utf8_lossy(&out.stdout);
     let left = slurm::walltime::parse_slurm_duration(text.lines().next()?.trim()).ok()??;
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .ok()?
-        .as_secs() as i64;
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).ok()?.as_secs() as i64;
     Some(now + left as i64)
 }
 
@@ -107,11 +103,7 @@ fn main() -> ExitCode {
         Ok(a) => a,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::SUCCESS
-            };
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
         }
     };
     match real_main(args) {
@@ -154,9 +146,7 @@ fn real_main(args: Args) -> Result<()> {
     };
     let job_end_unix = job_end();
     let cfg = Config {
-        name: args
-            .name
-            .unwrap_or_else(|| format!("{}-{}", hostname(), std::process::id())),
+        name: args.name.unwrap_or_else(|| format!("{}-{}", hostname(), std::process::id())),
         threads,
         max_idle,
         unreachable_timeout: args.unreachable_timeout,
@@ -177,9 +167,7 @@ fn real_main(args: Args) -> Result<()> {
             Server::Url(u) => u.clone(),
             Server::File(f) => format!("from {}", f.display()),
         },
-        cfg.walltime_left()
-            .map(|l| format!(", walltime left {} s", l.as_secs()))
-            .unwrap_or_default()
+        cfg.walltime_left().map(|l| format!(", walltime left {} s", l.as_secs())).unwrap_or_default()
     ));
     let api = Arc::new(HttpApi::new(server, &token));
     match worker::run::run(api, &cfg, &ctl, &pool) {
@@ -192,17 +180,13 @@ fn real_main(args: Args) -> Result<()> {
             };
             log(&format!(
                 "exiting ({why}): {} task(s) done, {} released, {} dropped, {} failed, {} reports",
-                stats.tasks_done,
-                stats.tasks_released,
-                stats.tasks_dropped,
-                stats.tasks_failed,
-                stats.reports
+                stats.tasks_done, stats.tasks_released, stats.tasks_dropped, stats.tasks_failed, stats.reports
             ));
             Ok(())
         }
-        Err(Fatal::Unreachable(u)) => Err(anyhow::anyhow!(
-            "{u}. Work since the last acknowledged checkpoint will be redone later."
-        )),
+        Err(Fatal::Unreachable(u)) => {
+            Err(anyhow::anyhow!("{u}. Work since the last acknowledged checkpoint will be redone later."))
+        }
         Err(Fatal::Api(e)) => Err(e.into()),
     }
 }

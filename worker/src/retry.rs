@@ -28,11 +28,7 @@ pub struct Backoff {
 
 impl Backoff {
     pub fn new(base: Duration, cap: Duration) -> Backoff {
-        Backoff {
-            base,
-            cap,
-            attempt: 0,
-        }
+        Backoff { base, cap, attempt: 0 }
     }
     pub fn reset(&mut self) {
         self.attempt = 0;
@@ -47,10 +43,7 @@ impl Backoff {
 
 /// A number in [0, 1) that differs between processes and calls.
 fn jitter() -> f64 {
-    let nanos = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
+    let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
     let mut z = nanos ^ (u64::from(std::process::id()) << 32);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -100,10 +93,7 @@ pub fn retry<T>(
         match f() {
             Ok(v) => {
                 if let Some(t) = first_failure {
-                    crate::log(&format!(
-                        "the coordinator answers again (after {:.1} s)",
-                        t.elapsed().as_secs_f64()
-                    ));
+                    crate::log(&format!("the coordinator answers again (after {:.1} s)", t.elapsed().as_secs_f64()));
                 }
                 return Ok(v);
             }
@@ -111,19 +101,10 @@ pub fn retry<T>(
                 let since = *first_failure.get_or_insert_with(Instant::now);
                 let waited = since.elapsed();
                 if waited >= limit {
-                    return Err(Unreachable {
-                        what: what.to_string(),
-                        waited,
-                        limit,
-                        last: msg,
-                    }
-                    .into());
+                    return Err(Unreachable { what: what.to_string(), waited, limit, last: msg }.into());
                 }
                 let delay = backoff.next_delay().min(limit - waited);
-                crate::log(&format!(
-                    "cannot {what}: {msg}; retrying in {:.1} s",
-                    delay.as_secs_f64()
-                ));
+                crate::log(&format!("cannot {what}: {msg}; retrying in {:.1} s", delay.as_secs_f64()));
                 if sleep_unless(delay, stop) {
                     return Err(RetryError::Stopped);
                 }
@@ -151,9 +132,8 @@ mod tests {
     #[test]
     fn retry_gives_up_after_the_limit() {
         let started = Instant::now();
-        let r: Result<(), _> = retry("lease", Duration::from_millis(300), None, || {
-            Err(ApiError::Transient("connection refused".into()))
-        });
+        let r: Result<(), _> =
+            retry("lease", Duration::from_millis(300), None, || Err(ApiError::Transient("connection refused".into())));
         assert!(matches!(r, Err(RetryError::Unreachable(_))), "{r:?}");
         assert!(started.elapsed() < Duration::from_secs(2));
     }
@@ -163,11 +143,7 @@ mod tests {
         let mut n = 0;
         let r = retry("lease", Duration::from_secs(5), None, || {
             n += 1;
-            if n < 3 {
-                Err(ApiError::Transient("down".into()))
-            } else {
-                Ok(n)
-            }
+            if n < 3 { Err(ApiError::Transient("down".into())) } else { Ok(n) }
         });
         assert_eq!(r.unwrap(), 3);
     }

@@ -1,9 +1,7 @@
 //! The worker's loop: lease, run in slices, report, heartbeat, release on a stop.
 
 use crate::api::{Ack, Api, ApiError, LeaseOutcome};
-use crate::protocol::{
-    FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
-};
+use crate::protocol::{FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest};
 use crate::retry::{Backoff, RetryError, Unreachable, retry, sleep_unless};
 use crate::task::TaskRunner;
 use std::sync::Arc;
@@ -56,9 +54,7 @@ pub struct Control {
 
 impl Control {
     pub fn new() -> Control {
-        Control {
-            stop: Arc::new(AtomicBool::new(false)),
-        }
+        Control { stop: Arc::new(AtomicBool::new(false)) }
     }
     fn stopped(&self) -> bool {
         self.stop.load(Ordering::Relaxed)
@@ -72,21 +68,16 @@ impl Default for Control {
 }
 
 fn now_unix() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs() as i64)
-        .unwrap_or(0)
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0)
 }
 
 impl Config {
     /// Walltime left in the job, if it is time-limited.
     pub fn walltime_left(&self) -> Option<Duration> {
-        self.job_end_unix
-            .map(|end| slurm::remaining_walltime(now_unix(), end))
+        self.job_end_unix.map(|end| slurm::remaining_walltime(now_unix(), end))
     }
     fn walltime_low(&self) -> bool {
-        self.walltime_left()
-            .is_some_and(|l| l <= self.walltime_margin)
+        self.walltime_left().is_some_and(|l| l <= self.walltime_margin)
     }
 }
 
@@ -101,12 +92,7 @@ pub struct Stats {
 }
 
 /// Leases and runs tasks until the campaign is done, a stop, or a fatal error.
-pub fn run(
-    api: Arc<dyn Api>,
-    cfg: &Config,
-    ctl: &Control,
-    pool: &rayon::ThreadPool,
-) -> Result<(Exit, Stats), Fatal> {
+pub fn run(api: Arc<dyn Api>, cfg: &Config, ctl: &Control, pool: &rayon::ThreadPool) -> Result<(Exit, Stats), Fatal> {
     let mut stats = Stats::default();
     let mut idle_since: Option<Instant> = None;
     let mut idle_backoff = Backoff::new(Duration::from_millis(250), Duration::from_secs(5));
@@ -122,16 +108,8 @@ pub fn run(
             ));
             return Ok((Exit::Walltime, stats));
         }
-        let req = LeaseRequest {
-            worker: cfg.name.clone(),
-            threads: cfg.threads as u32,
-        };
-        let outcome = match retry(
-            "lease a task",
-            cfg.unreachable_timeout,
-            Some(&ctl.stop),
-            || api.lease(&req),
-        ) {
+        let req = LeaseRequest { worker: cfg.name.clone(), threads: cfg.threads as u32 };
+        let outcome = match retry("lease a task", cfg.unreachable_timeout, Some(&ctl.stop), || api.lease(&req)) {
             Ok(o) => o,
             Err(RetryError::Stopped) => return Ok((Exit::Signal, stats)),
             Err(RetryError::Unreachable(u)) => return Err(u.into()),
@@ -205,11 +183,7 @@ impl Heartbeat {
                 }
             })
             .expect("cannot start the heartbeat thread");
-        Heartbeat {
-            stop_tx: Some(stop_tx),
-            handle: Some(handle),
-            lost,
-        }
+        Heartbeat { stop_tx: Some(stop_tx), handle: Some(handle), lost }
     }
     fn lost(&self) -> bool {
         self.lost.load(Ordering::Relaxed)
@@ -257,14 +231,8 @@ fn run_lease(
         spec.params.time,
         if resumed { ", from its checkpoint" } else { "" }
     ));
-    let heartbeat = Heartbeat::start(
-        api.clone(),
-        lease_id.clone(),
-        Duration::from_millis(lease.heartbeat_ms.max(100)),
-    );
-    let built = pool.install(|| {
-        std::panic::catch_unwind(|| TaskRunner::new(spec, lease.checkpoint.as_deref()))
-    });
+    let heartbeat = Heartbeat::start(api.clone(), lease_id.clone(), Duration::from_millis(lease.heartbeat_ms.max(100)));
+    let built = pool.install(|| std::panic::catch_unwind(|| TaskRunner::new(spec, lease.checkpoint.as_deref())));
     let mut runner = match built {
         Ok(Ok(r)) => r,
         Ok(Err(e)) => return fail(api, cfg, lease, e.to_string(), stats),
@@ -277,18 +245,14 @@ fn run_lease(
     let mut seq: u64 = 0;
     loop {
         let stepped = pool.install(|| {
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                runner.advance(cfg.slice, cfg.threads)
-            }))
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.advance(cfg.slice, cfg.threads)))
         });
         if let Err(p) = stepped {
             return fail(api, cfg, lease, panic_text(&p), stats);
         }
         let done = runner.is_finished();
         if heartbeat.lost() && !done {
-            crate::log(&format!(
-                "task {task_id}: the lease is no longer ours (409 on heartbeat): dropping it"
-            ));
+            crate::log(&format!("task {task_id}: the lease is no longer ours (409 on heartbeat): dropping it"));
             stats.tasks_dropped += 1;
             return Ok(LeaseEnd::Lost);
         }
@@ -303,21 +267,11 @@ fn run_lease(
             continue;
         }
         seq += 1;
-        let checkpoint = runner.checkpoint();
-        let report = ReportRequest {
-            lease_id: lease_id.clone(),
-            task_id,
-            seq,
-            snapshot: runner.snapshot(),
-            checkpoint,
-            done,
-        };
+        let (snapshot, checkpoint) = runner.report_parts();
+        let report = ReportRequest { lease_id: lease_id.clone(), task_id, seq, snapshot, checkpoint, done };
         // On a stop, do not wait the whole unreachable timeout: the job is ending.
-        let limit = if stop.is_some() {
-            cfg.unreachable_timeout.min(Duration::from_secs(20))
-        } else {
-            cfg.unreachable_timeout
-        };
+        let limit =
+            if stop.is_some() { cfg.unreachable_timeout.min(Duration::from_secs(20)) } else { cfg.unreachable_timeout };
         let ack = match retry("report progress", limit, None, || api.report(&report)) {
             Ok(a) => a,
             Err(RetryError::Api(ApiError::Refused { status, body })) => {
@@ -357,12 +311,7 @@ fn run_lease(
         }
         if let Some(exit) = stop {
             // The checkpoint went with the report just acknowledged.
-            let rel = ReleaseRequest {
-                lease_id: lease_id.clone(),
-                task_id,
-                checkpoint: None,
-                seq: seq + 1,
-            };
+            let rel = ReleaseRequest { lease_id: lease_id.clone(), task_id, checkpoint: None, seq: seq + 1 };
             match retry("release the task", limit, None, || api.release(&rel)) {
                 Ok(_) => {
                     stats.tasks_released += 1;
@@ -399,14 +348,8 @@ fn fail(
 ) -> Result<LeaseEnd, Fatal> {
     crate::log(&format!("task {}: failed: {reason}", lease.task.task_id));
     stats.tasks_failed += 1;
-    let req = FailRequest {
-        lease_id: lease.lease_id.clone(),
-        task_id: lease.task.task_id,
-        reason,
-    };
-    match retry("report a failure", cfg.unreachable_timeout, None, || {
-        api.fail(&req)
-    }) {
+    let req = FailRequest { lease_id: lease.lease_id.clone(), task_id: lease.task.task_id, reason };
+    match retry("report a failure", cfg.unreachable_timeout, None, || api.fail(&req)) {
         Ok(_) => Ok(LeaseEnd::Failed),
         Err(RetryError::Unreachable(u)) => Err(u.into()),
         Err(RetryError::Api(e)) => {

@@ -38,8 +38,7 @@ impl Api for Fake {
             Some((task, checkpoint)) => {
                 s.next_lease += 1;
                 let id = format!("lease-{}", s.next_lease);
-                s.running
-                    .insert(id.clone(), (task.clone(), checkpoint.clone(), 0));
+                s.running.insert(id.clone(), (task.clone(), checkpoint.clone(), 0));
                 Ok(LeaseOutcome::Leased(Box::new(LeaseResponse {
                     lease_id: id,
                     task,
@@ -48,9 +47,7 @@ impl Api for Fake {
                     heartbeat_ms: 200,
                 })))
             }
-            None => Ok(LeaseOutcome::Nothing {
-                pending: !s.running.is_empty(),
-            }),
+            None => Ok(LeaseOutcome::Nothing { pending: !s.running.is_empty() }),
         }
     }
     fn report(&self, req: &ReportRequest) -> Result<Ack, ApiError> {
@@ -82,11 +79,7 @@ impl Api for Fake {
     }
     fn heartbeat(&self, req: &HeartbeatRequest) -> Result<Ack, ApiError> {
         let s = self.0.lock().unwrap();
-        Ok(if s.running.contains_key(&req.lease_id) {
-            Ack::Accepted
-        } else {
-            Ack::Stale
-        })
+        Ok(if s.running.contains_key(&req.lease_id) { Ack::Accepted } else { Ack::Stale })
     }
     fn release(&self, req: &ReleaseRequest) -> Result<Ack, ApiError> {
         let mut s = self.0.lock().unwrap();
@@ -128,18 +121,12 @@ fn config() -> Config {
 }
 
 fn fake(tasks: Vec<TaskSpec>) -> Arc<Fake> {
-    let s = State {
-        queue: tasks.into_iter().map(|t| (t, None)).collect(),
-        ..State::default()
-    };
+    let s = State { queue: tasks.into_iter().map(|t| (t, None)).collect(), ..State::default() };
     Arc::new(Fake(Mutex::new(s)))
 }
 
 fn pool() -> rayon::ThreadPool {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap()
+    rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap()
 }
 
 fn tasks() -> Vec<TaskSpec> {
@@ -203,13 +190,8 @@ fn a_stop_while_idle_exits_at_once() {
 fn near_the_walltime_no_work_is_taken() {
     let f = fake(tasks());
     let mut cfg = config();
-    cfg.job_end_unix = Some(
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_secs() as i64
-            + 60,
-    );
+    cfg.job_end_unix =
+        Some(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs() as i64 + 60);
     let (exit, stats) = run(f, &cfg, &Control::new(), &pool()).unwrap();
     assert_eq!(exit, Exit::Walltime);
     assert_eq!(stats.tasks_done, 0);

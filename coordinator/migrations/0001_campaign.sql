@@ -15,13 +15,13 @@ CREATE TABLE points (
     UNIQUE (density, radius)
 ) STRICT;
 
--- One row per (point, disorder seed): a task.
+-- One row per (point, disorder seed): a task. Its disorder seed is a pure function
+-- of the spec's master seed, the point and the seed index
+-- (schemas::task_disorder_seed), so it is not stored.
 CREATE TABLE tasks (
     task_id          INTEGER PRIMARY KEY,
     point_id         INTEGER NOT NULL REFERENCES points (point_id),
     seed_index       INTEGER NOT NULL,
-    -- The u64 disorder seed, stored as the i64 with the same bits.
-    disorder_seed    INTEGER NOT NULL,
     state            TEXT NOT NULL DEFAULT 'queued'
                      CHECK (state IN ('queued', 'running', 'done', 'failed')),
     attempts         INTEGER NOT NULL DEFAULT 0,
@@ -36,8 +36,5 @@ CREATE TABLE tasks (
     d_estimate       REAL,
     snapshot         TEXT,
     checkpoint       TEXT,
-    updated_ms       INTEGER,
-    UNIQUE (point_id, seed_index)
+    updated_ms       INTEGER
 ) STRICT;
-
-CREATE INDEX tasks_by_point ON tasks (point_id, state);

@@ -4,7 +4,7 @@
 
 use crate::lease_core::{Core, Lease, LeaseGrant, ReleaseDecision, ReportAccept, Requeue, TaskEntry, TaskState};
 use anyhow::{Context, Result, bail};
-use schemas::{CampaignSpec, GridPoint, TaskKey, task_disorder_seed};
+use schemas::{CampaignSpec, GridPoint, TaskKey};
 use sim_core::Radius;
 use sqlx::migrate::{Migration, MigrationType, Migrator};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqliteSynchronous};
@@ -32,12 +32,36 @@ fn migrator() -> Migrator {
 
 /// Opens (or creates) the database for writing, migrated.
 pub async fn open_rw(path: &Path, create: bool) -> Result<SqliteConnection> {
+    open_with(path, create, SqliteJournalMode::Wal, SqliteSynchronous::Full).await
+}
+
+/// Opens a new database for a one-shot bulk build in a scratch folder (no journal,
+/// no fsync until [`finish_build`]: a crash leaves only the scratch folder, which
+/// is discarded).
+pub async fn open_build(path: &Path) -> Result<SqliteConnection> {
+    open_with(path, true, SqliteJournalMode::Off, SqliteSynchronous::Off).await
+}
+
+/// Switches a built database to WAL and syncs it to disk.
+pub async fn finish_build(mut conn: SqliteConnection) -> Result<()> {
+    sqlx::query("PRAGMA journal_mode = WAL").execute(&mut conn).await?;
+    sqlx::query("PRAGMA synchronous = FULL").execute(&mut conn).await?;
+    conn.close().await?;
+    Ok(())
+}
+
+async fn open_with(
+    path: &Path,
+    create: bool,
+    journal: SqliteJournalMode,
+    sync: SqliteSynchronous,
+) -> Result<SqliteConnection> {
     let opts = SqliteConnectOptions::new()
         .filename(path)
         .create_if_missing(create)
-        .journal_mode(SqliteJournalMode::Wal)
+        .journal_mode(journal)
         // FULL: a report is on disk (WAL fsynced) before it is acknowledged.
-        .synchronous(SqliteSynchronous::Full)
+        .synchronous(sync)
         .busy_timeout(Duration::from_secs(10))
         .foreign_keys(true)
         .disable_statement_logging();
@@ -113,21 +137,11 @@ async fn insert_points(conn: &mut SqliteConnection, points: &[(usize, GridPoint)
     Ok(())
 }
 
-async fn insert_tasks(
-    conn: &mut SqliteConnection,
-    master_seed: u64,
-    points: &[GridPoint],
-    tasks: &[TaskKey],
-) -> Result<()> {
+async fn insert_tasks(conn: &mut SqliteConnection, tasks: &[TaskKey]) -> Result<()> {
     for chunk in tasks.chunks(BATCH) {
-        let mut qb: QueryBuilder<Sqlite> =
-            QueryBuilder::new("INSERT INTO tasks (task_id, point_id, seed_index, disorder_seed) ");
+        let mut qb: QueryBuilder<Sqlite> = QueryBuilder::new("INSERT INTO tasks (task_id, point_id, seed_index) ");
         qb.push_values(chunk, |mut b, t| {
-            let seed = task_disorder_seed(master_seed, points[t.point], t.seed_index);
-            b.push_bind(t.task_id as i64)
-                .push_bind(t.point as i64)
-                .push_bind(t.seed_index as i64)
-                .push_bind(seed as i64);
+            b.push_bind(t.task_id as i64).push_bind(t.point as i64).push_bind(t.seed_index as i64);
         });
         qb.build().execute(&mut *conn).await?;
     }
@@ -149,17 +163,28 @@ async fn put_spec(conn: &mut SqliteConnection, spec: &CampaignSpec) -> Result<()
     Ok(())
 }
 
-/// Writes a new campaign: spec, points and every task, in one transaction.
+/// Writes a new campaign: spec, points and every task, in one transaction. The
+/// tasks are generated inside SQLite with the formula of
+/// [`schemas::enumerate_tasks`] (`task_id = seed_index * points + point`): 10^6
+/// rows without a million bound parameters.
 pub async fn create_campaign(conn: &mut SqliteConnection, spec: &CampaignSpec) -> Result<u64> {
     let points = spec.points();
-    let tasks = schemas::enumerate_tasks(spec);
+    let count = spec.task_count();
     let mut tx = conn.begin().await?;
     put_spec(&mut tx, spec).await?;
     let indexed: Vec<(usize, GridPoint)> = points.iter().copied().enumerate().collect();
     insert_points(&mut tx, &indexed).await?;
-    insert_tasks(&mut tx, spec.seed, &points, &tasks).await?;
+    sqlx::query(
+        "INSERT INTO tasks (task_id, point_id, seed_index)
+         WITH RECURSIVE n(i) AS (SELECT 0 UNION ALL SELECT i + 1 FROM n WHERE i + 1 < ?1)
+         SELECT i, i % ?2, i / ?2 FROM n WHERE ?1 > 0",
+    )
+    .bind(count as i64)
+    .bind(points.len() as i64)
+    .execute(&mut *tx)
+    .await?;
     tx.commit().await?;
-    Ok(tasks.len() as u64)
+    Ok(count)
 }
 
 /// Adds the new points and seeds of `new` (an extension of the stored spec), in one
@@ -192,7 +217,7 @@ pub async fn extend_campaign(conn: &mut SqliteConnection, new: &CampaignSpec) ->
             }
         }
     }
-    insert_tasks(&mut tx, new.seed, &points, &tasks).await?;
+    insert_tasks(&mut tx, &tasks).await?;
     put_spec(&mut tx, new).await?;
     tx.commit().await?;
     Ok((added_points.len() as u64, tasks.len() as u64))
@@ -200,30 +225,45 @@ pub async fn extend_campaign(conn: &mut SqliteConnection, new: &CampaignSpec) ->
 
 /// The lease core as the database has it (task id = index).
 pub async fn load_core(conn: &mut SqliteConnection, max_attempts: u32, lease_timeout_ms: u64) -> Result<Core> {
-    type Row =
-        (i64, i64, i64, String, i64, Option<String>, Option<String>, Option<i64>, Option<i64>, Option<String>, f64);
-    let rows = sqlx::query_as::<_, Row>(
-        "SELECT task_id, point_id, seed_index, state, attempts, lease_id, worker, lease_expires_ms, seq, reason, simulated_time FROM tasks ORDER BY task_id",
+    let rows = sqlx::query_as::<_, (i64, i64, i64, String, i64, f64)>(
+        "SELECT task_id, point_id, seed_index, state, attempts, simulated_time FROM tasks ORDER BY task_id",
     )
     .fetch_all(&mut *conn)
     .await?;
+    let mut leases: std::collections::HashMap<i64, Lease> =
+        sqlx::query_as::<_, (i64, String, Option<String>, Option<i64>, Option<i64>)>(
+            "SELECT task_id, lease_id, worker, lease_expires_ms, seq FROM tasks WHERE state = 'running'",
+        )
+        .fetch_all(&mut *conn)
+        .await?
+        .into_iter()
+        .map(|(id, lease_id, worker, expires, seq)| {
+            let lease = Lease {
+                lease_id,
+                worker: worker.unwrap_or_default(),
+                expires_ms: expires.unwrap_or(0) as u64,
+                seq: seq.map(|s| s as u64),
+            };
+            (id, lease)
+        })
+        .collect();
+    let mut reasons: std::collections::HashMap<i64, String> =
+        sqlx::query_as::<_, (i64, Option<String>)>("SELECT task_id, reason FROM tasks WHERE state = 'failed'")
+            .fetch_all(&mut *conn)
+            .await?
+            .into_iter()
+            .map(|(id, r)| (id, r.unwrap_or_default()))
+            .collect();
     let mut entries = Vec::with_capacity(rows.len());
-    for (i, (id, point, seed_index, state, attempts, lease_id, worker, expires, seq, reason, time)) in
-        rows.into_iter().enumerate()
-    {
+    for (i, (id, point, seed_index, state, attempts, time)) in rows.into_iter().enumerate() {
         if id != i as i64 {
             bail!("task ids are not contiguous at {id}");
         }
         let state = match state.as_str() {
             "queued" => TaskState::Queued,
-            "running" => TaskState::Running(Lease {
-                lease_id: lease_id.context("a running task without lease")?,
-                worker: worker.unwrap_or_default(),
-                expires_ms: expires.unwrap_or(0) as u64,
-                seq: seq.map(|s| s as u64),
-            }),
+            "running" => TaskState::Running(leases.remove(&id).context("a running task without lease")?),
             "done" => TaskState::Done,
-            _ => TaskState::Failed { reason: reason.unwrap_or_default() },
+            _ => TaskState::Failed { reason: reasons.remove(&id).unwrap_or_default() },
         };
         entries.push(TaskEntry {
             state,
@@ -339,11 +379,6 @@ pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u6
     }
     tx.commit().await?;
     Ok(())
-}
-
-/// `PRAGMA integrity_check` ("ok" when healthy).
-pub async fn integrity_check(conn: &mut SqliteConnection) -> Result<String> {
-    Ok(sqlx::query_scalar::<_, String>("PRAGMA integrity_check").fetch_one(&mut *conn).await?)
 }
 
 /// Per-task rows for status and results, in task-id order.

@@ -85,10 +85,11 @@ async fn build(spec: &CampaignSpec, tmp: &Path) -> Result<u64> {
     std::fs::create_dir_all(tmp)?;
     folder::write_token(&tmp.join("token"))?;
     folder::write_atomic(&tmp.join(folder::SPEC_COPY), spec.to_toml().as_bytes())?;
-    let mut conn = db::open_rw(&tmp.join(db::DB_FILE), true).await?;
+    let mut conn = db::open_build(&tmp.join(db::DB_FILE)).await?;
     let n = db::create_campaign(&mut conn, spec).await?;
-    use sqlx::Connection;
-    conn.close().await?;
+    db::finish_build(conn).await?;
+    // The database file itself, fsynced before it is moved into place.
+    std::fs::File::open(tmp.join(db::DB_FILE))?.sync_all()?;
     Ok(n)
 }
 

@@ -40,9 +40,10 @@ pub struct ServeArgs {
     /// A lease ends this long after its last report or heartbeat.
     #[arg(long, default_value = "30s")]
     pub lease_timeout: String,
-    /// How often workers are asked to send heartbeats.
-    #[arg(long, default_value = "5s")]
-    pub heartbeat: String,
+    /// How often workers are asked to send heartbeats [default: 5s, or a third of
+    /// the lease timeout if that is shorter].
+    #[arg(long)]
+    pub heartbeat: Option<String>,
 }
 
 struct Inner {
@@ -343,7 +344,10 @@ fn hostname() -> String {
 pub fn run(a: ServeArgs) -> Result<()> {
     let lease_timeout_ms =
         schemas::parse_duration_ms(&a.lease_timeout).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
-    let heartbeat_ms = schemas::parse_duration_ms(&a.heartbeat).map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?;
+    let heartbeat_ms = match &a.heartbeat {
+        Some(h) => schemas::parse_duration_ms(h).map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?,
+        None => (lease_timeout_ms / 3).min(5000),
+    };
     if lease_timeout_ms < 1000 {
         anyhow::bail!("--lease-timeout: at least 1s");
     }
@@ -368,10 +372,6 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
     let mut conn = db::open_rw(&db_path, false).await?;
-    let check = db::integrity_check(&mut conn).await?;
-    if check != "ok" {
-        anyhow::bail!("{}: integrity check failed: {check}", db_path.display());
-    }
     let spec = db::load_spec(&mut conn).await?;
     let points = db::load_points(&mut conn).await?;
     let mut core = db::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;

@@ -11,6 +11,16 @@ use sqlx::SqliteConnection;
 use std::cmp::Ordering;
 use std::path::PathBuf;
 
+/// `println!` that stops quietly when the reader goes away (`| head`).
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write;
+        if writeln!(std::io::stdout().lock(), $($arg)*).is_err() {
+            return Ok(());
+        }
+    }};
+}
+
 #[derive(clap::Args, Debug)]
 pub struct StatusArgs {
     /// The campaign folder.
@@ -211,21 +221,34 @@ pub fn run_status(a: StatusArgs) -> Result<()> {
         status_doc(&mut conn).await
     })?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&doc)?);
+        outln!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(());
     }
     let t = doc.tasks;
     let all = t.queued + t.running + t.done + t.failed;
-    println!(
+    outln!(
         "campaign {}: {} tasks: {} done, {} running, {} queued, {} failed",
-        doc.campaign, all, t.done, t.running, t.queued, t.failed
+        doc.campaign,
+        all,
+        t.done,
+        t.running,
+        t.queued,
+        t.failed
     );
-    println!(
+    outln!(
         "{:>10} {:>8} {:>7} {:>7} {:>7} {:>7} {:>12} {:>11} {:>10}",
-        "density", "radius", "queued", "running", "done", "failed", "sim time", "D", "D err"
+        "density",
+        "radius",
+        "queued",
+        "running",
+        "done",
+        "failed",
+        "sim time",
+        "D",
+        "D err"
     );
     for p in &doc.points {
-        println!(
+        outln!(
             "{:>10} {:>8} {:>7} {:>7} {:>7} {:>7} {:>12.4e} {:>11} {:>10}",
             p.density,
             p.radius.to_string(),
@@ -247,14 +270,14 @@ pub fn run_results(a: ResultsArgs) -> Result<()> {
         results_doc(&mut conn).await
     })?;
     match a.format {
-        ResultsFormat::Json => println!("{}", serde_json::to_string(&doc)?),
+        ResultsFormat::Json => outln!("{}", serde_json::to_string(&doc)?),
         ResultsFormat::Csv => {
             let f = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
-            println!("density,radius,kind,t,count,msd,msd_err,alpha2,tasks_done,tracers");
+            outln!("density,radius,kind,t,count,msd,msd_err,alpha2,tasks_done,tracers");
             for p in &doc.points {
                 for (kind, rows) in [("ea", &p.ea), ("ta", &p.ta)] {
                     for r in rows.iter() {
-                        println!(
+                        outln!(
                             "{},{},{kind},{},{},{},{},{},{},{}",
                             p.density,
                             p.radius,

@@ -1,0 +1,213 @@
+//! Helpers for the farm tests: campaign folders, a real `meander serve` process, and
+//! a tiny blocking HTTP/1.1 client (so malformed requests can be sent as well).
+#![allow(dead_code)]
+
+use schemas::{LeaseResponse, ReportRequest, TaskCheckpoint, TaskSnapshot, TaskSpec};
+use sim_core::{NoObserver, RunLimit};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+pub fn meander(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_meander")).args(args).output().expect("run meander");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A fresh, empty scratch folder for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("meander-farm-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+pub const SPEC: &str = r#"
+name = "farm-test"
+rule = "wall-follow"
+time = 50
+box = "infinite"
+[grid]
+density = [0.1, 0.3]
+radius  = [1.0, "inf"]
+seeds   = 2
+[run]
+tracers_per_task = 2
+checkpoint_every = "1s"
+max_attempts = 2
+"#;
+
+pub fn write(path: &Path, text: &str) -> String {
+    std::fs::write(path, text).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+/// `meander init` of `text` into `dir/camp`; returns the campaign folder.
+pub fn init(dir: &Path, text: &str) -> PathBuf {
+    let spec = write(&dir.join("spec.toml"), text);
+    let camp = dir.join("camp");
+    let (code, out, err) = meander(&["init", &spec, "--dir", camp.to_str().unwrap()]);
+    assert_eq!(code, 0, "init failed: {out}{err}");
+    camp
+}
+
+/// A running coordinator.
+pub struct Server {
+    pub child: Child,
+    pub url: String,
+    pub addr: String,
+    pub token: String,
+}
+
+impl Server {
+    pub fn start(camp: &Path, extra: &[&str]) -> Server {
+        let mut args = vec!["serve", "--dir", camp.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_meander"))
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn meander serve");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let url = line
+            .split_whitespace()
+            .find(|w| w.starts_with("http://"))
+            .unwrap_or_else(|| panic!("no URL in {line:?}"))
+            .to_string();
+        let written = std::fs::read_to_string(camp.join("coordinator.url")).unwrap();
+        assert_eq!(written.trim(), url);
+        let token = std::fs::read_to_string(camp.join("token")).unwrap().trim().to_string();
+        let addr = url.trim_start_matches("http://").to_string();
+        Server { child, url, addr, token }
+    }
+
+    pub fn kill9(&mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    pub fn post(&self, path: &str, body: &[u8]) -> Resp {
+        http(&self.addr, "POST", path, Some(&self.token), body)
+    }
+
+    pub fn get(&self, path: &str) -> Resp {
+        http(&self.addr, "GET", path, Some(&self.token), b"")
+    }
+
+    pub fn post_json<T: serde::Serialize>(&self, path: &str, body: &T) -> Resp {
+        self.post(path, serde_json::to_string(body).unwrap().as_bytes())
+    }
+
+    pub fn lease(&self) -> LeaseResponse {
+        let r = self.post("/v1/lease", br#"{"worker":"test","threads":1}"#);
+        assert_eq!(r.status, 200, "{}", r.body);
+        serde_json::from_str(&r.body).unwrap()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub struct Resp {
+    pub status: u16,
+    pub head: String,
+    pub body: String,
+}
+
+impl Resp {
+    pub fn header(&self, name: &str) -> Option<String> {
+        self.head.lines().find_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            k.trim().eq_ignore_ascii_case(name).then(|| v.trim().to_string())
+        })
+    }
+}
+
+/// One request on a fresh connection.
+pub fn http(addr: &str, method: &str, path: &str, token: Option<&str>, body: &[u8]) -> Resp {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    if let Some(t) = token {
+        req.push_str(&format!("Authorization: Bearer {t}\r\n"));
+    }
+    req.push_str("\r\n");
+    s.write_all(req.as_bytes()).unwrap();
+    // The server may answer (413) and close before reading a large body.
+    let _ = s.write_all(body);
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    let status = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    Resp { status, head: head.to_string(), body: body.to_string() }
+}
+
+/// The task's tracers run to `until`: its checkpoint and snapshot.
+pub fn progress(task: &TaskSpec, until: f64) -> (String, TaskSnapshot) {
+    let tracers: Vec<_> = (0..task.tracers)
+        .map(|j| {
+            let (mut t, mut c) = task.new_tracer(j).unwrap();
+            t.run(&mut c, RunLimit { until: Some(until), max_events: None }, &mut NoObserver);
+            t
+        })
+        .collect();
+    (TaskCheckpoint::new(task.task_id, tracers.clone()).to_json(), TaskSnapshot::of(task.task_id, &tracers))
+}
+
+pub fn report(lease: &LeaseResponse, seq: u64, until: f64, done: bool) -> ReportRequest {
+    let (checkpoint, snapshot) = progress(&lease.task, until);
+    ReportRequest { lease_id: lease.lease_id.clone(), task_id: lease.task.task_id, seq, snapshot, checkpoint, done }
+}
+
+pub fn status_json(camp: &Path) -> serde_json::Value {
+    let (code, out, err) = meander(&["status", "--dir", camp.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    serde_json::from_str(&out).unwrap()
+}
+
+pub fn integrity(camp: &Path) -> String {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        use sqlx::ConnectOptions;
+        let mut c = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(camp.join("campaign.db"))
+            .read_only(true)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query_scalar::<_, String>("PRAGMA integrity_check").fetch_one(&mut c).await.unwrap()
+    })
+}
+
+/// (task_id, point_id, seed_index) of every task, in task order.
+pub fn task_keys(camp: &Path) -> Vec<(i64, i64, i64)> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        use sqlx::ConnectOptions;
+        let mut c = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(camp.join("campaign.db"))
+            .read_only(true)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query_as("SELECT task_id, point_id, seed_index FROM tasks ORDER BY task_id")
+            .fetch_all(&mut c)
+            .await
+            .unwrap()
+    })
+}

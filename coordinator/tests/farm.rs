@@ -1,0 +1,283 @@
+//! The campaign farm with real processes and a real SQLite file: `meander init`,
+//! `meander serve` under abuse and SIGKILL, `meander status` / `results`.
+
+mod common;
+
+use common::*;
+use schemas::{CAMPAIGN_HEADER, HeartbeatRequest, ReleaseRequest, ReportResponse};
+use std::time::{Duration, Instant};
+
+#[test]
+fn init_is_atomic_idempotent_and_only_extends() {
+    let dir = scratch("init");
+    let camp = dir.join("camp");
+    let c = camp.to_str().unwrap();
+
+    // A bad spec: field and reason, nothing created.
+    let bad = write(&dir.join("bad.toml"), &SPEC.replace("time = 50", "time = -5"));
+    let (code, _, err) = meander(&["init", &bad, "--dir", c]);
+    assert_ne!(code, 0);
+    assert!(err.contains("`time`") && err.contains("positive"), "{err}");
+    assert!(!camp.exists(), "a refused spec must create nothing");
+    let unknown = write(&dir.join("unknown.toml"), &SPEC.replace("[run]", "[run]\ncolour = 1"));
+    let (code, _, err) = meander(&["init", &unknown, "--dir", c]);
+    assert_ne!(code, 0);
+    assert!(err.contains("run.colour") && err.contains("unknown field"), "{err}");
+    assert!(!camp.exists());
+
+    let camp = init(&dir, SPEC);
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(camp.join("token")).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o600);
+    assert_eq!(std::fs::read_to_string(camp.join("token")).unwrap().trim().len(), 64);
+    assert!(camp.join("campaign.toml").exists());
+    // The database holds exactly the enumeration of the schemas crate.
+    let spec = schemas::CampaignSpec::from_toml(SPEC).unwrap();
+    let want: Vec<(i64, i64, i64)> = schemas::enumerate_tasks(&spec)
+        .iter()
+        .map(|t| (t.task_id as i64, t.point as i64, t.seed_index as i64))
+        .collect();
+    assert_eq!(task_keys(&camp), want);
+    let s = status_json(&camp);
+    assert_eq!(s["schema"], "meander.status/1");
+    assert_eq!(s["tasks"]["queued"], 8);
+    assert_eq!(s["points"].as_array().unwrap().len(), 4);
+    // Sorted by (radius, density), inf as a string.
+    let order: Vec<(String, f64)> = s["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["radius"].to_string(), p["density"].as_f64().unwrap()))
+        .collect();
+    assert_eq!(order, vec![("1.0".into(), 0.1), ("1.0".into(), 0.3), ("\"inf\"".into(), 0.1), ("\"inf\"".into(), 0.3)]);
+
+    // Same spec: a no-op.
+    let spec = dir.join("spec.toml");
+    let (code, out, _) = meander(&["init", spec.to_str().unwrap(), "--dir", c]);
+    assert_eq!(code, 0);
+    assert!(out.contains("nothing to do"), "{out}");
+
+    // A changed spec: refused with what differs.
+    let longer = write(&dir.join("longer.toml"), &SPEC.replace("time = 50", "time = 80"));
+    let (code, _, err) = meander(&["init", &longer, "--dir", c]);
+    assert_ne!(code, 0);
+    assert!(err.contains("time: 50 -> 80") && err.contains("--extend"), "{err}");
+    let (code, _, err) = meander(&["init", &longer, "--dir", c, "--extend"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("would change the results"), "{err}");
+
+    // More seeds and a new point: extended, nothing else touched.
+    let more = write(
+        &dir.join("more.toml"),
+        &SPEC.replace("seeds   = 2", "seeds = 3").replace("[0.1, 0.3]", "[0.1, 0.3, 0.5]"),
+    );
+    let (code, _, err) = meander(&["init", &more, "--dir", c]);
+    assert_ne!(code, 0, "{err}");
+    let (code, out, err) = meander(&["init", &more, "--dir", c, "--extend"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("10 new tasks, 2 new grid points"), "{out}");
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["queued"], 18);
+    let (code, out, _) = meander(&["init", &more, "--dir", c, "--extend"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("nothing to do"), "{out}");
+    // Removing a point is not an extension.
+    let (code, _, err) = meander(&["init", spec.to_str().unwrap(), "--dir", c, "--extend"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("cannot remove"), "{err}");
+    assert_eq!(integrity(&camp), "ok");
+}
+
+#[test]
+fn init_a_million_tasks() {
+    let dir = scratch("million");
+    let spec = SPEC
+        .replace("[0.1, 0.3]", "{ from = 0.01, to = 0.4, steps = 1000 }")
+        .replace("[1.0, \"inf\"]", "[0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, \"inf\"]")
+        .replace("seeds   = 2", "seeds = 100");
+    let t0 = Instant::now();
+    let camp = init(&dir, &spec);
+    let init_s = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let server = Server::start(&camp, &[]);
+    let serve_s = t1.elapsed().as_secs_f64();
+    let lease = server.lease();
+    // Round robin: the first tasks are seed 0 of every point.
+    assert_eq!(lease.task.seed_index, 0);
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["queued"], 999_999);
+    eprintln!(
+        "FARM init of 1000000 tasks: {init_s:.2} s (wall, including process start); serve start-up: {serve_s:.2} s"
+    );
+}
+
+#[test]
+fn api_abuse_gets_4xx_and_changes_nothing() {
+    let dir = scratch("abuse");
+    let camp = init(&dir, SPEC);
+    let server = Server::start(&camp, &["--lease-timeout", "1s", "--heartbeat", "200ms"]);
+
+    // No token / wrong token.
+    let r = http(&server.addr, "POST", "/v1/lease", None, br#"{"worker":"w","threads":1}"#);
+    assert_eq!(r.status, 401, "{}", r.body);
+    let r = http(&server.addr, "POST", "/v1/lease", Some("wrong"), br#"{"worker":"w","threads":1}"#);
+    assert_eq!(r.status, 401);
+    assert!(r.body.contains("\"error\""), "{}", r.body);
+    // Health needs none.
+    assert_eq!(http(&server.addr, "GET", "/health", None, b"").status, 200);
+    // Garbage, wrong shape, unknown field, unknown route, oversized.
+    assert_eq!(server.post("/v1/lease", b"\x00\xffgarbage").status, 400);
+    assert_eq!(server.post("/v1/lease", br#"{"worker":1}"#).status, 400);
+    assert_eq!(server.post("/v1/lease", br#"{"worker":"w","threads":1,"x":2}"#).status, 400);
+    assert_eq!(server.post("/v1/nope", b"{}").status, 404);
+    let big = vec![b' '; 33 * 1024 * 1024];
+    assert_eq!(server.post("/v1/report", &big).status, 413);
+
+    // A lease and its first report.
+    let lease = server.lease();
+    let r1 = report(&lease, 1, 10.0, false);
+    let r = server.post_json("/v1/report", &r1);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let ack: ReportResponse = serde_json::from_str(&r.body).unwrap();
+    assert!(ack.accepted);
+    let time_1 = r1.snapshot.simulated_time;
+    assert!(time_1 > 0.0);
+    // Replayed: 409, and not counted twice.
+    let r = server.post_json("/v1/report", &r1);
+    assert_eq!(r.status, 409, "{}", r.body);
+    assert!(r.body.contains("does not advance"), "{}", r.body);
+    let total = |s: &serde_json::Value| -> f64 {
+        s["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
+    };
+    assert_eq!(total(&status_json(&camp)), time_1);
+
+    // A truncated checkpoint: 400.
+    let mut r2 = report(&lease, 2, 20.0, false);
+    let whole = r2.checkpoint.clone();
+    r2.checkpoint.truncate(whole.len() / 2);
+    let r = server.post_json("/v1/report", &r2);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("checkpoint does not parse"), "{}", r.body);
+    // A snapshot that is not the checkpoint's: 400.
+    r2.checkpoint = whole;
+    let mut forged = r2.clone();
+    forged.snapshot.events += 1;
+    assert_eq!(server.post_json("/v1/report", &forged).status, 400);
+    // done = true with unfinished tracers: 400.
+    let mut early = r2.clone();
+    early.done = true;
+    assert_eq!(server.post_json("/v1/report", &early).status, 400);
+    // The checkpoint of another task: 400.
+    let mut other = r2.clone();
+    other.checkpoint = other.checkpoint.replacen("\"task_id\":0", "\"task_id\":1", 1);
+    assert_eq!(server.post_json("/v1/report", &other).status, 400);
+    assert_eq!(server.post_json("/v1/report", &r2).status, 200);
+    // Going back in time under a new seq: 409.
+    let back = report(&lease, 3, 5.0, false);
+    let r = server.post_json("/v1/report", &back);
+    assert_eq!(r.status, 409, "{}", r.body);
+    assert!(r.body.contains("backwards"), "{}", r.body);
+
+    // Release: the next lease gets the same task and its checkpoint verbatim.
+    let rel = ReleaseRequest { lease_id: lease.lease_id.clone(), task_id: 0, checkpoint: None, seq: 2 };
+    assert_eq!(server.post_json("/v1/release", &rel).status, 200);
+    assert_eq!(server.post_json("/v1/release", &rel).status, 409);
+    let again = server.lease();
+    assert_eq!(again.task.task_id, 0);
+    assert_eq!(again.checkpoint.as_deref(), Some(r2.checkpoint.as_str()));
+    // The old lease is stale now.
+    assert_eq!(server.post_json("/v1/report", &report(&lease, 9, 30.0, false)).status, 409);
+
+    // A lease left to expire: its report is refused, the task goes back to the queue.
+    let idle = server.lease();
+    let hb = HeartbeatRequest { lease_id: idle.lease_id.clone() };
+    assert_eq!(server.post_json("/v1/heartbeat", &hb).status, 200);
+    let keep = HeartbeatRequest { lease_id: again.lease_id.clone() };
+    let deadline = Instant::now() + Duration::from_millis(2600);
+    while Instant::now() < deadline {
+        assert_eq!(server.post_json("/v1/heartbeat", &keep).status, 200);
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let r = server.post_json("/v1/report", &report(&idle, 1, 10.0, false));
+    assert_eq!(r.status, 409, "{}", r.body);
+    assert_eq!(server.post_json("/v1/heartbeat", &hb).status, 409);
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["running"], 1, "{s}");
+
+    // The kept lease finishes its task.
+    let fin = report(&again, 1, 1e9, true);
+    let r = server.post_json("/v1/report", &fin);
+    assert_eq!(r.status, 200, "{}", r.body);
+    assert_eq!(server.post_json("/v1/report", &fin).status, 409);
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["done"], 1);
+    assert_eq!(total(&s), fin.snapshot.simulated_time);
+
+    // Fail: attempts counted, failed after max_attempts (2).
+    let f1 = server.lease();
+    let body = format!(r#"{{"lease_id":"{}","task_id":{},"reason":"boom"}}"#, f1.lease_id, f1.task.task_id);
+    assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
+    // The expired task (1) had one attempt already; failing it once more marks it failed.
+    assert_eq!(f1.task.task_id, 1);
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["failed"], 1, "{s}");
+
+    // Still serving, and the database is sound.
+    let r = server.get("/v1/status");
+    assert_eq!(r.status, 200);
+    assert_eq!(r.header(CAMPAIGN_HEADER), None);
+    let lease_r = server.post("/v1/lease", br#"{"worker":"w","threads":1}"#);
+    assert_eq!(lease_r.header(CAMPAIGN_HEADER).as_deref(), Some("pending"));
+    assert_eq!(integrity(&camp), "ok");
+
+    // Results: the done task counts once.
+    let (code, out, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    let res: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(res["schema"], "meander.results/1");
+    let p = &res["points"][0];
+    assert_eq!((p["density"].as_f64(), p["radius"].as_f64()), (Some(0.1), Some(1.0)));
+    assert_eq!(p["tasks_done"], 1);
+    assert_eq!(p["tracers"], 2);
+    let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
+    assert_eq!(code, 0);
+    assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
+}
+
+#[test]
+fn coordinator_sigkill_loses_nothing_acknowledged() {
+    let dir = scratch("sigkill");
+    let camp = init(&dir, SPEC);
+    let mut server = Server::start(&camp, &["--lease-timeout", "5s", "--heartbeat", "1s"]);
+    let a = server.lease();
+    let b = server.lease();
+    let ra = report(&a, 1, 20.0, false);
+    assert_eq!(server.post_json("/v1/report", &ra).status, 200);
+    let rb = report(&b, 1, 1e9, true);
+    assert_eq!(server.post_json("/v1/report", &rb).status, 200);
+    server.kill9();
+
+    // Status and results work without a coordinator.
+    let s = status_json(&camp);
+    assert_eq!((s["tasks"]["done"].as_u64(), s["tasks"]["running"].as_u64()), (Some(1), Some(1)));
+    let before = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]).1;
+    assert_eq!(integrity(&camp), "ok");
+
+    // Restarted on the same folder: same address, the running lease still holds.
+    let old = server.url.clone();
+    let server = Server::start(&camp, &["--lease-timeout", "5s", "--heartbeat", "1s"]);
+    assert_eq!(server.url, old, "a restarted coordinator keeps its address");
+    let ra2 = report(&a, 2, 30.0, false);
+    let r = server.post_json("/v1/report", &ra2);
+    assert_eq!(r.status, 200, "{}", r.body);
+    // The replay of the acknowledged report is still refused.
+    assert_eq!(server.post_json("/v1/report", &ra).status, 409);
+    assert_eq!(server.post_json("/v1/report", &rb).status, 409);
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["done"], 1);
+    let after = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]).1;
+    assert_ne!(before, after, "the new report is merged");
+    // The next lease hands out neither the done task nor the running one.
+    let c = server.lease();
+    assert!(c.task.task_id != a.task.task_id && c.task.task_id != b.task.task_id);
+}

@@ -30,9 +30,13 @@ fn migrator() -> Migrator {
     )])
 }
 
-/// Opens (or creates) the database for writing, migrated.
-pub async fn open_rw(path: &Path, create: bool) -> Result<SqliteConnection> {
-    open_with(path, create, SqliteJournalMode::Wal, SqliteSynchronous::Full).await
+/// Opens (or creates) the database for writing, migrated. `full_sync`: fsync the
+/// WAL at every commit (survives power loss); otherwise SQLite's `NORMAL` in WAL
+/// mode: every commit survives a crash or SIGKILL of the process, and the WAL is
+/// fsynced at checkpoints (a power loss may roll back the last commits).
+pub async fn open_rw(path: &Path, create: bool, full_sync: bool) -> Result<SqliteConnection> {
+    let sync = if full_sync { SqliteSynchronous::Full } else { SqliteSynchronous::Normal };
+    open_with(path, create, SqliteJournalMode::Wal, sync).await
 }
 
 /// Opens a new database for a one-shot bulk build in a scratch folder (no journal,
@@ -60,7 +64,6 @@ async fn open_with(
         .filename(path)
         .create_if_missing(create)
         .journal_mode(journal)
-        // FULL: a report is on disk (WAL fsynced) before it is acknowledged.
         .synchronous(sync)
         .busy_timeout(Duration::from_secs(10))
         .foreign_keys(true)

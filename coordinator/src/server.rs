@@ -16,8 +16,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use schemas::{
     CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
-    LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest, ReportRequest, ReportResponse,
-    TaskCheckpoint, TaskSpec,
+    LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest, ReportResponse, TaskCheckpoint, TaskSpec,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -40,10 +39,21 @@ pub struct ServeArgs {
     /// A lease ends this long after its last report or heartbeat.
     #[arg(long, default_value = "30s")]
     pub lease_timeout: String,
+    /// When a commit reaches the disk: `normal` (every acknowledged report survives
+    /// a crash or SIGKILL of the coordinator; a power loss may roll back the last
+    /// seconds) or `full` (fsync at every commit: survives power loss, slower).
+    #[arg(long, value_enum, default_value = "normal")]
+    pub sync: SyncMode,
     /// How often workers are asked to send heartbeats [default: 5s, or a third of
     /// the lease timeout if that is shorter].
     #[arg(long)]
     pub heartbeat: Option<String>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SyncMode {
+    Normal,
+    Full,
 }
 
 struct Inner {
@@ -104,15 +114,19 @@ fn parse<T: DeserializeOwned>(
     body: Result<Bytes, BytesRejection>,
 ) -> Result<T, ApiError> {
     authorise(s, headers)?;
-    let body = body.map_err(|e| {
+    let body = read_body(body)?;
+    serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
+}
+
+fn read_body(body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
+    body.map_err(|e| {
         let status = e.status();
         if status == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError(status, format!("request body larger than {MAX_BODY_BYTES} bytes"))
         } else {
             ApiError(StatusCode::BAD_REQUEST, format!("cannot read the request body: {e}"))
         }
-    })?;
-    serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
+    })
 }
 
 fn authorise(s: &Shared, headers: &HeaderMap) -> Result<(), ApiError> {
@@ -176,19 +190,36 @@ async fn checked_checkpoint(task: TaskSpec, text: String) -> Result<(TaskCheckpo
     if small { work() } else { tokio::task::spawn_blocking(work).await.map_err(|e| ApiError::internal(e.into()))? }
 }
 
+/// `ReportRequest` as the server reads it: the snapshot kept as the raw JSON it
+/// came in (stored verbatim once checked), the rest typed as in `schemas`.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReportIn<'a> {
+    lease_id: String,
+    task_id: u64,
+    seq: u64,
+    #[serde(borrow)]
+    snapshot: &'a serde_json::value::RawValue,
+    checkpoint: String,
+    done: bool,
+}
+
 async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
-    let req: ReportRequest = parse(&s, &headers, body)?;
-    if req.snapshot.task_id != req.task_id {
+    authorise(&s, &headers)?;
+    let body = read_body(body)?;
+    let req: ReportIn = serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
+    let snapshot: schemas::TaskSnapshot =
+        serde_json::from_str(req.snapshot.get()).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))?;
+    if snapshot.task_id != req.task_id {
         return Err(ApiError::bad(format!(
             "the snapshot is for task {}, the report for task {}",
-            req.snapshot.task_id, req.task_id
+            snapshot.task_id, req.task_id
         )));
     }
     let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
     let (cp, cp_text) = checked_checkpoint(task, req.checkpoint).await?;
     // The snapshot must be the checkpoint's own: what is merged is what resumes.
-    let snapshot = req.snapshot.to_json();
-    if schemas::TaskSnapshot::of(req.task_id, &cp.tracers).to_json() != snapshot {
+    if schemas::TaskSnapshot::of(req.task_id, &cp.tracers) != snapshot {
         return Err(ApiError::bad(
             "the snapshot does not match the checkpoint's tracers (build it with TaskSnapshot::of)",
         ));
@@ -197,16 +228,16 @@ async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<B
         return Err(ApiError::bad("done = true but some tracers have not finished"));
     }
     let data = ReportData {
-        snapshot: &snapshot,
+        snapshot: req.snapshot.get(),
         checkpoint: &cp_text,
-        events: req.snapshot.events,
-        d_estimate: long_time_d(&req.snapshot.ta),
+        events: snapshot.events,
+        d_estimate: long_time_d(&snapshot.ta),
     };
     let mut g = s.inner.lock().await;
     let now = db::now_ms();
     let accept = g
         .core
-        .decide_report(now, &req.lease_id, req.task_id, req.seq, req.snapshot.simulated_time, req.done)
+        .decide_report(now, &req.lease_id, req.task_id, req.seq, snapshot.simulated_time, req.done)
         .map_err(ApiError::conflict)?;
     db::apply_report(&mut g.conn, &accept, &data, now).await.map_err(ApiError::internal)?;
     g.core.apply_report(&accept);
@@ -323,6 +354,14 @@ async fn shutdown_signal() {
     }
 }
 
+/// A line on stdout that never panics (the reader, e.g. `meander run`, may be gone).
+fn say(line: std::fmt::Arguments) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}");
+    let _ = out.flush();
+}
+
 fn previous_address(dir: &Path) -> Option<String> {
     let url = std::fs::read_to_string(dir.join(folder::URL_FILE)).ok()?;
     let addr = url.trim().strip_prefix("http://")?.trim_end_matches('/');
@@ -371,7 +410,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     }
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
-    let mut conn = db::open_rw(&db_path, false).await?;
+    let mut conn = db::open_rw(&db_path, false, a.sync == SyncMode::Full).await?;
     let spec = db::load_spec(&mut conn).await?;
     let points = db::load_points(&mut conn).await?;
     let mut core = db::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;
@@ -413,10 +452,10 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     });
     folder::write_atomic(&dir.join(folder::PID_FILE), format!("{}\n", std::process::id()).as_bytes())?;
     folder::write_atomic(&dir.join(folder::URL_FILE), format!("{url}\n").as_bytes())?;
-    println!(
+    say(format_args!(
         "meander serve: campaign {:?} at {url} ({} done, {} running, {} queued, {} failed)",
         shared.spec.name, counts.done, counts.running, counts.queued, counts.failed
-    );
+    ));
     let tick = tokio::spawn(expiry_tick(shared.clone()));
     axum::serve(listener, router(shared.clone()))
         .with_graceful_shutdown(shutdown_signal())
@@ -428,6 +467,6 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     if let Some(inner) = inner {
         inner.conn.close().await?;
     }
-    println!("meander serve: stopped");
+    say(format_args!("meander serve: stopped"));
     Ok(())
 }

@@ -180,7 +180,8 @@ pub fn status_json(camp: &Path) -> serde_json::Value {
     serde_json::from_str(&out).unwrap()
 }
 
-pub fn integrity(camp: &Path) -> String {
+/// Runs `f` on a read-only connection to the campaign database.
+fn with_db<T>(camp: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> T) -> T {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     rt.block_on(async {
         use sqlx::ConnectOptions;
@@ -190,24 +191,17 @@ pub fn integrity(camp: &Path) -> String {
             .connect()
             .await
             .unwrap();
-        sqlx::query_scalar::<_, String>("PRAGMA integrity_check").fetch_one(&mut c).await.unwrap()
+        f(&mut c).await
     })
+}
+
+pub fn integrity(camp: &Path) -> String {
+    with_db(camp, async |c| sqlx::query_scalar::<_, String>("PRAGMA integrity_check").fetch_one(c).await.unwrap())
 }
 
 /// (task_id, point_id, seed_index) of every task, in task order.
 pub fn task_keys(camp: &Path) -> Vec<(i64, i64, i64)> {
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-    rt.block_on(async {
-        use sqlx::ConnectOptions;
-        let mut c = sqlx::sqlite::SqliteConnectOptions::new()
-            .filename(camp.join("campaign.db"))
-            .read_only(true)
-            .connect()
-            .await
-            .unwrap();
-        sqlx::query_as("SELECT task_id, point_id, seed_index FROM tasks ORDER BY task_id")
-            .fetch_all(&mut c)
-            .await
-            .unwrap()
+    with_db(camp, async |c| {
+        sqlx::query_as("SELECT task_id, point_id, seed_index FROM tasks ORDER BY task_id").fetch_all(c).await.unwrap()
     })
 }

@@ -238,7 +238,7 @@ fn run_lease(
         Ok(Err(e)) => return fail(api, cfg, lease, e.to_string(), stats),
         Err(p) => return fail(api, cfg, lease, panic_text(&p), stats),
     };
-    let checkpoint_every = Duration::from_millis(spec.checkpoint_every_ms.max(100));
+    let checkpoint_every = Duration::from_millis(spec.checkpoint_every_ms.max(10));
     let started = Instant::now();
     let (t_start, e_start) = (runner.simulated_time(), runner.events());
     let mut last_report = Instant::now();

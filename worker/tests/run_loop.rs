@@ -104,7 +104,7 @@ fn task(id: u64, density: f64) -> TaskSpec {
         params,
         tracers: 3,
         disorder_seed: 1000 + id,
-        checkpoint_every_ms: 50,
+        checkpoint_every_ms: 10,
     }
 }
 

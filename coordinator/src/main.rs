@@ -8,9 +8,12 @@ mod db;
 mod folder;
 mod init_cmd;
 mod lease_core;
+mod percolation_cmd;
+mod report;
 mod server;
 mod simulate_cmd;
 mod status_cmd;
+mod trajectory_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -43,6 +46,12 @@ enum Command {
     Results(status_cmd::ResultsArgs),
     /// Load-test a coordinator with many simulated workers (loopback only).
     BenchFarm(bench_farm::BenchFarmArgs),
+    /// Figures, fits and states of a campaign's results (the paper's Figs. 3-7).
+    Report(report::ReportArgs),
+    /// Draw the obstacles and the path of one swimmer (as the paper's Fig. 2).
+    Trajectory(trajectory_cmd::TrajectoryArgs),
+    /// Static percolation of the discs: n*_c and the meandering line n*_m(R).
+    Percolation(percolation_cmd::PercolationArgs),
 }
 
 fn main() -> ExitCode {
@@ -74,6 +83,9 @@ fn main() -> ExitCode {
         Command::Status(a) => status_cmd::run_status(a),
         Command::Results(a) => status_cmd::run_results(a),
         Command::BenchFarm(a) => bench_farm::run(a),
+        Command::Report(a) => report::run(a),
+        Command::Trajectory(a) => trajectory_cmd::run(a),
+        Command::Percolation(a) => percolation_cmd::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

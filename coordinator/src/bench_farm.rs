@@ -52,6 +52,7 @@ struct Ctx {
     refused: AtomicU64,
     leases: AtomicU64,
     done: AtomicU64,
+    bytes: AtomicU64,
 }
 
 struct Answer {
@@ -108,6 +109,7 @@ async fn worker(ctx: Arc<Ctx>, id: u32, reports: u32) -> Result<Vec<u32>> {
                 checkpoint: TaskCheckpoint::new(task.task_id, tracers).to_json(),
                 done,
             })?;
+            ctx.bytes.fetch_add(body.len() as u64, Ordering::Relaxed);
             let t0 = Instant::now();
             let a = post(&ctx, "/v1/report", body).await?;
             lat.push(t0.elapsed().as_micros().min(u32::MAX as u128) as u32);
@@ -203,6 +205,7 @@ async fn drive(a: &BenchFarmArgs, url: String, token: String, pid: u32) -> Resul
         refused: AtomicU64::new(0),
         leases: AtomicU64::new(0),
         done: AtomicU64::new(0),
+        bytes: AtomicU64::new(0),
     });
     let cpu0 = process_cpu(pid).unwrap_or(0.0);
     let self0 = process_cpu(std::process::id()).unwrap_or(0.0);
@@ -235,7 +238,11 @@ async fn drive(a: &BenchFarmArgs, url: String, token: String, pid: u32) -> Resul
         reports,
         ctx.refused.load(Ordering::Relaxed)
     );
-    println!("wall {wall:.2} s  throughput {:.0} reports/s", reports as f64 / wall);
+    println!(
+        "wall {wall:.2} s  throughput {:.0} reports/s  mean report body {:.1} kB",
+        reports as f64 / wall,
+        ctx.bytes.load(Ordering::Relaxed) as f64 / (reports + ctx.refused.load(Ordering::Relaxed)).max(1) as f64 / 1e3
+    );
     println!(
         "report latency ms: p50 {:.2}  p90 {:.2}  p99 {:.2}  max {:.2}",
         percentile(&lat, 0.5),

@@ -63,6 +63,9 @@ struct Inner {
 
 struct Shared {
     inner: Mutex<Inner>,
+    /// A second, read-only connection for `GET /v1/status` (WAL: it reads beside
+    /// the writer without holding up reports).
+    reader: Mutex<SqliteConnection>,
     token: String,
     spec: CampaignSpec,
     points: Vec<GridPoint>,
@@ -293,8 +296,8 @@ async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Byt
 
 async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
-    let mut g = s.inner.lock().await;
-    let doc = status_doc(&mut g.conn).await.map_err(ApiError::internal)?;
+    let mut r = s.reader.lock().await;
+    let doc = status_doc(&mut r).await.map_err(ApiError::internal)?;
     Ok(ok(&doc))
 }
 
@@ -443,6 +446,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     };
     let shared = Arc::new(Shared {
         inner: Mutex::new(Inner { core, conn }),
+        reader: Mutex::new(db::open_ro(&db_path).await?),
         token,
         spec,
         points,
@@ -462,6 +466,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         .await
         .context("the HTTP server stopped")?;
     tick.abort();
+    let _ = tick.await;
     let _ = std::fs::remove_file(dir.join(folder::PID_FILE));
     let inner = Arc::try_unwrap(shared).ok().map(|s| s.inner.into_inner());
     if let Some(inner) = inner {

@@ -280,4 +280,14 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     // The next lease hands out neither the done task nor the running one.
     let c = server.lease();
     assert!(c.task.task_id != a.task.task_id && c.task.task_id != b.task.task_id);
+
+    // SIGTERM: a clean stop (exit 0, pid file gone, URL kept for the next start).
+    let mut server = server;
+    // SAFETY: a signal to the child this test started.
+    unsafe { libc::kill(server.child.id() as i32, libc::SIGTERM) };
+    let status = server.child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    assert!(!camp.join("coordinator.pid").exists());
+    assert!(camp.join("coordinator.url").exists());
+    assert_eq!(integrity(&camp), "ok");
 }

@@ -291,3 +291,28 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     assert!(camp.join("coordinator.url").exists());
     assert_eq!(integrity(&camp), "ok");
 }
+
+#[test]
+fn bench_farm_runs_bounded() {
+    let dir = scratch("bench");
+    let camp = dir.join("camp");
+    let (code, out, err) = meander(&[
+        "bench-farm",
+        "--workers",
+        "20",
+        "--tasks",
+        "40",
+        "--reports-per-task",
+        "3",
+        "--max-seconds",
+        "30",
+        "--dir",
+        camp.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("reports accepted 120  refused 0"), "{out}");
+    assert!(out.contains("p99"), "{out}");
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["done"], 40);
+    assert_eq!(integrity(&camp), "ok");
+}

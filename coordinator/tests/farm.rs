@@ -239,6 +239,12 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     assert_eq!((p["density"].as_f64(), p["radius"].as_f64()), (Some(0.1), Some(1.0)));
     assert_eq!(p["tasks_done"], 1);
     assert_eq!(p["tracers"], 2);
+    // Exactly the snapshot that was accepted, merged by sim-core's own code.
+    let rows = |acc: &sim_core::MsdAccumulator| -> serde_json::Value {
+        serde_json::from_str(&serde_json::to_string(&sim_core::observables::ensemble_rows(&[acc])).unwrap()).unwrap()
+    };
+    assert_eq!(p["ta"], rows(&fin.snapshot.ta));
+    assert_eq!(p["ea"], rows(&fin.snapshot.ea));
     let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, 0);
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");

@@ -239,6 +239,12 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     assert_eq!((p["density"].as_f64(), p["radius"].as_f64()), (Some(0.1), Some(1.0)));
     assert_eq!(p["tasks_done"], 1);
     assert_eq!(p["tracers"], 2);
+    // Exactly the snapshot that was accepted, merged by sim-core's own code.
+    let rows = |acc: &sim_core::MsdAccumulator| -> serde_json::Value {
+        serde_json::from_str(&serde_json::to_string(&sim_core::observables::ensemble_rows(&[acc])).unwrap()).unwrap()
+    };
+    assert_eq!(p["ta"], rows(&fin.snapshot.ta));
+    assert_eq!(p["ea"], rows(&fin.snapshot.ea));
     let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, 0);
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
@@ -280,4 +286,39 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     // The next lease hands out neither the done task nor the running one.
     let c = server.lease();
     assert!(c.task.task_id != a.task.task_id && c.task.task_id != b.task.task_id);
+
+    // SIGTERM: a clean stop (exit 0, pid file gone, URL kept for the next start).
+    let mut server = server;
+    // SAFETY: a signal to the child this test started.
+    unsafe { libc::kill(server.child.id() as i32, libc::SIGTERM) };
+    let status = server.child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    assert!(!camp.join("coordinator.pid").exists());
+    assert!(camp.join("coordinator.url").exists());
+    assert_eq!(integrity(&camp), "ok");
+}
+
+#[test]
+fn bench_farm_runs_bounded() {
+    let dir = scratch("bench");
+    let camp = dir.join("camp");
+    let (code, out, err) = meander(&[
+        "bench-farm",
+        "--workers",
+        "20",
+        "--tasks",
+        "40",
+        "--reports-per-task",
+        "3",
+        "--max-seconds",
+        "30",
+        "--dir",
+        camp.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("reports accepted 120  refused 0"), "{out}");
+    assert!(out.contains("p99"), "{out}");
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["done"], 40);
+    assert_eq!(integrity(&camp), "ok");
 }

@@ -21,13 +21,22 @@ pub fn now_ms() -> u64 {
 }
 
 fn migrator() -> Migrator {
-    Migrator::with_migrations(vec![Migration::new(
-        1,
-        Cow::Borrowed("campaign"),
-        MigrationType::Simple,
-        SqlStr::from_static(include_str!("../migrations/0001_campaign.sql")),
-        false,
-    )])
+    Migrator::with_migrations(vec![
+        Migration::new(
+            1,
+            Cow::Borrowed("campaign"),
+            MigrationType::Simple,
+            SqlStr::from_static(include_str!("../migrations/0001_campaign.sql")),
+            false,
+        ),
+        Migration::new(
+            100,
+            Cow::Borrowed("slurm_jobs"),
+            MigrationType::Simple,
+            SqlStr::from_static(include_str!("../migrations/0100_slurm_jobs.sql")),
+            false,
+        ),
+    ])
 }
 
 /// Opens (or creates) the database for writing, migrated.

@@ -10,6 +10,7 @@ mod init_cmd;
 mod lease_core;
 mod server;
 mod simulate_cmd;
+mod slurm_cmd;
 mod status_cmd;
 
 use clap::{Parser, Subcommand};
@@ -43,6 +44,8 @@ enum Command {
     Results(status_cmd::ResultsArgs),
     /// Load-test a coordinator with many simulated workers (loopback only).
     BenchFarm(bench_farm::BenchFarmArgs),
+    /// Run a campaign's workers (and, if need be, its coordinator) as SLURM jobs.
+    Slurm(slurm_cmd::SlurmArgs),
 }
 
 fn main() -> ExitCode {
@@ -74,6 +77,7 @@ fn main() -> ExitCode {
         Command::Status(a) => status_cmd::run_status(a),
         Command::Results(a) => status_cmd::run_results(a),
         Command::BenchFarm(a) => bench_farm::run(a),
+        Command::Slurm(a) => slurm_cmd::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -74,6 +74,9 @@ pub struct StatusDoc {
     pub campaign: String,
     pub tasks: TaskCounts,
     pub points: Vec<PointStatus>,
+    /// The campaign's SLURM jobs and their states (only when it has any).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub slurm_jobs: Option<Vec<crate::slurm_cmd::SlurmJobStatus>>,
 }
 
 #[derive(Serialize, Debug)]
@@ -156,7 +159,13 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
             }
         })
         .collect();
-    Ok(StatusDoc { schema: "meander.status/1", campaign: campaign_name(conn).await?, tasks: total, points })
+    Ok(StatusDoc {
+        schema: "meander.status/1",
+        campaign: campaign_name(conn).await?,
+        tasks: total,
+        points,
+        slurm_jobs: None,
+    })
 }
 
 pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
@@ -206,10 +215,18 @@ fn opt(v: Option<f64>) -> String {
 }
 
 pub fn run_status(a: StatusArgs) -> Result<()> {
-    let doc = runtime()?.block_on(async {
+    let (mut doc, slurm) = runtime()?.block_on(async {
         let mut conn = db::open_ro(&db_path(&a.dir)).await?;
-        status_doc(&mut conn).await
+        let doc = status_doc(&mut conn).await?;
+        let slurm = crate::slurm_cmd::status_section(&mut conn).await?;
+        anyhow::Ok((doc, slurm))
     })?;
+    if let Some((jobs, err)) = &slurm {
+        if let Some(e) = err {
+            eprintln!("meander status: cannot ask SLURM for job states: {e}");
+        }
+        doc.slurm_jobs = Some(jobs.clone());
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(());
@@ -237,6 +254,11 @@ pub fn run_status(a: StatusArgs) -> Result<()> {
             opt(p.d_estimate),
             opt(p.d_err)
         );
+    }
+    if let Some((jobs, err)) = &slurm {
+        for line in crate::slurm_cmd::status_lines(jobs, err.as_deref()) {
+            println!("{line}");
+        }
     }
     Ok(())
 }

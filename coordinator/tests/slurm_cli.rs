@@ -1,0 +1,287 @@
+//! `meander slurm ...` as a user runs it, against fake SLURM programs put first on
+//! PATH (`scontrol`, `sbatch`, `squeue`, written by this test): the `--dry-run` script
+//! against a golden file, MaxArraySize splitting, the job ids recorded in the campaign
+//! database and shown by `meander status`, and the clear errors.
+//!
+//! After an intended change of the script, regenerate the golden files with
+//! `UPDATE_GOLDEN=1 cargo test --release -p coordinator --test slurm_cli` and review
+//! the diff.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const SPEC: &str = r#"
+name = "slurm-cli"
+rule = "wall-follow"
+time = 10.0
+box = "infinite"
+[grid]
+density = [0.1, 0.2]
+radius = [1.0]
+seeds = 2
+[run]
+tracers_per_task = 1
+"#;
+
+struct Env {
+    root: PathBuf,
+    dir: PathBuf,
+    fake_bin: PathBuf,
+}
+
+impl Env {
+    fn new(tag: &str) -> Env {
+        let root = std::env::temp_dir().join(format!("meander-slurm-cli-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).expect("temp dir");
+        let fake_bin = root.join("fake-bin");
+        std::fs::create_dir_all(&fake_bin).expect("fake bin");
+        let env = Env { dir: root.join("campaign"), fake_bin, root };
+        std::fs::write(env.root.join("spec.toml"), SPEC).expect("spec");
+        env.fake("scontrol", &format!(
+            "#!/bin/bash\nif [ \"$1 $2\" = \"show config\" ]; then\n  echo 'Configuration data as of 2026-01-01T00:00:00'\n  echo 'MaxArraySize            = '\"$(< {}/max-array)\"\n  echo 'MaxJobCount             = 10000'\n  exit 0\nfi\nexit 1\n",
+            env.root.display()
+        ));
+        std::fs::write(env.root.join("max-array"), "1001").expect("max");
+        // sbatch: keeps each script, answers 500, 501, ...
+        env.fake("sbatch", &format!(
+            "#!/bin/bash\nR={}\n[ \"$1\" = --parsable ] || exit 2\nn=$(ls \"$R\"/submitted-*.sh 2>/dev/null | wc -l)\ncat > \"$R/submitted-$n.sh\"\necho $((500 + n))\n",
+            env.root.display()
+        ));
+        // squeue: the canned lines of R/queue whose job id is asked for.
+        env.fake(
+            "squeue",
+            &format!(
+                "#!/bin/bash\nfor a in \"$@\"; do case \"$a\" in --jobs=*) ids=\"${{a#--jobs=}}\";; esac; done\n\
+             touch {r}/queue\nfor id in ${{ids//,/ }}; do grep \"^${{id}}[_|]\" {r}/queue || true; done\n",
+                r = env.root.display()
+            ),
+        );
+        env
+    }
+
+    fn fake(&self, name: &str, body: &str) {
+        use std::os::unix::fs::PermissionsExt;
+        let p = self.fake_bin.join(name);
+        std::fs::write(&p, body).expect("fake program");
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    }
+
+    fn meander(&self, args: &[&str]) -> (i32, String, String) {
+        let path = format!("{}:{}", self.fake_bin.display(), std::env::var("PATH").unwrap_or_default());
+        let out =
+            Command::new(env!("CARGO_BIN_EXE_meander")).args(args).env("PATH", path).output().expect("run meander");
+        (
+            out.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    }
+
+    /// Runs `meander` with the words of `line`, `@D` standing for the campaign folder.
+    fn words(&self, line: &str) -> (i32, String, String) {
+        let args: Vec<String> = line.split_whitespace().map(|w| w.replace("@D", self.d())).collect();
+        self.meander(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    }
+
+    /// A fresh scratch folder with the campaign initialised.
+    fn with_campaign(tag: &str) -> Env {
+        let env = Env::new(tag);
+        env.init();
+        env
+    }
+
+    fn init(&self) {
+        let (code, _, err) = self.meander(&["init", self.root.join("spec.toml").to_str().unwrap(), "--dir", self.d()]);
+        assert_eq!(code, 0, "init: {err}");
+    }
+
+    fn d(&self) -> &str {
+        self.dir.to_str().expect("utf-8 path")
+    }
+
+    fn submitted(&self) -> Vec<String> {
+        (0..)
+            .map(|i| self.root.join(format!("submitted-{i}.sh")))
+            .take_while(|p| p.exists())
+            .map(|p| std::fs::read_to_string(p).expect("script"))
+            .collect()
+    }
+}
+
+impl Drop for Env {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.root);
+    }
+}
+
+/// Replaces this run's absolute paths with placeholders.
+fn normalise(script: &str, dir: &Path) -> String {
+    let bin = PathBuf::from(env!("CARGO_BIN_EXE_meander"));
+    let bin = bin.canonicalize().unwrap_or(bin);
+    let bin_dir = bin.parent().expect("bin dir").to_str().expect("utf-8").to_owned();
+    let dir = dir.canonicalize().expect("campaign dir");
+    script.replace(dir.to_str().expect("utf-8"), "@CAMPAIGN@").replace(&bin_dir, "@BIN@")
+}
+
+fn check_golden(name: &str, actual: &str) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name);
+    if std::env::var("UPDATE_GOLDEN").as_deref() == Ok("1") {
+        std::fs::create_dir_all(path.parent().expect("parent")).expect("golden dir");
+        std::fs::write(&path, actual).expect("write golden");
+        eprintln!("updated {}", path.display());
+        return;
+    }
+    let expected = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e} (create it with UPDATE_GOLDEN=1)", path.display()));
+    if expected != actual {
+        let diff: Vec<String> = expected
+            .lines()
+            .zip(actual.lines())
+            .enumerate()
+            .filter(|(_, (e, a))| e != a)
+            .map(|(i, (e, a))| format!("line {}:\n- {e}\n+ {a}", i + 1))
+            .collect();
+        panic!(
+            "{} differs from what `meander slurm submit --dry-run` printed:\n{}\n(lines: {} golden, {} printed)\n\
+             If the change is intended: UPDATE_GOLDEN=1 cargo test --release -p coordinator --test slurm_cli",
+            path.display(),
+            diff.join("\n"),
+            expected.lines().count(),
+            actual.lines().count()
+        );
+    }
+}
+
+#[test]
+fn dry_run_prints_the_golden_script_and_submits_nothing() {
+    let env = Env::with_campaign("golden");
+    let (code, out, err) = env.words("slurm submit --dir @D --jobs 8 --throttle 4 --time 02:00:00 --cpus-per-task 4 --partition compute --account proj-42 --mem 2G --signal-lead 240 --dry-run -- --qos=long --constraint avx2");
+    assert_eq!(code, 0, "{err}");
+    check_golden("slurm-submit-dry-run.sbatch", &normalise(&out, &env.dir));
+    assert!(env.submitted().is_empty(), "a dry run submitted something");
+    assert!(!env.dir.join("slurm-logs").exists());
+}
+
+#[test]
+fn coordinator_dry_run_prints_the_golden_script() {
+    let env = Env::with_campaign("coord-golden");
+    let (code, out, err) =
+        env.words("slurm coordinator --dir @D --time 3-00:00:00 --partition long --port 8765 --dry-run");
+    assert_eq!(code, 0, "{err}");
+    check_golden("slurm-coordinator-dry-run.sbatch", &normalise(&out, &env.dir));
+    assert!(env.submitted().is_empty());
+}
+
+#[test]
+fn dry_run_splits_over_max_array_size() {
+    let env = Env::with_campaign("dry-split");
+    std::fs::write(env.root.join("max-array"), "3").expect("max");
+    let (code, out, err) =
+        env.words("slurm submit --dir @D --jobs 7 --time 10:00 --cpus-per-task 1 --signal-lead 60 --dry-run");
+    assert_eq!(code, 0, "{err}");
+    let arrays: Vec<&str> = out.lines().filter(|l| l.starts_with("#SBATCH --array=")).collect();
+    assert_eq!(arrays, ["#SBATCH --array=0-2", "#SBATCH --array=0-2", "#SBATCH --array=0-0"]);
+    assert_eq!(out.matches("#!/bin/bash").count(), 3);
+    assert!(out.contains("# ---- submission 3 of 3: 1 workers ----"), "{out}");
+}
+
+#[test]
+fn submit_splits_records_and_status_shows_the_jobs() {
+    let env = Env::with_campaign("submit");
+    std::fs::write(env.root.join("max-array"), "2").expect("max");
+    std::fs::write(env.dir.join("coordinator.url"), "http://127.0.0.1:9\n").expect("url");
+    let (code, out, err) =
+        env.words("slurm submit --dir @D --jobs 5 --time 00:30:00 --cpus-per-task 2 --worker /bin/true");
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(out, "500\n501\n502\n", "the job ids, one a line");
+    let scripts = env.submitted();
+    let arrays: Vec<&str> =
+        scripts.iter().flat_map(|s| s.lines().filter(|l| l.starts_with("#SBATCH --array="))).collect();
+    assert_eq!(arrays, ["#SBATCH --array=0-1", "#SBATCH --array=0-1", "#SBATCH --array=0-0"]);
+    assert!(scripts.iter().all(|s| s.contains("WORKER=/bin/true\n")));
+    assert!(env.dir.join("slurm-logs").is_dir(), "sbatch does not create the log folder: meander must");
+
+    std::fs::write(
+        env.root.join("queue"),
+        "500_0|COMPLETED|None\n500_1|RUNNING|None\n501_[0-1]|PENDING|JobArrayTaskLimit\n",
+    )
+    .expect("queue");
+    let (code, out, err) = env.meander(&["status", "--dir", env.d(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
+    assert_eq!(v["schema"], "meander.status/1");
+    assert_eq!(v["tasks"]["queued"], 4);
+    let jobs: Vec<(String, String)> = v["slurm_jobs"]
+        .as_array()
+        .expect("slurm_jobs")
+        .iter()
+        .map(|j| (j["job_id"].as_str().unwrap_or("").to_owned(), j["state"].as_str().unwrap_or("").to_owned()))
+        .collect();
+    let want = [("500_0", "COMPLETED"), ("500_1", "RUNNING"), ("501_[0-1]", "PENDING"), ("502", "ENDED")];
+    assert_eq!(jobs, want.map(|(a, b)| (a.to_owned(), b.to_owned())));
+
+    let (code, out, err) = env.meander(&["status", "--dir", env.d()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("SLURM jobs: 1 COMPLETED, 1 ENDED, 1 PENDING, 1 RUNNING"), "{out}");
+    assert!(out.contains("501_[0-1]"), "{out}");
+}
+
+#[test]
+fn status_without_slurm_jobs_has_no_slurm_key() {
+    let env = Env::with_campaign("nojobs");
+    let (code, out, err) = env.meander(&["status", "--dir", env.d(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
+    assert!(v.get("slurm_jobs").is_none(), "{out}");
+    assert!(!out.contains("SLURM"));
+}
+
+#[test]
+fn clear_errors() {
+    let env = Env::new("errors");
+    let args = |d: &str| {
+        vec![
+            "slurm".to_owned(),
+            "submit".into(),
+            "--dir".into(),
+            d.to_owned(),
+            "--jobs".into(),
+            "1".into(),
+            "--time".into(),
+            "01:00:00".into(),
+            "--cpus-per-task".into(),
+            "1".into(),
+            "--worker".into(),
+            "/bin/true".into(),
+        ]
+    };
+    let run = |a: &[String]| env.meander(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (code, _, err) = run(&args(env.d()));
+    assert_ne!(code, 0);
+    assert!(err.contains("no campaign in") && err.contains("meander init"), "{err}");
+
+    env.init();
+    let (code, _, err) = run(&args(env.d()));
+    assert_ne!(code, 0);
+    assert!(err.contains("coordinator.url is missing"), "{err}");
+    assert!(err.contains("start `meander serve --dir") && err.contains("meander slurm coordinator"), "{err}");
+
+    std::fs::write(env.dir.join("coordinator.url"), "http://127.0.0.1:9\n").expect("url");
+    std::fs::remove_file(env.fake_bin.join("sbatch")).expect("rm sbatch");
+    let path_without_sbatch = format!("{}:/usr/bin/nonexistent", env.fake_bin.display());
+    let out = Command::new(env!("CARGO_BIN_EXE_meander"))
+        .args(args(env.d()))
+        .env("PATH", path_without_sbatch)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("sbatch not found: is SLURM installed and on PATH?"), "{err}");
+
+    let mut bad = args(env.d());
+    bad[7] = "1:75:00".into();
+    let (code, _, err) = run(&bad);
+    assert_eq!(code, 2);
+    assert!(err.contains("minutes must be below 60"), "{err}");
+}

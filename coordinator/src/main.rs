@@ -8,6 +8,7 @@ mod db;
 mod folder;
 mod init_cmd;
 mod lease_core;
+mod run_cmd;
 mod server;
 mod simulate_cmd;
 mod slurm_cmd;
@@ -44,6 +45,8 @@ enum Command {
     Results(status_cmd::ResultsArgs),
     /// Load-test a coordinator with many simulated workers (loopback only).
     BenchFarm(bench_farm::BenchFarmArgs),
+    /// Run a campaign on this machine: init or resume, serve, N workers, progress.
+    Run(run_cmd::RunArgs),
     /// Run a campaign's workers (and, if need be, its coordinator) as SLURM jobs.
     Slurm(slurm_cmd::SlurmArgs),
 }
@@ -77,6 +80,7 @@ fn main() -> ExitCode {
         Command::Status(a) => status_cmd::run_status(a),
         Command::Results(a) => status_cmd::run_results(a),
         Command::BenchFarm(a) => bench_farm::run(a),
+        Command::Run(a) => run_cmd::run(a),
         Command::Slurm(a) => slurm_cmd::run(a),
     };
     match result {

@@ -1,0 +1,274 @@
+//! End-to-end runs of the farm with real processes (`meander init/serve/run/results`,
+//! `meander-worker`) and real SQLite files in temporary folders: a worker SIGKILLed
+//! mid-task, the coordinator SIGKILLed and restarted, a worker SIGTERMed mid-task.
+//! Each ends with the same `meander results --format json`, byte for byte, as an
+//! uninterrupted `meander run` of the same spec.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+const SPEC: &str = r#"
+name = "e2e"
+rule = "wall-follow"
+time = 1.2e6
+box = "infinite"
+[grid]
+density = [0.1, 0.3]
+radius = [2.0]
+seeds = 2
+[run]
+tracers_per_task = 2
+checkpoint_every = "300ms"
+"#;
+
+/// Bound on any one wait in these tests.
+const LIMIT: Duration = Duration::from_secs(150);
+
+fn meander() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_meander"))
+}
+
+fn worker_bin() -> PathBuf {
+    let p = meander().with_file_name("meander-worker");
+    assert!(p.exists(), "{} is missing: build the workspace (cargo test --workspace builds it)", p.display());
+    p
+}
+
+/// A fresh folder for one test, with the spec in it.
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("meander-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("spec.toml"), SPEC).unwrap();
+    d
+}
+
+/// Child processes killed when the test ends, however it ends.
+#[derive(Default)]
+struct Procs(Vec<Child>);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn signal(c: &Child, sig: i32) {
+    let r = Command::new("kill").arg(format!("-{sig}")).arg(c.id().to_string()).status().unwrap();
+    assert!(r.success());
+}
+
+fn run_ok(cmd: &mut Command) -> Output {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{cmd:?} failed: {}\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn init(root: &Path) -> PathBuf {
+    let dir = root.join("campaign");
+    run_ok(Command::new(meander()).arg("init").arg(root.join("spec.toml")).arg("--dir").arg(&dir));
+    dir
+}
+
+/// `meander serve` on a free loopback port; returns once /health answers.
+fn serve(dir: &Path, log: &str) -> Child {
+    let url = dir.join("coordinator.url");
+    let _ = std::fs::remove_file(&url);
+    let mut child = Command::new(meander())
+        .arg("serve")
+        .arg("--dir")
+        .arg(dir)
+        .args(["--bind", "127.0.0.1:0", "--lease-timeout", "3s", "--heartbeat", "500ms"])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join(log)).unwrap())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(30) {
+        if let Ok(u) = std::fs::read_to_string(&url)
+            && !u.trim().is_empty()
+        {
+            return child;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    panic!("the coordinator did not write {}", url.display());
+}
+
+fn worker(dir: &Path, name: &str) -> Child {
+    Command::new(worker_bin())
+        .arg("--server-file")
+        .arg(dir.join("coordinator.url"))
+        .arg("--token-file")
+        .arg(dir.join("token"))
+        .args(["--threads", "1", "--max-idle", "never", "--name", name])
+        .args(["--unreachable-timeout", "60s"])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join(format!("{name}.log"))).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+fn log_of(dir: &Path, name: &str) -> String {
+    std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
+}
+
+/// Waits until the worker's log shows an accepted progress report of a task that is
+/// not done yet (so the worker is mid-task, with a checkpoint at the coordinator).
+fn wait_mid_task(dir: &Path, name: &str) {
+    let start = Instant::now();
+    while start.elapsed() < LIMIT {
+        let log = log_of(dir, name);
+        if log.lines().any(|l| l.contains("% (t = ") && !l.contains("done")) {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("{name} never reported progress:\n{}", log_of(dir, name));
+}
+
+fn wait_exit(c: &mut Child, what: &str, limit: Duration) -> std::process::ExitStatus {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if let Some(st) = c.try_wait().unwrap() {
+            return st;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("{what} did not exit within {} s", limit.as_secs());
+}
+
+fn results(dir: &Path) -> String {
+    let out = run_ok(Command::new(meander()).args(["results", "--format", "json", "--dir"]).arg(dir));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("\"points\""), "{text}");
+    text
+}
+
+fn status_done(dir: &Path) -> (u64, u64) {
+    let out = run_ok(Command::new(meander()).args(["status", "--json", "--dir"]).arg(dir));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let t = &v["tasks"];
+    (
+        t["done"].as_u64().unwrap(),
+        t["queued"].as_u64().unwrap()
+            + t["running"].as_u64().unwrap()
+            + t["done"].as_u64().unwrap()
+            + t["failed"].as_u64().unwrap(),
+    )
+}
+
+/// The results of an uninterrupted `meander run --workers 1` of the spec.
+fn reference() -> &'static str {
+    static R: OnceLock<String> = OnceLock::new();
+    R.get_or_init(|| {
+        let root = scratch("reference");
+        let dir = root.join("campaign");
+        let mut run = Command::new(meander())
+            .arg("run")
+            .arg(root.join("spec.toml"))
+            .args(["--workers", "1", "--dir"])
+            .arg(&dir)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(root.join("run.log")).unwrap())
+            .spawn()
+            .unwrap();
+        let st = wait_exit(&mut run, "meander run", LIMIT);
+        let log = std::fs::read_to_string(root.join("run.log")).unwrap();
+        assert!(st.success(), "meander run failed:\n{log}");
+        assert!(log.contains("meander results --dir"), "{log}");
+        let (done, total) = status_done(&dir);
+        assert_eq!((done, total), (4, 4));
+        results(&dir)
+    })
+}
+
+fn assert_same_points(got: &str, want: &str) {
+    let points = |s: &str| -> String {
+        let v: serde_json::Value = serde_json::from_str(s).unwrap();
+        serde_json::to_string(&v["points"]).unwrap()
+    };
+    assert_eq!(points(got), points(want), "merged points differ");
+    assert_eq!(got, want, "results documents differ");
+}
+
+#[test]
+fn a_worker_killed_mid_task_loses_nothing() {
+    let root = scratch("sigkill-worker");
+    let dir = init(&root);
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, "coordinator.log"));
+    procs.0.push(worker(&dir, "a"));
+    procs.0.push(worker(&dir, "b"));
+    wait_mid_task(&dir, "a");
+    signal(&procs.0[1], 9);
+    let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));
+    assert!(!st.success());
+    let st = wait_exit(&mut procs.0[2], "worker b", LIMIT);
+    assert!(st.success(), "worker b failed:\n{}", log_of(&dir, "b"));
+    assert_eq!(status_done(&dir), (4, 4));
+    assert_same_points(&results(&dir), reference());
+}
+
+#[test]
+fn the_coordinator_killed_and_restarted_loses_nothing() {
+    let root = scratch("sigkill-coordinator");
+    let dir = init(&root);
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, "coordinator-1.log"));
+    procs.0.push(worker(&dir, "a"));
+    procs.0.push(worker(&dir, "b"));
+    wait_mid_task(&dir, "a");
+    signal(&procs.0[0], 9);
+    wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(1500));
+    // A new coordinator on the same folder, on a new port: the workers follow it
+    // through coordinator.url.
+    procs.0.push(serve(&dir, "coordinator-2.log"));
+    for (i, name) in [(1, "a"), (2, "b")] {
+        let st = wait_exit(&mut procs.0[i], name, LIMIT);
+        assert!(st.success(), "worker {name} failed:\n{}", log_of(&dir, name));
+    }
+    let joined = log_of(&dir, "a") + &log_of(&dir, "b");
+    assert!(joined.contains("retrying"), "the workers never saw the outage:\n{joined}");
+    assert_eq!(status_done(&dir), (4, 4));
+    assert_same_points(&results(&dir), reference());
+    signal(&procs.0[3], 15);
+    wait_exit(&mut procs.0[3], "the coordinator", Duration::from_secs(15));
+    let out = run_ok(Command::new("python3").arg("-c").arg(
+        "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('PRAGMA integrity_check').fetchone()[0])",
+    ).arg(dir.join("campaign.db")));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "ok");
+}
+
+#[test]
+fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
+    let root = scratch("sigterm-worker");
+    let dir = init(&root);
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, "coordinator.log"));
+    procs.0.push(worker(&dir, "a"));
+    wait_mid_task(&dir, "a");
+    let t0 = Instant::now();
+    signal(&procs.0[1], 15);
+    let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));
+    let took = t0.elapsed();
+    let log = log_of(&dir, "a");
+    assert!(st.success(), "worker a after SIGTERM: {st}\n{log}");
+    assert!(took < Duration::from_secs(5), "took {took:?}");
+    assert!(log.contains("released"), "{log}");
+    procs.0.push(worker(&dir, "b"));
+    let st = wait_exit(&mut procs.0[2], "worker b", LIMIT);
+    let log_b = log_of(&dir, "b");
+    assert!(st.success(), "worker b failed:\n{log_b}");
+    assert!(log_b.contains("from its checkpoint"), "{log_b}");
+    assert_eq!(status_done(&dir), (4, 4));
+    assert_same_points(&results(&dir), reference());
+}

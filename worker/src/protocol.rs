@@ -1,0 +1,6 @@
+//! The coordinator's wire types, as the worker uses them: the `schemas` crate's.
+
+pub use schemas::{
+    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
+    ReportResponse, SnapshotCounters, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds,
+};

@@ -275,7 +275,7 @@ pub async fn recorded_jobs(conn: &mut SqliteConnection) -> Result<Vec<RecordedJo
 }
 
 async fn open_for_recording(dir: &Path) -> Result<SqliteConnection> {
-    db::open_rw(&dir.join(db::DB_FILE), false).await
+    db::open_rw(&dir.join(db::DB_FILE), false, true).await
 }
 
 /// True if a recorded coordinator job is queued or running (its URL file may not be
@@ -1027,7 +1027,7 @@ mod tests {
         assert_eq!(fake.scripts.borrow().len(), 1);
         // Every task done: finished.
         rt.block_on(async {
-            let mut c = db::open_rw(&dir.join(db::DB_FILE), false).await?;
+            let mut c = db::open_rw(&dir.join(db::DB_FILE), false, true).await?;
             sqlx::query("UPDATE tasks SET state = 'done'").execute(&mut c).await?;
             c.close().await?;
             anyhow::Ok(())

@@ -110,6 +110,9 @@ impl Bg {
 
 impl Drop for Bg {
     fn drop(&mut self) {
+        if self.exited().is_some() {
+            return;
+        }
         let _ = Command::new("kill").arg("-TERM").arg(self.0.id().to_string()).status();
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(10) {
@@ -171,12 +174,17 @@ fn all_done(dir: &Path) -> bool {
     t["queued"] == 0 && t["running"] == 0 && t["failed"] == 0 && t["done"].as_u64().unwrap_or(0) > 0
 }
 
-/// The reference: `meander run` on the same spec, on this machine.
-fn reference_results(s: &Scratch) -> String {
-    let t = Instant::now();
-    meander_ok(&["run", &s.s("spec.toml"), "--workers", "2", "--dir", &s.s("reference")]);
-    eprintln!("meander run (reference): {:.1} s", t.elapsed().as_secs_f64());
-    meander_ok(&["results", "--dir", &s.s("reference"), "--format", "json"])
+/// The reference: `meander run` on the same spec, on this machine, started in the
+/// background (it runs while the SLURM campaign does: the bits do not depend on it).
+fn start_reference(s: &Scratch) -> std::thread::JoinHandle<String> {
+    let (spec, dir) = (s.s("spec.toml"), s.s("reference"));
+    std::thread::spawn(move || {
+        let t = Instant::now();
+        let (code, _, err) = meander(&["run", &spec, "--workers", "2", "--dir", &dir]);
+        assert_eq!(code, 0, "meander run: {err}");
+        eprintln!("meander run (reference): {:.1} s", t.elapsed().as_secs_f64());
+        meander_ok(&["results", "--dir", &dir, "--format", "json"])
+    })
 }
 
 /// Init and serve the SLURM campaign; returns the coordinator.
@@ -231,7 +239,7 @@ fn time_for_seconds(seconds: f64) -> f64 {
 struct Setup {
     _cancel: CancelJobs,
     _serve: Bg,
-    reference: String,
+    reference: Mutex<Option<std::thread::JoinHandle<String>>>,
     s: Scratch,
 }
 
@@ -239,9 +247,16 @@ impl Setup {
     fn new(tag: &str, seconds: f64) -> Setup {
         worker_bin();
         let s = Scratch::new(tag, &spec(&format!("e2e-{tag}"), time_for_seconds(seconds), 2));
-        let reference = reference_results(&s);
+        let reference = Mutex::new(Some(start_reference(&s)));
         let serve = serve(&s);
         Setup { _cancel: CancelJobs(s.path("campaign")), _serve: serve, reference, s }
+    }
+
+    /// Waits for the reference run and compares the results with it.
+    fn assert_same_results(&self) {
+        let handle = self.reference.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let reference = handle.expect("compared once").join().expect("the reference run");
+        assert_same_results(&self.s, &reference);
     }
 
     /// `meander slurm submit --jobs 2` (5 minutes each); its stdout.
@@ -260,14 +275,14 @@ fn a_campaign_through_slurm_array_jobs_equals_meander_run() {
     }
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     let run = Setup::new("basic", 2.0);
-    let (s, reference) = (&run.s, &run.reference);
+    let s = &run.s;
     let out = run.submit_two();
     let ids: Vec<&str> = out.lines().collect();
     assert_eq!(ids.len(), 1, "one array job: {out}");
     wait_for("the campaign to complete", Duration::from_secs(90), || all_done(&s.path("campaign")));
     let logs = worker_logs(s);
     assert!(logs.contains("meander-worker"), "the array elements ran the worker:\n{logs}");
-    assert_same_results(s, reference);
+    run.assert_same_results();
     let jobs = slurm_jobs(&s.path("campaign"));
     assert!(jobs.iter().all(|(id, _)| id.starts_with(ids[0])), "{jobs:?}");
     assert!(!jobs.is_empty(), "meander status shows the SLURM jobs");
@@ -284,7 +299,7 @@ fn a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere() 
     // checkpointed on the signal and resumed by a later job. The autoscaler keeps two
     // worker jobs going until the campaign is done.
     let run = Setup::new("timelimit", 30.0);
-    let (s, reference) = (&run.s, &run.reference);
+    let s = &run.s;
     // The worker's default --walltime-margin (120 s) is longer than these jobs: the
     // signal must do the stopping here, so the margin is shortened.
     let wrapper = s.path("worker-wrapper.sh");
@@ -329,7 +344,7 @@ fn a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere() 
     assert!(!jobs.iter().any(|(_, st)| st == "FAILED"), "{jobs:?}");
     let auto_log = std::fs::read_to_string(s.path("autoscale.log")).unwrap_or_default();
     assert!(auto_log.contains("the campaign is done"), "{auto_log}");
-    assert_same_results(s, reference);
+    run.assert_same_results();
 }
 
 #[test]
@@ -339,7 +354,7 @@ fn scancel_of_a_running_element_loses_nothing() {
     }
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     let run = Setup::new("scancel", 6.0);
-    let (s, reference) = (&run.s, &run.reference);
+    let s = &run.s;
     let out = run.submit_two();
     let job = out.trim().to_owned();
     let dir = s.path("campaign");
@@ -354,5 +369,5 @@ fn scancel_of_a_running_element_loses_nothing() {
     assert!(jobs.iter().any(|(id, st)| *id == element && st == "CANCELLED"), "{jobs:?}");
     let logs = worker_logs(s);
     assert!(logs.contains("from its checkpoint"), "the cancelled task resumed from its checkpoint:\n{logs}");
-    assert_same_results(s, reference);
+    run.assert_same_results();
 }

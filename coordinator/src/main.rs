@@ -13,6 +13,7 @@ mod report;
 mod run_cmd;
 mod server;
 mod simulate_cmd;
+mod slurm_cmd;
 mod status_cmd;
 mod trajectory_cmd;
 
@@ -49,6 +50,8 @@ enum Command {
     BenchFarm(bench_farm::BenchFarmArgs),
     /// Run a campaign on this machine: init or resume, serve, N workers, progress.
     Run(run_cmd::RunArgs),
+    /// Run a campaign's workers (and, if need be, its coordinator) as SLURM jobs.
+    Slurm(slurm_cmd::SlurmArgs),
     /// Figures, fits and states of a campaign's results (the paper's Figs. 3-7).
     Report(report::ReportArgs),
     /// Draw the obstacles and the path of one swimmer (as the paper's Fig. 2).
@@ -87,6 +90,7 @@ fn main() -> ExitCode {
         Command::Results(a) => status_cmd::run_results(a),
         Command::BenchFarm(a) => bench_farm::run(a),
         Command::Run(a) => run_cmd::run(a),
+        Command::Slurm(a) => slurm_cmd::run(a),
         Command::Report(a) => report::run(a),
         Command::Trajectory(a) => trajectory_cmd::run(a),
         Command::Percolation(a) => percolation_cmd::run(a),

@@ -31,18 +31,19 @@ struct Args {
     /// Simulation threads (default: SLURM_CPUS_PER_TASK, else all cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// Exit after this long with nothing to lease while tasks still run elsewhere
-    /// ("never" to wait for them; keep it above the coordinator's lease timeout to pick
-    /// up the tasks of dead workers).
-    #[arg(long, default_value = "30s")]
+    /// Exit after this long with nothing to lease while tasks still run elsewhere.
+    /// The default, "never", waits for them (a dead worker's task comes back to the
+    /// queue); the worker always exits once the campaign is done.
+    #[arg(long, default_value = "never")]
     max_idle: String,
     /// Exit with an error when the coordinator stays unreachable this long.
     #[arg(long, default_value = "120s", value_parser = parse_duration)]
     unreachable_timeout: Duration,
     /// In a time-limited job: stop taking work, checkpoint and release this long before
-    /// the job's end (from MEANDER_SLURM_JOB_END, or squeue's time left).
-    #[arg(long, default_value = "120s", value_parser = parse_duration)]
-    walltime_margin: Duration,
+    /// the job's end (from MEANDER_SLURM_JOB_END, or squeue's time left). Default: the
+    /// job script's signal lead (MEANDER_SLURM_SIGNAL_LEAD), else 120 s.
+    #[arg(long, value_parser = parse_duration)]
+    walltime_margin: Option<Duration>,
     /// The name the coordinator shows for this worker (default: host-pid).
     #[arg(long)]
     name: Option<String>,
@@ -151,7 +152,12 @@ fn real_main(args: Args) -> Result<()> {
         max_idle,
         unreachable_timeout: args.unreachable_timeout,
         job_end_unix,
-        walltime_margin: args.walltime_margin,
+        walltime_margin: args.walltime_margin.unwrap_or_else(|| {
+            std::env::var("MEANDER_SLURM_SIGNAL_LEAD")
+                .ok()
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .map_or(Duration::from_secs(120), Duration::from_secs)
+        }),
         slice: args.slice.max(Duration::from_millis(10)),
     };
     let pool = rayon::ThreadPoolBuilder::new()

@@ -14,7 +14,7 @@
 //! scans every obstacle and exists to prove that claim in tests.
 
 use crate::geometry::corner;
-use crate::math::{Vec2, exp};
+use crate::math::{Vec2, exp, pseudo_angle};
 use crate::params::Geometry;
 use crate::seeds::SplitMix64;
 use serde::{Deserialize, Serialize};
@@ -108,7 +108,7 @@ impl Disorder {
     /// The generation cell containing a point (unwrapped index).
     #[inline]
     pub fn cell_of(&self, p: Vec2) -> (i64, i64) {
-        ((p.x / self.cell_size).floor() as i64, (p.y / self.cell_size).floor() as i64)
+        (floor_i64(p.x / self.cell_size), floor_i64(p.y / self.cell_size))
     }
 
     /// The discs of canonical cell `(cx, cy)` (inside the box, or any plane cell), in
@@ -166,6 +166,14 @@ impl Disorder {
     }
 }
 
+/// `v.floor() as i64`, without the libm call that `floor` is on baseline x86-64
+/// (no SSE4.1): the same value for every input (saturating, NaN to 0).
+#[inline]
+pub fn floor_i64(v: f64) -> i64 {
+    let i = v as i64;
+    if (i as f64) > v { i.saturating_sub(1) } else { i }
+}
+
 #[inline]
 fn clamp_i32(v: i64) -> i32 {
     v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
@@ -199,6 +207,9 @@ pub struct Corner {
     pub entry: Vec2,
     /// The same point as a unit vector from the neighbour's centre.
     pub continue_from: Vec2,
+    /// `pseudo_angle(entry)`, so that a slide orders its corners without
+    /// recomputing it.
+    pub entry_pa: f64,
 }
 
 /// The corners of `disc` with every disc closer than 2, found by a scan.
@@ -214,7 +225,7 @@ pub fn scan_corners<S: ObstacleSource>(source: &mut S, disc: &Obstacle, out: &mu
             return;
         }
         let (entry, continue_from) = corner(offset, d2.sqrt());
-        out.push(Corner { next: *o, entry, continue_from });
+        out.push(Corner { next: *o, entry, continue_from, entry_pa: pseudo_angle(entry) });
     });
 }
 
@@ -232,8 +243,9 @@ const INLINE: usize = 4;
 
 #[derive(Clone)]
 struct Slot {
+    /// The cell held; an empty slot holds a key that maps to another slot, so it
+    /// never matches.
     key: (i64, i64),
-    valid: bool,
     len: u32,
     inline: [Obstacle; INLINE],
     overflow: Vec<Obstacle>,
@@ -246,7 +258,7 @@ struct Slot {
 /// A bounded direct-mapped cache of generated cells (`WIDTH x WIDTH` slots).
 pub struct CellCache {
     disorder: Disorder,
-    slots: Vec<Slot>,
+    slots: Box<[Slot; WIDTH * WIDTH]>,
     scratch: Vec<Corner>,
     /// Cells generated (cache misses), for the benchmarks.
     pub misses: u64,
@@ -258,16 +270,19 @@ const WIDTH: usize = 32;
 
 impl CellCache {
     pub fn new(disorder: Disorder) -> CellCache {
-        let slot = Slot {
-            key: (0, 0),
-            valid: false,
-            len: 0,
-            inline: [NO_OBSTACLE; INLINE],
-            overflow: Vec::new(),
-            corners: Vec::new(),
-            corners_known: Vec::new(),
-        };
-        CellCache { disorder, slots: vec![slot; WIDTH * WIDTH], scratch: Vec::new(), misses: 0, corner_scans: 0 }
+        let slots: Vec<Slot> = (0..WIDTH * WIDTH)
+            .map(|i| Slot {
+                // Row i / WIDTH + 1 maps to a different slot row: never a hit.
+                key: ((i / WIDTH + 1) as i64, (i % WIDTH) as i64),
+                len: 0,
+                inline: [NO_OBSTACLE; INLINE],
+                overflow: Vec::new(),
+                corners: Vec::new(),
+                corners_known: Vec::new(),
+            })
+            .collect();
+        let Ok(slots) = slots.into_boxed_slice().try_into() else { unreachable!("WIDTH * WIDTH slots") };
+        CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0 }
     }
 
     /// Heap bytes held by the cache (for the memory figures in BENCHMARKS.md).
@@ -281,32 +296,38 @@ impl CellCache {
         ((x as usize) & (WIDTH - 1)) * WIDTH + ((y as usize) & (WIDTH - 1))
     }
 
-    #[inline]
+    #[inline(always)]
     fn cell(&mut self, x: i64, y: i64) -> &Slot {
         let index = Self::slot_index(x, y);
-        let slot = &mut self.slots[index];
-        if !slot.valid || slot.key != (x, y) {
-            self.misses += 1;
-            slot.key = (x, y);
-            slot.valid = true;
-            slot.len = 0;
-            slot.overflow.clear();
-            let (inline, overflow, len) = (&mut slot.inline, &mut slot.overflow, &mut slot.len);
-            self.disorder.generate_cell(x, y, |o| {
-                if (*len as usize) < INLINE {
-                    inline[*len as usize] = o;
-                } else {
-                    overflow.push(o);
-                }
-                *len += 1;
-            });
-            slot.corners_known.clear();
-            slot.corners_known.resize(slot.len as usize, false);
-            if slot.corners.len() < slot.len as usize {
-                slot.corners.resize(slot.len as usize, Vec::new());
-            }
+        if self.slots[index].key != (x, y) {
+            self.fill(index, x, y);
         }
         &self.slots[index]
+    }
+
+    /// Generates cell `(x, y)` into slot `index` (a cache miss).
+    #[cold]
+    #[inline(never)]
+    fn fill(&mut self, index: usize, x: i64, y: i64) {
+        self.misses += 1;
+        let slot = &mut self.slots[index];
+        slot.key = (x, y);
+        slot.len = 0;
+        slot.overflow.clear();
+        let (inline, overflow, len) = (&mut slot.inline, &mut slot.overflow, &mut slot.len);
+        self.disorder.generate_cell(x, y, |o| {
+            if (*len as usize) < INLINE {
+                inline[*len as usize] = o;
+            } else {
+                overflow.push(o);
+            }
+            *len += 1;
+        });
+        slot.corners_known.clear();
+        slot.corners_known.resize(slot.len as usize, false);
+        if slot.corners.len() < slot.len as usize {
+            slot.corners.resize(slot.len as usize, Vec::new());
+        }
     }
 }
 
@@ -348,26 +369,37 @@ impl ObstacleSource for CellCache {
             return;
         }
         let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
-        let seen = already_seen.map(|b| cell_range(&self.disorder, &b));
-        for x in x0..=x1 {
-            for y in y0..=y1 {
-                if let Some((sx0, sx1, sy0, sy1)) = seen
-                    && x >= sx0
-                    && x <= sx1
-                    && y >= sy0
-                    && y <= sy1
-                {
-                    continue;
+        // An empty range when nothing was seen before.
+        let (sx0, sx1, sy0, sy1) = already_seen.map_or((1, 0, 1, 0), |b| cell_range(&self.disorder, &b));
+        // `lo <= hi`, so the ranges are not empty; plain loops (not `..=`) keep the
+        // per-cell bookkeeping small.
+        let mut x = x0;
+        loop {
+            let column_seen = x >= sx0 && x <= sx1;
+            let mut y = y0;
+            loop {
+                if !(column_seen && y >= sy0 && y <= sy1) {
+                    let slot = self.cell(x, y);
+                    let n = slot.len as usize;
+                    if n <= INLINE {
+                        for o in &slot.inline[..n] {
+                            visit(o);
+                        }
+                    } else {
+                        for o in slot.inline.iter().chain(&slot.overflow) {
+                            visit(o);
+                        }
+                    }
                 }
-                let slot = self.cell(x, y);
-                let n = slot.len as usize;
-                for o in &slot.inline[..n.min(INLINE)] {
-                    visit(o);
+                if y >= y1 {
+                    break;
                 }
-                for o in &slot.overflow {
-                    visit(o);
-                }
+                y += 1;
             }
+            if x >= x1 {
+                break;
+            }
+            x += 1;
         }
     }
 }

@@ -2,7 +2,7 @@
 //! where a free orbit next hits a disc, and where a slide on a disc's wall ends
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
-use crate::disorder::{Aabb, Obstacle, ObstacleId, ObstacleSource};
+use crate::disorder::{Aabb, Corner, Obstacle, ObstacleId, ObstacleSource};
 use crate::geometry::{Approach, Orbit};
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
@@ -39,7 +39,22 @@ pub fn find_free_end<S: ObstacleSource>(
     }
     let limit = full_turn.min(horizon);
     let mut best: Option<(f64, Obstacle)> = None;
+    // A circle can only meet discs whose centres lie in the annulus R - 1 <= |O - C|
+    // <= R + 1 around its centre C: a cheap test before the exact one, with a
+    // relative margin far above the rounding of either.
+    let (centre, annulus) = if orbit.curvature > 0.0 {
+        let r = orbit.radius();
+        let outer = (r + 1.0) * (r + 1.0) * (1.0 + 1e-9);
+        let inner = if r > 1.0 { (r - 1.0) * (r - 1.0) * (1.0 - 1e-9) } else { f64::NEG_INFINITY };
+        (orbit.centre(), (inner, outer))
+    } else {
+        (orbit.start, (f64::NEG_INFINITY, f64::INFINITY))
+    };
     let consider = |o: &Obstacle, best: &mut Option<(f64, Obstacle)>| {
+        let d2 = (o.centre - centre).norm2();
+        if d2 > annulus.1 || d2 < annulus.0 {
+            return;
+        }
         let approach = if Some(o.id) == departed { Approach::Departed } else { Approach::Fresh };
         if let Some(key) = orbit.contact_key(o.centre, approach) {
             if key == f64::NEG_INFINITY && !allow_immediate {
@@ -114,26 +129,32 @@ pub fn find_slide_end<S: ObstacleSource>(
     arrived_from: Option<ObstacleId>,
     allow_immediate: bool,
 ) -> (f64, SlideEnd) {
-    let relative = |p: Vec2| Vec2::new(from.dot(p), from.cross(p));
-    let mut best_pa = pseudo_angle(relative(target));
-    let mut best: Option<(Obstacle, Vec2, Vec2, bool)> = None;
+    // Angular order counter-clockwise from `from` is the order of pseudo-angles
+    // measured from `pseudo_angle(from)` modulo 4 (the pseudo-angle is a strictly
+    // increasing map of the polar angle onto [0, 4)).
+    let pa_from = pseudo_angle(from);
+    let relative = |pa: f64| {
+        let d = pa - pa_from;
+        if d < 0.0 { d + 4.0 } else { d }
+    };
+    let mut best_pa = relative(pseudo_angle(target));
+    let mut best: Option<(&Corner, bool)> = None;
     for c in source.corners(disc) {
-        let mut pa = pseudo_angle(relative(c.entry));
+        let mut pa = relative(c.entry_pa);
         let mut forced = false;
         if pa > 4.0 - BEHIND_TOLERANCE && Some(c.next.id) != arrived_from && allow_immediate {
             pa = 0.0;
             forced = true;
         }
-        let better = pa < best_pa || (pa == best_pa && best.as_ref().is_none_or(|(b, ..)| c.next.id < b.id));
-        if better {
+        if pa < best_pa || (pa == best_pa && best.is_none_or(|(b, _)| c.next.id < b.next.id)) {
             best_pa = pa;
-            best = Some((c.next, c.entry, c.continue_from, forced));
+            best = Some((c, forced));
         }
     }
     match best {
-        Some((next, entry, continue_from, forced)) => {
-            let duration = if forced { 0.0 } else { ccw_angle(from, entry) };
-            (duration, SlideEnd::Corner { next, from: continue_from })
+        Some((c, forced)) => {
+            let duration = if forced { 0.0 } else { ccw_angle(from, c.entry) };
+            (duration, SlideEnd::Corner { next: c.next, from: c.continue_from })
         }
         None => (ccw_angle(from, target), SlideEnd::Exit { at: target }),
     }

@@ -232,13 +232,15 @@ impl Time {
             ord => ord,
         }
     }
+    /// `self < o` (times are never NaN; a signed zero in `lo` is just zero).
     #[inline]
     pub fn lt(self, o: Time) -> bool {
-        self.total_cmp(&o) == Ordering::Less
+        self.hi < o.hi || (self.hi == o.hi && self.lo < o.lo)
     }
+    /// `self <= o`.
     #[inline]
     pub fn le(self, o: Time) -> bool {
-        self.total_cmp(&o) != Ordering::Greater
+        self.hi < o.hi || (self.hi == o.hi && self.lo <= o.lo)
     }
     #[inline]
     pub fn min(self, o: Time) -> Time {

@@ -216,9 +216,7 @@ pub struct Corner {
 pub fn scan_corners<S: ObstacleSource>(source: &mut S, disc: &Obstacle, out: &mut Vec<Corner>) {
     out.clear();
     source.visit(Aabb::around(disc.centre, 2.0 + 1e-9), None, |o: &Obstacle| {
-        if o.id == disc.id {
-            return;
-        }
+        // The disc itself (and a coincident twin) has d2 == 0 exactly.
         let offset = o.centre - disc.centre;
         let d2 = offset.norm2();
         if d2 >= 4.0 || d2 == 0.0 {

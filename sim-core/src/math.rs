@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use std::cmp::Ordering;
 use std::ops::{Add, Mul, Neg, Sub};
 
-pub use std::f64::consts::{PI, TAU};
+pub use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 /// `sin(x)` and `cos(x)` via libm (bit-reproducible across platforms).
 #[inline]
@@ -18,10 +18,24 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     libm::sincos(x)
 }
 
-/// `atan2(y, x)` via libm.
+/// `atan2(y, x)` in `[-pi, pi]`: libm's `atan` on the octant-reduced ratio (the
+/// reduction libm's own `atan2` does, without its special-case dispatch); zeros,
+/// infinities and NaN go to libm's `atan2`.
 #[inline]
 pub fn atan2(y: f64, x: f64) -> f64 {
-    libm::atan2(y, x)
+    const PI_LO: f64 = 1.224_646_799_147_353_2e-16;
+    let (ax, ay) = (x.abs(), y.abs());
+    if !(ax < f64::INFINITY && ay < f64::INFINITY) || (ax == 0.0 && ay == 0.0) {
+        return libm::atan2(y, x);
+    }
+    let a = if ay <= ax {
+        let a = libm::atan(ay / ax);
+        if x < 0.0 { PI - (a - PI_LO) } else { a }
+    } else {
+        let a = libm::atan(ax / ay);
+        if x < 0.0 { FRAC_PI_2 + a } else { FRAC_PI_2 - a }
+    };
+    if y < 0.0 || (y == 0.0 && y.is_sign_negative()) { -a } else { a }
 }
 
 /// `exp(x)` via libm.
@@ -290,6 +304,24 @@ mod tests {
             assert!(p > prev, "not increasing at angle {a}: {p} <= {prev}");
             assert!((0.0..4.0).contains(&p));
             prev = p;
+        }
+    }
+
+    #[test]
+    fn atan2_agrees_with_libm() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let a = -PI + TAU * (i as f64 + 0.5) / 200_000.0;
+            for r in [1e-300, 1e-8, 1.0, 3e7, 1e300] {
+                let (s, c) = sin_cos(a);
+                let (y, x) = (r * s, r * c);
+                let (ours, theirs) = (atan2(y, x), libm::atan2(y, x));
+                worst = worst.max((ours - theirs).abs() / theirs.abs().max(1e-300));
+            }
+        }
+        assert!(worst <= 4.0 * f64::EPSILON, "worst relative difference {worst}");
+        for (y, x) in [(0.0, 1.0), (-0.0, 1.0), (0.0, -1.0), (-0.0, -1.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 0.0)] {
+            assert_eq!(atan2(y, x).to_bits(), libm::atan2(y, x).to_bits(), "({y}, {x})");
         }
     }
 

@@ -23,6 +23,7 @@ use crate::params::{Params, Radius, SHORTEST_LAG};
 use serde::{Deserialize, Serialize};
 use std::cmp::{Ordering, Reverse};
 use std::collections::BinaryHeap;
+use std::collections::binary_heap::PeekMut;
 
 /// Origins per lag for the long-lag TA streams.
 pub const ORIGINS_PER_LAG: u64 = 4;
@@ -205,8 +206,15 @@ impl PartialOrd for QueueKey {
     }
 }
 impl Ord for QueueKey {
+    #[inline]
     fn cmp(&self, o: &Self) -> Ordering {
-        self.0.total_cmp(&o.0).then(self.1.cmp(&o.1))
+        if self.0.lt(o.0) {
+            Ordering::Less
+        } else if o.0.lt(self.0) {
+            Ordering::Greater
+        } else {
+            self.1.cmp(&o.1)
+        }
     }
 }
 
@@ -352,11 +360,21 @@ impl Sampler {
 
     /// Records the position at [`Sampler::next_time`].
     pub fn record(&mut self, x: Vec2) {
-        let Some(Reverse(QueueKey(_, id))) = self.queue.pop() else {
+        let Some(&Reverse(QueueKey(_, id))) = self.queue.peek() else {
             return;
         };
         self.apply(id, x);
-        self.schedule(id);
+        // The stream's next sample replaces it at the top: one sift-down instead of
+        // a pop and a push.
+        let next = self.stream_time(id);
+        if let Some(mut top) = self.queue.peek_mut() {
+            match next {
+                Some(t) => *top = Reverse(QueueKey(t, id)),
+                None => {
+                    PeekMut::pop(top);
+                }
+            }
+        }
     }
 
     fn apply(&mut self, id: u32, x: Vec2) {

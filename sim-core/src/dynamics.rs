@@ -33,26 +33,44 @@ pub fn find_free_end<S: ObstacleSource>(
     horizon: f64,
     allow_immediate: bool,
 ) -> FreeEnd {
+    // Cheap necessary conditions for a hit, before the exact test, with a relative
+    // margin far above the rounding of either: a circle only meets discs whose centres
+    // lie in the annulus R - 1 <= |O - C| <= R + 1 around its centre C; a line only
+    // those within distance 1 of it, and not behind its start.
+    if orbit.curvature > 0.0 {
+        let r = orbit.radius();
+        let outer = (r + 1.0) * (r + 1.0) * (1.0 + 1e-9);
+        let inner = if r > 1.0 { (r - 1.0) * (r - 1.0) * (1.0 - 1e-9) } else { f64::NEG_INFINITY };
+        let centre = orbit.centre();
+        search_free_end(source, orbit, departed, horizon, allow_immediate, |o: Vec2| {
+            let d2 = (o - centre).norm2();
+            d2 <= outer && d2 >= inner
+        })
+    } else {
+        let (start, v) = (orbit.start, orbit.velocity);
+        search_free_end(source, orbit, departed, horizon, allow_immediate, |o: Vec2| {
+            let q = o - start;
+            q.cross(v).abs() <= 1.0 + 1e-9 && q.dot(v) >= -1.0 - 1e-9
+        })
+    }
+}
+
+fn search_free_end<S: ObstacleSource>(
+    source: &mut S,
+    orbit: &Orbit,
+    departed: Option<ObstacleId>,
+    horizon: f64,
+    allow_immediate: bool,
+    may_hit: impl Fn(Vec2) -> bool,
+) -> FreeEnd {
     let full_turn = if orbit.curvature > 0.0 { TAU * orbit.radius() } else { f64::INFINITY };
     if source.disorder().is_empty() {
         return if full_turn <= horizon { FreeEnd::Orbiting } else { FreeEnd::Beyond };
     }
     let limit = full_turn.min(horizon);
     let mut best: Option<(f64, Obstacle)> = None;
-    // A circle can only meet discs whose centres lie in the annulus R - 1 <= |O - C|
-    // <= R + 1 around its centre C: a cheap test before the exact one, with a
-    // relative margin far above the rounding of either.
-    let (centre, annulus) = if orbit.curvature > 0.0 {
-        let r = orbit.radius();
-        let outer = (r + 1.0) * (r + 1.0) * (1.0 + 1e-9);
-        let inner = if r > 1.0 { (r - 1.0) * (r - 1.0) * (1.0 - 1e-9) } else { f64::NEG_INFINITY };
-        (orbit.centre(), (inner, outer))
-    } else {
-        (orbit.start, (f64::NEG_INFINITY, f64::INFINITY))
-    };
     let consider = |o: &Obstacle, best: &mut Option<(f64, Obstacle)>| {
-        let d2 = (o.centre - centre).norm2();
-        if d2 > annulus.1 || d2 < annulus.0 {
+        if !may_hit(o.centre) {
             return;
         }
         let approach = if Some(o.id) == departed { Approach::Departed } else { Approach::Fresh };

@@ -212,6 +212,65 @@ pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
     Ok(ResultsDoc { schema: "meander.results/1", campaign: campaign_name(conn).await?, points: out })
 }
 
+/// Per-task TA curves (each task's latest accepted snapshot, as one group) and, per
+/// grid point, the fraction of tracers that never collided: what `meander report`
+/// needs beyond the merged results.
+pub struct TaskCurveRow {
+    pub task_id: u64,
+    pub density: f64,
+    pub radius: Radius,
+    pub ta: Vec<MsdRow>,
+}
+
+/// Per grid point: (density, radius, fraction of its tracers that never collided).
+pub type NeverCollided = Vec<(f64, Radius, f64)>;
+
+/// What `meander report --dir` reads from a campaign database.
+pub struct CampaignData {
+    /// The `meander.results/1` document, as `meander results --format json` prints it.
+    pub results_json: String,
+    pub curves: Vec<TaskCurveRow>,
+    pub never_collided: NeverCollided,
+}
+
+pub async fn task_curves(conn: &mut SqliteConnection) -> Result<(Vec<TaskCurveRow>, NeverCollided)> {
+    let points = db::load_points(conn).await?;
+    let rows = db::task_rows(conn, true).await?;
+    let mut never = vec![(0u64, 0u64); points.len()];
+    let mut curves = Vec::new();
+    for r in rows {
+        let Some(s) = r.snapshot else { continue };
+        let snap = TaskSnapshot::from_json(&s)
+            .with_context(|| format!("task {}: stored snapshot does not parse", r.task_id))?;
+        let p = points[r.point_id];
+        never[r.point_id].0 += snap.counters.never_collided as u64;
+        never[r.point_id].1 += snap.counters.tracers as u64;
+        curves.push(TaskCurveRow {
+            task_id: r.task_id,
+            density: p.density,
+            radius: p.radius,
+            ta: ensemble_rows(&[&snap.ta]),
+        });
+    }
+    let extras = point_order(&points)
+        .into_iter()
+        .filter(|&i| never[i].1 > 0)
+        .map(|i| (points[i].density, points[i].radius, never[i].0 as f64 / never[i].1 as f64))
+        .collect();
+    Ok((curves, extras))
+}
+
+/// The merged results (as `meander results --format json` prints them) and the
+/// per-task curves of a campaign folder, read from its database.
+pub fn campaign_results(dir: &std::path::Path) -> Result<CampaignData> {
+    runtime()?.block_on(async {
+        let mut conn = db::open_ro(&db_path(dir)).await?;
+        let doc = results_doc(&mut conn).await?;
+        let (curves, never_collided) = task_curves(&mut conn).await?;
+        anyhow::Ok(CampaignData { results_json: serde_json::to_string(&doc)?, curves, never_collided })
+    })
+}
+
 fn runtime() -> Result<tokio::runtime::Runtime> {
     Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
 }

@@ -186,6 +186,16 @@ fn reference() -> &'static str {
         assert!(log.contains("meander results --dir"), "{log}");
         let (done, total) = status_done(&dir);
         assert_eq!((done, total), (4, 4));
+        // The report reads the finished campaign straight from its database,
+        // per-task curves included.
+        let out = root.join("report");
+        let rep = run_ok(Command::new(meander()).arg("report").arg("--dir").arg(&dir).arg("--out").arg(&out));
+        assert!(rep.status.success());
+        for f in ["index.html", "summary.json", "points.csv", "tasks.csv"] {
+            assert!(out.join(f).is_file(), "meander report --dir did not write {f}");
+        }
+        let tasks = std::fs::read_to_string(out.join("tasks.csv")).unwrap();
+        assert_eq!(tasks.lines().count(), 1 + 4, "one line per task:\n{tasks}");
         results(&dir)
     })
 }

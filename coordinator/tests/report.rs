@@ -243,7 +243,7 @@ fn report_refuses_a_wrong_schema_and_explains_dir_failures() {
     let out = meander().arg("report").arg("--results").arg(&f).arg("--out").arg(dir.join("o")).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("meander.results/1"));
-    // --dir goes through `meander results`; whatever that says, the error names it.
+    // --dir reads the campaign database; a folder without one is named in the error.
     let out = meander()
         .arg("report")
         .arg("--dir")
@@ -253,7 +253,8 @@ fn report_refuses_a_wrong_schema_and_explains_dir_failures() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("meander results"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no-such-campaign") && err.contains("meander init"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

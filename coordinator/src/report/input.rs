@@ -6,7 +6,6 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use sim_core::{MsdRow, Radius};
 use std::path::Path;
-use std::process::Command;
 
 /// Schema string of the merged results.
 pub const RESULTS_SCHEMA: &str = "meander.results/1";
@@ -126,30 +125,22 @@ pub fn load_task_curves_file(path: &Path) -> Result<TaskCurvesDoc> {
     serde_json::from_str(&text).with_context(|| format!("{} is not a task-curves document", path.display()))
 }
 
-/// The merged results and per-task curves of a campaign folder.
-///
-/// For now this runs `meander results --dir D --format json` with the current
-/// executable and parses its stdout, which keeps the report independent of the farm's
-/// database code; per-task curves are then empty. The farm wires the per-task curves
-/// (and never-collided fractions) from its database here.
+/// The merged results, per-task curves and never-collided fractions of a campaign
+/// folder, read from its database (with or without a running coordinator).
 pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
-    let exe = std::env::current_exe().context("cannot find the meander executable")?;
-    let out = Command::new(&exe)
-        .arg("results")
-        .arg("--dir")
-        .arg(dir)
-        .args(["--format", "json"])
-        .output()
-        .with_context(|| format!("cannot run {} results", exe.display()))?;
-    if !out.status.success() {
-        bail!(
-            "`meander results --dir {} --format json` failed ({}): {}",
-            dir.display(),
-            out.status,
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    let text = String::from_utf8(out.stdout).context("meander results printed non-UTF-8")?;
-    let results = parse_results(&text).context("from `meander results`")?;
-    Ok(ReportInput::new(results))
+    let data = crate::status_cmd::campaign_results(dir)
+        .with_context(|| format!("cannot read the campaign in {} (is it a `meander init` folder?)", dir.display()))?;
+    let results = parse_results(&data.results_json).context("from the campaign database")?;
+    let mut input = ReportInput::new(results);
+    input.tasks = data
+        .curves
+        .into_iter()
+        .map(|c| TaskCurve { density: c.density, radius: c.radius, task_id: c.task_id, ta: c.ta })
+        .collect();
+    input.extras = data
+        .never_collided
+        .into_iter()
+        .map(|(density, radius, never_collided_fraction)| PointExtra { density, radius, never_collided_fraction })
+        .collect();
+    Ok(input)
 }

@@ -83,6 +83,9 @@ pub struct StatusDoc {
     pub schema: &'static str,
     pub campaign: String,
     pub tasks: TaskCounts,
+    /// Events simulated so far over all tasks (from their latest accepted snapshots):
+    /// an addition to DESIGN.md's keys, for rates in progress displays.
+    pub events: u64,
     pub points: Vec<PointStatus>,
     /// The campaign's SLURM jobs and their states (only when it has any).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -169,10 +172,12 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
             }
         })
         .collect();
+    let events: i64 = sqlx::query_scalar("SELECT COALESCE(SUM(events), 0) FROM tasks").fetch_one(&mut *conn).await?;
     Ok(StatusDoc {
         schema: "meander.status/1",
         campaign: campaign_name(conn).await?,
         tasks: total,
+        events: events.max(0) as u64,
         points,
         slurm_jobs: None,
     })

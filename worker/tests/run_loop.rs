@@ -95,7 +95,9 @@ impl Api for Fake {
 }
 
 fn task(id: u64, density: f64) -> TaskSpec {
-    let params = Params::new(Rule::WallFollow, density, Radius::Finite(2.0), 2e5);
+    // Long enough that a task spans many 20 ms slices even on a fast core, so the stop
+    // after the first report always lands mid-task.
+    let params = Params::new(Rule::WallFollow, density, Radius::Finite(2.0), 2e6);
     TaskSpec {
         task_id: id,
         density,

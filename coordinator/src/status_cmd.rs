@@ -92,22 +92,9 @@ pub struct StatusDoc {
     pub slurm_jobs: Option<Vec<crate::slurm_cmd::SlurmJobStatus>>,
 }
 
-#[derive(Serialize, Debug)]
-pub struct PointResult {
-    pub density: f64,
-    pub radius: Radius,
-    pub tasks_done: u64,
-    pub tracers: u64,
-    pub ea: Vec<MsdRow>,
-    pub ta: Vec<MsdRow>,
-}
-
-#[derive(Serialize, Debug)]
-pub struct ResultsDoc {
-    pub schema: &'static str,
-    pub campaign: String,
-    pub points: Vec<PointResult>,
-}
+/// The `meander.results/1` document: one definition, written here and read by
+/// `meander report`.
+pub use crate::report::input::{RESULTS_SCHEMA, ResultPoint as PointResult, ResultsDoc};
 
 /// The long-time diffusion coefficient of one task: the mean of `MSD(t) / (4 t)`
 /// over the TA lags in the last decade of lags that have data (`t >= t_last / 10`).
@@ -214,7 +201,7 @@ pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
             }
         })
         .collect();
-    Ok(ResultsDoc { schema: "meander.results/1", campaign: campaign_name(conn).await?, points: out })
+    Ok(ResultsDoc { schema: RESULTS_SCHEMA.to_string(), campaign: campaign_name(conn).await?, points: out })
 }
 
 /// Per-task TA curves (each task's latest accepted snapshot, as one group) and, per
@@ -232,8 +219,8 @@ pub type NeverCollided = Vec<(f64, Radius, f64)>;
 
 /// What `meander report --dir` reads from a campaign database.
 pub struct CampaignData {
-    /// The `meander.results/1` document, as `meander results --format json` prints it.
-    pub results_json: String,
+    /// The merged results, as `meander results --format json` prints them.
+    pub results: ResultsDoc,
     pub curves: Vec<TaskCurveRow>,
     pub never_collided: NeverCollided,
 }
@@ -272,7 +259,7 @@ pub fn campaign_results(dir: &std::path::Path) -> Result<CampaignData> {
         let mut conn = db::open_ro(&db_path(dir)).await?;
         let doc = results_doc(&mut conn).await?;
         let (curves, never_collided) = task_curves(&mut conn).await?;
-        anyhow::Ok(CampaignData { results_json: serde_json::to_string(&doc)?, curves, never_collided })
+        anyhow::Ok(CampaignData { results: doc, curves, never_collided })
     })
 }
 

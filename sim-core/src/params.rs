@@ -85,17 +85,19 @@ impl Serialize for Radius {
     }
 }
 
+/// A JSON/TOML value that is a number or a word ("inf", "infinite").
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum NumberOrWord {
+    Number(f64),
+    Word(String),
+}
+
 impl<'de> Deserialize<'de> for Radius {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Radius, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Num(f64),
-            Str(String),
-        }
-        match Raw::deserialize(d)? {
-            Raw::Num(r) => Ok(Radius::from_f64(r)),
-            Raw::Str(s) => Radius::parse(&s).map_err(serde::de::Error::custom),
+        match NumberOrWord::deserialize(d)? {
+            NumberOrWord::Number(r) => Ok(Radius::from_f64(r)),
+            NumberOrWord::Word(s) => Radius::parse(&s).map_err(serde::de::Error::custom),
         }
     }
 }
@@ -141,15 +143,9 @@ impl Serialize for Geometry {
 
 impl<'de> Deserialize<'de> for Geometry {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Geometry, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Num(f64),
-            Str(String),
-        }
-        match Raw::deserialize(d)? {
-            Raw::Num(side) => Ok(Geometry::Periodic { side }),
-            Raw::Str(s) => Geometry::parse(&s).map_err(serde::de::Error::custom),
+        match NumberOrWord::deserialize(d)? {
+            NumberOrWord::Number(side) => Ok(Geometry::Periodic { side }),
+            NumberOrWord::Word(s) => Geometry::parse(&s).map_err(serde::de::Error::custom),
         }
     }
 }

@@ -130,8 +130,7 @@ pub fn load_task_curves_file(path: &Path) -> Result<TaskCurvesDoc> {
 pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
     let data = crate::status_cmd::campaign_results(dir)
         .with_context(|| format!("cannot read the campaign in {} (is it a `meander init` folder?)", dir.display()))?;
-    let results = parse_results(&data.results_json).context("from the campaign database")?;
-    let mut input = ReportInput::new(results);
+    let mut input = ReportInput::new(data.results);
     input.tasks = data
         .curves
         .into_iter()

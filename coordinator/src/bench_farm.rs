@@ -4,6 +4,11 @@
 //! report real snapshots and checkpoints (tiny tracers, so the load is the
 //! coordinator's, not the simulator's). Prints report throughput, latency
 //! percentiles and the coordinator's CPU per report.
+//!
+//! Every report body (snapshot and checkpoint of real tracers at each step) is
+//! prepared before the clock starts, as a load generator prepares its requests: the
+//! simulated workers then only send, so the two shared cores measure the coordinator
+//! rather than the generator's own simulation and JSON encoding.
 
 use crate::folder;
 use crate::init_cmd;
@@ -13,7 +18,7 @@ use hyper::body::Bytes;
 use hyper_util::client::legacy::Client;
 use hyper_util::client::legacy::connect::HttpConnector;
 use hyper_util::rt::TokioExecutor;
-use schemas::{CAMPAIGN_HEADER, CampaignSpec, LeaseResponse, ReportRequest, TaskCheckpoint, TaskSnapshot};
+use schemas::{CAMPAIGN_HEADER, CampaignSpec, LeaseResponse, TaskCheckpoint, TaskSnapshot};
 use sim_core::{NoObserver, RunLimit};
 use std::io::BufRead;
 use std::path::PathBuf;
@@ -43,8 +48,16 @@ pub struct BenchFarmArgs {
 
 type HttpClient = Client<HttpConnector, Full<Bytes>>;
 
+/// One prepared report: the body around the lease id, which is known only at lease time.
+struct PreparedReport {
+    /// `"snapshot":...,"checkpoint":"...","done":...` with the task id and seq.
+    rest: String,
+}
+
 struct Ctx {
     client: HttpClient,
+    /// Per task id, its reports in order.
+    prepared: std::collections::HashMap<u64, Vec<PreparedReport>>,
     url: String,
     token: String,
     deadline: Instant,
@@ -74,7 +87,7 @@ async fn post(ctx: &Ctx, path: &str, body: String) -> Result<Answer> {
 }
 
 /// One simulated worker: lease, report `reports` times, repeat. Returns report latencies (µs).
-async fn worker(ctx: Arc<Ctx>, id: u32, reports: u32) -> Result<Vec<u32>> {
+async fn worker(ctx: Arc<Ctx>, id: u32) -> Result<Vec<u32>> {
     let mut lat = Vec::new();
     let lease_body = format!(r#"{{"worker":"bench-{id}","threads":1}}"#);
     while Instant::now() < ctx.deadline {
@@ -91,24 +104,11 @@ async fn worker(ctx: Arc<Ctx>, id: u32, reports: u32) -> Result<Vec<u32>> {
         }
         ctx.leases.fetch_add(1, Ordering::Relaxed);
         let lease: LeaseResponse = serde_json::from_slice(&a.body)?;
-        let task = &lease.task;
-        let mut run: Vec<_> = (0..task.tracers).map(|j| task.new_tracer(j)).collect::<Result<_, _>>()?;
-        for seq in 1..=reports {
-            let until = task.params.time * seq as f64 / reports as f64;
-            let done = seq == reports;
-            for (t, c) in run.iter_mut() {
-                let limit = RunLimit { until: (!done).then_some(until), max_events: None };
-                t.run(c, limit, &mut NoObserver);
-            }
-            let tracers: Vec<_> = run.iter().map(|(t, _)| t.clone()).collect();
-            let body = serde_json::to_string(&ReportRequest {
-                lease_id: lease.lease_id.clone(),
-                task_id: task.task_id,
-                seq: seq as u64,
-                snapshot: TaskSnapshot::of(task.task_id, &tracers),
-                checkpoint: TaskCheckpoint::new(task.task_id, tracers).to_json(),
-                done,
-            })?;
+        let steps = ctx.prepared.get(&lease.task.task_id).context("leased a task that was not prepared")?;
+        let lease_id = serde_json::to_string(&lease.lease_id)?;
+        for (seq, step) in steps.iter().enumerate() {
+            let done = seq + 1 == steps.len();
+            let body = format!("{{\"lease_id\":{lease_id},{}}}", step.rest);
             ctx.bytes.fetch_add(body.len() as u64, Ordering::Relaxed);
             let t0 = Instant::now();
             let a = post(&ctx, "/v1/report", body).await?;
@@ -183,7 +183,8 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     let url = line.split_whitespace().find(|w| w.starts_with("http://")).context("serve printed no URL")?.to_string();
     let token = folder::read_token(&dir)?;
     let pid = child.id();
-    let result = rt.block_on(drive(&a, url, token, pid));
+    let prepared = prepare(&spec, a.reports_per_task)?;
+    let result = rt.block_on(drive(&a, url, token, pid, prepared));
     // SAFETY: SIGTERM to the child we started.
     unsafe { libc::kill(pid as i32, libc::SIGTERM) };
     let _ = child.wait();
@@ -193,11 +194,57 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     result
 }
 
-async fn drive(a: &BenchFarmArgs, url: String, token: String, pid: u32) -> Result<()> {
+/// Runs every task's tracers through `reports` steps and encodes each step's report
+/// (all but the lease id), on all cores, before the clock starts.
+fn prepare(spec: &CampaignSpec, reports: u32) -> Result<std::collections::HashMap<u64, Vec<PreparedReport>>> {
+    use rayon::prelude::*;
+    let points = spec.points();
+    let reports = reports.max(1);
+    let started = Instant::now();
+    let prepared = schemas::enumerate_tasks(spec)
+        .par_iter()
+        .map(|k| -> Result<(u64, Vec<PreparedReport>)> {
+            let task = spec.task_spec(k.task_id, points[k.point], k.seed_index);
+            let mut run: Vec<_> = (0..task.tracers).map(|j| task.new_tracer(j)).collect::<Result<_, _>>()?;
+            let mut steps = Vec::with_capacity(reports as usize);
+            for seq in 1..=reports {
+                let done = seq == reports;
+                let until = task.params.time * seq as f64 / reports as f64;
+                for (t, c) in run.iter_mut() {
+                    t.run(c, RunLimit { until: (!done).then_some(until), max_events: None }, &mut NoObserver);
+                }
+                let tracers: Vec<_> = run.iter().map(|(t, _)| t.clone()).collect();
+                let snapshot = serde_json::to_string(&TaskSnapshot::of(task.task_id, &tracers))?;
+                let checkpoint = serde_json::to_string(&TaskCheckpoint::new(task.task_id, tracers).to_json())?;
+                let rest = format!(
+                    "\"task_id\":{},\"seq\":{seq},\"snapshot\":{snapshot},\"checkpoint\":{checkpoint},\"done\":{done}",
+                    task.task_id
+                );
+                steps.push(PreparedReport { rest });
+            }
+            Ok((task.task_id, steps))
+        })
+        .collect::<Result<std::collections::HashMap<_, _>>>()?;
+    println!(
+        "prepared {} reports in {:.1} s (not timed)",
+        prepared.len() as u64 * reports as u64,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(prepared)
+}
+
+async fn drive(
+    a: &BenchFarmArgs,
+    url: String,
+    token: String,
+    pid: u32,
+    prepared: std::collections::HashMap<u64, Vec<PreparedReport>>,
+) -> Result<()> {
     let client: HttpClient =
         Client::builder(TokioExecutor::new()).pool_max_idle_per_host(a.workers as usize + 16).build_http();
     let ctx = Arc::new(Ctx {
         client,
+        prepared,
         url,
         token,
         deadline: Instant::now() + Duration::from_secs(a.max_seconds),
@@ -210,7 +257,7 @@ async fn drive(a: &BenchFarmArgs, url: String, token: String, pid: u32) -> Resul
     let cpu0 = process_cpu(pid).unwrap_or(0.0);
     let self0 = process_cpu(std::process::id()).unwrap_or(0.0);
     let t0 = Instant::now();
-    let handles: Vec<_> = (0..a.workers).map(|i| tokio::spawn(worker(ctx.clone(), i, a.reports_per_task))).collect();
+    let handles: Vec<_> = (0..a.workers).map(|i| tokio::spawn(worker(ctx.clone(), i))).collect();
     let mut lat = Vec::new();
     let mut errors = 0;
     for h in handles {

@@ -9,10 +9,12 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+// Tasks of a second or more on one core, so a signal sent after a progress line
+// always lands mid-task (with 1.2e6 a fast core could finish the task in between).
 const SPEC: &str = r#"
 name = "e2e"
 rule = "wall-follow"
-time = 1.2e6
+time = 4e6
 box = "infinite"
 [grid]
 density = [0.1, 0.3]

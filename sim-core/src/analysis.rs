@@ -425,6 +425,15 @@ pub struct DiffusivityFit {
     pub offset: f64,
     /// Its standard error.
     pub offset_err: f64,
+    /// The window fitted and the quality of the fit.
+    #[serde(flatten)]
+    pub window: FitSpan,
+}
+
+/// The lags a fit used and how well the model fits there (shared by the D and l^2
+/// fits; flattened into their JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FitSpan {
     /// First lag of the window.
     pub t_min: f64,
     /// Last lag of the window.
@@ -437,6 +446,12 @@ pub struct DiffusivityFit {
     pub dof: usize,
     /// Whether the window was chosen automatically.
     pub auto_window: bool,
+}
+
+impl FitSpan {
+    fn of(w: &[MsdPoint], chi2: f64, dof: usize, auto_window: bool) -> FitSpan {
+        FitSpan { t_min: w[0].t, t_max: w[w.len() - 1].t, n_points: w.len(), chi2, dof, auto_window }
+    }
 }
 
 /// `D = lim MSD / (4 t)` by a weighted linear fit `MSD = 4 D t + c` over the window.
@@ -454,12 +469,7 @@ pub fn fit_long_time_diffusivity(points: &[MsdPoint], opts: &FitOptions) -> Resu
         d_err: line.b_err / 4.0,
         offset: line.a,
         offset_err: line.a_err,
-        t_min: w[0].t,
-        t_max: w[w.len() - 1].t,
-        n_points: w.len(),
-        chi2: line.chi2,
-        dof: line.dof,
-        auto_window: auto,
+        window: FitSpan::of(w, line.chi2, line.dof, auto),
     })
 }
 
@@ -470,18 +480,9 @@ pub struct PlateauFit {
     pub l2: f64,
     /// Its standard error (Birge-inflated).
     pub l2_err: f64,
-    /// First lag of the window.
-    pub t_min: f64,
-    /// Last lag of the window.
-    pub t_max: f64,
-    /// Points in the window.
-    pub n_points: usize,
-    /// Chi-square of the constant model.
-    pub chi2: f64,
-    /// Degrees of freedom.
-    pub dof: usize,
-    /// Whether the window was chosen automatically.
-    pub auto_window: bool,
+    /// The plateau window and the chi-square of the constant model there.
+    #[serde(flatten)]
+    pub window: FitSpan,
 }
 
 /// `l^2 = lim MSD` as the weighted mean of the MSD over the plateau window.
@@ -500,16 +501,7 @@ pub fn fit_localisation_length(points: &[MsdPoint], opts: &FitOptions) -> Result
     let chi2: f64 = w.iter().map(|p| ((p.msd - l2) / sigma(p)).powi(2)).sum();
     let dof = w.len() - 1;
     let birge = (chi2 / dof as f64).sqrt().max(1.0);
-    Ok(PlateauFit {
-        l2,
-        l2_err: birge / sw.sqrt(),
-        t_min: w[0].t,
-        t_max: w[w.len() - 1].t,
-        n_points: w.len(),
-        chi2,
-        dof,
-        auto_window: auto,
-    })
+    Ok(PlateauFit { l2, l2_err: birge / sw.sqrt(), window: FitSpan::of(w, chi2, dof, auto) })
 }
 
 /// Growth exponent over the last two decades: `log(M_1 / M_0) / log(t_1 / t_0)`, where

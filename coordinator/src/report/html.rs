@@ -75,9 +75,9 @@ figcaption {{ font-size: 14px; max-width: 900px; }}
             p.tracers,
             state,
             pm(d.map(|f| (f.d, f.d_err))),
-            d.map_or("–".into(), |f| format!("{:.3e}–{:.3e}", f.t_min, f.t_max)),
+            d.map_or("–".into(), |f| format!("{:.3e}–{:.3e}", f.window.t_min, f.window.t_max)),
             pm(l.map(|f| (f.l2, f.l2_err))),
-            l.map_or("–".into(), |f| format!("{:.3e}–{:.3e}", f.t_min, f.t_max)),
+            l.map_or("–".into(), |f| format!("{:.3e}–{:.3e}", f.window.t_min, f.window.t_max)),
             p.never_collided_fraction.map_or("–".into(), |x| format!("{x:.4}")),
             esc(&reason),
         );

@@ -132,16 +132,16 @@ fn long_time_diffusivity_of_a_persistent_walk() {
     // D = tau / 2 = 0.5, offset -2 tau^2 = -2, exact for t >> tau.
     let pts = curve(1e5, 1e-4, persistent(1.0));
     let fit = fit_long_time_diffusivity(&pts, &FitOptions::diffusive()).unwrap();
-    assert!(fit.auto_window);
+    assert!(fit.window.auto_window);
     assert!((fit.d - 0.5).abs() < 1e-9, "{fit:?}");
     assert!((fit.offset + 2.0).abs() < 1e-4, "{fit:?}");
     // The automatic window is the last two decades (max_decades).
-    assert!((fit.t_min - 1e3).abs() < 1e-6 && (fit.t_max - 1e5).abs() < 1e-6);
-    assert_eq!(fit.n_points, 21);
+    assert!((fit.window.t_min - 1e3).abs() < 1e-6 && (fit.window.t_max - 1e5).abs() < 1e-6);
+    assert_eq!(fit.window.n_points, 21);
     // An explicit window.
     let o = FitOptions { window: FitWindow::Range { t_min: 100.0, t_max: 1000.0 }, ..FitOptions::diffusive() };
     let fit = fit_long_time_diffusivity(&pts, &o).unwrap();
-    assert!(!fit.auto_window && fit.n_points == 11 && (fit.d - 0.5).abs() < 1e-9);
+    assert!(!fit.window.auto_window && fit.window.n_points == 11 && (fit.d - 0.5).abs() < 1e-9);
 }
 
 #[test]
@@ -169,11 +169,11 @@ fn diffusivity_fit_refuses_non_diffusive_data() {
 fn localisation_length_of_a_saturating_curve() {
     let pts = curve(1e5, 1e-3, saturating(5.0, 10.0));
     let fit = fit_localisation_length(&pts, &FitOptions::plateau()).unwrap();
-    assert!(fit.auto_window);
+    assert!(fit.window.auto_window);
     assert!((fit.l2 - 5.0).abs() < 3.0 * fit.l2_err, "{fit:?}");
     assert!(fit.l2_err < 1e-3 * 5.0);
     // The window starts where exp(-t/tau) is below the errors: after ~5 tau.
-    assert!(fit.t_min > 50.0, "{fit:?}");
+    assert!(fit.window.t_min > 50.0, "{fit:?}");
 }
 
 #[test]

@@ -10,8 +10,8 @@ use crate::{db, folder};
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use slurm::{
-    ArrayPart, CoordinatorJobSpec, JobState, QueueEntry, SlurmCli, SlurmCommands, TimeLimit, WorkerJobSpec,
-    render_coordinator_script, render_worker_script, split_array,
+    ArrayPart, CoordinatorJobSpec, JobResources, JobState, QueueEntry, SlurmCli, SlurmCommands, TimeLimit,
+    WorkerJobSpec, render_coordinator_script, render_worker_script, split_array,
 };
 use sqlx::{Connection, SqliteConnection};
 use std::collections::{BTreeMap, HashSet, VecDeque};
@@ -191,17 +191,32 @@ fn extra_lines(extra: &[String]) -> Vec<String> {
     lines
 }
 
+/// The `#SBATCH` resources both kinds of job take from the command line.
+fn job_resources(
+    name: &str,
+    time: TimeLimit,
+    where_: &Placement,
+    cpus_per_task: u32,
+    signal_lead: u32,
+    extra: &[String],
+) -> JobResources {
+    JobResources {
+        partition: where_.partition.clone(),
+        account: where_.account.clone(),
+        mem: where_.mem.clone(),
+        cpus_per_task,
+        signal_lead_seconds: signal_lead,
+        extra_sbatch_lines: extra_lines(extra),
+        ..JobResources::new(name, time)
+    }
+}
+
 /// The worker job spec for `total` workers of campaign `dir` (absolute).
 fn worker_spec(job: &WorkerJobArgs, dir: &Path, worker: PathBuf, total: u64) -> WorkerJobSpec {
     let mut spec = WorkerJobSpec::for_campaign(dir, worker, job.time, total);
-    spec.job_name = job.job_name.clone();
     spec.throttle = job.throttle;
-    spec.partition = job.where_.partition.clone();
-    spec.account = job.where_.account.clone();
-    spec.cpus_per_task = job.cpus_per_task;
-    spec.mem = job.where_.mem.clone();
-    spec.signal_lead_seconds = job.signal_lead;
-    spec.extra_sbatch_lines = extra_lines(&job.extra);
+    spec.resources =
+        job_resources(&job.job_name, job.time, &job.where_, job.cpus_per_task, job.signal_lead, &job.extra);
     spec
 }
 
@@ -386,13 +401,9 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
     let exe = std::env::current_exe().context("cannot find the meander executable")?;
     let exe = exe.canonicalize().unwrap_or(exe);
     let mut spec = CoordinatorJobSpec::for_campaign(&dir, exe, a.time);
-    spec.partition = a.where_.partition.clone();
-    spec.account = a.where_.account.clone();
-    spec.mem = a.where_.mem.clone();
-    spec.cpus_per_task = a.cpus_per_task;
+    let name = spec.resources.job_name.clone();
+    spec.resources = job_resources(&name, a.time, &a.where_, a.cpus_per_task, a.signal_lead, &a.extra);
     spec.port = a.port;
-    spec.signal_lead_seconds = a.signal_lead;
-    spec.extra_sbatch_lines = extra_lines(&a.extra);
     let script = render_coordinator_script(&spec)?;
     if a.dry_run {
         out.write_all(script.as_bytes())?;
@@ -679,7 +690,7 @@ pub fn autoscale_step(
             dir,
             slurm,
             &[(workers, script)],
-            spec.time_limit,
+            spec.resources.time_limit,
             "autoscale",
             &mut std::io::sink(),
         ));

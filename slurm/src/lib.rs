@@ -26,7 +26,7 @@ pub use command::{CommandError, SlurmCli, SlurmCommands};
 pub use config::{ConfigError, SlurmConfig};
 pub use jobs::{ArrayPart, JobInfo, JobParseError, JobRef, JobState, QueueEntry, SacctEntry, SubmittedJob};
 pub use script::{
-    CoordinatorJobSpec, ScriptError, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
-    shell_escape,
+    CoordinatorJobSpec, JobResources, ScriptError, TimeLimit, WorkerJobSpec, render_coordinator_script,
+    render_worker_script, shell_escape,
 };
 pub use walltime::{SlurmEnv, SlurmTimestamp, TimeError, remaining_walltime};

@@ -197,30 +197,15 @@ pub fn shell_escape(s: &str) -> String {
 /// The spec of a worker array job: what `meander slurm submit` turns into sbatch scripts.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct WorkerJobSpec {
-    /// `--job-name`.
-    pub job_name: String,
+    /// Name, time limit, resources, extra lines and signal lead (USR1 to the batch
+    /// shell, forwarded to the worker).
+    #[serde(flatten)]
+    pub resources: JobResources,
     /// How many array elements (workers) in all; see [`crate::split_array`] for
     /// spreading them over several submissions.
     pub array_size: u64,
     /// At most this many elements of one submission run at once (`%K`).
     pub throttle: Option<u32>,
-    /// `--time`.
-    pub time_limit: TimeLimit,
-    /// `--partition`.
-    pub partition: Option<String>,
-    /// `--account`.
-    pub account: Option<String>,
-    /// `--cpus-per-task` (at least 1).
-    pub cpus_per_task: u32,
-    /// `--mem`, e.g. `4G` or `500M`.
-    pub mem: Option<String>,
-    /// More `#SBATCH` lines, with or without the `#SBATCH ` prefix (e.g. `--qos=long`).
-    #[serde(default)]
-    pub extra_sbatch_lines: Vec<String>,
-    /// SLURM sends USR1 to the batch shell about this long before the time limit (it may
-    /// come up to a minute earlier); must be shorter than the time limit.
-    #[serde(default = "default_signal_lead")]
-    pub signal_lead_seconds: u32,
     /// The `meander-worker` binary, as seen from the compute nodes.
     pub worker_command: PathBuf,
     /// The file where the coordinator writes its URL (`D/coordinator.url`); read when
@@ -239,15 +224,35 @@ fn default_signal_lead() -> u32 {
     DEFAULT_SIGNAL_LEAD_SECONDS
 }
 
-impl WorkerJobSpec {
-    /// A spec with the conventional paths of campaign folder `dir`: URL file
-    /// `dir/coordinator.url`, token `dir/token`, logs in `dir/slurm-logs`; job name
-    /// `meander-worker`, one CPU per task, no throttle, default signal lead.
-    pub fn for_campaign(dir: &Path, worker_command: PathBuf, time_limit: TimeLimit, array_size: u64) -> Self {
-        Self {
-            job_name: "meander-worker".into(),
-            array_size,
-            throttle: None,
+/// What both job scripts ask of SLURM: the `#SBATCH` lines they share.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct JobResources {
+    /// `--job-name`.
+    pub job_name: String,
+    /// `--time`.
+    pub time_limit: TimeLimit,
+    /// `--partition`.
+    pub partition: Option<String>,
+    /// `--account`.
+    pub account: Option<String>,
+    /// `--cpus-per-task` (at least 1).
+    pub cpus_per_task: u32,
+    /// `--mem`, e.g. `4G` or `500M`.
+    pub mem: Option<String>,
+    /// More `#SBATCH` lines, with or without the `#SBATCH ` prefix (e.g. `--qos=long`).
+    #[serde(default)]
+    pub extra_sbatch_lines: Vec<String>,
+    /// SLURM signals the batch shell about this long before the time limit (it may come
+    /// up to a minute earlier); must be shorter than the time limit.
+    #[serde(default = "default_signal_lead")]
+    pub signal_lead_seconds: u32,
+}
+
+impl JobResources {
+    /// One CPU, no partition, account or memory request, the default signal lead.
+    pub fn new(job_name: &str, time_limit: TimeLimit) -> JobResources {
+        JobResources {
+            job_name: job_name.into(),
             time_limit,
             partition: None,
             account: None,
@@ -255,6 +260,19 @@ impl WorkerJobSpec {
             mem: None,
             extra_sbatch_lines: Vec::new(),
             signal_lead_seconds: DEFAULT_SIGNAL_LEAD_SECONDS,
+        }
+    }
+}
+
+impl WorkerJobSpec {
+    /// A spec with the conventional paths of campaign folder `dir`: URL file
+    /// `dir/coordinator.url`, token `dir/token`, logs in `dir/slurm-logs`; job name
+    /// `meander-worker`, one CPU per task, no throttle, default signal lead.
+    pub fn for_campaign(dir: &Path, worker_command: PathBuf, time_limit: TimeLimit, array_size: u64) -> Self {
+        Self {
+            resources: JobResources::new("meander-worker", time_limit),
+            array_size,
+            throttle: None,
             worker_command,
             server_url_file: dir.join("coordinator.url"),
             token_file: dir.join("token"),
@@ -268,25 +286,10 @@ impl WorkerJobSpec {
 /// whose login nodes forbid daemons.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct CoordinatorJobSpec {
-    /// `--job-name`.
-    pub job_name: String,
-    /// `--time`.
-    pub time_limit: TimeLimit,
-    /// `--partition`.
-    pub partition: Option<String>,
-    /// `--account`.
-    pub account: Option<String>,
-    /// `--cpus-per-task` (at least 1).
-    pub cpus_per_task: u32,
-    /// `--mem`.
-    pub mem: Option<String>,
-    /// More `#SBATCH` lines.
-    #[serde(default)]
-    pub extra_sbatch_lines: Vec<String>,
-    /// SLURM sends TERM to the batch shell this long before the time limit, which
-    /// forwards it so the coordinator shuts down cleanly.
-    #[serde(default = "default_signal_lead")]
-    pub signal_lead_seconds: u32,
+    /// Name, time limit, resources, extra lines and signal lead (TERM to the batch
+    /// shell, forwarded so the coordinator shuts down cleanly).
+    #[serde(flatten)]
+    pub resources: JobResources,
     /// The `meander` binary.
     pub meander_command: PathBuf,
     /// The campaign folder (`--dir`).
@@ -303,14 +306,7 @@ impl CoordinatorJobSpec {
     /// port 0, logs in `dir/slurm-logs`, default signal lead.
     pub fn for_campaign(dir: &Path, meander_command: PathBuf, time_limit: TimeLimit) -> Self {
         Self {
-            job_name: "meander-coordinator".into(),
-            time_limit,
-            partition: None,
-            account: None,
-            cpus_per_task: 1,
-            mem: None,
-            extra_sbatch_lines: Vec::new(),
-            signal_lead_seconds: DEFAULT_SIGNAL_LEAD_SECONDS,
+            resources: JobResources::new("meander-coordinator", time_limit),
             meander_command,
             campaign_dir: dir.to_path_buf(),
             port: 0,
@@ -350,21 +346,18 @@ fn check_mem(mem: &str) -> Result<(), ScriptError> {
 
 /// The `#SBATCH` lines both scripts share.
 struct Header<'a> {
-    job_name: &'a str,
-    time_limit: TimeLimit,
-    partition: Option<&'a str>,
-    account: Option<&'a str>,
-    cpus_per_task: u32,
-    mem: Option<&'a str>,
+    resources: &'a JobResources,
     output: String,
-    signal: String,
-    extra: &'a [String],
+    /// The signal SLURM sends before the time limit (`B:USR1` or `B:TERM`).
+    signal: &'a str,
 }
 
 impl Header<'_> {
     fn render(&self, out: &mut String, array: Option<String>) -> Result<(), ScriptError> {
-        check_line_text("job_name", self.job_name)?;
-        if self.cpus_per_task == 0 {
+        let r = self.resources;
+        check_signal_lead(r.signal_lead_seconds, r.time_limit)?;
+        check_line_text("job_name", &r.job_name)?;
+        if r.cpus_per_task == 0 {
             return Err(invalid("cpus_per_task", "it must be at least 1"));
         }
         let mut line = |s: String| {
@@ -372,29 +365,29 @@ impl Header<'_> {
             out.push_str(&s);
             out.push('\n');
         };
-        line(format!("--job-name={}", shell_escape(self.job_name)));
+        line(format!("--job-name={}", shell_escape(&r.job_name)));
         if let Some(array) = array {
             line(format!("--array={array}"));
         }
-        line(format!("--time={}", self.time_limit.to_sbatch()));
+        line(format!("--time={}", r.time_limit.to_sbatch()));
         line("--nodes=1".into());
         line("--ntasks=1".into());
-        line(format!("--cpus-per-task={}", self.cpus_per_task));
-        if let Some(p) = self.partition {
+        line(format!("--cpus-per-task={}", r.cpus_per_task));
+        if let Some(p) = r.partition.as_deref() {
             check_line_text("partition", p)?;
             line(format!("--partition={}", shell_escape(p)));
         }
-        if let Some(a) = self.account {
+        if let Some(a) = r.account.as_deref() {
             check_line_text("account", a)?;
             line(format!("--account={}", shell_escape(a)));
         }
-        if let Some(m) = self.mem {
+        if let Some(m) = r.mem.as_deref() {
             check_mem(m)?;
             line(format!("--mem={m}"));
         }
         line(format!("--output={}", shell_escape(&self.output)));
-        line(self.signal.clone());
-        for extra in self.extra {
+        line(format!("--signal={}@{}", self.signal, r.signal_lead_seconds));
+        for extra in &r.extra_sbatch_lines {
             check_line_text("extra_sbatch_lines", extra)?;
             let option = extra.trim().strip_prefix("#SBATCH").map(str::trim_start).unwrap_or(extra.trim());
             if !option.starts_with('-') {
@@ -473,30 +466,23 @@ pub fn render_worker_script(spec: &WorkerJobSpec, array_range: (u64, u64)) -> Re
         Some(k) => format!("{start}-{end}%{k}"),
         None => format!("{start}-{end}"),
     };
-    check_signal_lead(spec.signal_lead_seconds, spec.time_limit)?;
     let threads = match spec.threads {
         Some(0) => return Err(invalid("threads", "it must be at least 1")),
         Some(t) => t.to_string(),
-        None => format!("${{SLURM_CPUS_PER_TASK:-{}}}", spec.cpus_per_task),
+        None => format!("${{SLURM_CPUS_PER_TASK:-{}}}", spec.resources.cpus_per_task),
     };
     let worker = shell_escape(path_text("worker_command", &spec.worker_command)?);
     let url_file = shell_escape(path_text("server_url_file", &spec.server_url_file)?);
     let token = shell_escape(path_text("token_file", &spec.token_file)?);
     let header = Header {
-        job_name: &spec.job_name,
-        time_limit: spec.time_limit,
-        partition: spec.partition.as_deref(),
-        account: spec.account.as_deref(),
-        cpus_per_task: spec.cpus_per_task,
-        mem: spec.mem.as_deref(),
+        resources: &spec.resources,
         output: output_pattern("log_dir", &spec.log_dir, "worker-%A_%a.out")?,
-        signal: format!("--signal=B:USR1@{}", spec.signal_lead_seconds),
-        extra: &spec.extra_sbatch_lines,
+        signal: "B:USR1",
     };
 
     let mut out = String::from("#!/bin/bash\n# meander worker array job, generated by meander (slurm crate).\n");
     header.render(&mut out, Some(array))?;
-    let lead = spec.signal_lead_seconds;
+    let lead = spec.resources.signal_lead_seconds;
     let tries = URL_WAIT_SECONDS / 5;
     out.push_str(&format!(
         r#"set -euo pipefail
@@ -548,19 +534,12 @@ fi
 /// 0.0.0.0:PORT`, forwarding TERM and USR1 to it as TERM (the pre-timeout signal is
 /// `--signal=B:TERM@lead`).
 pub fn render_coordinator_script(spec: &CoordinatorJobSpec) -> Result<String, ScriptError> {
-    check_signal_lead(spec.signal_lead_seconds, spec.time_limit)?;
     let meander = shell_escape(path_text("meander_command", &spec.meander_command)?);
     let dir = shell_escape(path_text("campaign_dir", &spec.campaign_dir)?);
     let header = Header {
-        job_name: &spec.job_name,
-        time_limit: spec.time_limit,
-        partition: spec.partition.as_deref(),
-        account: spec.account.as_deref(),
-        cpus_per_task: spec.cpus_per_task,
-        mem: spec.mem.as_deref(),
+        resources: &spec.resources,
         output: output_pattern("log_dir", &spec.log_dir, "coordinator-%j.out")?,
-        signal: format!("--signal=B:TERM@{}", spec.signal_lead_seconds),
-        extra: &spec.extra_sbatch_lines,
+        signal: "B:TERM",
     };
     let mut out = String::from("#!/bin/bash\n# meander coordinator job, generated by meander (slurm crate).\n");
     header.render(&mut out, None)?;

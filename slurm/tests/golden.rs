@@ -2,7 +2,9 @@
 //! byte for byte. After an intended change, regenerate with
 //! `UPDATE_GOLDEN=1 cargo test -p slurm --test golden` and review the diff.
 
-use slurm::{CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script};
+use slurm::{
+    CoordinatorJobSpec, JobResources, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
+};
 use std::path::{Path, PathBuf};
 
 fn golden_path(name: &str) -> PathBuf {
@@ -65,16 +67,18 @@ fn limit(s: &str) -> TimeLimit {
 
 pub fn fixed_worker_spec() -> WorkerJobSpec {
     WorkerJobSpec {
-        job_name: "meander-fig3".into(),
+        resources: JobResources {
+            job_name: "meander-fig3".into(),
+            time_limit: limit("1-12:00:00"),
+            partition: Some("compute".into()),
+            account: Some("proj-42".into()),
+            cpus_per_task: 8,
+            mem: Some("4G".into()),
+            extra_sbatch_lines: vec!["--qos=long".into(), "#SBATCH --constraint=avx2".into()],
+            signal_lead_seconds: 300,
+        },
         array_size: 2500,
         throttle: Some(50),
-        time_limit: limit("1-12:00:00"),
-        partition: Some("compute".into()),
-        account: Some("proj-42".into()),
-        cpus_per_task: 8,
-        mem: Some("4G".into()),
-        extra_sbatch_lines: vec!["--qos=long".into(), "#SBATCH --constraint=avx2".into()],
-        signal_lead_seconds: 300,
         worker_command: "/opt/meander/bin/meander-worker".into(),
         server_url_file: "/scratch/me/fig 3's run/coordinator.url".into(),
         token_file: "/scratch/me/fig 3's run/token".into(),
@@ -98,8 +102,8 @@ fn coordinator_script_matches_golden_file() {
         "/opt/meander/bin/meander".into(),
         limit("7-00:00:00"),
     );
-    spec.partition = Some("long".into());
-    spec.mem = Some("2G".into());
+    spec.resources.partition = Some("long".into());
+    spec.resources.mem = Some("2G".into());
     spec.port = 8765;
     match render_coordinator_script(&spec) {
         Ok(script) => check_golden("coordinator.sbatch", &script),

@@ -56,8 +56,8 @@ fn setup(name: &str, seconds: u32) -> PathBuf {
 fn spec(dir: &Path, time: &str, lead: u32, n: u64) -> WorkerJobSpec {
     let limit = TimeLimit::parse(time).unwrap_or_else(|e| panic!("{e}"));
     let mut s = WorkerJobSpec::for_campaign(dir, dir.join("worker"), limit, n);
-    s.job_name = "meander-it".into();
-    s.signal_lead_seconds = lead;
+    s.resources.job_name = "meander-it".into();
+    s.resources.signal_lead_seconds = lead;
     s
 }
 
@@ -207,7 +207,7 @@ fn an_index_at_max_array_size_is_refused_with_slurms_message() {
     let max = cli.scontrol_show_config().map(|c| c.max_array_size().unwrap_or(0)).unwrap_or_else(|e| panic!("{e}"));
     let dir = setup("maxarray", 1);
     let mut s = spec(&dir, "00:05:00", 60, max + 1);
-    s.extra_sbatch_lines = vec!["--hold".into()];
+    s.resources.extra_sbatch_lines = vec!["--hold".into()];
     let script = render_worker_script(&s, (0, max)).unwrap_or_else(|e| panic!("{e}"));
     match cli.submit(&script) {
         Err(CommandError::Failed { stderr, .. }) => {

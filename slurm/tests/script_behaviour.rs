@@ -50,7 +50,7 @@ fn setup(name: &str) -> PathBuf {
 fn worker_script(dir: &Path) -> String {
     let limit = TimeLimit::parse("01:00:00").unwrap_or_else(|e| panic!("{e}"));
     let mut spec = WorkerJobSpec::for_campaign(dir, dir.join("prog"), limit, 4);
-    spec.signal_lead_seconds = 120;
+    spec.resources.signal_lead_seconds = 120;
     render_worker_script(&spec, (0, 3)).unwrap_or_else(|e| panic!("{e}"))
 }
 

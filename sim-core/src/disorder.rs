@@ -283,10 +283,16 @@ impl CellCache {
         CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0 }
     }
 
-    /// Heap bytes held by the cache (for the memory figures in BENCHMARKS.md).
+    /// Heap bytes held by the cache, corner lists included (for the memory figures
+    /// in BENCHMARKS.md).
     pub fn memory_bytes(&self) -> usize {
-        self.slots.len() * std::mem::size_of::<Slot>()
-            + self.slots.iter().map(|s| s.overflow.capacity() * std::mem::size_of::<Obstacle>()).sum::<usize>()
+        let held = |s: &Slot| {
+            s.overflow.capacity() * std::mem::size_of::<Obstacle>()
+                + s.corners.capacity() * std::mem::size_of::<Vec<Corner>>()
+                + s.corners.iter().map(|l| l.capacity() * std::mem::size_of::<Corner>()).sum::<usize>()
+                + s.corners_known.capacity()
+        };
+        self.slots.len() * std::mem::size_of::<Slot>() + self.slots.iter().map(held).sum::<usize>()
     }
 
     #[inline]

@@ -149,11 +149,13 @@ pub fn find_slide_end<S: ObstacleSource>(
 ) -> (f64, SlideEnd) {
     // Angular order counter-clockwise from `from` is the order of pseudo-angles
     // measured from `pseudo_angle(from)` modulo 4 (the pseudo-angle is a strictly
-    // increasing map of the polar angle onto [0, 4)).
+    // increasing map of the polar angle onto [0, 4)). Which corner comes first is
+    // data-dependent and unpredictable, so the common path selects without
+    // branching; exact ties and roundoff contacts behind the start are rare.
     let pa_from = pseudo_angle(from);
     let relative = |pa: f64| {
         let d = pa - pa_from;
-        if d < 0.0 { d + 4.0 } else { d }
+        d + if d < 0.0 { 4.0 } else { 0.0 }
     };
     let mut best_pa = relative(pseudo_angle(target));
     let mut best: Option<(&Corner, bool)> = None;
@@ -164,10 +166,15 @@ pub fn find_slide_end<S: ObstacleSource>(
             pa = 0.0;
             forced = true;
         }
-        if pa < best_pa || (pa == best_pa && best.is_none_or(|(b, _)| c.next.id < b.next.id)) {
-            best_pa = pa;
-            best = Some((c, forced));
+        if pa == best_pa {
+            if best.is_none_or(|(b, _)| c.next.id < b.next.id) {
+                best = Some((c, forced));
+            }
+            continue;
         }
+        let earlier = pa < best_pa;
+        best_pa = if earlier { pa } else { best_pa };
+        best = if earlier { Some((c, forced)) } else { best };
     }
     match best {
         Some((c, forced)) => {

@@ -153,21 +153,24 @@ impl Neg for Vec2 {
 /// decided without `atan2`.
 #[inline]
 pub fn pseudo_angle(v: Vec2) -> f64 {
+    // Quadrant k in 0..4 counter-clockwise from +x; within it `k + t`, `t` in [0, 1)
+    // the share of the next axis' component: y/(x+y), 1 - x/(y-x), 2 - y/(-x-y),
+    // 3 + x/(x-y). Written as selects of one quotient (the same bits as those four
+    // formulas), because the quadrant of a random direction is unpredictable and a
+    // mispredicted branch costs more than the whole computation.
     let (x, y) = (v.x, v.y);
-    if y >= 0.0 {
-        if x >= 0.0 { y / (x + y) } else { 1.0 - x / (-x + y) }
-    } else if x < 0.0 {
-        2.0 - y / (-x - y)
-    } else {
-        3.0 + x / (x - y)
-    }
+    let upper = y >= 0.0;
+    let left = x < 0.0;
+    let numerator = if upper != left { y.abs() } else { x.abs() };
+    let quadrant = 2 * u32::from(!upper) + u32::from(upper == left);
+    quadrant as f64 + numerator / (x.abs() + y.abs())
 }
 
 /// The counter-clockwise angle in `[0, 2 pi)` from unit vector `from` to unit vector `to`.
 #[inline]
 pub fn ccw_angle(from: Vec2, to: Vec2) -> f64 {
     let a = atan2(from.cross(to), from.dot(to));
-    if a < 0.0 { a + TAU } else { a }
+    a + if a < 0.0 { TAU } else { 0.0 }
 }
 
 /// A time as an unevaluated sum `hi + lo` of two doubles (double-double).
@@ -304,6 +307,32 @@ mod tests {
             assert!(p > prev, "not increasing at angle {a}: {p} <= {prev}");
             assert!((0.0..4.0).contains(&p));
             prev = p;
+        }
+    }
+
+    #[test]
+    fn pseudo_angle_equals_its_four_quadrant_formulas() {
+        let by_quadrant = |x: f64, y: f64| {
+            if y >= 0.0 {
+                if x >= 0.0 { y / (x + y) } else { 1.0 - x / (-x + y) }
+            } else if x < 0.0 {
+                2.0 - y / (-x - y)
+            } else {
+                3.0 + x / (x - y)
+            }
+        };
+        let mut state = 0x1234_5678_9abc_def0u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let axes = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (1.0, -0.0), (-1.0, -0.0), (1e-300, -1.0)];
+        for (x, y) in axes.into_iter().chain((0..200_000).map(|_| (next(), next()))) {
+            let v = Vec2::new(x, y);
+            // Equal as numbers (a signed zero may differ, which no comparison sees).
+            assert_eq!(pseudo_angle(v), by_quadrant(x, y), "at ({x}, {y})");
         }
     }
 

@@ -13,6 +13,9 @@ pub struct BenchArgs {
     /// Events to simulate per configuration (and per core in the scaling run).
     #[arg(long, default_value_t = 4_000_000)]
     pub events: u64,
+    /// Tracers per configuration, each given an equal share of the events.
+    #[arg(long, default_value_t = 16)]
+    pub tracers: u64,
     /// Simulated time per tracer (long, as in a real campaign: it sets the lag grid).
     #[arg(long, default_value_t = 1e10)]
     pub time: f64,
@@ -47,28 +50,31 @@ struct Measured {
     checkpoint_bytes: usize,
 }
 
-/// Runs tracers 0, 1, 2, ... of seed 12345 one after the other until `events` events.
-fn measure(params: &Params, events: u64) -> Measured {
-    let started = Instant::now();
+/// Runs tracers 0, 1, ..., `tracers - 1` of seed 12345 one after the other, an
+/// equal share of `events` each. Several tracers, because one alone may end up
+/// trapped on a few discs (at n* = 0.3 some are) and make the cheap events of a
+/// small cage stand for all. Only the event loop is timed (not set-up or the
+/// checkpoint size measurement).
+fn measure(params: &Params, events: u64, tracers: u64) -> Measured {
     let mut m =
         Measured { events: 0, simulated: 0.0, seconds: 0.0, tracer_bytes: 0, cache_bytes: 0, checkpoint_bytes: 0 };
-    for index in 0..64 {
-        if m.events >= events {
-            break;
-        }
+    let tracers = tracers.max(1);
+    for index in 0..tracers {
+        let share = events / tracers + u64::from(index < events % tracers);
         let seeds = simulation_seeds(12345, index);
         let mut cache = CellCache::new(Tracer::disorder_for(params, &seeds));
         let Ok(mut tracer) = Tracer::new(*params, seeds, &mut cache) else {
             break;
         };
-        tracer.run(&mut cache, RunLimit { until: None, max_events: Some(events - m.events) }, &mut NoObserver);
+        let started = Instant::now();
+        tracer.run(&mut cache, RunLimit { until: None, max_events: Some(share) }, &mut NoObserver);
+        m.seconds += started.elapsed().as_secs_f64();
         m.events += tracer.counters().events;
         m.simulated += tracer.time();
         m.tracer_bytes = m.tracer_bytes.max(tracer.memory_bytes());
         m.cache_bytes = m.cache_bytes.max(cache.memory_bytes());
         m.checkpoint_bytes = m.checkpoint_bytes.max(serde_json::to_string(&tracer).map_or(0, |s| s.len()));
     }
-    m.seconds = started.elapsed().as_secs_f64();
     m
 }
 
@@ -84,14 +90,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for (rule, density, radius) in configs {
         let params = Params::new(rule, density, radius, args.time);
         params.validate()?;
-        let single = measure(&params, args.events);
-        // The same work on every core at once.
-        let started = Instant::now();
-        let parallel_events: u64 = std::thread::scope(|s| {
-            let handles: Vec<_> = (0..cores).map(|_| s.spawn(|| measure(&params, args.events).events)).collect();
-            handles.into_iter().filter_map(|h| h.join().ok()).sum()
+        let single = measure(&params, args.events, args.tracers);
+        // The same work on every core at once; its rate is all events over the
+        // slowest core's event-loop time (the loops run side by side).
+        let parallel: Vec<Measured> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..cores).map(|_| s.spawn(|| measure(&params, args.events, args.tracers))).collect();
+            handles.into_iter().filter_map(|h| h.join().ok()).collect()
         });
-        let wall = started.elapsed().as_secs_f64();
+        let parallel_events: u64 = parallel.iter().map(|m| m.events).sum();
+        let wall = parallel.iter().map(|m| m.seconds).fold(1e-9, f64::max);
         let single_rate = single.events as f64 / single.seconds.max(1e-9);
         rows.push(Row {
             rule: rule.name(),

@@ -2,6 +2,7 @@
 //! campaign commands (init, serve, run, status, results, report, slurm) farm them
 //! out.
 
+mod access;
 mod bench_cmd;
 mod bench_farm;
 mod db;

@@ -7,6 +7,7 @@
 //! Everything runs as child processes, each in its own process group so that Ctrl-C
 //! reaches this process only and the shutdown happens in order.
 
+use crate::access::CoordinatorClient;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -137,25 +138,6 @@ fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {
         .with_context(|| format!("cannot open {}", path.display()))
 }
 
-struct Http {
-    agent: ureq::Agent,
-    base: String,
-    auth: String,
-}
-
-impl Http {
-    fn status(&self) -> Result<Status> {
-        let mut resp = self.agent.get(format!("{}/v1/status", self.base)).header("Authorization", &self.auth).call()?;
-        if resp.status().as_u16() != 200 {
-            bail!("GET /v1/status: HTTP {}", resp.status());
-        }
-        Ok(resp.body_mut().read_json()?)
-    }
-    fn health(&self) -> bool {
-        self.agent.get(format!("{}/health", self.base)).call().is_ok_and(|r| r.status().as_u16() == 200)
-    }
-}
-
 fn fmt_duration(secs: f64) -> String {
     if !secs.is_finite() {
         return "?".into();
@@ -224,11 +206,6 @@ pub fn run(a: RunArgs) -> Result<()> {
         .context("cannot start meander serve")?;
     let token = std::fs::read_to_string(dir.join("token"))
         .with_context(|| format!("cannot read {}", dir.join("token").display()))?;
-    let agent: ureq::Agent = ureq::Agent::config_builder()
-        .http_status_as_error(false)
-        .timeout_global(Some(Duration::from_secs(10)))
-        .build()
-        .into();
     let started = Instant::now();
     let http = loop {
         if let Ok(Some(st)) = coordinator.try_wait() {
@@ -240,9 +217,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         if let Ok(u) = std::fs::read_to_string(&url_file)
             && !u.trim().is_empty()
         {
-            let base = u.trim().trim_end_matches('/').to_string();
-            let base = if base.contains("://") { base } else { format!("http://{base}") };
-            let h = Http { agent: agent.clone(), base, auth: format!("Bearer {}", token.trim()) };
+            let h = CoordinatorClient::new(&u, &token);
             if h.health() {
                 break h;
             }
@@ -279,7 +254,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         "campaign {} in {}: coordinator {}, {workers} worker(s) (logs in {}/logs)",
         spec.name,
         dir.display(),
-        http.base,
+        http.base(),
         dir.display()
     );
 
@@ -324,7 +299,7 @@ pub fn run(a: RunArgs) -> Result<()> {
                 *slot = None;
             }
         }
-        match http.status() {
+        match http.get_json::<Status>("/v1/status") {
             Ok(s) => {
                 let sim: f64 = s.points.iter().map(|p| p.simulated_time).sum();
                 let now = Instant::now();

@@ -301,6 +301,38 @@ async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     Ok(ok(&doc))
 }
 
+/// `GET /v1/results`: the merged results, as `meander results --format json` prints them.
+async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
+    authorise(&s, &headers)?;
+    let mut r = s.reader.lock().await;
+    let doc = crate::status_cmd::results_doc(&mut r).await.map_err(ApiError::internal)?;
+    Ok(ok(&doc))
+}
+
+/// `GET /v1/slurm-jobs`: the campaign's recorded SLURM jobs, oldest first.
+async fn slurm_jobs(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
+    authorise(&s, &headers)?;
+    let mut r = s.reader.lock().await;
+    let jobs = crate::slurm_cmd::recorded_jobs(&mut r).await.map_err(ApiError::internal)?;
+    Ok(ok(&jobs))
+}
+
+/// `POST /v1/slurm-jobs`: records a job `meander slurm` submitted, so that the
+/// command never opens the database beside the coordinator.
+async fn record_slurm_job(
+    State(s): State<Arc<Shared>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> ApiResult {
+    let job: crate::slurm_cmd::SlurmJobRecord = parse(&s, &headers, body)?;
+    if let Some(why) = job.invalid() {
+        return Err(ApiError::bad(why));
+    }
+    let mut g = s.inner.lock().await;
+    crate::slurm_cmd::record_job(&mut g.conn, &job, db::now_ms()).await.map_err(ApiError::internal)?;
+    Ok(ok(&OkResponse { ok: true }))
+}
+
 async fn not_found() -> ApiError {
     ApiError(StatusCode::NOT_FOUND, "no such route (see schemas::wire for the API)".into())
 }
@@ -314,6 +346,8 @@ fn router(s: Arc<Shared>) -> Router {
         .route("/v1/release", post(release))
         .route("/v1/fail", post(fail))
         .route("/v1/status", get(status))
+        .route("/v1/results", get(results))
+        .route("/v1/slurm-jobs", get(slurm_jobs).post(record_slurm_job))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(s)

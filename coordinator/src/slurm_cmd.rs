@@ -6,14 +6,15 @@
 //! commands are tested with a fake; the autoscaler's decisions are a pure state
 //! machine ([`Autoscaler`]) fed with observations.
 
+use crate::access::CampaignAccess;
 use crate::{db, folder};
 use anyhow::{Context, Result, bail};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use slurm::{
     ArrayPart, CoordinatorJobSpec, JobResources, JobState, QueueEntry, SlurmCli, SlurmCommands, TimeLimit,
     WorkerJobSpec, render_coordinator_script, render_worker_script, split_array,
 };
-use sqlx::{Connection, SqliteConnection};
+use sqlx::SqliteConnection;
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -151,10 +152,6 @@ pub fn run(a: SlurmArgs) -> Result<()> {
     }
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
-}
-
 /// The campaign folder as an absolute path (compute nodes do not share our cwd).
 fn campaign_dir(dir: &Path) -> Result<PathBuf> {
     let db = dir.join(db::DB_FILE);
@@ -236,36 +233,73 @@ fn max_array_size(slurm: &dyn SlurmCommands, dry_run: bool) -> Result<u64> {
 }
 
 /// One recorded SLURM job of the campaign.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RecordedJob {
     pub job_id: u64,
     pub kind: String,
     pub array_size: u64,
 }
 
-/// What to store about a new job.
-pub struct NewJob<'a> {
-    pub job: &'a slurm::SubmittedJob,
-    pub kind: &'static str,
+/// What is stored about a submitted job (`POST /v1/slurm-jobs` carries it).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SlurmJobRecord {
+    pub job_id: u64,
+    /// `worker` or `coordinator`.
+    pub kind: String,
     pub array_size: u64,
-    pub submitted_by: &'static str,
-    pub time_limit: TimeLimit,
-    pub script: &'a str,
+    /// Which command submitted it (`submit`, `autoscale`, `coordinator`).
+    pub submitted_by: String,
+    /// The time limit as sbatch reads it.
+    pub time_limit: String,
+    pub cluster: Option<String>,
+    pub script: String,
 }
 
-pub async fn record_job(conn: &mut SqliteConnection, j: &NewJob<'_>) -> Result<()> {
+impl SlurmJobRecord {
+    fn new(
+        job: &slurm::SubmittedJob,
+        kind: &str,
+        array_size: u64,
+        by: &str,
+        time_limit: TimeLimit,
+        script: &str,
+    ) -> SlurmJobRecord {
+        SlurmJobRecord {
+            job_id: job.job_id,
+            kind: kind.to_string(),
+            array_size,
+            submitted_by: by.to_string(),
+            time_limit: time_limit.to_sbatch(),
+            cluster: job.cluster.clone(),
+            script: script.to_string(),
+        }
+    }
+
+    /// Why the coordinator refuses to store it, if it does.
+    pub fn invalid(&self) -> Option<String> {
+        if self.kind != "worker" && self.kind != "coordinator" {
+            return Some(format!("kind {:?}: must be \"worker\" or \"coordinator\"", self.kind));
+        }
+        if self.job_id == 0 || self.job_id > i64::MAX as u64 || self.array_size > i64::MAX as u64 {
+            return Some(format!("job id {} or array size {} out of range", self.job_id, self.array_size));
+        }
+        None
+    }
+}
+
+pub async fn record_job(conn: &mut SqliteConnection, j: &SlurmJobRecord, submitted_ms: u64) -> Result<()> {
     sqlx::query(
         "INSERT OR REPLACE INTO slurm_jobs (job_id, kind, array_size, submitted_by, submitted_ms, time_limit, cluster, script)
          VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
     )
-    .bind(j.job.job_id as i64)
-    .bind(j.kind)
+    .bind(j.job_id as i64)
+    .bind(&j.kind)
     .bind(j.array_size as i64)
-    .bind(j.submitted_by)
-    .bind(db::now_ms() as i64)
-    .bind(j.time_limit.to_sbatch())
-    .bind(j.job.cluster.as_deref())
-    .bind(j.script)
+    .bind(&j.submitted_by)
+    .bind(submitted_ms as i64)
+    .bind(&j.time_limit)
+    .bind(j.cluster.as_deref())
+    .bind(&j.script)
     .execute(&mut *conn)
     .await?;
     Ok(())
@@ -287,10 +321,6 @@ pub async fn recorded_jobs(conn: &mut SqliteConnection) -> Result<Vec<RecordedJo
     .fetch_all(&mut *conn)
     .await?;
     Ok(rows.into_iter().map(|(id, kind, n)| RecordedJob { job_id: id as u64, kind, array_size: n as u64 }).collect())
-}
-
-async fn open_for_recording(dir: &Path) -> Result<SqliteConnection> {
-    db::open_rw(&dir.join(db::DB_FILE), false, true).await
 }
 
 /// True if a recorded coordinator job is queued or running (its URL file may not be
@@ -321,12 +351,8 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
             bail!(msg);
         }
     }
-    let rt = runtime()?;
     if !a.dry_run && !dir.join(folder::URL_FILE).exists() {
-        let recorded = rt.block_on(async {
-            let mut conn = db::open_ro(&dir.join(db::DB_FILE)).await?;
-            recorded_jobs(&mut conn).await
-        })?;
+        let recorded = CampaignAccess::Database(dir.join(db::DB_FILE)).recorded_jobs()?;
         if !coordinator_job_active(&recorded, slurm) {
             bail!(
                 "{} is missing: no coordinator is serving this campaign; start `meander serve --dir {}` first, or `meander slurm coordinator --dir {} --time ...`",
@@ -356,11 +382,12 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
         return Ok(Vec::new());
     }
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
-    rt.block_on(submit_scripts(&dir, slurm, &scripts, a.job.time, "submit", out))
+    submit_scripts(&dir, slurm, &scripts, a.job.time, "submit", out)
 }
 
-/// Submits the scripts in order, recording each job as soon as sbatch gives its id.
-async fn submit_scripts(
+/// Submits the scripts in order, recording each job as soon as sbatch gives its id
+/// (through the coordinator if one serves the campaign).
+fn submit_scripts(
     dir: &Path,
     slurm: &dyn SlurmCommands,
     scripts: &[(u64, String)],
@@ -368,7 +395,7 @@ async fn submit_scripts(
     by: &'static str,
     out: &mut dyn Write,
 ) -> Result<Vec<u64>> {
-    let mut conn = open_for_recording(dir).await?;
+    let access = CampaignAccess::for_folder(dir)?;
     let mut ids = Vec::new();
     for (n, script) in scripts {
         let job = match slurm.submit(script) {
@@ -381,17 +408,13 @@ async fn submit_scripts(
                 ));
             }
         };
-        record_job(
-            &mut conn,
-            &NewJob { job: &job, kind: "worker", array_size: *n, submitted_by: by, time_limit, script },
-        )
-        .await
-        .with_context(|| format!("job {} was submitted but could not be recorded", job.job_id))?;
+        access
+            .record_job(&SlurmJobRecord::new(&job, "worker", *n, by, time_limit, script))
+            .with_context(|| format!("job {} was submitted but could not be recorded", job.job_id))?;
         eprintln!("meander slurm: submitted array job {} ({n} workers)", job.job_id);
         writeln!(out, "{}", job.job_id)?;
         ids.push(job.job_id);
     }
-    conn.close().await?;
     Ok(ids)
 }
 
@@ -411,23 +434,9 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
     }
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
     let job = slurm.submit(&script).context("sbatch failed")?;
-    runtime()?.block_on(async {
-        let mut conn = open_for_recording(&dir).await?;
-        record_job(
-            &mut conn,
-            &NewJob {
-                job: &job,
-                kind: "coordinator",
-                array_size: 1,
-                submitted_by: "coordinator",
-                time_limit: a.time,
-                script: &script,
-            },
-        )
-        .await?;
-        conn.close().await?;
-        anyhow::Ok(())
-    })?;
+    CampaignAccess::for_folder(&dir)?
+        .record_job(&SlurmJobRecord::new(&job, "coordinator", 1, "coordinator", a.time, &script))
+        .with_context(|| format!("job {} was submitted but could not be recorded", job.job_id))?;
     eprintln!(
         "meander slurm: submitted coordinator job {}; it writes {} when it starts",
         job.job_id,
@@ -441,7 +450,7 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
 // Status: the campaign's jobs as SLURM sees them.
 
 /// One line of the `slurm_jobs` list in `meander status --json`.
-#[derive(Serialize, Debug, Clone, PartialEq, Eq)]
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq, Eq)]
 pub struct SlurmJobStatus {
     /// As SLURM spells it: `123` (a job), `123_4` (an array element), `123_[5-9%2]`
     /// (the array's pending rest).
@@ -477,8 +486,8 @@ pub fn job_states(recorded: &[RecordedJob], slurm: &dyn SlurmCommands) -> (Vec<S
 }
 
 /// For `meander status`: the campaign's SLURM jobs, or `None` if it has none.
-pub async fn status_section(conn: &mut SqliteConnection) -> Result<Option<(Vec<SlurmJobStatus>, Option<String>)>> {
-    let recorded = recorded_jobs(conn).await?;
+pub fn status_section(access: &CampaignAccess) -> Result<Option<(Vec<SlurmJobStatus>, Option<String>)>> {
+    let recorded = access.recorded_jobs()?;
     if recorded.is_empty() {
         return Ok(None);
     }
@@ -647,14 +656,10 @@ pub fn count_workers(entries: &[QueueEntry], seen_failed: &mut HashSet<String>) 
     (active, failed)
 }
 
-async fn task_counts(dir: &Path) -> Result<(u64, u64, u64)> {
-    let mut conn = db::open_ro(&dir.join(db::DB_FILE)).await?;
-    let rows = sqlx::query_as::<_, (String, i64)>("SELECT state, COUNT(*) FROM tasks GROUP BY state")
-        .fetch_all(&mut conn)
-        .await?;
-    conn.close().await?;
-    let get = |s: &str| rows.iter().find(|r| r.0 == s).map(|r| r.1 as u64).unwrap_or(0);
-    Ok((get("queued"), get("running"), get("failed")))
+/// (queued, running, failed) tasks.
+fn task_counts(access: &CampaignAccess) -> Result<(u64, u64, u64)> {
+    let t = access.status_doc()?.tasks;
+    Ok((t.queued, t.running, t.failed))
 }
 
 /// One look of the autoscale loop: observe, decide, act. Returns the decision.
@@ -664,15 +669,10 @@ pub fn autoscale_step(
     scaler: &mut Autoscaler,
     slurm: &dyn SlurmCommands,
     seen_failed: &mut HashSet<String>,
-    rt: &tokio::runtime::Runtime,
 ) -> Result<Decision> {
-    let ((queued, running, _), recorded) = rt.block_on(async {
-        let counts = task_counts(dir).await?;
-        let mut conn = db::open_ro(&dir.join(db::DB_FILE)).await?;
-        let recorded = recorded_jobs(&mut conn).await?;
-        conn.close().await?;
-        anyhow::Ok((counts, recorded))
-    })?;
+    let access = CampaignAccess::for_folder(dir)?;
+    let (queued, running, _) = task_counts(&access)?;
+    let recorded = access.recorded_jobs()?;
     let ids: Vec<u64> = recorded.iter().filter(|j| j.kind == "worker").map(|j| j.job_id).collect();
     let entries = slurm.squeue(&ids).context("squeue failed")?;
     let (active, newly_failed) = count_workers(&entries, seen_failed);
@@ -686,14 +686,14 @@ pub fn autoscale_step(
     let decision = scaler.decide(&obs);
     if let Decision::Submit { workers } = decision {
         let script = render_worker_script(spec, (0, workers - 1))?;
-        let result = rt.block_on(submit_scripts(
+        let result = submit_scripts(
             dir,
             slurm,
             &[(workers, script)],
             spec.resources.time_limit,
             "autoscale",
             &mut std::io::sink(),
-        ));
+        );
         scaler.submitted(db::now_ms(), result.is_ok());
         if let Err(e) = result {
             eprintln!("meander slurm autoscale: submission failed ({} in a row): {e:#}", scaler.consecutive_failures());
@@ -733,12 +733,11 @@ fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
         backoff_initial_ms: interval.max(1000),
         backoff_max_ms: max_backoff.max(interval),
     });
-    let rt = runtime()?;
     let mut seen_failed = HashSet::new();
     loop {
-        match autoscale_step(&dir, &spec, &mut scaler, slurm, &mut seen_failed, &rt) {
+        match autoscale_step(&dir, &spec, &mut scaler, slurm, &mut seen_failed) {
             Ok(Decision::Finished) => {
-                let (_, _, failed) = rt.block_on(task_counts(&dir))?;
+                let (_, _, failed) = task_counts(&CampaignAccess::for_folder(&dir)?)?;
                 if failed > 0 {
                     println!("meander slurm autoscale: no task left to run ({failed} failed); stopping");
                 } else {
@@ -757,6 +756,11 @@ fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sqlx::Connection;
+
+    fn runtime() -> Result<tokio::runtime::Runtime> {
+        Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
+    }
     use slurm::{CommandError, JobInfo, JobRef, SacctEntry, SlurmConfig, SubmittedJob};
     use std::cell::RefCell;
 
@@ -1024,16 +1028,16 @@ mod tests {
         let rt = runtime().expect("rt");
         let mut seen = HashSet::new();
         // 3 queued tasks, at most 2 workers.
-        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen, &rt).expect("step");
+        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert_eq!(d, Decision::Submit { workers: 2 });
         assert_eq!(fake.scripts.borrow().len(), 1);
         assert!(fake.scripts.borrow()[0].contains("#SBATCH --array=0-1\n"));
         *fake.queue.borrow_mut() = vec![entry("100_[0-1]", "PENDING")];
-        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen, &rt).expect("step");
+        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert_eq!(d, Decision::Wait(WaitReason::Enough));
         // One element failed at once: back off rather than resubmit.
         *fake.queue.borrow_mut() = vec![entry("100_0", "FAILED"), entry("100_1", "RUNNING")];
-        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen, &rt).expect("step");
+        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert!(matches!(d, Decision::Wait(WaitReason::BackingOff { .. })), "{d:?}");
         assert_eq!(fake.scripts.borrow().len(), 1);
         // Every task done: finished.
@@ -1044,7 +1048,7 @@ mod tests {
             anyhow::Ok(())
         })
         .expect("mark done");
-        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen, &rt).expect("step");
+        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert_eq!(d, Decision::Finished);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -1,10 +1,12 @@
-//! `meander status` and `meander results`: read the campaign database directly
-//! (read-only; with or without a running coordinator).
+//! `meander status` and `meander results`: the campaign's progress and merged
+//! results, from its coordinator's API while one serves it, else read-only from the
+//! database ([`crate::access`]); and the queries behind both.
 
+use crate::access::CampaignAccess;
 use crate::db;
 use anyhow::{Context, Result, bail};
 use schemas::{GridPoint, TaskSnapshot};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sim_core::observables::{ensemble_rows, standard_error};
 use sim_core::{MsdAccumulator, MsdRow, Radius};
 use sqlx::SqliteConnection;
@@ -46,7 +48,7 @@ pub struct ResultsArgs {
     pub format: ResultsFormat,
 }
 
-#[derive(Serialize, Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, Default, PartialEq)]
 pub struct TaskCounts {
     pub queued: u64,
     pub running: u64,
@@ -65,7 +67,7 @@ impl TaskCounts {
     }
 }
 
-#[derive(Serialize, Debug)]
+#[derive(Serialize, Deserialize, Debug)]
 pub struct PointStatus {
     pub density: f64,
     pub radius: Radius,
@@ -78,9 +80,9 @@ pub struct PointStatus {
     pub d_err: Option<f64>,
 }
 
-#[derive(Serialize, Debug)]
+#[derive(Serialize, Deserialize, Debug)]
 pub struct StatusDoc {
-    pub schema: &'static str,
+    pub schema: String,
     pub campaign: String,
     pub tasks: TaskCounts,
     /// Events simulated so far over all tasks (from their latest accepted snapshots):
@@ -88,7 +90,7 @@ pub struct StatusDoc {
     pub events: u64,
     pub points: Vec<PointStatus>,
     /// The campaign's SLURM jobs and their states (only when it has any).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slurm_jobs: Option<Vec<crate::slurm_cmd::SlurmJobStatus>>,
 }
 
@@ -161,7 +163,7 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
         .collect();
     let events: i64 = sqlx::query_scalar("SELECT COALESCE(SUM(events), 0) FROM tasks").fetch_one(&mut *conn).await?;
     Ok(StatusDoc {
-        schema: "meander.status/1",
+        schema: "meander.status/1".to_string(),
         campaign: campaign_name(conn).await?,
         tasks: total,
         events: events.max(0) as u64,
@@ -276,12 +278,9 @@ fn opt(v: Option<f64>) -> String {
 }
 
 pub fn run_status(a: StatusArgs) -> Result<()> {
-    let (mut doc, slurm) = runtime()?.block_on(async {
-        let mut conn = db::open_ro(&db_path(&a.dir)).await?;
-        let doc = status_doc(&mut conn).await?;
-        let slurm = crate::slurm_cmd::status_section(&mut conn).await?;
-        anyhow::Ok((doc, slurm))
-    })?;
+    let access = CampaignAccess::for_folder(&a.dir)?;
+    let mut doc = access.status_doc()?;
+    let slurm = crate::slurm_cmd::status_section(&access)?;
     if let Some((jobs, err)) = &slurm {
         if let Some(e) = err {
             eprintln!("meander status: cannot ask SLURM for job states: {e}");
@@ -338,10 +337,7 @@ pub fn run_status(a: StatusArgs) -> Result<()> {
 }
 
 pub fn run_results(a: ResultsArgs) -> Result<()> {
-    let doc = runtime()?.block_on(async {
-        let mut conn = db::open_ro(&db_path(&a.dir)).await?;
-        results_doc(&mut conn).await
-    })?;
+    let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
     match a.format {
         ResultsFormat::Json => outln!("{}", serde_json::to_string(&doc)?),
         ResultsFormat::Csv => {

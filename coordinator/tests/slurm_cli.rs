@@ -7,6 +7,8 @@
 //! `UPDATE_GOLDEN=1 cargo test --release -p coordinator --test slurm_cli` and review
 //! the diff.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -284,4 +286,91 @@ fn clear_errors() {
     let (code, _, err) = run(&bad);
     assert_eq!(code, 2);
     assert!(err.contains("minutes must be below 60"), "{err}");
+}
+
+/// While a coordinator serves the campaign, `meander slurm` records its jobs and
+/// `meander status` / `results` read through the coordinator's API: shown by running
+/// them on a second view of the folder whose `campaign.db` is garbage (as a login
+/// node must treat a database another node writes over NFS), which any of them would
+/// fail on had it opened the file.
+#[test]
+fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
+    let env = Env::with_campaign("via-api");
+    let server = common::Server::start(&env.dir, &[]);
+    let view = env.root.join("view");
+    std::fs::create_dir_all(&view).expect("view");
+    for f in ["coordinator.url", "token"] {
+        std::fs::copy(env.dir.join(f), view.join(f)).expect("copy");
+    }
+    std::fs::write(view.join("campaign.db"), "not a database: do not open").expect("garbage db");
+    let v = view.to_str().expect("utf-8");
+
+    let (code, out, err) = env.meander(&[
+        "slurm",
+        "submit",
+        "--dir",
+        v,
+        "--jobs",
+        "3",
+        "--time",
+        "00:30:00",
+        "--cpus-per-task",
+        "1",
+        "--worker",
+        "/bin/true",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(out, "500\n");
+    let (code, out, err) = env.meander(&["slurm", "coordinator", "--dir", v, "--time", "01:00:00"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(out, "501\n");
+
+    std::fs::write(env.root.join("queue"), "500_[0-2]|PENDING|Priority\n").expect("queue");
+    let (code, out, err) = env.meander(&["status", "--dir", v, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let st: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
+    assert_eq!(st["tasks"]["queued"], 4, "{out}");
+    let jobs: Vec<(String, String, String)> = st["slurm_jobs"]
+        .as_array()
+        .expect("slurm_jobs")
+        .iter()
+        .map(|j| {
+            let s = |k: &str| j[k].as_str().unwrap_or("").to_owned();
+            (s("job_id"), s("state"), s("kind"))
+        })
+        .collect();
+    let want = [("500_[0-2]", "PENDING", "worker"), ("501", "ENDED", "coordinator")];
+    assert_eq!(jobs, want.map(|(a, b, c)| (a.to_owned(), b.to_owned(), c.to_owned())));
+    let (code, via_api, err) = env.meander(&["results", "--dir", v, "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    // The route refuses what is not a job record, and anyone without the token.
+    let job = |kind: &str| {
+        format!(
+            r#"{{"job_id":9,"kind":"{kind}","array_size":1,"submitted_by":"t","time_limit":"1:00","cluster":null,"script":""}}"#
+        )
+    };
+    let r = server.post("/v1/slurm-jobs", job("evil").as_bytes());
+    assert_eq!(r.status, 400, "{}", r.body);
+    let why: serde_json::Value = serde_json::from_str(&r.body).expect("error JSON");
+    assert_eq!(why["error"], r#"kind "evil": must be "worker" or "coordinator""#);
+    assert_eq!(server.post("/v1/slurm-jobs", b"{\"job_id\":").status, 400);
+    let r = common::http(&server.addr, "POST", "/v1/slurm-jobs", None, job("worker").as_bytes());
+    assert_eq!(r.status, 401, "{}", r.body);
+    assert_eq!(common::http(&server.addr, "GET", "/v1/slurm-jobs", Some("wrong"), b"").status, 401);
+
+    // The coordinator wrote the jobs into the real database; with it stopped, the
+    // commands read that database directly and agree with what it served.
+    drop(server);
+    std::fs::remove_file(env.dir.join("coordinator.url")).expect("rm url");
+    let (code, direct, err) = env.meander(&["results", "--dir", env.d(), "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(via_api, direct, "results through the API and from the database");
+    let (code, out, err) = env.meander(&["status", "--dir", env.d(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let direct: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
+    assert_eq!(direct["slurm_jobs"], st["slurm_jobs"], "recorded by the coordinator");
+    assert_eq!(direct["points"], st["points"]);
+    // Without a coordinator the garbage view is read as a database, and refused.
+    let (code, _, err) = env.meander(&["status", "--dir", v, "--json"]);
+    assert_ne!(code, 0, "a garbage database is an error: {err}");
 }

@@ -1,0 +1,152 @@
+//! How the commands other than `meander serve` reach a campaign's state: through the
+//! coordinator's HTTP API while one serves the folder, else by opening campaign.db
+//! directly (nothing else has it open then).
+//!
+//! This keeps DESIGN.md's rule that only the coordinator opens the SQLite file while
+//! it runs: it may be a SLURM job on another node with the folder on NFS or Lustre,
+//! where SQLite's locks (and the shared memory of its WAL) do not reach across hosts,
+//! so a `meander slurm submit` or `meander status` on the login node must not open
+//! the file beside it.
+
+use crate::db;
+use crate::folder;
+use crate::slurm_cmd::{RecordedJob, SlurmJobRecord};
+use crate::status_cmd::{ResultsDoc, StatusDoc};
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use sqlx::Connection;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// A client of a running coordinator (blocking; for the CLI).
+pub struct CoordinatorClient {
+    agent: ureq::Agent,
+    base: String,
+    auth: String,
+}
+
+impl CoordinatorClient {
+    /// A client of the coordinator at `url` (with or without `http://`).
+    pub fn new(url: &str, token: &str) -> CoordinatorClient {
+        let base = url.trim().trim_end_matches('/');
+        let base = if base.contains("://") { base.to_string() } else { format!("http://{base}") };
+        let agent: ureq::Agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(30)))
+            .timeout_connect(Some(Duration::from_secs(3)))
+            .build()
+            .into();
+        CoordinatorClient { agent, base, auth: format!("Bearer {}", token.trim()) }
+    }
+
+    /// The coordinator serving `dir`, if its URL file names one that answers.
+    pub fn serving(dir: &Path) -> Result<Option<CoordinatorClient>> {
+        let Ok(url) = std::fs::read_to_string(dir.join(folder::URL_FILE)) else {
+            return Ok(None);
+        };
+        if url.trim().is_empty() {
+            return Ok(None);
+        }
+        let client = CoordinatorClient::new(&url, &folder::read_token(dir)?);
+        Ok(client.health().then_some(client))
+    }
+
+    pub fn base(&self) -> &str {
+        &self.base
+    }
+
+    pub fn health(&self) -> bool {
+        self.agent.get(format!("{}/health", self.base)).call().is_ok_and(|r| r.status().as_u16() == 200)
+    }
+
+    pub fn get_json<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
+        let what = format!("GET {}{path}", self.base);
+        let resp = self.agent.get(format!("{}{path}", self.base)).header("Authorization", &self.auth).call();
+        answer(resp.with_context(|| what.clone())?, &what)
+    }
+
+    pub fn post_json<B: Serialize, T: DeserializeOwned>(&self, path: &str, body: &B) -> Result<T> {
+        let what = format!("POST {}{path}", self.base);
+        let resp = self.agent.post(format!("{}{path}", self.base)).header("Authorization", &self.auth).send_json(body);
+        answer(resp.with_context(|| what.clone())?, &what)
+    }
+}
+
+/// The body of a 200 as `T`, or the coordinator's error message.
+fn answer<T: DeserializeOwned>(mut resp: ureq::http::Response<ureq::Body>, what: &str) -> Result<T> {
+    let status = resp.status().as_u16();
+    if status != 200 {
+        let text = resp.body_mut().read_to_string().unwrap_or_default();
+        let msg = serde_json::from_str::<schemas::ErrorResponse>(&text).map(|e| e.error).unwrap_or(text);
+        bail!("{what}: HTTP {status}: {msg}");
+    }
+    resp.body_mut().read_json().with_context(|| format!("{what}: unexpected answer"))
+}
+
+/// Where a command reads and records a campaign's state.
+pub enum CampaignAccess {
+    /// A coordinator serves the folder: everything goes through its API.
+    Coordinator(CoordinatorClient),
+    /// None does: campaign.db is opened directly.
+    Database(PathBuf),
+}
+
+impl CampaignAccess {
+    /// Through the coordinator if one serves `dir`, else its database.
+    pub fn for_folder(dir: &Path) -> Result<CampaignAccess> {
+        Ok(match CoordinatorClient::serving(dir)? {
+            Some(c) => CampaignAccess::Coordinator(c),
+            None => CampaignAccess::Database(dir.join(db::DB_FILE)),
+        })
+    }
+
+    pub fn status_doc(&self) -> Result<StatusDoc> {
+        match self {
+            CampaignAccess::Coordinator(c) => c.get_json("/v1/status"),
+            CampaignAccess::Database(path) => read(path, async |conn| crate::status_cmd::status_doc(conn).await),
+        }
+    }
+
+    pub fn results_doc(&self) -> Result<ResultsDoc> {
+        match self {
+            CampaignAccess::Coordinator(c) => c.get_json("/v1/results"),
+            CampaignAccess::Database(path) => read(path, async |conn| crate::status_cmd::results_doc(conn).await),
+        }
+    }
+
+    /// The campaign's recorded SLURM jobs, oldest first.
+    pub fn recorded_jobs(&self) -> Result<Vec<RecordedJob>> {
+        match self {
+            CampaignAccess::Coordinator(c) => c.get_json("/v1/slurm-jobs"),
+            CampaignAccess::Database(path) => read(path, async |conn| crate::slurm_cmd::recorded_jobs(conn).await),
+        }
+    }
+
+    /// Records a submitted SLURM job.
+    pub fn record_job(&self, job: &SlurmJobRecord) -> Result<()> {
+        match self {
+            CampaignAccess::Coordinator(c) => c.post_json::<_, schemas::OkResponse>("/v1/slurm-jobs", job).map(|_| ()),
+            CampaignAccess::Database(path) => runtime()?.block_on(async {
+                let mut conn = db::open_rw(path, false, true).await?;
+                crate::slurm_cmd::record_job(&mut conn, job, db::now_ms()).await?;
+                conn.close().await?;
+                anyhow::Ok(())
+            }),
+        }
+    }
+}
+
+/// Runs `f` on a read-only connection to the database at `path`.
+fn read<T>(path: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> Result<T>) -> Result<T> {
+    runtime()?.block_on(async {
+        let mut conn = db::open_ro(path).await?;
+        let out = f(&mut conn).await?;
+        conn.close().await?;
+        Ok(out)
+    })
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
+}

@@ -171,6 +171,16 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let mut other = r2.clone();
     other.checkpoint = other.checkpoint.replacen("\"task_id\":0", "\"task_id\":1", 1);
     assert_eq!(server.post_json("/v1/report", &other).status, 400);
+    // A checkpoint whose last tracer sums its TA MSD over a shorter lag grid (merging
+    // the tracers would fail): 400, and the coordinator is still there.
+    let mut grid = r2.clone();
+    let key = "\"ta\":{\"taus\":[";
+    let at = grid.checkpoint.rfind(key).unwrap() + key.len();
+    let comma = grid.checkpoint[at..].find(',').unwrap();
+    grid.checkpoint.replace_range(at..at + comma + 1, "");
+    let r = server.post_json("/v1/report", &grid);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("lag grid"), "{}", r.body);
     assert_eq!(server.post_json("/v1/report", &r2).status, 200);
     // Going back in time under a new seq: 409.
     let back = report(&lease, 3, 5.0, false);

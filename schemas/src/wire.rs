@@ -17,6 +17,7 @@
 
 use crate::{CheckpointSchema, SnapshotSchema, task_tracer_seeds};
 use serde::{Deserialize, Serialize};
+use sim_core::observables::lag_grid;
 use sim_core::{CellCache, MsdAccumulator, Params, Radius, SimError, Tracer};
 
 /// The response header telling a worker whether the campaign is over.
@@ -65,6 +66,8 @@ pub enum CheckpointError {
     TracerCount { expected: u32, found: usize },
     #[error("checkpoint tracer {0} has other parameters or seeds than the task")]
     WrongTracer(usize),
+    #[error("checkpoint tracer {0} has MSD sums over another lag grid than the task's")]
+    WrongLagGrid(usize),
 }
 
 /// A task's full state: every tracer, resumable bit for bit. Stored by the
@@ -93,13 +96,16 @@ impl TaskCheckpoint {
     }
 
     /// Parses a checkpoint and checks it belongs to `task`: same id, tracer count,
-    /// parameters and seeds.
+    /// parameters, seeds and lag grid.
     pub fn from_json_for(s: &str, task: &TaskSpec) -> Result<TaskCheckpoint, CheckpointError> {
         let c = TaskCheckpoint::from_json(s)?;
         c.check(task)?;
         Ok(c)
     }
 
+    /// The lag grid is checked because merging the tracers' MSD sums
+    /// ([`TaskSnapshot::of`]) and reading them out index them by lag: a checkpoint
+    /// that passes cannot make those panic.
     pub fn check(&self, task: &TaskSpec) -> Result<(), CheckpointError> {
         if self.task_id != task.task_id {
             return Err(CheckpointError::WrongTask { expected: task.task_id, found: self.task_id });
@@ -107,9 +113,17 @@ impl TaskCheckpoint {
         if self.tracers.len() != task.tracers as usize {
             return Err(CheckpointError::TracerCount { expected: task.tracers, found: self.tracers.len() });
         }
+        // What `Sampler::new` gives every tracer of this task.
+        let grid = MsdAccumulator::new(lag_grid(task.params.lags_per_decade, task.params.time), task.params.radius);
         for (j, t) in self.tracers.iter().enumerate() {
             if *t.params() != task.params || *t.seeds() != task_tracer_seeds(task.disorder_seed, j as u32) {
                 return Err(CheckpointError::WrongTracer(j));
+            }
+            let s = t.sampler();
+            for sums in [&s.ea, &s.ta] {
+                if sums.taus != grid.taus || sums.orbit_r2 != grid.orbit_r2 || sums.lags.len() != grid.taus.len() {
+                    return Err(CheckpointError::WrongLagGrid(j));
+                }
             }
         }
         Ok(())
@@ -350,6 +364,14 @@ mod tests {
         let swapped =
             TaskCheckpoint::new(0, vec![tracers[1].clone(), tracers[0].clone(), tracers[2].clone()]).to_json();
         assert_eq!(TaskCheckpoint::from_json_for(&swapped, &task), Err(CheckpointError::WrongTracer(0)));
+        // One tracer's TA sums over a lag grid without the first lag: refused (merging
+        // or reading them out would index past the end).
+        let key = "\"ta\":{\"taus\":[";
+        let at = good.rfind(key).unwrap() + key.len();
+        let comma = good[at..].find(',').unwrap();
+        let mut short_grid = good.clone();
+        short_grid.replace_range(at..at + comma + 1, "");
+        assert_eq!(TaskCheckpoint::from_json_for(&short_grid, &task), Err(CheckpointError::WrongLagGrid(2)));
         let v9 = good.replace("meander.checkpoint/1", "meander.checkpoint/9");
         let e = TaskCheckpoint::from_json(&v9).unwrap_err().to_string();
         assert!(e.contains("unsupported schema version \"meander.checkpoint/9\""), "{e}");

@@ -20,7 +20,7 @@ use hyper_util::client::legacy::connect::HttpConnector;
 use hyper_util::rt::TokioExecutor;
 use schemas::{CAMPAIGN_HEADER, CampaignSpec, LeaseResponse, TaskCheckpoint, TaskSnapshot};
 use sim_core::{NoObserver, RunLimit};
-use std::io::BufRead;
+use std::io::{BufRead, Read};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -179,7 +179,8 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
         .spawn()
         .context("cannot start meander serve")?;
     let mut line = String::new();
-    std::io::BufReader::new(child.stdout.take().context("no stdout")?).read_line(&mut line)?;
+    let mut out = std::io::BufReader::new(child.stdout.take().context("no stdout")?);
+    out.read_line(&mut line)?;
     let url = line.split_whitespace().find(|w| w.starts_with("http://")).context("serve printed no URL")?.to_string();
     let token = folder::read_token(&dir)?;
     let pid = child.id();
@@ -188,6 +189,12 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     // SAFETY: SIGTERM to the child we started.
     unsafe { libc::kill(pid as i32, libc::SIGTERM) };
     let _ = child.wait();
+    // Its last line tells how the writes were grouped into transactions.
+    let mut rest = String::new();
+    let _ = out.read_to_string(&mut rest);
+    if let Some(stats) = rest.lines().find_map(|l| l.strip_prefix("meander serve: stopped; ")) {
+        println!("coordinator: {stats}");
+    }
     if scratch {
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -312,7 +312,8 @@ pub struct ReportData<'a> {
 }
 
 /// Persists an accepted report: snapshot, checkpoint and lease renewal (or
-/// completion) in one statement, so one transaction.
+/// completion) in one statement (in the caller's transaction). It sets every
+/// column a report owns, so a later report of the same task overwrites it whole.
 pub async fn apply_report(
     conn: &mut SqliteConnection,
     r: &ReportAccept,
@@ -372,9 +373,8 @@ pub async fn apply_release(
     Ok(())
 }
 
-/// Persists re-queues (expired leases, failures), all in one transaction.
+/// Persists re-queues (expired leases, failures), in the caller's transaction.
 pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u64) -> Result<()> {
-    let mut tx = conn.begin().await?;
     for r in rs {
         sqlx::query(
             "UPDATE tasks SET state = CASE WHEN ? IS NULL THEN 'queued' ELSE 'failed' END, reason = ?, attempts = ?,
@@ -386,10 +386,9 @@ pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u6
         .bind(r.attempts as i64)
         .bind(now as i64)
         .bind(r.task_id as i64)
-        .execute(&mut *tx)
+        .execute(&mut *conn)
         .await?;
     }
-    tx.commit().await?;
     Ok(())
 }
 

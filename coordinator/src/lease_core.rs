@@ -1,13 +1,20 @@
 //! The lease and report state machine, pure (no I/O, no clock): every operation is
 //! a `decide_*` that reads the state and returns a decision or a refusal, and an
-//! `apply` that changes the state. The server persists a decision in one SQLite
-//! transaction and applies it here only once that committed, so what is in memory
-//! is never ahead of what is on disk.
+//! `apply` that changes the state. Changes are made only through a [`Tentative`]
+//! batch: the coordinator's writer decides and applies a batch of requests one after
+//! the other (so each decision sees the ones before it, e.g. a lease's seq advancing
+//! twice), persists them in one SQLite transaction that is open meanwhile, and
+//! commits the batch here only once that transaction committed; otherwise dropping
+//! the batch restores every entry it touched. Nobody but the writer sees the core
+//! while a batch is open and no answer leaves before the commit, so nothing anyone
+//! observes is ahead of what is on disk.
 //!
 //! Task states: `Queued -> Running(lease) -> Done`, `Running -> Queued` (release,
 //! expiry, failure with attempts left) and `Running -> Failed` (attempts used up).
 
+use std::collections::hash_map::Entry;
 use std::collections::{BTreeSet, HashMap};
+use std::ops::Deref;
 
 /// Milliseconds since the Unix epoch (the caller's clock).
 pub type Ms = u64;
@@ -97,6 +104,9 @@ pub struct Counts {
     pub failed: u64,
 }
 
+// Clone and PartialEq for the tests: a rolled-back batch must leave the core equal
+// to a copy taken before it, indexes included.
+#[cfg_attr(test, derive(Clone, Debug, PartialEq))]
 pub struct Core {
     tasks: Vec<TaskEntry>,
     queue: BTreeSet<(u32, u32, u64)>,
@@ -164,6 +174,20 @@ impl Core {
         self.unindex(id);
         self.tasks[id as usize].state = state;
         self.index(id);
+    }
+
+    /// Puts a task's whole entry back (undoing a batch); the indexes follow, as they
+    /// are a function of the entries alone.
+    fn restore(&mut self, id: u64, entry: TaskEntry) {
+        self.unindex(id);
+        self.tasks[id as usize] = entry;
+        self.index(id);
+    }
+
+    /// Opens a batch of changes, kept by [`Tentative::commit`] or undone when the
+    /// batch is dropped uncommitted.
+    pub fn tentative(&mut self) -> Tentative<'_> {
+        Tentative { core: self, before: HashMap::new() }
     }
 
     pub fn task(&self, id: u64) -> Option<&TaskEntry> {
@@ -302,11 +326,11 @@ impl Core {
             .collect()
     }
 
-    pub fn apply_lease(&mut self, g: &LeaseGrant) {
+    fn apply_lease(&mut self, g: &LeaseGrant) {
         self.set_state(g.task_id, TaskState::Running(g.lease.clone()));
     }
 
-    pub fn apply_report(&mut self, r: &ReportAccept) {
+    fn apply_report(&mut self, r: &ReportAccept) {
         let id = r.task_id;
         self.tasks[id as usize].simulated_time = r.simulated_time;
         if r.done {
@@ -317,23 +341,91 @@ impl Core {
         }
     }
 
-    pub fn apply_heartbeat(&mut self, id: u64, expires_ms: Ms) {
+    fn apply_heartbeat(&mut self, id: u64, expires_ms: Ms) {
         if let TaskState::Running(l) = &mut self.tasks[id as usize].state {
             l.expires_ms = expires_ms;
         }
     }
 
-    pub fn apply_release(&mut self, r: &ReleaseDecision) {
+    fn apply_release(&mut self, r: &ReleaseDecision) {
         self.set_state(r.task_id, TaskState::Queued);
     }
 
-    pub fn apply_requeue(&mut self, r: &Requeue) {
+    fn apply_requeue(&mut self, r: &Requeue) {
         self.tasks[r.task_id as usize].attempts = r.attempts;
         let state = match &r.failed {
             None => TaskState::Queued,
             Some(reason) => TaskState::Failed { reason: reason.clone() },
         };
         self.set_state(r.task_id, state);
+    }
+}
+
+/// Changes to a [`Core`] that are applied at once, so that the next decision of the
+/// same batch sees them, but kept only by [`Tentative::commit`] (called once the
+/// transaction persisting them committed). Dropped uncommitted, it puts back every
+/// touched task's entry as it was: the core is then exactly as before the batch.
+pub struct Tentative<'c> {
+    core: &'c mut Core,
+    /// Each touched task's entry as it was before the batch (its first touch).
+    before: HashMap<u64, TaskEntry>,
+}
+
+/// Decisions read the core as the batch has left it so far.
+impl Deref for Tentative<'_> {
+    type Target = Core;
+    fn deref(&self) -> &Core {
+        self.core
+    }
+}
+
+impl Tentative<'_> {
+    fn touch(&mut self, id: u64) {
+        if let Entry::Vacant(slot) = self.before.entry(id)
+            && let Some(e) = self.core.tasks.get(id as usize)
+        {
+            slot.insert(e.clone());
+        }
+    }
+
+    pub fn apply_lease(&mut self, g: &LeaseGrant) {
+        self.touch(g.task_id);
+        self.core.apply_lease(g);
+    }
+
+    pub fn apply_report(&mut self, r: &ReportAccept) {
+        self.touch(r.task_id);
+        self.core.apply_report(r);
+    }
+
+    pub fn apply_heartbeat(&mut self, id: u64, expires_ms: Ms) {
+        self.touch(id);
+        self.core.apply_heartbeat(id, expires_ms);
+    }
+
+    pub fn apply_release(&mut self, r: &ReleaseDecision) {
+        self.touch(r.task_id);
+        self.core.apply_release(r);
+    }
+
+    pub fn apply_requeue(&mut self, r: &Requeue) {
+        self.touch(r.task_id);
+        self.core.apply_requeue(r);
+    }
+
+    /// Keeps the batch's changes (their transaction committed).
+    pub fn commit(mut self) {
+        self.before.clear();
+    }
+}
+
+impl Drop for Tentative<'_> {
+    /// Undoes an uncommitted batch: whatever ended it (a failed write, a failed
+    /// commit, an early return), the core goes back to what the database holds.
+    fn drop(&mut self) {
+        for (id, entry) in self.before.drain() {
+            self.core.restore(id, entry);
+        }
     }
 }
 
@@ -461,5 +553,177 @@ mod tests {
         c.grace(50_000);
         assert!(c.decide_expire(50_500).is_empty());
         assert_eq!(c.decide_expire(51_001).len(), 1);
+    }
+
+    #[test]
+    fn a_batch_sees_its_own_decisions() {
+        let mut c = core(4, 2);
+        let mut t = c.tentative();
+        // Two leases in one batch: two different tasks.
+        let a = t.decide_lease(0, "w", "a").unwrap();
+        t.apply_lease(&a);
+        let b = t.decide_lease(0, "w", "b").unwrap();
+        t.apply_lease(&b);
+        assert_eq!((a.task_id, b.task_id), (0, 1));
+        let report = |t: &mut Tentative, l: &str, task, seq, time, done| -> Result<(), Refusal> {
+            let r = t.decide_report(1, l, task, seq, time, done)?;
+            t.apply_report(&r);
+            Ok(())
+        };
+        report(&mut t, "a", 0, 1, 1.0, false).unwrap();
+        // A replay of the seq just accepted in the same batch.
+        assert_eq!(report(&mut t, "a", 0, 1, 1.0, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
+        // Reports of one lease racing: 3 arrives before 2.
+        report(&mut t, "a", 0, 3, 3.0, false).unwrap();
+        assert_eq!(report(&mut t, "a", 0, 2, 2.0, false), Err(Refusal::StaleSeq { got: 2, last: 3 }));
+        // Completion ends the lease for the rest of the batch.
+        report(&mut t, "b", 1, 1, 9.0, true).unwrap();
+        assert_eq!(report(&mut t, "b", 1, 2, 9.0, false), Err(Refusal::UnknownLease));
+        assert_eq!(t.counts(), Counts { queued: 2, running: 1, done: 1, failed: 0 });
+        t.commit();
+        assert_eq!(c.task(0).unwrap().simulated_time, 3.0);
+        assert!(matches!(&c.task(0).unwrap().state, TaskState::Running(l) if l.seq == Some(3)));
+        assert_eq!(c.task(1).unwrap().state, TaskState::Done);
+        assert_eq!(c.counts(), Counts { queued: 2, running: 1, done: 1, failed: 0 });
+    }
+
+    /// The operations a batch and a bare core both apply, so one random sequence can
+    /// be run through either.
+    trait Apply: Deref<Target = Core> {
+        fn lease(&mut self, g: &LeaseGrant);
+        fn report(&mut self, r: &ReportAccept);
+        fn heartbeat(&mut self, id: u64, expires: Ms);
+        fn release(&mut self, r: &ReleaseDecision);
+        fn requeue(&mut self, r: &Requeue);
+    }
+
+    /// A bare core, for comparison (the server never applies outside a batch).
+    struct Bare(Core);
+
+    impl Deref for Bare {
+        type Target = Core;
+        fn deref(&self) -> &Core {
+            &self.0
+        }
+    }
+
+    impl Apply for Bare {
+        fn lease(&mut self, g: &LeaseGrant) {
+            self.0.apply_lease(g)
+        }
+        fn report(&mut self, r: &ReportAccept) {
+            self.0.apply_report(r)
+        }
+        fn heartbeat(&mut self, id: u64, expires: Ms) {
+            self.0.apply_heartbeat(id, expires)
+        }
+        fn release(&mut self, r: &ReleaseDecision) {
+            self.0.apply_release(r)
+        }
+        fn requeue(&mut self, r: &Requeue) {
+            self.0.apply_requeue(r)
+        }
+    }
+
+    impl Apply for Tentative<'_> {
+        fn lease(&mut self, g: &LeaseGrant) {
+            self.apply_lease(g)
+        }
+        fn report(&mut self, r: &ReportAccept) {
+            self.apply_report(r)
+        }
+        fn heartbeat(&mut self, id: u64, expires: Ms) {
+            self.apply_heartbeat(id, expires)
+        }
+        fn release(&mut self, r: &ReleaseDecision) {
+            self.apply_release(r)
+        }
+        fn requeue(&mut self, r: &Requeue) {
+            self.apply_requeue(r)
+        }
+    }
+
+    /// A small deterministic generator (no dependency needed for a test).
+    fn next(state: &mut u64) -> u64 {
+        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *state >> 33
+    }
+
+    /// `steps` random requests (leases, reports, heartbeats, releases, failures,
+    /// expiry) at advancing times, from `rng`'s state; returns the clock.
+    fn random_requests(a: &mut impl Apply, rng: &mut u64, mut now: Ms, steps: u32, names: &mut u32) -> Ms {
+        for _ in 0..steps {
+            now += next(rng) % 400;
+            let running: Vec<(u64, String)> = (0..a.len() as u64)
+                .filter_map(|id| match &a.task(id)?.state {
+                    TaskState::Running(l) => Some((id, l.lease_id.clone())),
+                    _ => None,
+                })
+                .collect();
+            let pick = if running.is_empty() { None } else { Some(&running[next(rng) as usize % running.len()]) };
+            match (next(rng) % 6, pick) {
+                (1, Some((id, l))) => {
+                    let (seq, time, done) = (next(rng) % 6, (next(rng) % 10) as f64, next(rng) % 4 == 0);
+                    if let Ok(r) = a.decide_report(now, l, *id, seq, time, done) {
+                        a.report(&r);
+                    }
+                }
+                (2, Some((_, l))) => {
+                    if let Ok((id, exp)) = a.decide_heartbeat(now, l) {
+                        a.heartbeat(id, exp);
+                    }
+                }
+                (3, Some((id, l))) => {
+                    if let Ok(r) = a.decide_release(now, l, *id, next(rng) % 6, next(rng) % 2 == 0) {
+                        a.release(&r);
+                    }
+                }
+                (4, Some((id, l))) => {
+                    if let Ok(r) = a.decide_fail(now, l, *id, "boom") {
+                        a.requeue(&r);
+                    }
+                }
+                (5, _) => {
+                    for r in a.decide_expire(now) {
+                        a.requeue(&r);
+                    }
+                }
+                _ => {
+                    *names += 1;
+                    if let Some(g) = a.decide_lease(now, "w", &format!("l{names}")) {
+                        a.lease(&g);
+                    }
+                }
+            }
+        }
+        now
+    }
+
+    #[test]
+    fn a_committed_batch_equals_its_requests_applied_one_by_one_and_a_dropped_one_changes_nothing() {
+        let mut c = core(12, 3);
+        let mut bare = Bare(core(12, 3));
+        let (mut rng, mut now, mut names) = (7u64, 0, 0);
+        for round in 0..300 {
+            let before = c.clone();
+            let (mut r2, mut n2) = (rng, names);
+            if round % 3 == 0 {
+                // Dropped (as when its transaction fails): exactly as before.
+                let mut t = c.tentative();
+                random_requests(&mut t, &mut r2, now, 1 + round % 9, &mut n2);
+                drop(t);
+                assert_eq!(c, before, "round {round}");
+            } else {
+                let mut t = c.tentative();
+                let end = random_requests(&mut t, &mut rng, now, 1 + round % 9, &mut names);
+                t.commit();
+                random_requests(&mut bare, &mut r2, now, 1 + round % 9, &mut n2);
+                now = end;
+                assert_eq!(c, bare.0, "round {round}");
+            }
+        }
+        // The sequence did exercise every kind of end.
+        let counts = c.counts();
+        assert!(counts.done > 0 && counts.failed > 0, "{counts:?}");
     }
 }

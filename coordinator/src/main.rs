@@ -16,6 +16,7 @@ mod simulate_cmd;
 mod slurm_cmd;
 mod status_cmd;
 mod trajectory_cmd;
+mod writer;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

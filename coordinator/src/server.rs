@@ -1,11 +1,16 @@
-//! `meander serve --dir D`: the coordinator. One SQLite connection, owned with the
-//! lease core behind one lock: every request is decided by the core, persisted in one
-//! transaction, and only then applied to the core and acknowledged.
+//! `meander serve --dir D`: the coordinator. The HTTP handlers check what needs no
+//! shared state (token, body, a report's checkpoint and snapshot) in parallel, then
+//! hand each request that changes the campaign to the single writer
+//! ([`crate::writer`]), which owns the lease core and the SQLite connection: requests
+//! that arrive together are decided in order and persisted in one transaction, and
+//! each is answered only once that committed. `GET /v1/status` reads on a second,
+//! read-only connection.
 
-use crate::db::{self, ReportData};
+use crate::db;
 use crate::folder;
-use crate::lease_core::{Core, Refusal};
+use crate::lease_core::Refusal;
 use crate::status_cmd::{long_time_d, status_doc};
+use crate::writer::{self, Answer, Job, JobError, PreparedReport, Request};
 use anyhow::{Context, Result};
 use axum::Router;
 use axum::body::Bytes;
@@ -16,16 +21,18 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use schemas::{
     CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
-    LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest, ReportResponse, TaskCheckpoint, TaskSpec,
+    LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest, ReportResponse, TaskCheckpoint,
+    TaskSnapshot, TaskSpec,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
-use sqlx::{Connection, SqliteConnection};
+use sqlx::SqliteConnection;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::Mutex;
+use tokio::sync::{mpsc, oneshot};
 
 #[derive(clap::Args, Debug)]
 pub struct ServeArgs {
@@ -56,13 +63,9 @@ pub enum SyncMode {
     Full,
 }
 
-struct Inner {
-    core: Core,
-    conn: SqliteConnection,
-}
-
 struct Shared {
-    inner: Mutex<Inner>,
+    /// The writer's queue: every request that changes the campaign.
+    jobs: mpsc::Sender<Job>,
     /// A second, read-only connection for `GET /v1/status` (WAL: it reads beside
     /// the writer without holding up reports).
     reader: Mutex<SqliteConnection>,
@@ -78,7 +81,21 @@ struct Shared {
 impl Shared {
     fn task_spec(&self, task_id: u64) -> Option<TaskSpec> {
         let &(point, seed) = self.tasks.get(task_id as usize)?;
-        Some(self.spec.task_spec(task_id, self.points[point as usize], seed))
+        Some(self.spec.task_spec(task_id, *self.points.get(point as usize)?, seed))
+    }
+
+    /// Hands a request to the writer and waits for its answer, which comes only once
+    /// the transaction holding it committed (or failed: nothing kept, 500).
+    async fn submit(&self, req: Request) -> Result<Answer, ApiError> {
+        let (reply, answer) = oneshot::channel();
+        self.jobs.send(Job::Do(req, Some(reply))).await.map_err(|_| ApiError::writer_gone())?;
+        match answer.await {
+            Ok(Ok(a)) => Ok(a),
+            Ok(Err(JobError::Refused(r))) => Err(ApiError::conflict(r)),
+            // Already logged once for the whole batch by the writer.
+            Ok(Err(e @ JobError::NotPersisted(_))) => Err(ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string())),
+            Err(_) => Err(ApiError::writer_gone()),
+        }
     }
 }
 
@@ -95,6 +112,14 @@ impl ApiError {
     fn internal(e: anyhow::Error) -> ApiError {
         eprintln!("meander serve: internal error: {e:#}");
         ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error: {e:#}"))
+    }
+    /// The writer stopped (the coordinator is shutting down): whether a request it
+    /// had taken was persisted is unknown, as with a lost connection.
+    fn writer_gone() -> ApiError {
+        ApiError(StatusCode::SERVICE_UNAVAILABLE, "the coordinator is stopping; retry".into())
+    }
+    fn unexpected(a: Answer) -> ApiError {
+        ApiError::internal(anyhow::anyhow!("the writer gave an answer of another request: {a:?}"))
     }
 }
 
@@ -163,17 +188,16 @@ async fn health() -> Response {
 async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: LeaseRequest = parse(&s, &headers, body)?;
     let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
-    let mut g = s.inner.lock().await;
-    let now = db::now_ms();
-    let Some(grant) = g.core.decide_lease(now, &req.worker, &lease_id) else {
-        let done = g.core.campaign_done();
+    let (leased, done) = match s.submit(Request::Lease { worker: req.worker, lease_id: lease_id.clone() }).await? {
+        Answer::Lease { leased, campaign_done } => (leased, campaign_done),
+        other => return Err(ApiError::unexpected(other)),
+    };
+    let Some((task_id, checkpoint)) = leased else {
         return Ok(with_campaign_header(StatusCode::NO_CONTENT.into_response(), done));
     };
-    let checkpoint = db::apply_lease(&mut g.conn, &grant, now).await.map_err(ApiError::internal)?;
-    g.core.apply_lease(&grant);
-    let done = g.core.campaign_done();
-    drop(g);
-    let task = s.task_spec(grant.task_id).expect("leased tasks exist");
+    let task = s
+        .task_spec(task_id)
+        .ok_or_else(|| ApiError::internal(anyhow::anyhow!("task {task_id} was leased but is not in the campaign")))?;
     let resp = LeaseResponse {
         lease_id,
         task,
@@ -207,11 +231,11 @@ struct ReportIn<'a> {
     done: bool,
 }
 
-async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
-    authorise(&s, &headers)?;
-    let body = read_body(body)?;
-    let req: ReportIn = serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
-    let snapshot: schemas::TaskSnapshot =
+/// Every check of a report that needs no shared state: the body's shape, the
+/// checkpoint (this task's, whole), the snapshot (exactly the checkpoint's), `done`.
+async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiError> {
+    let req: ReportIn = serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
+    let snapshot: TaskSnapshot =
         serde_json::from_str(req.snapshot.get()).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))?;
     if snapshot.task_id != req.task_id {
         return Err(ApiError::bad(format!(
@@ -220,9 +244,9 @@ async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<B
         )));
     }
     let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
-    let (cp, cp_text) = checked_checkpoint(task, req.checkpoint).await?;
+    let (cp, checkpoint) = checked_checkpoint(task, req.checkpoint).await?;
     // The snapshot must be the checkpoint's own: what is merged is what resumes.
-    if schemas::TaskSnapshot::of(req.task_id, &cp.tracers) != snapshot {
+    if TaskSnapshot::of(req.task_id, &cp.tracers) != snapshot {
         return Err(ApiError::bad(
             "the snapshot does not match the checkpoint's tracers (build it with TaskSnapshot::of)",
         ));
@@ -230,32 +254,38 @@ async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<B
     if req.done && !cp.all_finished() {
         return Err(ApiError::bad("done = true but some tracers have not finished"));
     }
-    let data = ReportData {
-        snapshot: req.snapshot.get(),
-        checkpoint: &cp_text,
+    Ok(PreparedReport {
+        lease_id: req.lease_id,
+        task_id: req.task_id,
+        seq: req.seq,
+        done: req.done,
+        simulated_time: snapshot.simulated_time,
         events: snapshot.events,
         d_estimate: long_time_d(&snapshot.ta),
-    };
-    let mut g = s.inner.lock().await;
-    let now = db::now_ms();
-    let accept = g
-        .core
-        .decide_report(now, &req.lease_id, req.task_id, req.seq, snapshot.simulated_time, req.done)
-        .map_err(ApiError::conflict)?;
-    db::apply_report(&mut g.conn, &accept, &data, now).await.map_err(ApiError::internal)?;
-    g.core.apply_report(&accept);
-    drop(g);
-    Ok(ok(&ReportResponse { accepted: true, lease_expires_ms: if accept.done { 0 } else { s.lease_timeout_ms } }))
+        snapshot: req.snapshot.get().to_owned(),
+        checkpoint,
+    })
+}
+
+async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
+    authorise(&s, &headers)?;
+    let body = read_body(body)?;
+    let prepared = prepare_report(&s, &body).await?;
+    drop(body);
+    match s.submit(Request::Report(prepared)).await? {
+        Answer::Report { done } => {
+            Ok(ok(&ReportResponse { accepted: true, lease_expires_ms: if done { 0 } else { s.lease_timeout_ms } }))
+        }
+        other => Err(ApiError::unexpected(other)),
+    }
 }
 
 async fn heartbeat(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: HeartbeatRequest = parse(&s, &headers, body)?;
-    let mut g = s.inner.lock().await;
-    let now = db::now_ms();
-    let (id, expires) = g.core.decide_heartbeat(now, &req.lease_id).map_err(ApiError::conflict)?;
-    db::apply_heartbeat(&mut g.conn, id, expires).await.map_err(ApiError::internal)?;
-    g.core.apply_heartbeat(id, expires);
-    Ok(ok(&HeartbeatResponse { lease_expires_ms: s.lease_timeout_ms }))
+    match s.submit(Request::Heartbeat { lease_id: req.lease_id }).await? {
+        Answer::Ok => Ok(ok(&HeartbeatResponse { lease_expires_ms: s.lease_timeout_ms })),
+        other => Err(ApiError::unexpected(other)),
+    }
 }
 
 async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
@@ -267,31 +297,19 @@ async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<
         }
         None => None,
     };
-    let mut g = s.inner.lock().await;
-    let now = db::now_ms();
-    let d = g
-        .core
-        .decide_release(now, &req.lease_id, req.task_id, req.seq, checkpoint.is_some())
-        .map_err(ApiError::conflict)?;
-    db::apply_release(&mut g.conn, &d, checkpoint.as_deref(), now).await.map_err(ApiError::internal)?;
-    g.core.apply_release(&d);
-    Ok(ok(&OkResponse { ok: true }))
+    let req = Request::Release { lease_id: req.lease_id, task_id: req.task_id, seq: req.seq, checkpoint };
+    match s.submit(req).await? {
+        Answer::Ok => Ok(ok(&OkResponse { ok: true })),
+        other => Err(ApiError::unexpected(other)),
+    }
 }
 
 async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let req: FailRequest = parse(&s, &headers, body)?;
-    let mut g = s.inner.lock().await;
-    let now = db::now_ms();
-    let r = g.core.decide_fail(now, &req.lease_id, req.task_id, &req.reason).map_err(ApiError::conflict)?;
-    db::apply_requeues(&mut g.conn, std::slice::from_ref(&r), now).await.map_err(ApiError::internal)?;
-    g.core.apply_requeue(&r);
-    match &r.failed {
-        Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
-        None => {
-            eprintln!("meander serve: task {} failed (attempt {}), re-queued: {}", r.task_id, r.attempts, req.reason)
-        }
+    match s.submit(Request::Fail { lease_id: req.lease_id, task_id: req.task_id, reason: req.reason }).await? {
+        Answer::Ok => Ok(ok(&OkResponse { ok: true })),
+        other => Err(ApiError::unexpected(other)),
     }
-    Ok(ok(&OkResponse { ok: true }))
 }
 
 async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
@@ -319,30 +337,14 @@ fn router(s: Arc<Shared>) -> Router {
         .with_state(s)
 }
 
-/// Re-queues expired leases once a second.
-async fn expiry_tick(s: Arc<Shared>) {
+/// Asks the writer once a second to re-queue expired leases (it logs them).
+async fn expiry_tick(jobs: mpsc::Sender<Job>) {
     let mut every = tokio::time::interval(Duration::from_secs(1));
     every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         every.tick().await;
-        let mut g = s.inner.lock().await;
-        let now = db::now_ms();
-        let expired = g.core.decide_expire(now);
-        if expired.is_empty() {
-            continue;
-        }
-        if let Err(e) = db::apply_requeues(&mut g.conn, &expired, now).await {
-            eprintln!("meander serve: cannot re-queue expired leases: {e:#}");
-            continue;
-        }
-        for r in &expired {
-            g.core.apply_requeue(r);
-            match &r.failed {
-                Some(reason) => eprintln!("meander serve: task {} failed: {reason}", r.task_id),
-                None => {
-                    eprintln!("meander serve: task {}: lease expired (attempt {}), re-queued", r.task_id, r.attempts)
-                }
-            }
+        if jobs.send(Job::Do(Request::Expire, None)).await.is_err() {
+            return;
         }
     }
 }
@@ -444,8 +446,10 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     } else {
         format!("http://{local}")
     };
+    let (jobs, queue) = mpsc::channel(4 * writer::MAX_BATCH);
+    let writer = writer::spawn(core, conn, queue).context("cannot start the writer thread")?;
     let shared = Arc::new(Shared {
-        inner: Mutex::new(Inner { core, conn }),
+        jobs: jobs.clone(),
         reader: Mutex::new(db::open_ro(&db_path).await?),
         token,
         spec,
@@ -460,18 +464,28 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         "meander serve: campaign {:?} at {url} ({} done, {} running, {} queued, {} failed)",
         shared.spec.name, counts.done, counts.running, counts.queued, counts.failed
     ));
-    let tick = tokio::spawn(expiry_tick(shared.clone()));
-    axum::serve(listener, router(shared.clone()))
-        .with_graceful_shutdown(shutdown_signal())
+    let tick = tokio::spawn(expiry_tick(jobs.clone()));
+    let writer_gone = jobs.clone();
+    let served = axum::serve(listener, router(shared))
+        .with_graceful_shutdown(async move {
+            tokio::select! {
+                _ = shutdown_signal() => {},
+                // Without its writer the coordinator can only answer 503: stop.
+                _ = writer_gone.closed() => eprintln!("meander serve: the writer stopped"),
+            }
+        })
         .await
-        .context("the HTTP server stopped")?;
+        .context("the HTTP server stopped");
     tick.abort();
     let _ = tick.await;
+    // Every handler has answered; the writer finishes what is queued and stops.
+    let _ = jobs.send(Job::Stop).await;
+    let stats = tokio::task::spawn_blocking(move || writer.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("the coordinator's writer panicked"))?
+        .context("the coordinator's writer failed")?;
+    served?;
     let _ = std::fs::remove_file(dir.join(folder::PID_FILE));
-    let inner = Arc::try_unwrap(shared).ok().map(|s| s.inner.into_inner());
-    if let Some(inner) = inner {
-        inner.conn.close().await?;
-    }
-    say(format_args!("meander serve: stopped"));
+    say(format_args!("meander serve: stopped; {stats}"));
     Ok(())
 }

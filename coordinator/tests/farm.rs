@@ -298,14 +298,95 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     assert!(c.task.task_id != a.task.task_id && c.task.task_id != b.task.task_id);
 
     // SIGTERM: a clean stop (exit 0, pid file gone, URL kept for the next start).
-    let mut server = server;
-    // SAFETY: a signal to the child this test started.
-    unsafe { libc::kill(server.child.id() as i32, libc::SIGTERM) };
-    let status = server.child.wait().unwrap();
-    assert!(status.success(), "{status:?}");
+    let out = server.stop();
+    assert!(out.contains("meander serve: stopped; "), "{out}");
     assert!(!camp.join("coordinator.pid").exists());
     assert!(camp.join("coordinator.url").exists());
     assert_eq!(integrity(&camp), "ok");
+}
+
+/// Reports hitting the coordinator at once, so that its writer decides many in one
+/// transaction: every report sent three times, the four reports of each lease racing
+/// each other. Each (lease, seq) is accepted at most once, the last report of every
+/// lease exactly once, and the database holds exactly that report, whatever the
+/// batches were.
+#[test]
+fn concurrent_reports_replays_and_races_count_once() {
+    use std::collections::HashMap;
+    use std::sync::{Arc, Barrier, Mutex};
+    let dir = scratch("batch");
+    let camp = init(&dir, SPEC);
+    let server = Server::start(&camp, &[]);
+    let leases: Vec<_> = (0..6).map(|_| server.lease()).collect();
+    let mut reports = HashMap::new();
+    let mut sends = Vec::new();
+    for (i, l) in leases.iter().enumerate() {
+        for seq in 1..=4u64 {
+            // Even leases complete their task with their last report.
+            let done = seq == 4 && i % 2 == 0;
+            let r = report(l, seq, if done { 1e9 } else { 10.0 * seq as f64 }, done);
+            let body = serde_json::to_string(&r).unwrap();
+            sends.extend((0..3).map(|_| (i, seq, body.clone())));
+            reports.insert((i, seq), r);
+        }
+    }
+    // A fixed shuffle: replays and later seqs interleave with everything.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    for k in (1..sends.len()).rev() {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        sends.swap(k, (state >> 33) as usize % (k + 1));
+    }
+    const THREADS: usize = 24;
+    let start = Arc::new(Barrier::new(THREADS));
+    let answers = Arc::new(Mutex::new(Vec::new()));
+    let shares: Vec<Vec<_>> = (0..THREADS).map(|t| sends.iter().skip(t).step_by(THREADS).cloned().collect()).collect();
+    let threads: Vec<_> = shares
+        .into_iter()
+        .map(|share| {
+            let (start, answers) = (start.clone(), answers.clone());
+            let (addr, token) = (server.addr.clone(), server.token.clone());
+            std::thread::spawn(move || {
+                start.wait();
+                for (i, seq, body) in share {
+                    let r = http(&addr, "POST", "/v1/report", Some(&token), body.as_bytes());
+                    answers.lock().unwrap().push((i, seq, r.status, r.body));
+                }
+            })
+        })
+        .collect();
+    for t in threads {
+        t.join().unwrap();
+    }
+    let answers = answers.lock().unwrap();
+    assert_eq!(answers.len(), sends.len());
+    let mut accepted: HashMap<(usize, u64), u32> = HashMap::new();
+    for (i, seq, status, body) in answers.iter() {
+        assert!(*status == 200 || *status == 409, "lease {i} seq {seq}: {status} {body}");
+        if *status == 200 {
+            *accepted.entry((*i, *seq)).or_default() += 1;
+        }
+    }
+    assert!(accepted.values().all(|&n| n == 1), "a report accepted twice: {accepted:?}");
+    for (i, l) in leases.iter().enumerate() {
+        // Seq 4 advances past every other seq: its first copy is always accepted.
+        assert_eq!(accepted.get(&(i, 4)), Some(&1), "lease {i}");
+        let last = &reports[&(i, 4)];
+        let (state, seq, time, snapshot, checkpoint) = task_row(&camp, l.task.task_id);
+        assert_eq!(state, if i % 2 == 0 { "done" } else { "running" }, "lease {i}");
+        assert_eq!(seq, Some(4));
+        assert_eq!(time, last.snapshot.simulated_time);
+        assert_eq!(snapshot.as_deref(), Some(serde_json::to_string(&last.snapshot).unwrap().as_str()));
+        assert_eq!(checkpoint.as_deref(), Some(last.checkpoint.as_str()));
+    }
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["done"], 3, "{s}");
+    let total: f64 = s["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum();
+    let want: f64 = (0..leases.len()).map(|i| reports[&(i, 4)].snapshot.simulated_time).sum();
+    assert!((total - want).abs() <= 1e-9 * want, "{total} != {want}");
+    assert_eq!(integrity(&camp), "ok");
+    let out = server.stop();
+    let stats = out.lines().find(|l| l.starts_with("meander serve: stopped; ")).unwrap_or_else(|| panic!("{out}"));
+    eprintln!("FARM {} concurrent reports: {stats}", sends.len());
 }
 
 #[test]

@@ -7,7 +7,7 @@ use sim_core::{NoObserver, RunLimit};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
 
 pub fn meander(args: &[&str]) -> (i32, String, String) {
@@ -62,6 +62,8 @@ pub struct Server {
     pub url: String,
     pub addr: String,
     pub token: String,
+    /// The rest of its stdout (read by [`Server::stop`]).
+    out: BufReader<ChildStdout>,
 }
 
 impl Server {
@@ -75,7 +77,8 @@ impl Server {
             .spawn()
             .expect("spawn meander serve");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        out.read_line(&mut line).unwrap();
         let url = line
             .split_whitespace()
             .find(|w| w.starts_with("http://"))
@@ -85,7 +88,18 @@ impl Server {
         assert_eq!(written.trim(), url);
         let token = std::fs::read_to_string(camp.join("token")).unwrap().trim().to_string();
         let addr = url.trim_start_matches("http://").to_string();
-        Server { child, url, addr, token }
+        Server { child, url, addr, token, out }
+    }
+
+    /// SIGTERM, and what it printed until it stopped (it must stop cleanly).
+    pub fn stop(mut self) -> String {
+        // SAFETY: a signal to the child this test started.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let status = self.child.wait().unwrap();
+        assert!(status.success(), "{status:?}");
+        let mut rest = String::new();
+        self.out.read_to_string(&mut rest).unwrap();
+        rest
     }
 
     pub fn kill9(&mut self) {
@@ -197,6 +211,19 @@ fn with_db<T>(camp: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> T
 
 pub fn integrity(camp: &Path) -> String {
     with_db(camp, async |c| sqlx::query_scalar::<_, String>("PRAGMA integrity_check").fetch_one(c).await.unwrap())
+}
+
+/// A task's row: (state, seq, simulated_time, snapshot, checkpoint).
+pub type TaskRow = (String, Option<i64>, f64, Option<String>, Option<String>);
+
+pub fn task_row(camp: &Path, task_id: u64) -> TaskRow {
+    with_db(camp, async |c| {
+        sqlx::query_as("SELECT state, seq, simulated_time, snapshot, checkpoint FROM tasks WHERE task_id = ?")
+            .bind(task_id as i64)
+            .fetch_one(c)
+            .await
+            .unwrap()
+    })
 }
 
 /// (task_id, point_id, seed_index) of every task, in task order.

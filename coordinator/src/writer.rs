@@ -1,0 +1,482 @@
+//! The coordinator's single writer, with group commit. It alone owns the lease core
+//! and the SQLite connection: every request that changes the campaign reaches it as
+//! a [`Job`] over a channel, once the HTTP handler has done every check that needs
+//! no shared state (token, body, checkpoint, snapshot). It takes all the jobs queued
+//! at that moment (at most [`MAX_BATCH`]) and, in arrival order, decides each against
+//! the core as the earlier ones left it (a [`Tentative`] batch: a replay of a seq
+//! accepted earlier in the batch is refused) and writes it, all in ONE SQLite
+//! transaction. Once that commits it keeps the core's changes and answers every job:
+//! acknowledged is durable, as no answer leaves before the commit. If a write or the
+//! commit fails, the transaction is rolled back, the core's changes are undone and
+//! every job of the batch gets an error (workers retry those): nothing is half
+//! applied. A refused job changes nothing in either.
+//!
+//! Under load one transaction carries many reports, so its fixed costs (BEGIN and
+//! COMMIT, the trips to sqlx's SQLite thread, the WAL frames of shared b-tree pages)
+//! are paid once per batch. A lone request is a batch of one: nothing waits for a
+//! batch to fill.
+
+use crate::db::{self, ReportData};
+use crate::lease_core::{Core, Ms, Refusal, Tentative};
+use anyhow::{Context, Result};
+use sqlx::{Connection, SqliteConnection};
+use std::thread::JoinHandle;
+use tokio::sync::{mpsc, oneshot};
+
+/// Most jobs in one transaction: bounds its size (a report writes ~35 kB) and how
+/// long the first job of a batch waits for the last.
+pub const MAX_BATCH: usize = 128;
+
+/// A request that changes the campaign.
+#[derive(Debug)]
+pub enum Request {
+    Lease {
+        worker: String,
+        lease_id: String,
+    },
+    Report(PreparedReport),
+    Heartbeat {
+        lease_id: String,
+    },
+    Release {
+        lease_id: String,
+        task_id: u64,
+        seq: u64,
+        checkpoint: Option<String>,
+    },
+    Fail {
+        lease_id: String,
+        task_id: u64,
+        reason: String,
+    },
+    /// The once-a-second re-queue of expired leases.
+    Expire,
+}
+
+impl Request {
+    fn kind(&self) -> &'static str {
+        match self {
+            Request::Lease { .. } => "lease",
+            Request::Report(_) => "report",
+            Request::Heartbeat { .. } => "heartbeat",
+            Request::Release { .. } => "release",
+            Request::Fail { .. } => "fail",
+            Request::Expire => "expiry",
+        }
+    }
+}
+
+/// A report its handler has checked (the checkpoint is this task's, the snapshot
+/// exactly its tracers'): what is left is the decision against the lease.
+#[derive(Debug)]
+pub struct PreparedReport {
+    pub lease_id: String,
+    pub task_id: u64,
+    pub seq: u64,
+    pub done: bool,
+    pub simulated_time: f64,
+    pub events: u64,
+    pub d_estimate: Option<f64>,
+    /// Stored verbatim.
+    pub snapshot: String,
+    pub checkpoint: String,
+}
+
+/// The answer to a job whose batch committed.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Answer {
+    /// `leased`: the task and its latest checkpoint; `None`: nothing to lease now.
+    Lease {
+        leased: Option<(u64, Option<String>)>,
+        campaign_done: bool,
+    },
+    Report {
+        done: bool,
+    },
+    Ok,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum JobError {
+    #[error(transparent)]
+    Refused(Refusal),
+    /// The batch holding the job did not commit: nothing of it was kept.
+    #[error("not persisted (the coordinator's database write failed; retry): {0}")]
+    NotPersisted(String),
+}
+
+pub type Reply = oneshot::Sender<Result<Answer, JobError>>;
+
+pub enum Job {
+    /// `reply`: `None` for the writer's own jobs (expiry).
+    Do(Request, Option<Reply>),
+    /// Finish the jobs queued before this one, then stop.
+    Stop,
+}
+
+/// How the jobs were grouped (printed when the coordinator stops).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Stats {
+    /// Committed transactions and the jobs they carried.
+    pub transactions: u64,
+    pub jobs: u64,
+    pub largest: usize,
+    /// Batches that did not commit.
+    pub failed: u64,
+}
+
+impl std::fmt::Display for Stats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} writes in {} transactions ({:.1} per transaction, largest {}), {} failed",
+            self.jobs,
+            self.transactions,
+            self.jobs as f64 / self.transactions.max(1) as f64,
+            self.largest,
+            self.failed
+        )
+    }
+}
+
+/// Starts the writer on a thread of its own with a single-threaded runtime; the
+/// thread closes the connection when it stops and returns the stats. Why not a task
+/// on the server's runtime: each statement of a batch is a trip to sqlx's SQLite
+/// thread and back, and on the shared runtime every return waited behind handlers
+/// busy parsing large reports, which measured as the cap on throughput.
+pub fn spawn(core: Core, conn: SqliteConnection, rx: mpsc::Receiver<Job>) -> Result<JoinHandle<Result<Stats>>> {
+    let thread = std::thread::Builder::new().name("meander-writer".into()).spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        rt.block_on(async move {
+            let (conn, stats) = Writer::new(core, conn).run(rx).await;
+            conn.close().await?;
+            Ok(stats)
+        })
+    })?;
+    Ok(thread)
+}
+
+pub struct Writer {
+    core: Core,
+    conn: SqliteConnection,
+    stats: Stats,
+}
+
+impl Writer {
+    pub fn new(core: Core, conn: SqliteConnection) -> Writer {
+        Writer { core, conn, stats: Stats::default() }
+    }
+
+    /// Serves jobs until [`Job::Stop`] or until every sender is gone; returns the
+    /// connection (to be closed) and the stats.
+    pub async fn run(mut self, mut rx: mpsc::Receiver<Job>) -> (SqliteConnection, Stats) {
+        let mut queued = Vec::with_capacity(MAX_BATCH);
+        while rx.recv_many(&mut queued, MAX_BATCH).await > 0 {
+            let stop = queued.iter().position(|j| matches!(j, Job::Stop));
+            let batch: Vec<(Request, Option<Reply>)> = queued
+                .drain(..)
+                .take(stop.unwrap_or(usize::MAX))
+                .filter_map(|j| match j {
+                    Job::Do(req, reply) => Some((req, reply)),
+                    Job::Stop => None,
+                })
+                .collect();
+            if !batch.is_empty() {
+                self.run_batch(batch).await;
+            }
+            if stop.is_some() {
+                break;
+            }
+        }
+        (self.conn, self.stats)
+    }
+
+    /// Decides and writes a batch in one transaction, then answers every job: with
+    /// its outcome if the transaction committed, with [`JobError::NotPersisted`] if
+    /// not (and then the core is as before the batch).
+    pub async fn run_batch(&mut self, batch: Vec<(Request, Option<Reply>)>) {
+        let Writer { core, conn, stats } = self;
+        let now = db::now_ms();
+        let mut outcomes = Vec::with_capacity(batch.len());
+        let mut logs = Vec::new();
+        let mut t = core.tentative();
+        let written: Result<()> = async {
+            let mut tx = conn.begin().await?;
+            for (k, (req, _)) in batch.iter().enumerate() {
+                let outcome = step(&mut t, &mut tx, req, now, &mut logs)
+                    .await
+                    .with_context(|| format!("request {} of {} ({})", k + 1, batch.len(), req.kind()))?;
+                outcomes.push(outcome);
+            }
+            tx.commit().await?;
+            Ok(())
+        }
+        .await;
+        match written {
+            Ok(()) => {
+                t.commit();
+                stats.transactions += 1;
+                stats.jobs += batch.len() as u64;
+                stats.largest = stats.largest.max(batch.len());
+                for line in logs {
+                    eprintln!("meander serve: {line}");
+                }
+                for ((_, reply), outcome) in batch.into_iter().zip(outcomes) {
+                    if let Some(reply) = reply {
+                        // The handler may be gone (client hung up): the job stays done.
+                        let _ = reply.send(outcome.map_err(JobError::Refused));
+                    }
+                }
+            }
+            Err(e) => {
+                // Undo the core before anyone can see it; the transaction was dropped
+                // uncommitted, so SQLite rolls it back.
+                drop(t);
+                stats.failed += 1;
+                let why = format!("{e:#}");
+                eprintln!("meander serve: a batch of {} requests was not persisted: {why}", batch.len());
+                for (_, reply) in batch {
+                    if let Some(reply) = reply {
+                        let _ = reply.send(Err(JobError::NotPersisted(why.clone())));
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Decides one request against the batch so far and, if it is accepted, writes it
+/// and applies it to the batch. Outer error: the write failed (the batch must not
+/// commit); inner: the request is refused and changed nothing.
+async fn step(
+    t: &mut Tentative<'_>,
+    conn: &mut SqliteConnection,
+    req: &Request,
+    now: Ms,
+    logs: &mut Vec<String>,
+) -> Result<Result<Answer, Refusal>> {
+    macro_rules! decided {
+        ($d:expr) => {
+            match $d {
+                Ok(d) => d,
+                Err(refusal) => return Ok(Err(refusal)),
+            }
+        };
+    }
+    let answer = match req {
+        Request::Lease { worker, lease_id } => match t.decide_lease(now, worker, lease_id) {
+            None => Answer::Lease { leased: None, campaign_done: t.campaign_done() },
+            Some(grant) => {
+                let checkpoint = db::apply_lease(conn, &grant, now).await?;
+                t.apply_lease(&grant);
+                Answer::Lease { leased: Some((grant.task_id, checkpoint)), campaign_done: t.campaign_done() }
+            }
+        },
+        Request::Report(r) => {
+            let accept = decided!(t.decide_report(now, &r.lease_id, r.task_id, r.seq, r.simulated_time, r.done));
+            let data = ReportData {
+                snapshot: &r.snapshot,
+                checkpoint: &r.checkpoint,
+                events: r.events,
+                d_estimate: r.d_estimate,
+            };
+            db::apply_report(conn, &accept, &data, now).await?;
+            t.apply_report(&accept);
+            Answer::Report { done: accept.done }
+        }
+        Request::Heartbeat { lease_id } => {
+            let (id, expires) = decided!(t.decide_heartbeat(now, lease_id));
+            db::apply_heartbeat(conn, id, expires).await?;
+            t.apply_heartbeat(id, expires);
+            Answer::Ok
+        }
+        Request::Release { lease_id, task_id, seq, checkpoint } => {
+            let d = decided!(t.decide_release(now, lease_id, *task_id, *seq, checkpoint.is_some()));
+            db::apply_release(conn, &d, checkpoint.as_deref(), now).await?;
+            t.apply_release(&d);
+            Answer::Ok
+        }
+        Request::Fail { lease_id, task_id, reason } => {
+            let r = decided!(t.decide_fail(now, lease_id, *task_id, reason));
+            db::apply_requeues(conn, std::slice::from_ref(&r), now).await?;
+            t.apply_requeue(&r);
+            logs.push(match &r.failed {
+                Some(why) => format!("task {} failed: {why}", r.task_id),
+                None => format!("task {} failed (attempt {}), re-queued: {reason}", r.task_id, r.attempts),
+            });
+            Answer::Ok
+        }
+        Request::Expire => {
+            let expired = t.decide_expire(now);
+            if !expired.is_empty() {
+                db::apply_requeues(conn, &expired, now).await?;
+            }
+            for r in &expired {
+                t.apply_requeue(r);
+                logs.push(match &r.failed {
+                    Some(why) => format!("task {} failed: {why}", r.task_id),
+                    None => format!("task {}: lease expired (attempt {}), re-queued", r.task_id, r.attempts),
+                });
+            }
+            Answer::Ok
+        }
+    };
+    Ok(Ok(answer))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use schemas::CampaignSpec;
+
+    /// A writer over a new 4-task campaign in a scratch folder.
+    async fn writer(tag: &str) -> Writer {
+        let dir = std::env::temp_dir().join(format!("meander-writer-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let spec = CampaignSpec::from_toml(
+            "name = 'w'\nrule = 'wall-follow'\ntime = 10\n[grid]\ndensity = [0.1, 0.2]\nradius = [1.0]\nseeds = 2\n",
+        )
+        .unwrap();
+        let mut conn = db::open_rw(&dir.join(db::DB_FILE), true, false).await.unwrap();
+        db::create_campaign(&mut conn, &spec).await.unwrap();
+        let core = db::load_core(&mut conn, spec.run.max_attempts, 60_000).await.unwrap();
+        Writer::new(core, conn)
+    }
+
+    /// Runs `reqs` as one batch; their answers, in order.
+    async fn batch(w: &mut Writer, reqs: Vec<Request>) -> Vec<Result<Answer, JobError>> {
+        let (jobs, answers): (Vec<_>, Vec<_>) = reqs
+            .into_iter()
+            .map(|r| {
+                let (tx, rx) = oneshot::channel();
+                ((r, Some(tx)), rx)
+            })
+            .unzip();
+        w.run_batch(jobs).await;
+        let mut out = Vec::new();
+        for rx in answers {
+            out.push(rx.await.unwrap());
+        }
+        out
+    }
+
+    fn lease(id: &str) -> Request {
+        Request::Lease { worker: "w".into(), lease_id: id.into() }
+    }
+
+    fn report(lease: &str, task_id: u64, seq: u64, time: f64, done: bool, size: usize) -> Request {
+        Request::Report(PreparedReport {
+            lease_id: lease.into(),
+            task_id,
+            seq,
+            done,
+            simulated_time: time,
+            events: seq,
+            d_estimate: None,
+            snapshot: format!("snapshot {lease} {seq} {}", "x".repeat(size)),
+            checkpoint: format!("checkpoint {lease} {seq}"),
+        })
+    }
+
+    fn leased(task: u64) -> Result<Answer, JobError> {
+        Ok(Answer::Lease { leased: Some((task, None)), campaign_done: false })
+    }
+
+    /// (state, seq, simulated_time, snapshot, lease_id) of a task.
+    type Row = (String, Option<i64>, f64, Option<String>, Option<String>);
+
+    async fn row(w: &mut Writer, task: u64) -> Row {
+        sqlx::query_as("SELECT state, seq, simulated_time, snapshot, lease_id FROM tasks WHERE task_id = ?")
+            .bind(task as i64)
+            .fetch_one(&mut w.conn)
+            .await
+            .unwrap()
+    }
+
+    #[tokio::test]
+    async fn one_transaction_decides_in_order_and_keeps_each_report_once() {
+        let mut w = writer("order").await;
+        assert_eq!(batch(&mut w, vec![lease("a"), lease("b")]).await, vec![leased(0), leased(1)]);
+        let stale = |got, last| Err(JobError::Refused(Refusal::StaleSeq { got, last }));
+        let answers = batch(
+            &mut w,
+            vec![
+                report("a", 0, 1, 1.0, false, 0),
+                report("a", 0, 1, 1.0, false, 0), // a replay within the batch
+                report("b", 1, 1, 2.0, false, 0),
+                report("a", 0, 3, 3.0, false, 0), // 3 overtakes 2
+                report("a", 0, 2, 2.0, false, 0),
+                report("b", 1, 2, 9.0, true, 0),
+                report("b", 1, 3, 9.5, false, 0), // after completion
+                Request::Heartbeat { lease_id: "a".into() },
+                report("zz", 0, 9, 9.0, false, 0),
+                Request::Expire,
+            ],
+        )
+        .await;
+        let ok = |done| Ok(Answer::Report { done });
+        assert_eq!(
+            answers,
+            vec![
+                ok(false),
+                stale(1, 1),
+                ok(false),
+                ok(false),
+                stale(2, 3),
+                ok(true),
+                Err(JobError::Refused(Refusal::UnknownLease)),
+                Ok(Answer::Ok),
+                Err(JobError::Refused(Refusal::UnknownLease)),
+                Ok(Answer::Ok),
+            ]
+        );
+        assert_eq!(w.stats, Stats { transactions: 2, jobs: 12, largest: 10, failed: 0 });
+        assert_eq!(
+            row(&mut w, 0).await,
+            ("running".into(), Some(3), 3.0, Some("snapshot a 3 ".into()), Some("a".into()))
+        );
+        assert_eq!(row(&mut w, 1).await, ("done".into(), Some(2), 9.0, Some("snapshot b 2 ".into()), None));
+        assert_eq!(w.core.counts().done, 1);
+    }
+
+    #[tokio::test]
+    async fn a_batch_that_cannot_be_written_changes_nothing_and_fails_every_job() {
+        let mut w = writer("full").await;
+        assert_eq!(batch(&mut w, vec![lease("a")]).await, vec![leased(0)]);
+        // The database may not grow: a report that needs new pages fails with
+        // SQLITE_FULL, as on a full disk.
+        let pages: i64 = sqlx::query_scalar("PRAGMA page_count").fetch_one(&mut w.conn).await.unwrap();
+        let set: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(format!("PRAGMA max_page_count = {pages}")))
+            .fetch_one(&mut w.conn)
+            .await
+            .unwrap();
+        assert_eq!(set, pages);
+        let (core, task0, task1) = (w.core.clone(), row(&mut w, 0).await, row(&mut w, 1).await);
+        // Written before the failing one: a heartbeat and a lease, both undone.
+        let reqs = || {
+            vec![
+                Request::Heartbeat { lease_id: "a".into() },
+                lease("b"),
+                report("a", 0, 1, 1.0, false, 200_000),
+                report("a", 0, 2, 2.0, false, 0),
+            ]
+        };
+        let answers = batch(&mut w, reqs()).await;
+        assert_eq!(answers.len(), 4);
+        for a in &answers {
+            let failed_at_the_report = |why: &str| why.contains("request 3 of 4 (report)") && why.contains("full");
+            assert!(matches!(a, Err(JobError::NotPersisted(why)) if failed_at_the_report(why)), "{a:?}");
+        }
+        assert!(w.core == core, "the lease core kept part of a failed batch");
+        assert_eq!((row(&mut w, 0).await, row(&mut w, 1).await), (task0, task1));
+        assert_eq!(w.stats.failed, 1);
+        // Room again: the same batch goes through whole.
+        sqlx::query("PRAGMA max_page_count = 1000000").fetch_all(&mut w.conn).await.unwrap();
+        let answers = batch(&mut w, reqs()).await;
+        let ok = Ok(Answer::Report { done: false });
+        assert_eq!(answers, vec![Ok(Answer::Ok), leased(1), ok.clone(), ok]);
+        assert_eq!(row(&mut w, 0).await.1, Some(2));
+        assert_eq!(row(&mut w, 1).await.0, "running");
+    }
+}

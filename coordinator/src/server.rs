@@ -231,38 +231,54 @@ struct ReportIn<'a> {
     done: bool,
 }
 
-/// Every check of a report that needs no shared state: the body's shape, the
-/// checkpoint (this task's, whole), the snapshot (exactly the checkpoint's), `done`.
-async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiError> {
-    let req: ReportIn = serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
-    let snapshot: TaskSnapshot =
-        serde_json::from_str(req.snapshot.get()).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))?;
-    if snapshot.task_id != req.task_id {
+/// The snapshot to store if `raw` is exactly `ours` (`TaskSnapshot::of` the
+/// checkpoint's tracers), else a 400.
+fn matching_snapshot(raw: &str, ours: &TaskSnapshot, task_id: u64) -> Result<String, ApiError> {
+    let ours_json = serde_json::to_string(ours).map_err(|e| ApiError::internal(e.into()))?;
+    // Workers send what `TaskSnapshot::of` serialises to, and equal bytes parse back
+    // to exactly `ours` (float_roundtrip), so one comparison stands for the typed
+    // parse of the snapshot. serde_json writes a non-finite float as `null`, which
+    // the typed parse refuses: such a snapshot takes the slow path and is refused.
+    if raw == ours_json && !ours_json.contains("null") {
+        return Ok(ours_json);
+    }
+    // Other formatting (spaces, key order, another float spelling) is allowed.
+    let theirs: TaskSnapshot = serde_json::from_str(raw).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))?;
+    if theirs.task_id != task_id {
         return Err(ApiError::bad(format!(
-            "the snapshot is for task {}, the report for task {}",
-            snapshot.task_id, req.task_id
+            "the snapshot is for task {}, the report for task {task_id}",
+            theirs.task_id
         )));
     }
-    let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
-    let (cp, checkpoint) = checked_checkpoint(task, req.checkpoint).await?;
-    // The snapshot must be the checkpoint's own: what is merged is what resumes.
-    if TaskSnapshot::of(req.task_id, &cp.tracers) != snapshot {
+    if theirs != *ours {
         return Err(ApiError::bad(
             "the snapshot does not match the checkpoint's tracers (build it with TaskSnapshot::of)",
         ));
     }
+    Ok(raw.to_owned())
+}
+
+/// Every check of a report that needs no shared state: the body's shape, the
+/// checkpoint (this task's, whole), the snapshot (exactly the checkpoint's), `done`.
+async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiError> {
+    let req: ReportIn = serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
+    let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
+    let (cp, checkpoint) = checked_checkpoint(task, req.checkpoint).await?;
     if req.done && !cp.all_finished() {
         return Err(ApiError::bad("done = true but some tracers have not finished"));
     }
+    // The snapshot must be the checkpoint's own: what is merged is what resumes.
+    let ours = TaskSnapshot::of(req.task_id, &cp.tracers);
+    let snapshot = matching_snapshot(req.snapshot.get(), &ours, req.task_id)?;
     Ok(PreparedReport {
         lease_id: req.lease_id,
         task_id: req.task_id,
         seq: req.seq,
         done: req.done,
-        simulated_time: snapshot.simulated_time,
-        events: snapshot.events,
-        d_estimate: long_time_d(&snapshot.ta),
-        snapshot: req.snapshot.get().to_owned(),
+        simulated_time: ours.simulated_time,
+        events: ours.events,
+        d_estimate: long_time_d(&ours.ta),
+        snapshot,
         checkpoint,
     })
 }
@@ -488,4 +504,58 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let _ = std::fs::remove_file(dir.join(folder::PID_FILE));
     say(format_args!("meander serve: stopped; {stats}"));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim_core::{NoObserver, RunLimit};
+
+    fn snapshot() -> TaskSnapshot {
+        let spec = CampaignSpec::from_toml(
+            "name = 't'\nrule = 'wall-follow'\ntime = 50\n[grid]\ndensity = [0.2]\nradius = [1.5]\nseeds = 1\n[run]\ntracers_per_task = 2\n",
+        )
+        .unwrap();
+        let task = spec.task_spec(0, spec.points()[0], 0);
+        let tracers: Vec<_> = (0..task.tracers)
+            .map(|j| {
+                let (mut t, mut c) = task.new_tracer(j).unwrap();
+                t.run(&mut c, RunLimit { until: Some(20.0), max_events: None }, &mut NoObserver);
+                t
+            })
+            .collect();
+        TaskSnapshot::of(0, &tracers)
+    }
+
+    fn refusal(r: Result<String, ApiError>) -> Option<(StatusCode, String)> {
+        r.err().map(|e| (e.0, e.1))
+    }
+
+    #[test]
+    fn a_snapshot_is_checked_by_its_bytes_or_else_by_its_value() {
+        let ours = snapshot();
+        let plain = serde_json::to_string(&ours).unwrap();
+        assert_eq!(matching_snapshot(&plain, &ours, 0).ok(), Some(plain.clone()));
+        // Equal but formatted otherwise: accepted, and stored as sent.
+        let pretty = serde_json::to_string_pretty(&ours).unwrap();
+        assert_eq!(matching_snapshot(&pretty, &ours, 0).ok(), Some(pretty));
+        let mut forged = ours.clone();
+        forged.events += 1;
+        let r = refusal(matching_snapshot(&serde_json::to_string(&forged).unwrap(), &ours, 0));
+        assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("does not match")), "{r:?}");
+        let mut other = ours.clone();
+        other.task_id = 3;
+        let r = refusal(matching_snapshot(&serde_json::to_string(&other).unwrap(), &ours, 0));
+        assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("is for task 3")), "{r:?}");
+        let r = refusal(matching_snapshot(&plain[..plain.len() - 1], &ours, 0));
+        assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("bad snapshot")), "{r:?}");
+        // A sum that overflowed is written as null: refused even byte for byte, as
+        // the typed parse (and every later reader) refuses it.
+        let mut overflowed = ours.clone();
+        overflowed.counters.wall_time = f64::INFINITY;
+        let text = serde_json::to_string(&overflowed).unwrap();
+        assert!(text.contains("null"));
+        let r = refusal(matching_snapshot(&text, &overflowed, 0));
+        assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("bad snapshot")), "{r:?}");
+    }
 }

@@ -181,7 +181,19 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let r = server.post_json("/v1/report", &grid);
     assert_eq!(r.status, 400, "{}", r.body);
     assert!(r.body.contains("lag grid"), "{}", r.body);
-    assert_eq!(server.post_json("/v1/report", &r2).status, 200);
+    // A snapshot formatted otherwise (pretty-printed) but equal: accepted below; one
+    // with the same numbers for another task: 400.
+    let mut elsewhere = r2.clone();
+    elsewhere.snapshot.task_id = 5;
+    let r = server.post_json("/v1/report", &elsewhere);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("the snapshot is for task 5"), "{}", r.body);
+    let pretty = serde_json::to_string_pretty(&r2.snapshot).unwrap();
+    let plain = serde_json::to_string(&r2.snapshot).unwrap();
+    let body = serde_json::to_string(&r2).unwrap().replacen(&plain, &pretty, 1);
+    assert!(body.contains(&pretty));
+    let r = server.post("/v1/report", body.as_bytes());
+    assert_eq!(r.status, 200, "{}", r.body);
     // Going back in time under a new seq: 409.
     let back = report(&lease, 3, 5.0, false);
     let r = server.post_json("/v1/report", &back);

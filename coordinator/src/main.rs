@@ -10,6 +10,7 @@ mod init_cmd;
 mod lease_core;
 mod percolation_cmd;
 mod report;
+mod report_body;
 mod run_cmd;
 mod server;
 mod simulate_cmd;

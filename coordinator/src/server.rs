@@ -9,6 +9,7 @@
 use crate::db;
 use crate::folder;
 use crate::lease_core::Refusal;
+use crate::report_body;
 use crate::status_cmd::{long_time_d, status_doc};
 use crate::writer::{self, Answer, Job, JobError, PreparedReport, Request};
 use anyhow::{Context, Result};
@@ -217,33 +218,19 @@ async fn checked_checkpoint(task: TaskSpec, text: String) -> Result<(TaskCheckpo
     if small { work() } else { tokio::task::spawn_blocking(work).await.map_err(|e| ApiError::internal(e.into()))? }
 }
 
-/// `ReportRequest` as the server reads it: the snapshot kept as the raw JSON it
-/// came in (stored verbatim once checked), the rest typed as in `schemas`.
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ReportIn<'a> {
-    lease_id: String,
-    task_id: u64,
-    seq: u64,
-    #[serde(borrow)]
-    snapshot: &'a serde_json::value::RawValue,
-    checkpoint: String,
-    done: bool,
-}
-
 /// The snapshot to store if `raw` is exactly `ours` (`TaskSnapshot::of` the
 /// checkpoint's tracers), else a 400.
-fn matching_snapshot(raw: &str, ours: &TaskSnapshot, task_id: u64) -> Result<String, ApiError> {
+fn matching_snapshot(raw: &[u8], ours: &TaskSnapshot, task_id: u64) -> Result<String, ApiError> {
     let ours_json = serde_json::to_string(ours).map_err(|e| ApiError::internal(e.into()))?;
     // Workers send what `TaskSnapshot::of` serialises to, and equal bytes parse back
     // to exactly `ours` (float_roundtrip), so one comparison stands for the typed
     // parse of the snapshot. serde_json writes a non-finite float as `null`, which
     // the typed parse refuses: such a snapshot takes the slow path and is refused.
-    if raw == ours_json && !ours_json.contains("null") {
+    if raw == ours_json.as_bytes() && !ours_json.contains("null") {
         return Ok(ours_json);
     }
     // Other formatting (spaces, key order, another float spelling) is allowed.
-    let theirs: TaskSnapshot = serde_json::from_str(raw).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))?;
+    let theirs: TaskSnapshot = serde_json::from_slice(raw).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))?;
     if theirs.task_id != task_id {
         return Err(ApiError::bad(format!(
             "the snapshot is for task {}, the report for task {task_id}",
@@ -255,13 +242,14 @@ fn matching_snapshot(raw: &str, ours: &TaskSnapshot, task_id: u64) -> Result<Str
             "the snapshot does not match the checkpoint's tracers (build it with TaskSnapshot::of)",
         ));
     }
-    Ok(raw.to_owned())
+    // It parsed, so it is UTF-8.
+    String::from_utf8(raw.to_vec()).map_err(|e| ApiError::bad(format!("bad snapshot: {e}")))
 }
 
 /// Every check of a report that needs no shared state: the body's shape, the
 /// checkpoint (this task's, whole), the snapshot (exactly the checkpoint's), `done`.
 async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiError> {
-    let req: ReportIn = serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
+    let req = report_body::read(body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))?;
     let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
     let (cp, checkpoint) = checked_checkpoint(task, req.checkpoint).await?;
     if req.done && !cp.all_finished() {
@@ -269,7 +257,7 @@ async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiEr
     }
     // The snapshot must be the checkpoint's own: what is merged is what resumes.
     let ours = TaskSnapshot::of(req.task_id, &cp.tracers);
-    let snapshot = matching_snapshot(req.snapshot.get(), &ours, req.task_id)?;
+    let snapshot = matching_snapshot(req.snapshot, &ours, req.task_id)?;
     Ok(PreparedReport {
         lease_id: req.lease_id,
         task_id: req.task_id,
@@ -535,19 +523,19 @@ mod tests {
     fn a_snapshot_is_checked_by_its_bytes_or_else_by_its_value() {
         let ours = snapshot();
         let plain = serde_json::to_string(&ours).unwrap();
-        assert_eq!(matching_snapshot(&plain, &ours, 0).ok(), Some(plain.clone()));
+        assert_eq!(matching_snapshot(plain.as_bytes(), &ours, 0).ok(), Some(plain.clone()));
         // Equal but formatted otherwise: accepted, and stored as sent.
         let pretty = serde_json::to_string_pretty(&ours).unwrap();
-        assert_eq!(matching_snapshot(&pretty, &ours, 0).ok(), Some(pretty));
+        assert_eq!(matching_snapshot(pretty.as_bytes(), &ours, 0).ok(), Some(pretty));
         let mut forged = ours.clone();
         forged.events += 1;
-        let r = refusal(matching_snapshot(&serde_json::to_string(&forged).unwrap(), &ours, 0));
+        let r = refusal(matching_snapshot(serde_json::to_string(&forged).unwrap().as_bytes(), &ours, 0));
         assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("does not match")), "{r:?}");
         let mut other = ours.clone();
         other.task_id = 3;
-        let r = refusal(matching_snapshot(&serde_json::to_string(&other).unwrap(), &ours, 0));
+        let r = refusal(matching_snapshot(serde_json::to_string(&other).unwrap().as_bytes(), &ours, 0));
         assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("is for task 3")), "{r:?}");
-        let r = refusal(matching_snapshot(&plain[..plain.len() - 1], &ours, 0));
+        let r = refusal(matching_snapshot(&plain.as_bytes()[..plain.len() - 1], &ours, 0));
         assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("bad snapshot")), "{r:?}");
         // A sum that overflowed is written as null: refused even byte for byte, as
         // the typed parse (and every later reader) refuses it.
@@ -555,7 +543,7 @@ mod tests {
         overflowed.counters.wall_time = f64::INFINITY;
         let text = serde_json::to_string(&overflowed).unwrap();
         assert!(text.contains("null"));
-        let r = refusal(matching_snapshot(&text, &overflowed, 0));
+        let r = refusal(matching_snapshot(text.as_bytes(), &overflowed, 0));
         assert!(matches!(&r, Some((StatusCode::BAD_REQUEST, m)) if m.contains("bad snapshot")), "{r:?}");
     }
 }

@@ -130,13 +130,30 @@ async fn worker(ctx: Arc<Ctx>, id: u32) -> Result<Vec<u32>> {
 
 /// CPU seconds (user + system) of a process, from /proc.
 fn process_cpu(pid: u32) -> Option<f64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some(stat_cpu(&format!("/proc/{pid}/stat"))?.1)
+}
+
+/// The name and CPU seconds (user + system) in a /proc `stat` file.
+fn stat_cpu(path: &str) -> Option<(String, f64)> {
+    let stat = std::fs::read_to_string(path).ok()?;
+    let (open, close) = (stat.find('(')?, stat.rfind(')')?);
+    let name = stat.get(open + 1..close)?.to_string();
+    let f: Vec<&str> = stat.get(close + 1..)?.split_whitespace().collect();
     let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
     // SAFETY: sysconf has no preconditions.
     let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
-    Some(ticks / hz)
+    Some((name, ticks / hz))
+}
+
+/// CPU seconds of a process's threads, summed by thread name.
+fn threads_cpu(pid: u32) -> std::collections::BTreeMap<String, f64> {
+    let mut by_name = std::collections::BTreeMap::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten().flatten() {
+        if let Some((name, cpu)) = stat_cpu(&format!("{}/stat", task.path().display())) {
+            *by_name.entry(name).or_insert(0.0) += cpu;
+        }
+    }
+    by_name
 }
 
 fn raise_fd_limit() {
@@ -262,6 +279,7 @@ async fn drive(
         bytes: AtomicU64::new(0),
     });
     let cpu0 = process_cpu(pid).unwrap_or(0.0);
+    let threads0 = threads_cpu(pid);
     let self0 = process_cpu(std::process::id()).unwrap_or(0.0);
     let t0 = Instant::now();
     let handles: Vec<_> = (0..a.workers).map(|i| tokio::spawn(worker(ctx.clone(), i))).collect();
@@ -280,6 +298,10 @@ async fn drive(
     }
     let wall = t0.elapsed().as_secs_f64();
     let server_cpu = process_cpu(pid).unwrap_or(0.0) - cpu0;
+    let threads: Vec<String> = threads_cpu(pid)
+        .into_iter()
+        .map(|(name, cpu)| format!("{name} {:.2} s", cpu - threads0.get(&name).copied().unwrap_or(0.0)))
+        .collect();
     let client_cpu = process_cpu(std::process::id()).unwrap_or(0.0) - self0;
     lat.sort_unstable();
     let reports = ctx.reports.load(Ordering::Relaxed);
@@ -307,6 +329,7 @@ async fn drive(
     println!(
         "coordinator CPU {server_cpu:.2} s ({per_report_ms:.3} ms per report); load generator CPU {client_cpu:.2} s"
     );
+    println!("coordinator CPU by thread: {}", threads.join(", "));
     println!(
         "at one report per task per 60 s of one worker core, the coordinator's CPU is {:.4}% of the workers'",
         per_report_ms / 60_000.0 * 100.0

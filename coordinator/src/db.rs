@@ -48,6 +48,20 @@ pub async fn open_rw(path: &Path, create: bool, full_sync: bool) -> Result<Sqlit
     open_with(path, create, SqliteJournalMode::Wal, sync).await
 }
 
+/// WAL pages between automatic checkpoints on the coordinator's connection
+/// (SQLite's default is 1000). A report writes ~10 pages, so the default
+/// checkpointed after nearly every batch of reports, each time with two fsyncs and a
+/// pass over the WAL; at 10,000 (a WAL of up to ~40 MB, which the next start reads
+/// back after a crash) its SQLite thread used ~15% less CPU in `bench-farm`.
+const SERVE_WAL_AUTOCHECKPOINT: &str = "PRAGMA wal_autocheckpoint = 10000";
+
+/// [`open_rw`] for `meander serve`, the one long-running writer.
+pub async fn open_serving(path: &Path, full_sync: bool) -> Result<SqliteConnection> {
+    let mut conn = open_rw(path, false, full_sync).await?;
+    sqlx::query(SERVE_WAL_AUTOCHECKPOINT).execute(&mut conn).await?;
+    Ok(conn)
+}
+
 /// Opens a new database for a one-shot bulk build in a scratch folder (no journal,
 /// no fsync until [`finish_build`]: a crash leaves only the scratch folder, which
 /// is discarded).

@@ -419,7 +419,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     }
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
-    let mut conn = db::open_rw(&db_path, false, a.sync == SyncMode::Full).await?;
+    let mut conn = db::open_serving(&db_path, a.sync == SyncMode::Full).await?;
     let spec = db::load_spec(&mut conn).await?;
     let points = db::load_points(&mut conn).await?;
     let mut core = db::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;

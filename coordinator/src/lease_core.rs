@@ -380,37 +380,35 @@ impl Deref for Tentative<'_> {
 }
 
 impl Tentative<'_> {
-    fn touch(&mut self, id: u64) {
+    /// Saves task `id`'s entry if this is the batch's first change to it, then
+    /// makes the change.
+    fn change(&mut self, id: u64, change: impl FnOnce(&mut Core)) {
         if let Entry::Vacant(slot) = self.before.entry(id)
             && let Some(e) = self.core.tasks.get(id as usize)
         {
             slot.insert(e.clone());
         }
+        change(self.core);
     }
 
     pub fn apply_lease(&mut self, g: &LeaseGrant) {
-        self.touch(g.task_id);
-        self.core.apply_lease(g);
+        self.change(g.task_id, |c| c.apply_lease(g));
     }
 
     pub fn apply_report(&mut self, r: &ReportAccept) {
-        self.touch(r.task_id);
-        self.core.apply_report(r);
+        self.change(r.task_id, |c| c.apply_report(r));
     }
 
     pub fn apply_heartbeat(&mut self, id: u64, expires_ms: Ms) {
-        self.touch(id);
-        self.core.apply_heartbeat(id, expires_ms);
+        self.change(id, |c| c.apply_heartbeat(id, expires_ms));
     }
 
     pub fn apply_release(&mut self, r: &ReleaseDecision) {
-        self.touch(r.task_id);
-        self.core.apply_release(r);
+        self.change(r.task_id, |c| c.apply_release(r));
     }
 
     pub fn apply_requeue(&mut self, r: &Requeue) {
-        self.touch(r.task_id);
-        self.core.apply_requeue(r);
+        self.change(r.task_id, |c| c.apply_requeue(r));
     }
 
     /// Keeps the batch's changes (their transaction committed).
@@ -663,7 +661,7 @@ mod tests {
             let pick = if running.is_empty() { None } else { Some(&running[next(rng) as usize % running.len()]) };
             match (next(rng) % 6, pick) {
                 (1, Some((id, l))) => {
-                    let (seq, time, done) = (next(rng) % 6, (next(rng) % 10) as f64, next(rng) % 4 == 0);
+                    let (seq, time, done) = (next(rng) % 6, (next(rng) % 10) as f64, next(rng).is_multiple_of(4));
                     if let Ok(r) = a.decide_report(now, l, *id, seq, time, done) {
                         a.report(&r);
                     }
@@ -674,7 +672,7 @@ mod tests {
                     }
                 }
                 (3, Some((id, l))) => {
-                    if let Ok(r) = a.decide_release(now, l, *id, next(rng) % 6, next(rng) % 2 == 0) {
+                    if let Ok(r) = a.decide_release(now, l, *id, next(rng) % 6, next(rng).is_multiple_of(2)) {
                         a.release(&r);
                     }
                 }

@@ -40,9 +40,14 @@ struct ReportIn<'a> {
 
 /// The report's fields, or serde's error for a body that is not a report.
 pub fn read(body: &[u8]) -> Result<ReportFields<'_>, serde_json::Error> {
-    if let Some(fields) = scan(body) {
-        return Ok(fields);
+    match scan(body) {
+        Some(fields) => Ok(fields),
+        None => by_serde(body),
     }
+}
+
+/// What the derived `Deserialize` makes of a body.
+fn by_serde(body: &[u8]) -> Result<ReportFields<'_>, serde_json::Error> {
     let r: ReportIn = serde_json::from_slice(body)?;
     Ok(ReportFields {
         lease_id: r.lease_id,
@@ -184,21 +189,30 @@ fn scan(b: &[u8]) -> Option<ReportFields<'_>> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use schemas::{CampaignSpec, ReportRequest, TaskCheckpoint, TaskSnapshot};
-    use sim_core::{NoObserver, RunLimit};
+    use sim_core::{NoObserver, RunLimit, Tracer};
+
+    /// The tracers of task 0 of a one-point campaign (time 50), run to `until`.
+    pub(crate) fn tracers(count: u32, until: f64) -> Vec<Tracer> {
+        let spec = CampaignSpec::from_toml(&format!(
+            "name = 't'\nrule = 'wall-follow'\ntime = 50\n[grid]\ndensity = [0.2]\nradius = [1.5]\nseeds = 1\n[run]\ntracers_per_task = {count}\n"
+        ))
+        .unwrap();
+        let task = spec.task_spec(0, spec.points()[0], 0);
+        (0..count)
+            .map(|j| {
+                let (mut t, mut c) = task.new_tracer(j).unwrap();
+                t.run(&mut c, RunLimit { until: Some(until), max_events: None }, &mut NoObserver);
+                t
+            })
+            .collect()
+    }
 
     /// A real report body (small: one tracer, a short run).
     fn body() -> String {
-        let spec = CampaignSpec::from_toml(
-            "name = 't'\nrule = 'wall-follow'\ntime = 20\n[grid]\ndensity = [0.2]\nradius = [1.5]\nseeds = 1\n[run]\ntracers_per_task = 1\n",
-        )
-        .unwrap();
-        let task = spec.task_spec(0, spec.points()[0], 0);
-        let (mut t, mut c) = task.new_tracer(0).unwrap();
-        t.run(&mut c, RunLimit { until: Some(10.0), max_events: None }, &mut NoObserver);
-        let tracers = vec![t];
+        let tracers = tracers(1, 10.0);
         let r = ReportRequest {
             lease_id: "l\"1\\x".into(),
             task_id: 0,
@@ -208,19 +222,6 @@ mod tests {
             done: false,
         };
         serde_json::to_string(&r).unwrap()
-    }
-
-    /// What serde alone makes of a body.
-    fn by_serde(b: &[u8]) -> Option<ReportFields<'_>> {
-        let r: ReportIn = serde_json::from_slice(b).ok()?;
-        Some(ReportFields {
-            lease_id: r.lease_id,
-            task_id: r.task_id,
-            seq: r.seq,
-            snapshot: r.snapshot.get().as_bytes(),
-            checkpoint: r.checkpoint,
-            done: r.done,
-        })
     }
 
     #[derive(Debug, PartialEq)]
@@ -238,7 +239,7 @@ mod tests {
     /// (which the caller's check then refuses: not its serialisation, no parse).
     fn compare(b: &[u8]) -> Scan {
         let Some(fields) = scan(b) else { return Scan::No };
-        match by_serde(b) {
+        match by_serde(b).ok() {
             Some(want) => {
                 assert_eq!(fields, want, "{}", String::from_utf8_lossy(b));
                 Scan::Same

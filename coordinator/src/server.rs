@@ -497,22 +497,10 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sim_core::{NoObserver, RunLimit};
+    use crate::report_body::tests::tracers;
 
     fn snapshot() -> TaskSnapshot {
-        let spec = CampaignSpec::from_toml(
-            "name = 't'\nrule = 'wall-follow'\ntime = 50\n[grid]\ndensity = [0.2]\nradius = [1.5]\nseeds = 1\n[run]\ntracers_per_task = 2\n",
-        )
-        .unwrap();
-        let task = spec.task_spec(0, spec.points()[0], 0);
-        let tracers: Vec<_> = (0..task.tracers)
-            .map(|j| {
-                let (mut t, mut c) = task.new_tracer(j).unwrap();
-                t.run(&mut c, RunLimit { until: Some(20.0), max_events: None }, &mut NoObserver);
-                t
-            })
-            .collect();
-        TaskSnapshot::of(0, &tracers)
+        TaskSnapshot::of(0, &tracers(2, 20.0))
     }
 
     fn refusal(r: Result<String, ApiError>) -> Option<(StatusCode, String)> {

@@ -275,6 +275,7 @@ async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<B
     authorise(&s, &headers)?;
     let body = read_body(body)?;
     let prepared = prepare_report(&s, &body).await?;
+    // Not held while the report waits for its batch.
     drop(body);
     match s.submit(Request::Report(prepared)).await? {
         Answer::Report { done } => {

@@ -11,10 +11,11 @@
 //! every job of the batch gets an error (workers retry those): nothing is half
 //! applied. A refused job changes nothing in either.
 //!
-//! Under load one transaction carries many reports, so its fixed costs (BEGIN and
-//! COMMIT, the trips to sqlx's SQLite thread, the WAL frames of shared b-tree pages)
-//! are paid once per batch. A lone request is a batch of one: nothing waits for a
-//! batch to fill.
+//! Under load one transaction carries many reports, so its fixed costs (BEGIN, the
+//! COMMIT with its WAL append, the frames of b-tree pages the reports share) are
+//! paid once per batch, and the requests of a batch are decided in one go rather
+//! than each waiting for a lock. A lone request is a batch of one: nothing waits
+//! for a batch to fill.
 
 use crate::db::{self, ReportData};
 use crate::lease_core::{Core, Ms, Refusal, Tentative};
@@ -129,7 +130,7 @@ impl std::fmt::Display for Stats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} writes in {} transactions ({:.1} per transaction, largest {}), {} failed",
+            "{} requests in {} transactions ({:.1} per transaction, largest {}), {} failed",
             self.jobs,
             self.transactions,
             self.jobs as f64 / self.transactions.max(1) as f64,

@@ -52,6 +52,8 @@ pub enum Request {
     },
     /// The once-a-second re-queue of expired leases.
     Expire,
+    /// A SLURM job `meander slurm` submitted (checked: it cannot fail a constraint).
+    RecordSlurmJob(crate::slurm_cmd::SlurmJobRecord),
 }
 
 impl Request {
@@ -63,6 +65,7 @@ impl Request {
             Request::Release { .. } => "release",
             Request::Fail { .. } => "fail",
             Request::Expire => "expiry",
+            Request::RecordSlurmJob(_) => "slurm job record",
         }
     }
 }
@@ -319,6 +322,10 @@ async fn step(
                     None => format!("task {}: lease expired (attempt {}), re-queued", r.task_id, r.attempts),
                 });
             }
+            Answer::Ok
+        }
+        Request::RecordSlurmJob(job) => {
+            crate::slurm_cmd::record_job(conn, job, now).await?;
             Answer::Ok
         }
     };

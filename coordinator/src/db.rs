@@ -48,6 +48,20 @@ pub async fn open_rw(path: &Path, create: bool, full_sync: bool) -> Result<Sqlit
     open_with(path, create, SqliteJournalMode::Wal, sync).await
 }
 
+/// WAL pages between automatic checkpoints on the coordinator's connection
+/// (SQLite's default is 1000). A report writes ~10 pages, so the default
+/// checkpointed after nearly every batch of reports, each time with two fsyncs and a
+/// pass over the WAL; at 10,000 (a WAL of up to ~40 MB, which the next start reads
+/// back after a crash) its SQLite thread used ~15% less CPU in `bench-farm`.
+const SERVE_WAL_AUTOCHECKPOINT: &str = "PRAGMA wal_autocheckpoint = 10000";
+
+/// [`open_rw`] for `meander serve`, the one long-running writer.
+pub async fn open_serving(path: &Path, full_sync: bool) -> Result<SqliteConnection> {
+    let mut conn = open_rw(path, false, full_sync).await?;
+    sqlx::query(SERVE_WAL_AUTOCHECKPOINT).execute(&mut conn).await?;
+    Ok(conn)
+}
+
 /// Opens a new database for a one-shot bulk build in a scratch folder (no journal,
 /// no fsync until [`finish_build`]: a crash leaves only the scratch folder, which
 /// is discarded).
@@ -312,7 +326,8 @@ pub struct ReportData<'a> {
 }
 
 /// Persists an accepted report: snapshot, checkpoint and lease renewal (or
-/// completion) in one statement, so one transaction.
+/// completion) in one statement (in the caller's transaction). It sets every
+/// column a report owns, so a later report of the same task overwrites it whole.
 pub async fn apply_report(
     conn: &mut SqliteConnection,
     r: &ReportAccept,
@@ -372,9 +387,8 @@ pub async fn apply_release(
     Ok(())
 }
 
-/// Persists re-queues (expired leases, failures), all in one transaction.
+/// Persists re-queues (expired leases, failures), in the caller's transaction.
 pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u64) -> Result<()> {
-    let mut tx = conn.begin().await?;
     for r in rs {
         sqlx::query(
             "UPDATE tasks SET state = CASE WHEN ? IS NULL THEN 'queued' ELSE 'failed' END, reason = ?, attempts = ?,
@@ -386,10 +400,9 @@ pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u6
         .bind(r.attempts as i64)
         .bind(now as i64)
         .bind(r.task_id as i64)
-        .execute(&mut *tx)
+        .execute(&mut *conn)
         .await?;
     }
-    tx.commit().await?;
     Ok(())
 }
 

@@ -11,12 +11,14 @@ mod init_cmd;
 mod lease_core;
 mod percolation_cmd;
 mod report;
+mod report_body;
 mod run_cmd;
 mod server;
 mod simulate_cmd;
 mod slurm_cmd;
 mod status_cmd;
 mod trajectory_cmd;
+mod writer;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

@@ -280,7 +280,13 @@ impl SlurmJobRecord {
         if self.kind != "worker" && self.kind != "coordinator" {
             return Some(format!("kind {:?}: must be \"worker\" or \"coordinator\"", self.kind));
         }
-        if self.job_id == 0 || self.job_id > i64::MAX as u64 || self.array_size > i64::MAX as u64 {
+        // Every CHECK of the table, so that the insert cannot fail on what was sent
+        // (the coordinator writes it in a batch with other requests).
+        if self.job_id == 0
+            || self.job_id > i64::MAX as u64
+            || self.array_size == 0
+            || self.array_size > i64::MAX as u64
+        {
             return Some(format!("job id {} or array size {} out of range", self.job_id, self.array_size));
         }
         None

@@ -354,6 +354,10 @@ fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
     let why: serde_json::Value = serde_json::from_str(&r.body).expect("error JSON");
     assert_eq!(why["error"], r#"kind "evil": must be "worker" or "coordinator""#);
     assert_eq!(server.post("/v1/slurm-jobs", b"{\"job_id\":").status, 400);
+    // An empty array breaks a CHECK of the table: refused before any write.
+    let empty = job("worker").replace("\"array_size\":1", "\"array_size\":0");
+    let r = server.post("/v1/slurm-jobs", empty.as_bytes());
+    assert_eq!(r.status, 400, "{}", r.body);
     let r = common::http(&server.addr, "POST", "/v1/slurm-jobs", None, job("worker").as_bytes());
     assert_eq!(r.status, 401, "{}", r.body);
     assert_eq!(common::http(&server.addr, "GET", "/v1/slurm-jobs", Some("wrong"), b"").status, 401);

@@ -238,7 +238,7 @@ fn prepare(spec: &CampaignSpec, reports: u32) -> Result<std::collections::HashMa
                     t.run(c, RunLimit { until: (!done).then_some(until), max_events: None }, &mut NoObserver);
                 }
                 let tracers: Vec<_> = run.iter().map(|(t, _)| t.clone()).collect();
-                let snapshot = serde_json::to_string(&TaskSnapshot::of(task.task_id, &tracers))?;
+                let snapshot = serde_json::to_string(&TaskSnapshot::of(task.task_id, &tracers)?)?;
                 let checkpoint = serde_json::to_string(&TaskCheckpoint::new(task.task_id, tracers).to_json())?;
                 let rest = format!(
                     "\"task_id\":{},\"seq\":{seq},\"snapshot\":{snapshot},\"checkpoint\":{checkpoint},\"done\":{done}",

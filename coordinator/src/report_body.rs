@@ -217,7 +217,7 @@ pub(crate) mod tests {
             lease_id: "l\"1\\x".into(),
             task_id: 0,
             seq: 3,
-            snapshot: TaskSnapshot::of(0, &tracers),
+            snapshot: TaskSnapshot::of(0, &tracers).expect("snapshot"),
             checkpoint: TaskCheckpoint::new(0, tracers).to_json(),
             done: false,
         };

@@ -256,7 +256,7 @@ async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiEr
         return Err(ApiError::bad("done = true but some tracers have not finished"));
     }
     // The snapshot must be the checkpoint's own: what is merged is what resumes.
-    let ours = TaskSnapshot::of(req.task_id, &cp.tracers);
+    let ours = TaskSnapshot::of(req.task_id, &cp.tracers).map_err(|e| ApiError::bad(format!("checkpoint: {e}")))?;
     let snapshot = matching_snapshot(req.snapshot, &ours, req.task_id)?;
     Ok(PreparedReport {
         lease_id: req.lease_id,
@@ -536,7 +536,7 @@ mod tests {
     use crate::report_body::tests::tracers;
 
     fn snapshot() -> TaskSnapshot {
-        TaskSnapshot::of(0, &tracers(2, 20.0))
+        TaskSnapshot::of(0, &tracers(2, 20.0)).expect("snapshot")
     }
 
     fn refusal(r: Result<String, ApiError>) -> Option<(StatusCode, String)> {

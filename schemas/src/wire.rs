@@ -164,15 +164,25 @@ pub struct TaskSnapshot {
     pub counters: SnapshotCounters,
 }
 
+/// Why tracers make no snapshot.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SnapshotError {
+    #[error("a snapshot needs at least one tracer")]
+    NoTracers,
+    #[error("tracer {0} has MSD sums over another lag grid than tracer 0")]
+    LagGrid(usize),
+}
+
 impl TaskSnapshot {
-    /// The snapshot of a task's tracers (merged in tracer order).
-    pub fn of(task_id: u64, tracers: &[Tracer]) -> TaskSnapshot {
-        let first = tracers.first().expect("a task has at least one tracer");
+    /// The snapshot of a task's tracers (merged in tracer order). The tracers of a
+    /// checked checkpoint ([`TaskCheckpoint::check`]) always make one.
+    pub fn of(task_id: u64, tracers: &[Tracer]) -> Result<TaskSnapshot, SnapshotError> {
+        let first = tracers.first().ok_or(SnapshotError::NoTracers)?;
         let mut ea = first.sampler().ea.clone();
         let mut ta = first.sampler().ta.clone();
-        for t in &tracers[1..] {
-            ea.merge(&t.sampler().ea).expect("tracers of one task share a lag grid");
-            ta.merge(&t.sampler().ta).expect("tracers of one task share a lag grid");
+        for (i, t) in tracers.iter().enumerate().skip(1) {
+            ea.merge(&t.sampler().ea).map_err(|_| SnapshotError::LagGrid(i))?;
+            ta.merge(&t.sampler().ta).map_err(|_| SnapshotError::LagGrid(i))?;
         }
         let mut counters = SnapshotCounters { tracers: tracers.len() as u32, ..SnapshotCounters::default() };
         let mut events = 0;
@@ -186,7 +196,7 @@ impl TaskSnapshot {
             events += c.events;
             simulated_time += t.time();
         }
-        TaskSnapshot { schema: SnapshotSchema, task_id, simulated_time, events, ea, ta, counters }
+        Ok(TaskSnapshot { schema: SnapshotSchema, task_id, simulated_time, events, ea, ta, counters })
     }
 
     pub fn to_json(&self) -> String {
@@ -340,12 +350,21 @@ mod tests {
         let b: Vec<Tracer> = resumed.into_iter().map(|p| p.0).collect();
         assert_eq!(a, b);
         assert!(a.iter().all(Tracer::is_finished));
-        let sa = TaskSnapshot::of(0, &a);
-        let sb = TaskSnapshot::of(0, &b);
+        let sa = TaskSnapshot::of(0, &a).expect("snapshot");
+        let sb = TaskSnapshot::of(0, &b).expect("snapshot");
         assert_eq!(sa.to_json(), sb.to_json());
         assert_eq!(sa.counters.finished, 3);
         assert!((sa.simulated_time - 600.0).abs() < 1e-9);
         assert_eq!(TaskSnapshot::from_json(&sa.to_json()).unwrap(), sa);
+    }
+
+    #[test]
+    fn snapshot_of_no_tracers_or_of_mixed_lag_grids_is_an_error() {
+        assert_eq!(TaskSnapshot::of(0, &[]), Err(SnapshotError::NoTracers));
+        let mut other = task();
+        other.params.time = 2e4; // another run length: another lag grid
+        let tracers = vec![task().new_tracer(0).unwrap().0, other.new_tracer(1).unwrap().0];
+        assert_eq!(TaskSnapshot::of(0, &tracers), Err(SnapshotError::LagGrid(1)));
     }
 
     #[test]

@@ -2,5 +2,5 @@
 
 pub use schemas::{
     CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
-    ReportResponse, SnapshotCounters, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds,
+    ReportResponse, SnapshotCounters, SnapshotError, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds,
 };

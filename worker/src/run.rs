@@ -267,7 +267,11 @@ fn run_lease(
             continue;
         }
         seq += 1;
-        let (snapshot, checkpoint) = runner.report_parts();
+        let (snapshot, checkpoint) = match runner.report_parts() {
+            Ok(parts) => parts,
+            // Tracers of one task from one spec: unreachable unless the task is corrupt.
+            Err(e) => return fail(api, cfg, lease, format!("cannot build the task's snapshot: {e}"), stats),
+        };
         let report = ReportRequest { lease_id: lease_id.clone(), task_id, seq, snapshot, checkpoint, done };
         // On a stop, do not wait the whole unreachable timeout: the job is ending.
         let limit =

@@ -4,7 +4,7 @@
 //! Results do not depend on where the slices end: a tracer paused anywhere and resumed
 //! (in this process or, from its checkpoint, in another) gives the same bits.
 
-use crate::protocol::{TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds};
+use crate::protocol::{SnapshotError, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds};
 use rayon::prelude::*;
 use sim_core::{CellCache, NoObserver, RunLimit, Tracer};
 use std::time::{Duration, Instant};
@@ -106,10 +106,10 @@ impl TaskRunner {
 
     /// The snapshot (accumulators merged in tracer order) and the matching
     /// checkpoint JSON string (typed serialisation: the PCG state is a u128).
-    pub fn report_parts(&self) -> (TaskSnapshot, String) {
+    pub fn report_parts(&self) -> Result<(TaskSnapshot, String), SnapshotError> {
         let tracers: Vec<Tracer> = self.slots.iter().map(|s| s.tracer.clone()).collect();
-        let snapshot = TaskSnapshot::of(self.task_id, &tracers);
-        (snapshot, TaskCheckpoint::new(self.task_id, tracers).to_json())
+        let snapshot = TaskSnapshot::of(self.task_id, &tracers)?;
+        Ok((snapshot, TaskCheckpoint::new(self.task_id, tracers).to_json()))
     }
 }
 

@@ -180,7 +180,10 @@ pub fn progress(task: &TaskSpec, until: f64) -> (String, TaskSnapshot) {
             t
         })
         .collect();
-    (TaskCheckpoint::new(task.task_id, tracers.clone()).to_json(), TaskSnapshot::of(task.task_id, &tracers))
+    (
+        TaskCheckpoint::new(task.task_id, tracers.clone()).to_json(),
+        TaskSnapshot::of(task.task_id, &tracers).expect("snapshot"),
+    )
 }
 
 pub fn report(lease: &LeaseResponse, seq: u64, until: f64, done: bool) -> ReportRequest {

@@ -303,7 +303,11 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     assert_eq!(server.post_json("/v1/report", &rb).status, 409);
     let s = status_json(&camp);
     assert_eq!(s["tasks"]["done"], 1);
-    let after = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]).1;
+    // Through the serving coordinator now (GET /v1/results), with lags that have no
+    // pairs yet (written `null`).
+    let (code, after, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(after.contains(r#""msd":null"#), "a partial task leaves long lags empty");
     assert_ne!(before, after, "the new report is merged");
     // The next lease hands out neither the done task nor the running one.
     let c = server.lease();
@@ -315,6 +319,8 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     assert!(!camp.join("coordinator.pid").exists());
     assert!(camp.join("coordinator.url").exists());
     assert_eq!(integrity(&camp), "ok");
+    let direct = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]).1;
+    assert_eq!(after, direct, "the results the coordinator served are those in its database");
 }
 
 /// Reports hitting the coordinator at once, so that its writer decides many in one

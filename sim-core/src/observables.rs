@@ -151,10 +151,17 @@ impl MsdAccumulator {
 pub struct MsdRow {
     pub t: f64,
     pub count: u64,
+    /// NaN without pairs (JSON has no NaN: it is written `null`, and read back as NaN).
+    #[serde(deserialize_with = "nan_if_null")]
     pub msd: f64,
     /// `None` with fewer than two groups.
     pub msd_err: Option<f64>,
     pub alpha2: Option<f64>,
+}
+
+/// An `f64` that JSON may carry as `null` (serde_json's spelling of NaN).
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Pooled MSD over groups (tracers, or tasks), with the standard error of the mean
@@ -493,6 +500,19 @@ impl Sampler {
 mod tests {
     use super::*;
     use crate::params::Rule;
+
+    #[test]
+    fn a_row_without_pairs_survives_json() {
+        let rows = [
+            MsdRow { t: 1e3, count: 0, msd: f64::NAN, msd_err: None, alpha2: None },
+            MsdRow { t: 0.01, count: 7, msd: 1e-4, msd_err: Some(3e-6), alpha2: Some(-0.25) },
+        ];
+        let text = serde_json::to_string(&rows).unwrap();
+        assert!(text.contains(r#""msd":null"#), "{text}");
+        let back: Vec<MsdRow> = serde_json::from_str(&text).unwrap();
+        assert!(back[0].msd.is_nan() && back[0].count == 0);
+        assert_eq!(back[1], rows[1]);
+    }
 
     #[test]
     fn lag_grid_is_log_spaced_and_ends_at_t() {

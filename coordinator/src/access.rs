@@ -104,14 +104,14 @@ impl CampaignAccess {
     pub fn status_doc(&self) -> Result<StatusDoc> {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/status"),
-            CampaignAccess::Database(path) => read(path, async |conn| crate::status_cmd::status_doc(conn).await),
+            CampaignAccess::Database(path) => read_database(path, async |c| crate::status_cmd::status_doc(c).await),
         }
     }
 
     pub fn results_doc(&self) -> Result<ResultsDoc> {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/results"),
-            CampaignAccess::Database(path) => read(path, async |conn| crate::status_cmd::results_doc(conn).await),
+            CampaignAccess::Database(path) => read_database(path, async |c| crate::status_cmd::results_doc(c).await),
         }
     }
 
@@ -119,7 +119,7 @@ impl CampaignAccess {
     pub fn recorded_jobs(&self) -> Result<Vec<RecordedJob>> {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/slurm-jobs"),
-            CampaignAccess::Database(path) => read(path, async |conn| crate::slurm_cmd::recorded_jobs(conn).await),
+            CampaignAccess::Database(path) => read_database(path, async |c| crate::slurm_cmd::recorded_jobs(c).await),
         }
     }
 
@@ -138,7 +138,7 @@ impl CampaignAccess {
 }
 
 /// Runs `f` on a read-only connection to the database at `path`.
-fn read<T>(path: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> Result<T>) -> Result<T> {
+pub fn read_database<T>(path: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> Result<T>) -> Result<T> {
     runtime()?.block_on(async {
         let mut conn = db::open_ro(path).await?;
         let out = f(&mut conn).await?;
@@ -147,6 +147,7 @@ fn read<T>(path: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> Resu
     })
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
+/// A runtime for the CLI's database work (sqlx is async).
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
     Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
 }

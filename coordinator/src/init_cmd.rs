@@ -28,7 +28,7 @@ pub fn read_spec(path: &Path) -> Result<CampaignSpec> {
 
 pub fn run(a: InitArgs) -> Result<()> {
     let spec = read_spec(&a.spec)?;
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let rt = crate::access::runtime()?;
     let msg = rt.block_on(init(&spec, &a.dir, a.extend))?;
     println!("{msg}");
     Ok(())

@@ -762,12 +762,9 @@ fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sqlx::Connection;
-
-    fn runtime() -> Result<tokio::runtime::Runtime> {
-        Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
-    }
+    use crate::access::runtime;
     use slurm::{CommandError, JobInfo, JobRef, SacctEntry, SlurmConfig, SubmittedJob};
+    use sqlx::Connection;
     use std::cell::RefCell;
 
     /// A fake SLURM: records scripts, hands out ids from 100, and answers squeue with

@@ -257,20 +257,11 @@ pub async fn task_curves(conn: &mut SqliteConnection) -> Result<(Vec<TaskCurveRo
 /// The merged results (as `meander results --format json` prints them) and the
 /// per-task curves of a campaign folder, read from its database.
 pub fn campaign_results(dir: &std::path::Path) -> Result<CampaignData> {
-    runtime()?.block_on(async {
-        let mut conn = db::open_ro(&db_path(dir)).await?;
-        let doc = results_doc(&mut conn).await?;
-        let (curves, never_collided) = task_curves(&mut conn).await?;
-        anyhow::Ok(CampaignData { results: doc, curves, never_collided })
+    crate::access::read_database(&dir.join(db::DB_FILE), async |conn| {
+        let doc = results_doc(conn).await?;
+        let (curves, never_collided) = task_curves(conn).await?;
+        Ok(CampaignData { results: doc, curves, never_collided })
     })
-}
-
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
-}
-
-fn db_path(dir: &std::path::Path) -> PathBuf {
-    dir.join(db::DB_FILE)
 }
 
 fn opt(v: Option<f64>) -> String {

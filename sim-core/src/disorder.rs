@@ -35,9 +35,11 @@ pub struct Obstacle {
     pub id: ObstacleId,
 }
 
-/// A placeholder value for empty cache slots.
+/// What fills the unused inline places of a cache slot: a disc at a NaN centre,
+/// which every `keep` test of [`ObstacleSource::visit_where`] rejects, so that a
+/// cell's inline discs are tested in a loop of fixed length without branches.
 const NO_OBSTACLE: Obstacle =
-    Obstacle { centre: Vec2 { x: 0.0, y: 0.0 }, id: ObstacleId { cell_x: 0, cell_y: 0, index: 0 } };
+    Obstacle { centre: Vec2 { x: f64::NAN, y: f64::NAN }, id: ObstacleId { cell_x: 0, cell_y: 0, index: 0 } };
 
 /// An axis-aligned box `[lo, hi]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -212,17 +214,19 @@ pub struct Corner {
     pub entry_pa: f64,
 }
 
-/// The corners of `disc` with every disc closer than 2, found by a scan.
+/// The corners of `disc` with every disc closer than 2, found by a scan and
+/// appended to `out`.
 pub fn scan_corners<S: ObstacleSource>(source: &mut S, disc: &Obstacle, out: &mut Vec<Corner>) {
-    out.clear();
-    source.visit(Aabb::around(disc.centre, 2.0 + 1e-9), None, |o: &Obstacle| {
-        // The disc itself (and a coincident twin) has d2 == 0 exactly.
-        let offset = o.centre - disc.centre;
-        let d2 = offset.norm2();
-        if d2 >= 4.0 || d2 == 0.0 {
-            return;
-        }
-        let (entry, continue_from) = corner(offset, d2.sqrt());
+    let centre = disc.centre;
+    // The disc itself (and a coincident twin) has d2 == 0 exactly. `&` rather than
+    // `&&`: both sides are cheap and a branch here would be unpredictable.
+    let overlaps = |c: Vec2| {
+        let d2 = (c - centre).norm2();
+        (d2 < 4.0) & (d2 != 0.0)
+    };
+    source.visit_where(Aabb::around(centre, 2.0 + 1e-9), None, overlaps, |o: &Obstacle| {
+        let offset = o.centre - centre;
+        let (entry, continue_from) = corner(offset, offset.norm2().sqrt());
         out.push(Corner { next: *o, entry, continue_from, entry_pa: pseudo_angle(entry) });
     });
 }
@@ -233,6 +237,23 @@ pub trait ObstacleSource {
     /// Calls `visit` for every disc whose centre lies in `region` (and possibly for
     /// others), except that discs already reported for `already_seen` may be skipped.
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, visit: impl FnMut(&Obstacle));
+    /// Calls `visit` for exactly those discs that [`ObstacleSource::visit`] reports
+    /// and whose centre passes `keep`. `keep` must be a pure test that is false for
+    /// a NaN centre (any conjunction of ordered comparisons is); a source may call
+    /// it on placeholders.
+    fn visit_where(
+        &mut self,
+        region: Aabb,
+        already_seen: Option<Aabb>,
+        keep: impl Fn(Vec2) -> bool,
+        mut visit: impl FnMut(&Obstacle),
+    ) {
+        self.visit(region, already_seen, |o: &Obstacle| {
+            if keep(o.centre) {
+                visit(o)
+            }
+        });
+    }
     /// The corners of a disc with its overlapping neighbours, in any order.
     fn corners(&mut self, disc: &Obstacle) -> &[Corner];
 }
@@ -245,12 +266,25 @@ struct Slot {
     /// never matches.
     key: (i64, i64),
     len: u32,
+    /// The first discs; the places beyond `len` hold [`NO_OBSTACLE`].
     inline: [Obstacle; INLINE],
     overflow: Vec<Obstacle>,
     /// Corner lists of the cell's discs, computed on first use (a tracer slides on
-    /// the same discs again and again). Kept allocated across regenerations.
-    corners: Vec<Vec<Corner>>,
-    corners_known: Vec<bool>,
+    /// the same discs again and again), back to back; `spans[k]` says where disc
+    /// `k`'s list is. Kept allocated across regenerations, so no list allocates.
+    corners: Vec<Corner>,
+    spans: Vec<Span>,
+}
+
+/// Where one disc's corner list lies in its slot's `corners`.
+#[derive(Clone, Copy)]
+struct Span {
+    start: u32,
+    len: u32,
+}
+
+impl Span {
+    const UNKNOWN: Span = Span { start: u32::MAX, len: 0 };
 }
 
 /// A bounded direct-mapped cache of generated cells (`WIDTH x WIDTH` slots).
@@ -276,7 +310,7 @@ impl CellCache {
                 inline: [NO_OBSTACLE; INLINE],
                 overflow: Vec::new(),
                 corners: Vec::new(),
-                corners_known: Vec::new(),
+                spans: Vec::new(),
             })
             .collect();
         let Ok(slots) = slots.into_boxed_slice().try_into() else { unreachable!("WIDTH * WIDTH slots") };
@@ -288,9 +322,8 @@ impl CellCache {
     pub fn memory_bytes(&self) -> usize {
         let held = |s: &Slot| {
             s.overflow.capacity() * std::mem::size_of::<Obstacle>()
-                + s.corners.capacity() * std::mem::size_of::<Vec<Corner>>()
-                + s.corners.iter().map(|l| l.capacity() * std::mem::size_of::<Corner>()).sum::<usize>()
-                + s.corners_known.capacity()
+                + s.corners.capacity() * std::mem::size_of::<Corner>()
+                + s.spans.capacity() * std::mem::size_of::<Span>()
         };
         self.slots.len() * std::mem::size_of::<Slot>() + self.slots.iter().map(held).sum::<usize>()
     }
@@ -302,11 +335,18 @@ impl CellCache {
 
     #[inline(always)]
     fn cell(&mut self, x: i64, y: i64) -> &Slot {
+        let index = self.cell_index(x, y);
+        &self.slots[index]
+    }
+
+    /// The slot of cell `(x, y)`, generated into it if it is not there.
+    #[inline(always)]
+    fn cell_index(&mut self, x: i64, y: i64) -> usize {
         let index = Self::slot_index(x, y);
         if self.slots[index].key != (x, y) {
             self.fill(index, x, y);
         }
-        &self.slots[index]
+        index
     }
 
     /// Generates cell `(x, y)` into slot `index` (a cache miss).
@@ -317,6 +357,7 @@ impl CellCache {
         let slot = &mut self.slots[index];
         slot.key = (x, y);
         slot.len = 0;
+        slot.inline = [NO_OBSTACLE; INLINE];
         slot.overflow.clear();
         let (inline, overflow, len) = (&mut slot.inline, &mut slot.overflow, &mut slot.len);
         self.disorder.generate_cell(x, y, |o| {
@@ -327,13 +368,86 @@ impl CellCache {
             }
             *len += 1;
         });
-        slot.corners_known.clear();
-        slot.corners_known.resize(slot.len as usize, false);
-        if slot.corners.len() < slot.len as usize {
-            slot.corners.resize(slot.len as usize, Vec::new());
+        slot.corners.clear();
+        slot.spans.clear();
+        slot.spans.resize(slot.len as usize, Span::UNKNOWN);
+    }
+
+    /// Computes and stores the corner list of disc `k` of cell `(x, y)` (in slot
+    /// `index`): a corner-cache miss.
+    #[cold]
+    #[inline(never)]
+    fn scan_into_slot(&mut self, index: usize, disc: &Obstacle, (x, y): (i64, i64), k: usize) -> &[Corner] {
+        self.corner_scans += 1;
+        let mut arena = std::mem::take(&mut self.slots[index].corners);
+        let start = arena.len();
+        scan_corners(self, disc, &mut arena);
+        // The scan only touches cells next to this one, which live in other slots,
+        // so the slot still holds this cell; if it did not, the list is handed out
+        // from the scratch buffer and nothing is stored.
+        let slot = &mut self.slots[index];
+        let stored = slot.key == (x, y) && k < slot.spans.len();
+        if stored {
+            slot.spans[k] = Span { start: start as u32, len: (arena.len() - start) as u32 };
+        } else {
+            self.scratch.clear();
+            self.scratch.extend_from_slice(&arena[start..]);
+            arena.truncate(start);
+            if slot.key != (x, y) {
+                // Refilled meanwhile: every span is unknown again.
+                arena.clear();
+            }
+        }
+        slot.corners = arena;
+        if stored { &self.slots[index].corners[start..] } else { &self.scratch }
+    }
+
+    /// Calls `per_cell` with the slot index of every cell meeting `region`, except
+    /// those wholly in `already_seen`'s cells; returns whether two of those cells
+    /// can share a slot (a region of `WIDTH` cells or more along an axis).
+    #[inline(always)]
+    fn for_cells(&mut self, region: Aabb, already_seen: Option<Aabb>, mut per_cell: impl FnMut(&mut Self, usize)) {
+        if self.disorder.is_empty() {
+            return;
+        }
+        let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
+        // An empty range when nothing was seen before.
+        let (sx0, sx1, sy0, sy1) = already_seen.map_or((1, 0, 1, 0), |b| cell_range(&self.disorder, &b));
+        // One flat loop over the cells, the next cell chosen without a branch: the
+        // 2 or 3 cells per axis of a typical query are a coin toss for the branch
+        // predictor, so nested loops would mispredict at every row's end.
+        let (mut x, mut y) = (x0, y0);
+        loop {
+            let seen = (x >= sx0) & (x <= sx1) & (y >= sy0) & (y <= sy1);
+            if !seen {
+                let index = self.cell_index(x, y);
+                per_cell(self, index);
+            }
+            if (x >= x1) & (y >= y1) {
+                return;
+            }
+            let wrap = y >= y1;
+            x += wrap as i64;
+            y = if wrap { y0 } else { y + 1 };
         }
     }
 }
+
+/// A disc in the cache, as its slot index and its place in the slot.
+#[derive(Clone, Copy, Default)]
+struct Handle(u32);
+
+const SLOT_BITS: u32 = (WIDTH * WIDTH).trailing_zeros();
+
+impl Handle {
+    #[inline(always)]
+    fn new(slot: usize, place: usize) -> Handle {
+        Handle(slot as u32 | (place as u32) << SLOT_BITS)
+    }
+}
+
+/// Discs gathered by [`CellCache::visit_where`] before they are visited.
+const GATHERED: usize = 64;
 
 fn cell_range(d: &Disorder, b: &Aabb) -> (i64, i64, i64, i64) {
     let (x0, y0) = d.cell_of(b.lo);
@@ -350,61 +464,89 @@ impl ObstacleSource for CellCache {
         let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
         let k = disc.id.index as usize;
         let index = Self::slot_index(x, y);
-        let known = self.cell(x, y).corners_known.get(k).copied().unwrap_or(false);
-        if !known {
-            self.corner_scans += 1;
-            let mut list = std::mem::take(&mut self.slots[index].corners[k]);
-            scan_corners(self, disc, &mut list);
-            // The scan only touches cells next to this one, which live in other slots.
-            let slot = &mut self.slots[index];
-            if slot.key == (x, y) && k < slot.corners.len() {
-                slot.corners[k] = list;
-                slot.corners_known[k] = true;
-            } else {
-                self.scratch = list;
-                return &self.scratch;
-            }
+        let span = self.cell(x, y).spans.get(k).copied().unwrap_or(Span::UNKNOWN);
+        if span.start == Span::UNKNOWN.start {
+            return self.scan_into_slot(index, disc, (x, y), k);
         }
-        &self.slots[index].corners[k]
+        let corners = &self.slots[index].corners;
+        &corners[span.start as usize..][..span.len as usize]
     }
 
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
-        if self.disorder.is_empty() {
-            return;
-        }
+        self.for_cells(region, already_seen, |cache, index| {
+            let slot = &cache.slots[index];
+            let n = slot.len as usize;
+            if n <= INLINE {
+                for o in &slot.inline[..n] {
+                    visit(o);
+                }
+            } else {
+                for o in slot.inline.iter().chain(&slot.overflow) {
+                    visit(o);
+                }
+            }
+        });
+    }
+
+    fn visit_where(
+        &mut self,
+        region: Aabb,
+        already_seen: Option<Aabb>,
+        keep: impl Fn(Vec2) -> bool,
+        mut visit: impl FnMut(&Obstacle),
+    ) {
         let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
-        // An empty range when nothing was seen before.
-        let (sx0, sx1, sy0, sy1) = already_seen.map_or((1, 0, 1, 0), |b| cell_range(&self.disorder, &b));
-        // `lo <= hi`, so the ranges are not empty; plain loops (not `..=`) keep the
-        // per-cell bookkeeping small.
-        let mut x = x0;
-        loop {
-            let column_seen = x >= sx0 && x <= sx1;
-            let mut y = y0;
-            loop {
-                if !(column_seen && y >= sy0 && y <= sy1) {
-                    let slot = self.cell(x, y);
-                    let n = slot.len as usize;
-                    if n <= INLINE {
-                        for o in &slot.inline[..n] {
-                            visit(o);
-                        }
-                    } else {
-                        for o in slot.inline.iter().chain(&slot.overflow) {
-                            visit(o);
+        if x1.saturating_sub(x0) >= WIDTH as i64 || y1.saturating_sub(y0) >= WIDTH as i64 {
+            // Cells may share slots, so a disc gathered from one could be gone by
+            // the time it is visited: test and visit cell by cell.
+            return self.visit(region, already_seen, |o: &Obstacle| {
+                if keep(o.centre) {
+                    visit(o)
+                }
+            });
+        }
+        // Whether a disc is near is a coin toss the branch predictor loses, and so
+        // is how many are near in each cell. So every inline place is tested (the
+        // unused ones hold NaN placeholders, which `keep` rejects), the kept ones
+        // are gathered from all cells without a branch, and visited in one loop.
+        let mut gathered = [Handle::default(); GATHERED];
+        let mut m = 0;
+        let flush = |cache: &CellCache, gathered: &[Handle], visit: &mut dyn FnMut(&Obstacle)| {
+            for &Handle(h) in gathered {
+                let slot = &cache.slots[(h & ((1 << SLOT_BITS) - 1)) as usize];
+                let place = (h >> SLOT_BITS) as usize;
+                match slot.inline.get(place) {
+                    Some(o) => visit(o),
+                    None => {
+                        if let Some(o) = slot.overflow.get(place - INLINE) {
+                            visit(o)
                         }
                     }
                 }
-                if y >= y1 {
-                    break;
+            }
+        };
+        self.for_cells(region, already_seen, |cache, index| {
+            let slot = &cache.slots[index];
+            if m + INLINE > GATHERED {
+                flush(cache, &gathered[..m], &mut visit);
+                m = 0;
+            }
+            for (place, o) in slot.inline.iter().enumerate() {
+                gathered[m] = Handle::new(index, place);
+                m += keep(o.centre) as usize;
+            }
+            if slot.len as usize > INLINE {
+                for (i, o) in slot.overflow.iter().enumerate() {
+                    if m == GATHERED {
+                        flush(cache, &gathered[..m], &mut visit);
+                        m = 0;
+                    }
+                    gathered[m] = Handle::new(index, INLINE + i);
+                    m += keep(o.centre) as usize;
                 }
-                y += 1;
             }
-            if x >= x1 {
-                break;
-            }
-            x += 1;
-        }
+        });
+        flush(self, &gathered[..m], &mut visit);
     }
 }
 
@@ -468,6 +610,7 @@ impl ObstacleSource for BruteForce {
 
     fn corners(&mut self, disc: &Obstacle) -> &[Corner] {
         let mut list = std::mem::take(&mut self.scratch);
+        list.clear();
         scan_corners(self, disc, &mut list);
         self.scratch = list;
         &self.scratch
@@ -550,6 +693,45 @@ mod tests {
         let chi2: f64 = bins.iter().map(|&b| (b as f64 - expect).powi(2) / expect).sum();
         // 9 degrees of freedom: P(chi2 > 33) < 1e-4.
         assert!(chi2 < 33.0, "chi2 {chi2}");
+    }
+
+    #[test]
+    fn visit_where_reports_exactly_the_kept_discs_of_visit() {
+        // Small regions (the gathering path), regions of more than WIDTH cells (the
+        // cell-by-cell path), with and without an already seen region; the keep
+        // test an annulus, as the flight search uses.
+        for geometry in [Geometry::Plane, Geometry::Periodic { side: 23.0 }] {
+            let mut cache = CellCache::new(Disorder::new(21, 0.3, geometry));
+            let mut seed = SplitMix64::new(3);
+            let mut kept_total = 0;
+            for case in 0..600 {
+                let c = Vec2::new(seed.next_f64() * 200.0 - 100.0, seed.next_f64() * 200.0 - 100.0);
+                let half = if case % 10 == 0 { 60.0 + 40.0 * seed.next_f64() } else { 0.5 + 6.0 * seed.next_f64() };
+                let region = Aabb::around(c, half);
+                let seen = (case % 3 == 0).then(|| Aabb::around(c + Vec2::new(half, 0.0), half));
+                let (inner, outer) = (half * 0.2, half * 0.8);
+                let keep = |p: Vec2| {
+                    let d2 = (p - c).norm2();
+                    (d2 >= inner * inner) & (d2 <= outer * outer)
+                };
+                let mut want = Vec::new();
+                cache.visit(region, seen, |o: &Obstacle| {
+                    if keep(o.centre) {
+                        want.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
+                    }
+                });
+                let mut got = Vec::new();
+                cache.visit_where(region, seen, keep, |o: &Obstacle| {
+                    assert!(!o.centre.x.is_nan(), "a placeholder was visited");
+                    got.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
+                });
+                want.sort();
+                got.sort();
+                assert_eq!(got, want, "case {case}");
+                kept_total += got.len();
+            }
+            assert!(kept_total > 10_000, "too few discs kept to test anything ({kept_total})");
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
 use crate::disorder::{Aabb, Corner, Obstacle, ObstacleId, ObstacleSource};
-use crate::geometry::{Approach, Orbit};
+use crate::geometry::Orbit;
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
 
@@ -36,7 +36,8 @@ pub fn find_free_end<S: ObstacleSource>(
     // Cheap necessary conditions for a hit, before the exact test, with a relative
     // margin far above the rounding of either: a circle only meets discs whose centres
     // lie in the annulus R - 1 <= |O - C| <= R + 1 around its centre C; a line only
-    // those within distance 1 of it, and not behind its start.
+    // those within distance 1 of it, and not behind its start. Both tests are false
+    // for a NaN centre, as `visit_where` requires, and use `&` so as not to branch.
     if orbit.curvature > 0.0 {
         let r = orbit.radius();
         let outer = (r + 1.0) * (r + 1.0) * (1.0 + 1e-9);
@@ -44,13 +45,13 @@ pub fn find_free_end<S: ObstacleSource>(
         let centre = orbit.centre();
         search_free_end(source, orbit, departed, horizon, allow_immediate, |o: Vec2| {
             let d2 = (o - centre).norm2();
-            d2 <= outer && d2 >= inner
+            (d2 <= outer) & (d2 >= inner)
         })
     } else {
         let (start, v) = (orbit.start, orbit.velocity);
         search_free_end(source, orbit, departed, horizon, allow_immediate, |o: Vec2| {
             let q = o - start;
-            q.cross(v).abs() <= 1.0 + 1e-9 && q.dot(v) >= -1.0 - 1e-9
+            (q.cross(v).abs() <= 1.0 + 1e-9) & (q.dot(v) >= -1.0 - 1e-9)
         })
     }
 }
@@ -61,32 +62,14 @@ fn search_free_end<S: ObstacleSource>(
     departed: Option<ObstacleId>,
     horizon: f64,
     allow_immediate: bool,
-    may_hit: impl Fn(Vec2) -> bool,
+    may_hit: impl Fn(Vec2) -> bool + Copy,
 ) -> FreeEnd {
     let full_turn = if orbit.curvature > 0.0 { TAU * orbit.radius() } else { f64::INFINITY };
     if source.disorder().is_empty() {
         return if full_turn <= horizon { FreeEnd::Orbiting } else { FreeEnd::Beyond };
     }
     let limit = full_turn.min(horizon);
-    let mut best: Option<(f64, Obstacle)> = None;
-    let consider = |o: &Obstacle, best: &mut Option<(f64, Obstacle)>| {
-        if !may_hit(o.centre) {
-            return;
-        }
-        let approach = if Some(o.id) == departed { Approach::Departed } else { Approach::Fresh };
-        if let Some(key) = orbit.contact_key(o.centre, approach) {
-            if key == f64::NEG_INFINITY && !allow_immediate {
-                return;
-            }
-            let better = match best {
-                None => true,
-                Some((k, b)) => key < *k || (key == *k && o.id < b.id),
-            };
-            if better {
-                *best = Some((key, *o));
-            }
-        }
-    };
+    let mut earliest = Earliest::new(orbit, departed, allow_immediate);
     let hit = |best: (f64, Obstacle)| {
         let (key, obstacle) = best;
         let (point, velocity) = orbit.state_at_key(key);
@@ -96,8 +79,10 @@ fn search_free_end<S: ObstacleSource>(
     let r = orbit.radius();
     if (r + 1.0) * (r + 1.0) <= 0.5 * (h + 2.0) * (h + 2.0) {
         // A small circle: one box around all of it costs less than two chunks.
-        source.visit(Aabb::around(orbit.centre(), r + 1.0 + 1e-9), None, |o: &Obstacle| consider(o, &mut best));
-        if let Some(b) = best
+        source.visit_where(Aabb::around(orbit.centre(), r + 1.0 + 1e-9), None, may_hit, |o: &Obstacle| {
+            earliest.consider(o)
+        });
+        if let Some(b) = earliest.best()
             && orbit.arc_length_at_key(b.0) <= limit
         {
             return hit(b);
@@ -110,8 +95,8 @@ fn search_free_end<S: ObstacleSource>(
             let s_to = (s_from + chunk).min(limit);
             let middle = orbit.position(0.5 * (s_from + s_to));
             let region = Aabb::around(middle, 0.5 * (s_to - s_from) + 1.0 + 1e-9);
-            source.visit(region, seen, |o: &Obstacle| consider(o, &mut best));
-            if let Some(b) = best
+            source.visit_where(region, seen, may_hit, |o: &Obstacle| earliest.consider(o));
+            if let Some(b) = earliest.best()
                 && orbit.arc_length_at_key(b.0) <= s_to
             {
                 return hit(b);
@@ -124,6 +109,53 @@ fn search_free_end<S: ObstacleSource>(
         }
     }
     if full_turn <= horizon { FreeEnd::Orbiting } else { FreeEnd::Beyond }
+}
+
+/// The earliest contact of an orbit among the discs considered so far. Written
+/// without branches on the data (which disc is the departed one, which key is
+/// smaller), which the branch predictor cannot guess; exact ties are rare and
+/// take a branch.
+struct Earliest<'a> {
+    orbit: &'a Orbit,
+    departed: Option<ObstacleId>,
+    allow_immediate: bool,
+    key: f64,
+    disc: Obstacle,
+    found: bool,
+}
+
+impl<'a> Earliest<'a> {
+    fn new(orbit: &'a Orbit, departed: Option<ObstacleId>, allow_immediate: bool) -> Self {
+        let disc = Obstacle { centre: Vec2::new(0.0, 0.0), id: ObstacleId { cell_x: 0, cell_y: 0, index: 0 } };
+        Earliest { orbit, departed, allow_immediate, key: f64::INFINITY, disc, found: false }
+    }
+
+    #[inline(always)]
+    fn consider(&mut self, o: &Obstacle) {
+        let is_departed = match self.departed {
+            Some(d) => (o.id.cell_x == d.cell_x) & (o.id.cell_y == d.cell_y) & (o.id.index == d.index),
+            None => false,
+        };
+        let mut key = self.orbit.contact_key_or_nan(o.centre, is_departed);
+        if !self.allow_immediate {
+            key = if key == f64::NEG_INFINITY { f64::NAN } else { key };
+        }
+        if self.found && key == self.key {
+            if o.id < self.disc.id {
+                self.disc = *o;
+            }
+            return;
+        }
+        // NaN (no contact) is never better; before the first contact any key is.
+        let better = (key < self.key) | (!self.found & !key.is_nan());
+        self.found |= better;
+        self.key = self.key.min(key);
+        self.disc = if better { *o } else { self.disc };
+    }
+
+    fn best(&self) -> Option<(f64, Obstacle)> {
+        self.found.then_some((self.key, self.disc))
+    }
 }
 
 /// How a slide on a wall ends.

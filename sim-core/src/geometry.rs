@@ -57,41 +57,43 @@ impl Orbit {
     /// reached earlier; `-inf` means "at the start".
     #[inline]
     pub fn contact_key(&self, centre: Vec2, approach: Approach) -> Option<f64> {
+        let key = self.contact_key_or_nan(centre, approach == Approach::Departed);
+        if key.is_nan() { None } else { Some(key) }
+    }
+
+    /// [`Orbit::contact_key`] with NaN for `None`, for a finite `centre`, computed
+    /// without a branch on the data: the flight search calls it for every nearby
+    /// disc, and which case a disc falls in is unpredictable. Every choice is a
+    /// select on a float comparison or arithmetic on 0 and 1 (exact), so the
+    /// result has the bits of the case analysis it encodes.
+    #[inline(always)]
+    pub fn contact_key_or_nan(&self, centre: Vec2, departed: bool) -> f64 {
         let kappa = self.curvature;
         let q = centre - self.start;
         let a = q.dot(self.velocity);
         let b = q.dot(self.velocity.perp());
-        let mut c = q.norm2() - 1.0;
-        if approach == Approach::Departed || c <= 0.0 {
-            c = 0.0;
-        }
+        // The start is on the boundary (the disc just left, or one it touches by
+        // roundoff): c = 0 exactly.
+        let c = q.norm2() - 1.0;
+        let c = if c <= 0.0 { 0.0 } else { c } * f64::from(u8::from(!departed));
         let big_a = 1.0 - kappa * b + 0.25 * kappa * kappa * c;
-        if c == 0.0 {
-            // On the boundary: the roots are s' = 0 (here) and s' = 2a/A.
-            if a > 0.0 {
-                // Pointing into the disc: a contact now, unless it is the disc just
-                // left (impossible for exit angles below pi/2; treated as no contact).
-                return match approach {
-                    Approach::Fresh => Some(f64::NEG_INFINITY),
-                    Approach::Departed => None,
-                };
-            }
-            if a == 0.0 {
-                return None; // tangent: touches and leaves
-            }
-            let key = -big_a / (2.0 * a);
-            return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };
-        }
-        let disc = a * a - big_a * c;
-        if disc < 0.0 {
-            return None;
-        }
-        let sq = disc.sqrt();
-        let key = if a >= 0.0 { -(a + sq) / c } else { -big_a / (a - sq) };
-        if kappa == 0.0 && key >= 0.0 {
-            return None;
-        }
-        Some(key)
+        // On the boundary the roots are s' = 0 (here) and s' = 2a/A. Pointing into
+        // the disc (a > 0): a contact now (-inf), unless it is the disc just left
+        // (impossible for exit angles below pi/2; no contact, NaN: -inf with a
+        // mantissa bit set). Tangent (a = 0): touches and leaves.
+        let now = f64::from_bits(f64::NEG_INFINITY.to_bits() | (u64::from(departed) << 51));
+        let on_boundary = -big_a / (2.0 * a);
+        let on_boundary = if a > 0.0 { now } else { on_boundary };
+        let on_boundary = if a == 0.0 { f64::NAN } else { on_boundary };
+        // Off it: the root without cancellation, -(a + sq)/c for a >= 0, else
+        // -A/(a - sq). No real root (disc < 0) makes sq, and so the key, NaN.
+        let sq = (a * a - big_a * c).sqrt();
+        let forward = a >= 0.0;
+        let numerator = if forward { -(a + sq) } else { -big_a };
+        let denominator = if forward { c } else { a - sq };
+        let key = if c == 0.0 { on_boundary } else { numerator / denominator };
+        // A line meets a disc only ahead (negative keys).
+        if kappa == 0.0 && key >= 0.0 { f64::NAN } else { key }
     }
 
     /// Arc length (= time at unit speed) from the start to the point with this key.
@@ -256,6 +258,76 @@ mod tests {
             }
         }
         assert!(checked > 1000, "only {checked} hits were checked");
+    }
+
+    /// The case analysis that `contact_key_or_nan` encodes without branches.
+    fn contact_key_by_cases(orbit: &Orbit, centre: Vec2, approach: Approach) -> Option<f64> {
+        let kappa = orbit.curvature;
+        let q = centre - orbit.start;
+        let a = q.dot(orbit.velocity);
+        let b = q.dot(orbit.velocity.perp());
+        let mut c = q.norm2() - 1.0;
+        if approach == Approach::Departed || c <= 0.0 {
+            c = 0.0;
+        }
+        let big_a = 1.0 - kappa * b + 0.25 * kappa * kappa * c;
+        if c == 0.0 {
+            if a > 0.0 {
+                return match approach {
+                    Approach::Fresh => Some(f64::NEG_INFINITY),
+                    Approach::Departed => None,
+                };
+            }
+            if a == 0.0 {
+                return None;
+            }
+            let key = -big_a / (2.0 * a);
+            return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };
+        }
+        let disc = a * a - big_a * c;
+        if disc < 0.0 {
+            return None;
+        }
+        let sq = disc.sqrt();
+        let key = if a >= 0.0 { -(a + sq) / c } else { -big_a / (a - sq) };
+        if kappa == 0.0 && key >= 0.0 { None } else { Some(key) }
+    }
+
+    #[test]
+    fn contact_key_equals_its_case_analysis() {
+        let mut rng = TestRng(7);
+        let axes = [Vec2::new(1.0, 0.0), Vec2::new(0.0, 1.0), Vec2::new(-1.0, 0.0), Vec2::new(0.0, -1.0)];
+        let (mut seen_none, mut seen_boundary) = (0, 0);
+        for case in 0..400_000 {
+            let kappa = match case % 4 {
+                0 => 0.0,
+                1 => rng.range(0.0, 0.2),
+                2 => rng.range(0.2, 5.0),
+                _ => rng.range(5.0, 100.0),
+            };
+            // Axis-aligned velocities and offsets make the exact cases happen: the
+            // start on the boundary (c = 0), tangents (a = 0), heading straight in.
+            let velocity = if case % 3 == 0 { axes[case % 4] } else { Vec2::from_angle(rng.range(0.0, TAU)) };
+            // A start on a 1/1024 grid, so that start + offset - start is the offset.
+            let grid = |v: f64| (v * 1024.0).round() / 1024.0;
+            let start = Vec2::new(grid(rng.range(-5.0, 5.0)), grid(rng.range(-5.0, 5.0)));
+            let orbit = Orbit::new(start, velocity, kappa);
+            let offset = match case % 5 {
+                0 => axes[(case / 5) % 4],
+                1 => axes[(case / 5) % 4] * rng.range(0.0, 1.0),
+                _ => Vec2::from_angle(rng.range(0.0, TAU)) * rng.range(0.0, 2.5 / kappa.max(0.2) + 1.5),
+            };
+            let centre = orbit.start + offset;
+            seen_boundary += usize::from((centre - orbit.start).norm2() == 1.0);
+            for approach in [Approach::Fresh, Approach::Departed] {
+                let want = contact_key_by_cases(&orbit, centre, approach);
+                let got = orbit.contact_key(centre, approach);
+                seen_none += usize::from(want.is_none());
+                assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "{orbit:?} {centre:?} {approach:?}");
+            }
+        }
+        assert!(seen_none > 10_000, "the cases without contact were hardly exercised ({seen_none})");
+        assert!(seen_boundary > 10_000, "the start on a boundary was hardly exercised ({seen_boundary})");
     }
 
     #[test]

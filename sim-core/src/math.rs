@@ -28,14 +28,16 @@ pub fn atan2(y: f64, x: f64) -> f64 {
     if !(ax < f64::INFINITY && ay < f64::INFINITY) || (ax == 0.0 && ay == 0.0) {
         return libm::atan2(y, x);
     }
-    let a = if ay <= ax {
-        let a = libm::atan(ay / ax);
-        if x < 0.0 { PI - (a - PI_LO) } else { a }
-    } else {
-        let a = libm::atan(ax / ay);
-        if x < 0.0 { FRAC_PI_2 + a } else { FRAC_PI_2 - a }
-    };
-    if y < 0.0 || (y == 0.0 && y.is_sign_negative()) { -a } else { a }
+    // The octant of a random direction is unpredictable, so one `atan` of the
+    // reduced ratio and then choices between ready values, each on a floating-point
+    // comparison (which x86 turns into a mask, not a branch): the same bits as
+    // branching into two `atan` calls.
+    let a = libm::atan(ay.min(ax) / ay.max(ax));
+    let near_x = if x < 0.0 { PI - (a - PI_LO) } else { a };
+    let near_y = if x < 0.0 { FRAC_PI_2 + a } else { FRAC_PI_2 - a };
+    let a = if ay > ax { near_y } else { near_x };
+    // `a >= 0` here; the result takes y's sign, a zero's sign included.
+    a.copysign(y)
 }
 
 /// `exp(x)` via libm.
@@ -161,7 +163,10 @@ pub fn pseudo_angle(v: Vec2) -> f64 {
     let (x, y) = (v.x, v.y);
     let upper = y >= 0.0;
     let left = x < 0.0;
-    let numerator = if upper != left { y.abs() } else { x.abs() };
+    // `s * |y| + (1 - s) * |x|` with `s` 0 or 1 is exact for finite components and
+    // compiles without a branch (a select on `upper != left` would not).
+    let s = f64::from(u8::from(upper != left));
+    let numerator = s * y.abs() + (1.0 - s) * x.abs();
     let quadrant = 2 * u32::from(!upper) + u32::from(upper == left);
     quadrant as f64 + numerator / (x.abs() + y.abs())
 }
@@ -298,6 +303,16 @@ impl CompensatedSum {
 mod tests {
     use super::*;
 
+    /// Test inputs uniform in [-1, 1) from a xorshift generator.
+    fn uniform_in_minus_one_one(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+    }
+
     #[test]
     fn pseudo_angle_is_monotone_in_the_true_angle() {
         let mut prev = -1.0;
@@ -321,13 +336,7 @@ mod tests {
                 3.0 + x / (x - y)
             }
         };
-        let mut state = 0x1234_5678_9abc_def0u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut next = uniform_in_minus_one_one(0x1234_5678_9abc_def0);
         let axes = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (1.0, -0.0), (-1.0, -0.0), (1e-300, -1.0)];
         for (x, y) in axes.into_iter().chain((0..200_000).map(|_| (next(), next()))) {
             let v = Vec2::new(x, y);
@@ -351,6 +360,37 @@ mod tests {
         assert!(worst <= 4.0 * f64::EPSILON, "worst relative difference {worst}");
         for (y, x) in [(0.0, 1.0), (-0.0, 1.0), (0.0, -1.0), (-0.0, -1.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 0.0)] {
             assert_eq!(atan2(y, x).to_bits(), libm::atan2(y, x).to_bits(), "({y}, {x})");
+        }
+    }
+
+    #[test]
+    fn atan2_equals_its_octant_formulas() {
+        // The branching form `atan2` replaced: the same bits everywhere.
+        let by_octant = |y: f64, x: f64| {
+            const PI_LO: f64 = 1.224_646_799_147_353_2e-16;
+            let (ax, ay) = (x.abs(), y.abs());
+            if !(ax < f64::INFINITY && ay < f64::INFINITY) || (ax == 0.0 && ay == 0.0) {
+                return libm::atan2(y, x);
+            }
+            let a = if ay <= ax {
+                let a = libm::atan(ay / ax);
+                if x < 0.0 { PI - (a - PI_LO) } else { a }
+            } else {
+                let a = libm::atan(ax / ay);
+                if x < 0.0 { FRAC_PI_2 + a } else { FRAC_PI_2 - a }
+            };
+            if y < 0.0 || (y == 0.0 && y.is_sign_negative()) { -a } else { a }
+        };
+        let mut next = uniform_in_minus_one_one(0x0fed_cba9_8765_4321);
+        let special = [0.0, -0.0, 1.0, -1.0, 1e-300, -1e-300, 3e300, -3e300, f64::INFINITY, f64::NEG_INFINITY];
+        let pairs = special.iter().flat_map(|&y| special.iter().map(move |&x| (y, x)));
+        let random = (0..300_000).map(|i| {
+            let (y, x) = (next(), next());
+            // Every fourth pair has equal magnitudes: the octant boundary.
+            if i % 4 == 0 { (y, x.signum() * y.abs()) } else { (y * 10f64.powi(i % 7 - 3), x) }
+        });
+        for (y, x) in pairs.chain(random) {
+            assert_eq!(atan2(y, x).to_bits(), by_octant(y, x).to_bits(), "atan2({y}, {x})");
         }
     }
 

@@ -32,12 +32,54 @@ pub fn atan2(y: f64, x: f64) -> f64 {
     // reduced ratio and then choices between ready values, each on a floating-point
     // comparison (which x86 turns into a mask, not a branch): the same bits as
     // branching into two `atan` calls.
-    let a = libm::atan(ay.min(ax) / ay.max(ax));
+    let a = atan_unit(ay.min(ax) / ay.max(ax));
     let near_x = if x < 0.0 { PI - (a - PI_LO) } else { a };
     let near_y = if x < 0.0 { FRAC_PI_2 + a } else { FRAC_PI_2 - a };
     let a = if ay > ax { near_y } else { near_x };
     // `a >= 0` here; the result takes y's sign, a zero's sign included.
     a.copysign(y)
+}
+
+/// `atan(x)` for `x` in `[0, 1]`: libm's `atan` (FreeBSD's `s_atan.c`) to the bit,
+/// without its branches. On `[0, 1]` libm picks one of three reductions by the
+/// size of `x`: `x` itself below 7/16, `(2x - 1)/(2 + x)` below 11/16, else
+/// `(x - 1)/(x + 1)`, then adds `atan(1/2)` or `atan(1)` in two parts. The three
+/// are one formula `(p x - q)/(r + s x)` (multiplying by 1 and adding 0 are
+/// exact), and the first case's `x - x S` equals the others' `hi - ((x S - lo) -
+/// x)` with `hi = lo = 0` (IEEE subtraction is sign-symmetric), so a table lookup
+/// replaces the branches, which the octants of random directions made
+/// unpredictable. (libm returns `x` itself below 2^-27, which this formula also
+/// gives, since `x S` is then below half an ulp of `x`.)
+#[inline]
+pub fn atan_unit(x: f64) -> f64 {
+    // atan(1)'s high part is pi/4 rounded (0x3FE921FB_54442D18).
+    const HI: [f64; 3] = [0.0, 4.636_476_090_008_061e-1, std::f64::consts::FRAC_PI_4];
+    const LO: [f64; 3] = [0.0, 2.269_877_745_296_168_7e-17, 3.061_616_997_868_383e-17];
+    const P: [f64; 3] = [1.0, 2.0, 1.0];
+    const Q: [f64; 3] = [0.0, 1.0, 1.0];
+    const R: [f64; 3] = [1.0, 2.0, 1.0];
+    const S: [f64; 3] = [0.0, 1.0, 1.0];
+    const AT: [f64; 11] = [
+        3.333_333_333_333_293e-1,
+        -1.999_999_999_987_648_3e-1,
+        1.428_571_427_250_346_6e-1,
+        -1.111_111_040_546_235_6e-1,
+        9.090_887_133_436_507e-2,
+        -7.691_876_205_044_83e-2,
+        6.661_073_137_387_531e-2,
+        -5.833_570_133_790_573_5e-2,
+        4.976_877_994_615_932_4e-2,
+        -3.653_157_274_421_691_6e-2,
+        1.628_582_011_536_578_2e-2,
+    ];
+    let high_word = (x.to_bits() >> 32) as u32;
+    let k = usize::from(high_word >= 0x3fdc_0000) + usize::from(high_word >= 0x3fe6_0000);
+    let t = (P[k] * x - Q[k]) / (R[k] + S[k] * x);
+    let z = t * t;
+    let w = z * z;
+    let s1 = z * (AT[0] + w * (AT[2] + w * (AT[4] + w * (AT[6] + w * (AT[8] + w * AT[10])))));
+    let s2 = w * (AT[1] + w * (AT[3] + w * (AT[5] + w * (AT[7] + w * AT[9]))));
+    HI[k] - (t * (s1 + s2) - LO[k] - t)
 }
 
 /// `exp(x)` via libm.
@@ -391,6 +433,28 @@ mod tests {
         });
         for (y, x) in pairs.chain(random) {
             assert_eq!(atan2(y, x).to_bits(), by_octant(y, x).to_bits(), "atan2({y}, {x})");
+        }
+    }
+
+    #[test]
+    fn atan_unit_equals_libm_atan_on_zero_one() {
+        // Random points of [0, 1], uniform and log-uniform, the reduction
+        // boundaries 7/16 and 11/16 with their neighbours, and the tiny and
+        // subnormal range where libm returns x itself.
+        let mut next = uniform_in_minus_one_one(0x005e_ed0f_a7a1);
+        let mut xs: Vec<f64> = vec![0.0, 1.0, f64::MIN_POSITIVE, 5e-324, 2f64.powi(-27), 0.4375, 0.6875, 0.5];
+        for b in [0x3fdc_0000_0000_0000u64, 0x3fe6_0000_0000_0000, 0x3e40_0000_0000_0000, 0x3ff0_0000_0000_0000] {
+            for d in 0..64 {
+                xs.push(f64::from_bits(b - d));
+                xs.push(f64::from_bits(b + d));
+            }
+        }
+        for i in 0..1_000_000 {
+            let u = 0.5 * (next() + 1.0);
+            xs.push(if i % 2 == 0 { u } else { 10f64.powf(-30.0 * u) });
+        }
+        for x in xs.into_iter().filter(|x| (0.0..=1.0).contains(x)) {
+            assert_eq!(atan_unit(x).to_bits(), libm::atan(x).to_bits(), "atan({x:e})");
         }
     }
 

@@ -11,8 +11,8 @@
 use crate::db;
 use crate::folder;
 use crate::slurm_cmd::{RecordedJob, SlurmJobRecord};
-use crate::status_cmd::{ResultsDoc, StatusDoc};
-use anyhow::{Context, Result, bail};
+use crate::status_cmd::{ResultsDoc, StatusDoc, TaskCounts};
+use anyhow::{Context, Result};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use sqlx::Connection;
@@ -73,13 +73,23 @@ impl CoordinatorClient {
     }
 }
 
+/// An answer of the coordinator other than 200 (so that callers can tell a route it
+/// does not have, 404, from other failures).
+#[derive(Debug, thiserror::Error)]
+#[error("{what}: HTTP {status}: {message}")]
+pub struct HttpError {
+    pub what: String,
+    pub status: u16,
+    pub message: String,
+}
+
 /// The body of a 200 as `T`, or the coordinator's error message.
 fn answer<T: DeserializeOwned>(mut resp: ureq::http::Response<ureq::Body>, what: &str) -> Result<T> {
     let status = resp.status().as_u16();
     if status != 200 {
         let text = resp.body_mut().read_to_string().unwrap_or_default();
-        let msg = serde_json::from_str::<schemas::ErrorResponse>(&text).map(|e| e.error).unwrap_or(text);
-        bail!("{what}: HTTP {status}: {msg}");
+        let message = serde_json::from_str::<schemas::ErrorResponse>(&text).map(|e| e.error).unwrap_or(text);
+        return Err(HttpError { what: what.to_owned(), status, message }.into());
     }
     resp.body_mut().read_json().with_context(|| format!("{what}: unexpected answer"))
 }
@@ -105,6 +115,21 @@ impl CampaignAccess {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/status"),
             CampaignAccess::Database(path) => read_database(path, async |c| crate::status_cmd::status_doc(c).await),
+        }
+    }
+
+    /// The tasks by state alone: `GET /v1/task-counts`, or one `GROUP BY` on the
+    /// database. A coordinator older than that route (404) is asked for its status
+    /// document instead.
+    pub fn task_counts(&self) -> Result<TaskCounts> {
+        match self {
+            CampaignAccess::Coordinator(c) => match c.get_json("/v1/task-counts") {
+                Err(e) if e.downcast_ref::<HttpError>().is_some_and(|h| h.status == 404) => {
+                    Ok(c.get_json::<StatusDoc>("/v1/status")?.tasks)
+                }
+                counts => counts,
+            },
+            CampaignAccess::Database(path) => read_database(path, async |c| crate::status_cmd::task_counts(c).await),
         }
     }
 
@@ -150,4 +175,74 @@ pub fn read_database<T>(path: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnec
 /// A runtime for the CLI's database work (sqlx is async).
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{BufRead, BufReader, Write};
+
+    /// A coordinator from before `GET /v1/task-counts`: 404 for every route but
+    /// `/v1/status`, which answers `status`. Serves `n` requests, one per connection,
+    /// and returns the paths asked for.
+    fn old_coordinator(status: String, n: usize) -> (String, std::thread::JoinHandle<Vec<String>>) {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        let addr = listener.local_addr().expect("address");
+        let serve = std::thread::spawn(move || {
+            let mut paths = Vec::new();
+            for _ in 0..n {
+                let (mut stream, _) = listener.accept().expect("accept");
+                let mut reader = BufReader::new(stream.try_clone().expect("clone"));
+                let mut line = String::new();
+                reader.read_line(&mut line).expect("request line");
+                loop {
+                    let mut header = String::new();
+                    if reader.read_line(&mut header).expect("header") == 0 || header == "\r\n" {
+                        break;
+                    }
+                }
+                let path = line.split_whitespace().nth(1).unwrap_or("").to_owned();
+                let (code, body) = if path == "/v1/status" {
+                    ("200 OK", status.clone())
+                } else {
+                    ("404 Not Found", r#"{"error":"no such route (see schemas::wire for the API)"}"#.to_owned())
+                };
+                write!(
+                    stream,
+                    "HTTP/1.1 {code}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                    body.len()
+                )
+                .expect("answer");
+                paths.push(path);
+            }
+            paths
+        });
+        (format!("http://{addr}"), serve)
+    }
+
+    #[test]
+    fn an_older_coordinator_without_the_counts_route_is_asked_for_its_status() {
+        let tasks = TaskCounts { queued: 3, running: 2, done: 7, failed: 1 };
+        let doc = StatusDoc {
+            schema: "meander.status/1".into(),
+            campaign: "old".into(),
+            tasks,
+            events: 0,
+            points: Vec::new(),
+            slurm_jobs: None,
+        };
+        let (url, serve) = old_coordinator(serde_json::to_string(&doc).expect("json"), 2);
+        let access = CampaignAccess::Coordinator(CoordinatorClient::new(&url, "t"));
+        assert_eq!(access.task_counts().expect("counts"), tasks);
+        assert_eq!(serve.join().expect("server"), ["/v1/task-counts", "/v1/status"]);
+        // Any other route it lacks is an error that names the route and the status.
+        let (url, serve) = old_coordinator(String::new(), 1);
+        let e = CoordinatorClient::new(&url, "t").get_json::<TaskCounts>("/v1/results").expect_err("404");
+        assert_eq!(e.downcast_ref::<HttpError>().map(|h| h.status), Some(404));
+        assert_eq!(
+            e.to_string(),
+            format!("GET {url}/v1/results: HTTP 404: no such route (see schemas::wire for the API)")
+        );
+        serve.join().expect("server");
+    }
 }

@@ -3,8 +3,8 @@
 //! hand each request that changes the campaign to the single writer
 //! ([`crate::writer`]), which owns the lease core and the SQLite connection: requests
 //! that arrive together are decided in order and persisted in one transaction, and
-//! each is answered only once that committed. `GET /v1/status` reads on a second,
-//! read-only connection.
+//! each is answered only once that committed. The `GET` routes (status, task counts,
+//! results, SLURM jobs) read on a second, read-only connection.
 
 use crate::db;
 use crate::folder;
@@ -67,7 +67,7 @@ pub enum SyncMode {
 struct Shared {
     /// The writer's queue: every request that changes the campaign.
     jobs: mpsc::Sender<Job>,
-    /// A second, read-only connection for `GET /v1/status` (WAL: it reads beside
+    /// A second, read-only connection for the `GET` routes (WAL: it reads beside
     /// the writer without holding up reports).
     reader: Mutex<SqliteConnection>,
     token: String,
@@ -324,6 +324,15 @@ async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     Ok(ok(&doc))
 }
 
+/// `GET /v1/task-counts`: the tasks by state alone (the status document's `tasks`),
+/// one `GROUP BY`, for `meander slurm autoscale`'s looks.
+async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
+    authorise(&s, &headers)?;
+    let mut r = s.reader.lock().await;
+    let counts = crate::status_cmd::task_counts(&mut r).await.map_err(ApiError::internal)?;
+    Ok(ok(&counts))
+}
+
 /// `GET /v1/results`: the merged results, as `meander results --format json` prints them.
 async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
@@ -370,6 +379,7 @@ fn router(s: Arc<Shared>) -> Router {
         .route("/v1/release", post(release))
         .route("/v1/fail", post(fail))
         .route("/v1/status", get(status))
+        .route("/v1/task-counts", get(task_counts))
         .route("/v1/results", get(results))
         .route("/v1/slurm-jobs", get(slurm_jobs).post(record_slurm_job))
         .fallback(not_found)

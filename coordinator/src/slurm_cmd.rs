@@ -662,9 +662,10 @@ pub fn count_workers(entries: &[QueueEntry], seen_failed: &mut HashSet<String>) 
     (active, failed)
 }
 
-/// (queued, running, failed) tasks.
+/// (queued, running, failed) tasks: the counts alone, not the status document (whose
+/// per-point pass over every task would run at each look).
 fn task_counts(access: &CampaignAccess) -> Result<(u64, u64, u64)> {
-    let t = access.status_doc()?.tasks;
+    let t = access.task_counts()?;
     Ok((t.queued, t.running, t.failed))
 }
 

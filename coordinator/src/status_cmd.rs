@@ -9,7 +9,7 @@ use schemas::{GridPoint, TaskSnapshot};
 use serde::{Deserialize, Serialize};
 use sim_core::observables::{ensemble_rows, standard_error};
 use sim_core::{MsdAccumulator, MsdRow, Radius};
-use sqlx::SqliteConnection;
+use sqlx::{Connection, SqliteConnection};
 use std::cmp::Ordering;
 use std::path::PathBuf;
 
@@ -48,7 +48,9 @@ pub struct ResultsArgs {
     pub format: ResultsFormat,
 }
 
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, Default, PartialEq)]
+/// Tasks by state: the `tasks` object of the status document, and the answer of
+/// `GET /v1/task-counts`.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TaskCounts {
     pub queued: u64,
     pub running: u64,
@@ -57,14 +59,28 @@ pub struct TaskCounts {
 }
 
 impl TaskCounts {
-    fn add(&mut self, state: &str) {
+    /// Counts `n` tasks in `state` (a state the database does not know is counted
+    /// as failed, as the lease core loads it).
+    fn add(&mut self, state: &str, n: u64) {
         match state {
-            "queued" => self.queued += 1,
-            "running" => self.running += 1,
-            "done" => self.done += 1,
-            _ => self.failed += 1,
+            "queued" => self.queued += n,
+            "running" => self.running += n,
+            "done" => self.done += n,
+            _ => self.failed += n,
         }
     }
+}
+
+/// The campaign's tasks by state, in one `GROUP BY` (what `meander slurm autoscale`
+/// needs at each look, without the per-point pass of [`status_doc`]).
+pub async fn task_counts(conn: &mut SqliteConnection) -> Result<TaskCounts> {
+    let rows: Vec<(String, i64)> =
+        sqlx::query_as("SELECT state, COUNT(*) FROM tasks GROUP BY state").fetch_all(&mut *conn).await?;
+    let mut counts = TaskCounts::default();
+    for (state, n) in rows {
+        counts.add(&state, n.max(0) as u64);
+    }
+    Ok(counts)
 }
 
 #[derive(Serialize, Deserialize, Debug)]
@@ -127,16 +143,24 @@ async fn campaign_name(conn: &mut SqliteConnection) -> Result<String> {
     Ok(db::get_meta(conn, "name").await?.unwrap_or_default())
 }
 
+/// The `meander.status/1` document. Its reads share one read transaction, so that
+/// the totals (from [`task_counts`]) and the points describe the same moment while a
+/// coordinator writes beside it.
 pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
+    let mut tx = conn.begin().await?;
+    let doc = status_doc_in(&mut tx).await?;
+    tx.rollback().await?;
+    Ok(doc)
+}
+
+async fn status_doc_in(conn: &mut SqliteConnection) -> Result<StatusDoc> {
     let points = db::load_points(conn).await?;
     let rows = db::task_rows(conn, false).await?;
     let mut counts = vec![TaskCounts::default(); points.len()];
     let mut time = vec![0.0f64; points.len()];
     let mut ds: Vec<Vec<f64>> = vec![Vec::new(); points.len()];
-    let mut total = TaskCounts::default();
     for r in &rows {
-        counts[r.point_id].add(&r.state);
-        total.add(&r.state);
+        counts[r.point_id].add(&r.state, 1);
         time[r.point_id] += r.simulated_time;
         if let Some(d) = r.d_estimate {
             ds[r.point_id].push(d);
@@ -165,7 +189,7 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
     Ok(StatusDoc {
         schema: "meander.status/1".to_string(),
         campaign: campaign_name(conn).await?,
-        tasks: total,
+        tasks: task_counts(conn).await?,
         events: events.max(0) as u64,
         points,
         slurm_jobs: None,
@@ -363,6 +387,53 @@ pub fn run_results(a: ResultsArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// On a real campaign database with tasks in every state, the counts read alone
+    /// (as `meander slurm autoscale` reads them without a coordinator) are the status
+    /// document's totals, which are the sums of its points.
+    #[test]
+    fn task_counts_are_the_status_documents_totals() {
+        let dir = std::env::temp_dir().join(format!("meander-status-unit-counts-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = schemas::CampaignSpec::from_toml(
+            "name = \"counts\"\nrule = \"wall-follow\"\ntime = 10.0\nbox = \"infinite\"\n[grid]\ndensity = [0.1, 0.2, 0.3]\nradius = [1.0, \"inf\"]\nseeds = 3\n[run]\ntracers_per_task = 1\n",
+        )
+        .expect("spec");
+        let rt = crate::access::runtime().expect("rt");
+        rt.block_on(crate::init_cmd::init(&spec, &dir, false)).expect("init");
+        let path = dir.join(db::DB_FILE);
+        // 18 tasks: 4 running, 5 done, 2 failed, 7 queued, spread over the points.
+        rt.block_on(async {
+            let mut c = db::open_rw(&path, false, true).await?;
+            let states: [(&str, &[i64]); 3] =
+                [("running", &[1, 4, 9, 16]), ("done", &[0, 2, 7, 11, 12]), ("failed", &[5, 17])];
+            for (state, ids) in states {
+                for &id in ids {
+                    sqlx::query("UPDATE tasks SET state = ? WHERE task_id = ?")
+                        .bind(state)
+                        .bind(id)
+                        .execute(&mut c)
+                        .await?;
+                }
+            }
+            c.close().await?;
+            anyhow::Ok(())
+        })
+        .expect("mixed states");
+        let access = CampaignAccess::Database(path.clone());
+        let counts = access.task_counts().expect("task counts");
+        assert_eq!(counts, TaskCounts { queued: 7, running: 4, done: 5, failed: 2 });
+        let doc = access.status_doc().expect("status");
+        assert_eq!(doc.tasks, counts);
+        let sum = doc.points.iter().fold(TaskCounts::default(), |t, p| TaskCounts {
+            queued: t.queued + p.queued,
+            running: t.running + p.running,
+            done: t.done + p.done,
+            failed: t.failed + p.failed,
+        });
+        assert_eq!(sum, counts);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn d_from_a_diffusive_msd() {

@@ -69,10 +69,16 @@ impl Env {
         std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).expect("chmod");
     }
 
-    fn meander(&self, args: &[&str]) -> (i32, String, String) {
+    /// `meander` with the fake SLURM programs first on PATH.
+    fn command(&self) -> Command {
         let path = format!("{}:{}", self.fake_bin.display(), std::env::var("PATH").unwrap_or_default());
-        let out =
-            Command::new(env!("CARGO_BIN_EXE_meander")).args(args).env("PATH", path).output().expect("run meander");
+        let mut c = Command::new(env!("CARGO_BIN_EXE_meander"));
+        c.env("PATH", path);
+        c
+    }
+
+    fn meander(&self, args: &[&str]) -> (i32, String, String) {
+        let out = self.command().args(args).output().expect("run meander");
         (
             out.status.code().unwrap_or(-1),
             String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -96,6 +102,42 @@ impl Env {
     fn init(&self) {
         let (code, _, err) = self.meander(&["init", self.root.join("spec.toml").to_str().unwrap(), "--dir", self.d()]);
         assert_eq!(code, 0, "init: {err}");
+    }
+
+    /// The (queued, running) task counts that `meander slurm autoscale --dir dir`
+    /// logs at its first look (then it is stopped); panics with its log if that look
+    /// failed or it ended first.
+    fn autoscale_look(&self, dir: &str) -> (u64, u64) {
+        use std::io::{BufRead, BufReader};
+        let args = ["slurm", "autoscale", "--dir", dir, "--max-jobs", "2", "--time", "00:30:00"];
+        let mut child = self
+            .command()
+            .args(args)
+            .args(["--cpus-per-task", "1", "--worker", "/bin/true"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn autoscale");
+        let mut log = BufReader::new(child.stderr.take().expect("stderr"));
+        let mut seen = String::new();
+        // Its first line is the look's: "N queued, M running tasks; ..." or an error.
+        let counts = loop {
+            let mut line = String::new();
+            if log.read_line(&mut line).expect("autoscale log") == 0 {
+                break None;
+            }
+            seen.push_str(&line);
+            if let Some(rest) = line.strip_prefix("meander slurm autoscale: ") {
+                let w: Vec<&str> = rest.split_whitespace().collect();
+                break match (w.first(), w.get(1), w.get(2), w.get(3)) {
+                    (Some(q), Some(&"queued,"), Some(r), Some(&"running")) => q.parse().ok().zip(r.parse().ok()),
+                    _ => None,
+                };
+            }
+        };
+        let _ = child.kill();
+        let _ = child.wait();
+        counts.unwrap_or_else(|| panic!("autoscale logged no counts: {seen}"))
     }
 
     fn d(&self) -> &str {
@@ -292,10 +334,15 @@ fn clear_errors() {
 /// `meander status` / `results` read through the coordinator's API: shown by running
 /// them on a second view of the folder whose `campaign.db` is garbage (as a login
 /// node must treat a database another node writes over NFS), which any of them would
-/// fail on had it opened the file.
+/// fail on had it opened the file. `meander slurm autoscale`'s task counts (`GET
+/// /v1/task-counts`), through the coordinator and then from the database, are the
+/// status document's totals with tasks in every state.
 #[test]
 fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
-    let env = Env::with_campaign("via-api");
+    let env = Env::new("via-api");
+    // 10 tasks, so that each state has its own count.
+    std::fs::write(env.root.join("spec.toml"), SPEC.replace("seeds = 2", "seeds = 5")).expect("spec");
+    env.init();
     let server = common::Server::start(&env.dir, &[]);
     let view = env.root.join("view");
     std::fs::create_dir_all(&view).expect("view");
@@ -304,6 +351,19 @@ fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
     }
     std::fs::write(view.join("campaign.db"), "not a database: do not open").expect("garbage db");
     let v = view.to_str().expect("utf-8");
+    // Tasks in every state: 3 done, 1 failed (max_attempts = 3 failures; a failed
+    // attempt puts the task back first in the queue), 2 leased, 4 queued.
+    for _ in 0..3 {
+        let done = server.lease();
+        let r = server.post_json("/v1/report", &common::report(&done, 1, 1e9, true));
+        assert_eq!(r.status, 200, "{}", r.body);
+    }
+    for _ in 0..3 {
+        let l = server.lease();
+        let body = format!(r#"{{"lease_id":"{}","task_id":{},"reason":"boom"}}"#, l.lease_id, l.task.task_id);
+        assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
+    }
+    let _running = [server.lease(), server.lease()];
 
     let (code, out, err) = env.meander(&[
         "slurm",
@@ -329,7 +389,8 @@ fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
     let (code, out, err) = env.meander(&["status", "--dir", v, "--json"]);
     assert_eq!(code, 0, "{err}");
     let st: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
-    assert_eq!(st["tasks"]["queued"], 4, "{out}");
+    let mixed = serde_json::json!({"queued": 4, "running": 2, "done": 3, "failed": 1});
+    assert_eq!(st["tasks"], mixed, "{out}");
     let jobs: Vec<(String, String, String)> = st["slurm_jobs"]
         .as_array()
         .expect("slurm_jobs")
@@ -362,6 +423,22 @@ fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
     assert_eq!(r.status, 401, "{}", r.body);
     assert_eq!(common::http(&server.addr, "GET", "/v1/slurm-jobs", Some("wrong"), b"").status, 401);
 
+    // The counts alone are the status document's totals: from the route, and as
+    // `meander slurm autoscale` reads them (through the coordinator: the view's
+    // database is garbage). It finds the 3 pending elements enough (at most 2 wanted)
+    // and submits nothing.
+    let r = server.get("/v1/task-counts");
+    assert_eq!(r.status, 200, "{}", r.body);
+    let counts: serde_json::Value = serde_json::from_str(&r.body).expect("counts JSON");
+    assert_eq!(counts, st["tasks"]);
+    assert_eq!(env.autoscale_look(v), (4, 2));
+    assert_eq!(env.submitted().len(), 2, "autoscale submitted a job");
+    for token in [None, Some("wrong")] {
+        let r = common::http(&server.addr, "GET", "/v1/task-counts", token, b"");
+        assert_eq!(r.status, 401, "{}", r.body);
+        assert!(r.body.contains("bearer token"), "{}", r.body);
+    }
+
     // The coordinator wrote the jobs into the real database; with it stopped, the
     // commands read that database directly and agree with what it served.
     drop(server);
@@ -374,6 +451,9 @@ fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
     let direct: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
     assert_eq!(direct["slurm_jobs"], st["slurm_jobs"], "recorded by the coordinator");
     assert_eq!(direct["points"], st["points"]);
+    assert_eq!(direct["tasks"], mixed);
+    assert_eq!(env.autoscale_look(env.d()), (4, 2), "the counts read from the database");
+    assert_eq!(env.submitted().len(), 2, "autoscale submitted a job");
     // Without a coordinator the garbage view is read as a database, and refused.
     let (code, _, err) = env.meander(&["status", "--dir", v, "--json"]);
     assert_ne!(code, 0, "a garbage database is an error: {err}");

@@ -12,6 +12,8 @@
 //! - `POST /v1/fail` [`FailRequest`] -> 200 [`OkResponse`]: one attempt used; after
 //!   `max_attempts` the task is failed with the reason.
 //! - `GET /v1/status` -> the `meander.status/1` document.
+//! - `GET /v1/task-counts` -> `{queued, running, done, failed}`: that document's
+//!   `tasks` alone (what `meander slurm autoscale` reads at each look).
 //! - Errors: [`ErrorResponse`] with 400 (bad JSON, schema mismatch, a checkpoint
 //!   that is not this task's), 401 (token), 404, 409, 413 (body over [`MAX_BODY_BYTES`]).
 

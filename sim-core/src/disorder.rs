@@ -511,7 +511,7 @@ impl ObstacleSource for CellCache {
         // are gathered from all cells without a branch, and visited in one loop.
         let mut gathered = [Handle::default(); GATHERED];
         let mut m = 0;
-        let flush = |cache: &CellCache, gathered: &[Handle], visit: &mut dyn FnMut(&Obstacle)| {
+        fn flush(cache: &CellCache, gathered: &[Handle], visit: &mut impl FnMut(&Obstacle)) {
             for &Handle(h) in gathered {
                 let slot = &cache.slots[(h & ((1 << SLOT_BITS) - 1)) as usize];
                 let place = (h >> SLOT_BITS) as usize;
@@ -524,7 +524,7 @@ impl ObstacleSource for CellCache {
                     }
                 }
             }
-        };
+        }
         self.for_cells(region, already_seen, |cache, index| {
             let slot = &cache.slots[index];
             if m + INLINE > GATHERED {

@@ -82,16 +82,20 @@ impl Orbit {
         // (impossible for exit angles below pi/2; no contact, NaN: -inf with a
         // mantissa bit set). Tangent (a = 0): touches and leaves.
         let now = f64::from_bits(f64::NEG_INFINITY.to_bits() | (u64::from(departed) << 51));
-        let on_boundary = -big_a / (2.0 * a);
-        let on_boundary = if a > 0.0 { now } else { on_boundary };
-        let on_boundary = if a == 0.0 { f64::NAN } else { on_boundary };
         // Off it: the root without cancellation, -(a + sq)/c for a >= 0, else
-        // -A/(a - sq). No real root (disc < 0) makes sq, and so the key, NaN.
+        // -A/(a - sq). No real root (disc < 0) makes sq, and so the key, NaN. On
+        // it (a < 0), -A/(2a). One division serves all three.
         let sq = (a * a - big_a * c).sqrt();
         let forward = a >= 0.0;
+        let on_boundary = c == 0.0;
         let numerator = if forward { -(a + sq) } else { -big_a };
+        let numerator = if on_boundary { -big_a } else { numerator };
         let denominator = if forward { c } else { a - sq };
-        let key = if c == 0.0 { on_boundary } else { numerator / denominator };
+        let denominator = if on_boundary { 2.0 * a } else { denominator };
+        let key = numerator / denominator;
+        let on_boundary_ahead = if a > 0.0 { now } else { f64::NAN };
+        let on_boundary_key = if forward { on_boundary_ahead } else { key };
+        let key = if on_boundary { on_boundary_key } else { key };
         // A line meets a disc only ahead (negative keys).
         if kappa == 0.0 && key >= 0.0 { f64::NAN } else { key }
     }

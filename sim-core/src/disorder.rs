@@ -256,6 +256,12 @@ pub trait ObstacleSource {
     }
     /// The corners of a disc with its overlapping neighbours, in any order.
     fn corners(&mut self, disc: &Obstacle) -> &[Corner];
+    /// Whether the queries have been going round the same discs for a while (no
+    /// new disc met), so that branches on the data repeat and are predicted. Only
+    /// chooses between equal ways of computing the same answer.
+    fn caged(&self) -> bool {
+        false
+    }
 }
 
 const INLINE: usize = 4;
@@ -296,6 +302,11 @@ pub struct CellCache {
     pub misses: u64,
     /// Corner lists computed (corner-cache misses), for the benchmarks.
     pub corner_scans: u64,
+    /// Queries since the last corner scan: a measure of whether the tracer is
+    /// exploring (new discs, unpredictable branches) or going round a cage (the same
+    /// branches again and again, which the branch predictor learns). It only picks
+    /// between two ways of computing the same answer.
+    queries_since_scan: u32,
 }
 
 const WIDTH: usize = 32;
@@ -314,7 +325,7 @@ impl CellCache {
             })
             .collect();
         let Ok(slots) = slots.into_boxed_slice().try_into() else { unreachable!("WIDTH * WIDTH slots") };
-        CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0 }
+        CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0, queries_since_scan: 0 }
     }
 
     /// Heap bytes held by the cache, corner lists included (for the memory figures
@@ -379,6 +390,7 @@ impl CellCache {
     #[inline(never)]
     fn scan_into_slot(&mut self, index: usize, disc: &Obstacle, (x, y): (i64, i64), k: usize) -> &[Corner] {
         self.corner_scans += 1;
+        self.queries_since_scan = 0;
         let mut arena = std::mem::take(&mut self.slots[index].corners);
         let start = arena.len();
         scan_corners(self, disc, &mut arena);
@@ -446,6 +458,11 @@ impl Handle {
     }
 }
 
+/// Queries without a corner scan after which a tracer counts as caged (see
+/// `CellCache::queries_since_scan`): an exploring tracer at n* = 0.3 scans every
+/// ~5 events.
+const CAGED_AFTER: u32 = 64;
+
 /// Discs gathered by [`CellCache::visit_where`] before they are visited.
 const GATHERED: usize = 64;
 
@@ -472,6 +489,10 @@ impl ObstacleSource for CellCache {
         &corners[span.start as usize..][..span.len as usize]
     }
 
+    fn caged(&self) -> bool {
+        self.queries_since_scan > CAGED_AFTER
+    }
+
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
         self.for_cells(region, already_seen, |cache, index| {
             let slot = &cache.slots[index];
@@ -496,9 +517,12 @@ impl ObstacleSource for CellCache {
         mut visit: impl FnMut(&Obstacle),
     ) {
         let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
-        if x1.saturating_sub(x0) >= WIDTH as i64 || y1.saturating_sub(y0) >= WIDTH as i64 {
-            // Cells may share slots, so a disc gathered from one could be gone by
-            // the time it is visited: test and visit cell by cell.
+        self.queries_since_scan = self.queries_since_scan.saturating_add(1);
+        if self.caged() || x1.saturating_sub(x0) >= WIDTH as i64 || y1.saturating_sub(y0) >= WIDTH as i64 {
+            // In a cage the plain loop's branches repeat and are predicted, and it
+            // does less work than gathering. And in a region of WIDTH cells or more,
+            // cells may share slots, so a disc gathered from one could be gone by
+            // the time it is visited. Either way: test and visit cell by cell.
             return self.visit(region, already_seen, |o: &Obstacle| {
                 if keep(o.centre) {
                     visit(o)
@@ -699,11 +723,14 @@ mod tests {
     fn visit_where_reports_exactly_the_kept_discs_of_visit() {
         // Small regions (the gathering path), regions of more than WIDTH cells (the
         // cell-by-cell path), with and without an already seen region; the keep
-        // test an annulus, as the flight search uses.
+        // test an annulus, as the flight search uses. No corner scan happens here,
+        // so after CAGED_AFTER queries the cache counts as caged and takes the
+        // cell-by-cell path for small regions too: both paths are compared.
         for geometry in [Geometry::Plane, Geometry::Periodic { side: 23.0 }] {
             let mut cache = CellCache::new(Disorder::new(21, 0.3, geometry));
             let mut seed = SplitMix64::new(3);
             let mut kept_total = 0;
+            assert!(!cache.caged());
             for case in 0..600 {
                 let c = Vec2::new(seed.next_f64() * 200.0 - 100.0, seed.next_f64() * 200.0 - 100.0);
                 let half = if case % 10 == 0 { 60.0 + 40.0 * seed.next_f64() } else { 0.5 + 6.0 * seed.next_f64() };
@@ -730,6 +757,7 @@ mod tests {
                 assert_eq!(got, want, "case {case}");
                 kept_total += got.len();
             }
+            assert!(cache.caged());
             assert!(kept_total > 10_000, "too few discs kept to test anything ({kept_total})");
         }
     }

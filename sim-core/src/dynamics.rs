@@ -3,7 +3,7 @@
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
 use crate::disorder::{Aabb, Corner, Obstacle, ObstacleId, ObstacleSource};
-use crate::geometry::Orbit;
+use crate::geometry::{Approach, Orbit};
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
 
@@ -70,6 +70,7 @@ fn search_free_end<S: ObstacleSource>(
     }
     let limit = full_turn.min(horizon);
     let mut earliest = Earliest::new(orbit, departed, allow_immediate);
+    let caged = source.caged();
     let hit = |best: (f64, Obstacle)| {
         let (key, obstacle) = best;
         let (point, velocity) = orbit.state_at_key(key);
@@ -80,7 +81,7 @@ fn search_free_end<S: ObstacleSource>(
     if (r + 1.0) * (r + 1.0) <= 0.5 * (h + 2.0) * (h + 2.0) {
         // A small circle: one box around all of it costs less than two chunks.
         source.visit_where(Aabb::around(orbit.centre(), r + 1.0 + 1e-9), None, may_hit, |o: &Obstacle| {
-            earliest.consider(o)
+            earliest.consider_as(caged, o)
         });
         if let Some(b) = earliest.best()
             && orbit.arc_length_at_key(b.0) <= limit
@@ -95,7 +96,7 @@ fn search_free_end<S: ObstacleSource>(
             let s_to = (s_from + chunk).min(limit);
             let middle = orbit.position(0.5 * (s_from + s_to));
             let region = Aabb::around(middle, 0.5 * (s_to - s_from) + 1.0 + 1e-9);
-            source.visit_where(region, seen, may_hit, |o: &Obstacle| earliest.consider(o));
+            source.visit_where(region, seen, may_hit, |o: &Obstacle| earliest.consider_as(caged, o));
             if let Some(b) = earliest.best()
                 && orbit.arc_length_at_key(b.0) <= s_to
             {
@@ -151,6 +152,26 @@ impl<'a> Earliest<'a> {
         self.found |= better;
         self.key = self.key.min(key);
         self.disc = if better { *o } else { self.disc };
+    }
+
+    /// [`Earliest::consider`] by branches, for a tracer in a cage, where they are
+    /// predicted and this does less work: the same result.
+    #[inline(always)]
+    fn consider_by_cases(&mut self, o: &Obstacle) {
+        let approach = if Some(o.id) == self.departed { Approach::Departed } else { Approach::Fresh };
+        if let Some(key) = self.orbit.contact_key_by_cases(o.centre, approach) {
+            if key == f64::NEG_INFINITY && !self.allow_immediate {
+                return;
+            }
+            if !self.found || key < self.key || (key == self.key && o.id < self.disc.id) {
+                (self.key, self.disc, self.found) = (key, *o, true);
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn consider_as(&mut self, caged: bool, o: &Obstacle) {
+        if caged { self.consider_by_cases(o) } else { self.consider(o) }
     }
 
     fn best(&self) -> Option<(f64, Obstacle)> {
@@ -214,5 +235,51 @@ pub fn find_slide_end<S: ObstacleSource>(
             (duration, SlideEnd::Corner { next: c.next, from: c.continue_from })
         }
         None => (ccw_angle(from, target), SlideEnd::Exit { at: target }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::seeds::SplitMix64;
+
+    #[test]
+    fn both_ways_of_keeping_the_earliest_contact_agree() {
+        // Random orbits among random discs, some containing the start (immediate
+        // contacts), the departed disc among them, and exact twins (equal keys,
+        // decided by id): the branch-free and the branching search must keep the
+        // same key, bit for bit, and the same disc.
+        let mut rng = SplitMix64::new(99);
+        let mut uniform = |lo: f64, hi: f64| lo + (hi - lo) * rng.next_f64();
+        let (mut hits, mut ties) = (0, 0);
+        for case in 0..20_000u32 {
+            let kappa = if case % 4 == 0 { 0.0 } else { uniform(0.05, 3.0) };
+            let orbit = Orbit::new(Vec2::new(0.0, 0.0), Vec2::from_angle(uniform(0.0, TAU)), kappa);
+            let discs: Vec<Obstacle> = (0..uniform(1.0, 12.0) as u32)
+                .map(|index| {
+                    let centre = Vec2::from_angle(uniform(0.0, TAU)) * uniform(0.0, 4.0);
+                    Obstacle { centre, id: ObstacleId { cell_x: (index % 3) as i32, cell_y: 0, index } }
+                })
+                .collect();
+            let mut discs = discs;
+            if case % 5 == 0 {
+                let twin = Obstacle { id: ObstacleId { index: 100, ..discs[0].id }, ..discs[0] };
+                discs.insert(0, twin);
+                ties += 1;
+            }
+            let departed = (case % 3 == 0).then(|| discs[discs.len() - 1].id);
+            for allow_immediate in [true, false] {
+                let mut branch_free = Earliest::new(&orbit, departed, allow_immediate);
+                let mut by_cases = Earliest::new(&orbit, departed, allow_immediate);
+                for o in &discs {
+                    branch_free.consider_as(false, o);
+                    by_cases.consider_as(true, o);
+                }
+                let (a, b) = (branch_free.best(), by_cases.best());
+                assert_eq!(a.map(|(k, o)| (k.to_bits(), o.id)), b.map(|(k, o)| (k.to_bits(), o.id)), "case {case}");
+                hits += usize::from(a.is_some());
+            }
+        }
+        assert!(hits > 10_000 && ties > 1000, "too few contacts ({hits}) or ties ({ties}) to test anything");
     }
 }

@@ -100,6 +100,42 @@ impl Orbit {
         if kappa == 0.0 && key >= 0.0 { f64::NAN } else { key }
     }
 
+    /// [`Orbit::contact_key`] as the case analysis that `contact_key_or_nan` encodes
+    /// without branches: the same bits, and less work where the branches repeat
+    /// and are predicted (a tracer going round a cage).
+    #[inline(always)]
+    pub fn contact_key_by_cases(&self, centre: Vec2, approach: Approach) -> Option<f64> {
+        let kappa = self.curvature;
+        let q = centre - self.start;
+        let a = q.dot(self.velocity);
+        let b = q.dot(self.velocity.perp());
+        let mut c = q.norm2() - 1.0;
+        if approach == Approach::Departed || c <= 0.0 {
+            c = 0.0;
+        }
+        let big_a = 1.0 - kappa * b + 0.25 * kappa * kappa * c;
+        if c == 0.0 {
+            if a > 0.0 {
+                return match approach {
+                    Approach::Fresh => Some(f64::NEG_INFINITY),
+                    Approach::Departed => None,
+                };
+            }
+            if a == 0.0 {
+                return None;
+            }
+            let key = -big_a / (2.0 * a);
+            return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };
+        }
+        let disc = a * a - big_a * c;
+        if disc < 0.0 {
+            return None;
+        }
+        let sq = disc.sqrt();
+        let key = if a >= 0.0 { -(a + sq) / c } else { -big_a / (a - sq) };
+        if kappa == 0.0 && key >= 0.0 { None } else { Some(key) }
+    }
+
     /// Arc length (= time at unit speed) from the start to the point with this key.
     #[inline]
     pub fn arc_length_at_key(&self, key: f64) -> f64 {
@@ -264,39 +300,6 @@ mod tests {
         assert!(checked > 1000, "only {checked} hits were checked");
     }
 
-    /// The case analysis that `contact_key_or_nan` encodes without branches.
-    fn contact_key_by_cases(orbit: &Orbit, centre: Vec2, approach: Approach) -> Option<f64> {
-        let kappa = orbit.curvature;
-        let q = centre - orbit.start;
-        let a = q.dot(orbit.velocity);
-        let b = q.dot(orbit.velocity.perp());
-        let mut c = q.norm2() - 1.0;
-        if approach == Approach::Departed || c <= 0.0 {
-            c = 0.0;
-        }
-        let big_a = 1.0 - kappa * b + 0.25 * kappa * kappa * c;
-        if c == 0.0 {
-            if a > 0.0 {
-                return match approach {
-                    Approach::Fresh => Some(f64::NEG_INFINITY),
-                    Approach::Departed => None,
-                };
-            }
-            if a == 0.0 {
-                return None;
-            }
-            let key = -big_a / (2.0 * a);
-            return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };
-        }
-        let disc = a * a - big_a * c;
-        if disc < 0.0 {
-            return None;
-        }
-        let sq = disc.sqrt();
-        let key = if a >= 0.0 { -(a + sq) / c } else { -big_a / (a - sq) };
-        if kappa == 0.0 && key >= 0.0 { None } else { Some(key) }
-    }
-
     #[test]
     fn contact_key_equals_its_case_analysis() {
         let mut rng = TestRng(7);
@@ -324,7 +327,7 @@ mod tests {
             let centre = orbit.start + offset;
             seen_boundary += usize::from((centre - orbit.start).norm2() == 1.0);
             for approach in [Approach::Fresh, Approach::Departed] {
-                let want = contact_key_by_cases(&orbit, centre, approach);
+                let want = orbit.contact_key_by_cases(centre, approach);
                 let got = orbit.contact_key(centre, approach);
                 seen_none += usize::from(want.is_none());
                 assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "{orbit:?} {centre:?} {approach:?}");

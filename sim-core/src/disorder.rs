@@ -302,11 +302,11 @@ pub struct CellCache {
     pub misses: u64,
     /// Corner lists computed (corner-cache misses), for the benchmarks.
     pub corner_scans: u64,
-    /// Queries since the last corner scan: a measure of whether the tracer is
-    /// exploring (new discs, unpredictable branches) or going round a cage (the same
-    /// branches again and again, which the branch predictor learns). It only picks
-    /// between two ways of computing the same answer.
-    queries_since_scan: u32,
+    /// Queries since the last corner scan or cell generation: a measure of whether
+    /// the tracer is exploring (new discs, unpredictable branches) or going round a
+    /// cage (the same branches again and again, which the branch predictor learns).
+    /// It only picks between two ways of computing the same answer.
+    queries_since_news: u32,
 }
 
 const WIDTH: usize = 32;
@@ -325,7 +325,7 @@ impl CellCache {
             })
             .collect();
         let Ok(slots) = slots.into_boxed_slice().try_into() else { unreachable!("WIDTH * WIDTH slots") };
-        CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0, queries_since_scan: 0 }
+        CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0, queries_since_news: 0 }
     }
 
     /// Heap bytes held by the cache, corner lists included (for the memory figures
@@ -365,6 +365,7 @@ impl CellCache {
     #[inline(never)]
     fn fill(&mut self, index: usize, x: i64, y: i64) {
         self.misses += 1;
+        self.queries_since_news = 0;
         let slot = &mut self.slots[index];
         slot.key = (x, y);
         slot.len = 0;
@@ -390,7 +391,7 @@ impl CellCache {
     #[inline(never)]
     fn scan_into_slot(&mut self, index: usize, disc: &Obstacle, (x, y): (i64, i64), k: usize) -> &[Corner] {
         self.corner_scans += 1;
-        self.queries_since_scan = 0;
+        self.queries_since_news = 0;
         let mut arena = std::mem::take(&mut self.slots[index].corners);
         let start = arena.len();
         scan_corners(self, disc, &mut arena);
@@ -458,9 +459,9 @@ impl Handle {
     }
 }
 
-/// Queries without a corner scan after which a tracer counts as caged (see
-/// `CellCache::queries_since_scan`): an exploring tracer at n* = 0.3 scans every
-/// ~5 events.
+/// Queries without a corner scan or a new cell after which a tracer counts as
+/// caged (see `CellCache::queries_since_news`): an exploring tracer at n* = 0.3
+/// scans every ~5 events.
 const CAGED_AFTER: u32 = 64;
 
 /// Discs gathered by [`CellCache::visit_where`] before they are visited.
@@ -490,7 +491,7 @@ impl ObstacleSource for CellCache {
     }
 
     fn caged(&self) -> bool {
-        self.queries_since_scan > CAGED_AFTER
+        self.queries_since_news > CAGED_AFTER
     }
 
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
@@ -517,7 +518,7 @@ impl ObstacleSource for CellCache {
         mut visit: impl FnMut(&Obstacle),
     ) {
         let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
-        self.queries_since_scan = self.queries_since_scan.saturating_add(1);
+        self.queries_since_news = self.queries_since_news.saturating_add(1);
         if self.caged() || x1.saturating_sub(x0) >= WIDTH as i64 || y1.saturating_sub(y0) >= WIDTH as i64 {
             // In a cage the plain loop's branches repeat and are predicted, and it
             // does less work than gathering. And in a region of WIDTH cells or more,
@@ -723,42 +724,51 @@ mod tests {
     fn visit_where_reports_exactly_the_kept_discs_of_visit() {
         // Small regions (the gathering path), regions of more than WIDTH cells (the
         // cell-by-cell path), with and without an already seen region; the keep
-        // test an annulus, as the flight search uses. No corner scan happens here,
-        // so after CAGED_AFTER queries the cache counts as caged and takes the
-        // cell-by-cell path for small regions too: both paths are compared.
+        // test an annulus, as the flight search uses. Then small regions again in a
+        // patch the cache already holds: no new cell, no corner scan, so after
+        // CAGED_AFTER queries the cache counts as caged and takes the cell-by-cell
+        // path for small regions too. Every query is compared with `visit`.
+        fn compare(cache: &mut CellCache, case: u32, c: Vec2, half: f64, with_seen: bool) -> usize {
+            let region = Aabb::around(c, half);
+            let seen = with_seen.then(|| Aabb::around(c + Vec2::new(half, 0.0), half));
+            let (inner, outer) = (half * 0.2, half * 0.8);
+            let keep = |p: Vec2| {
+                let d2 = (p - c).norm2();
+                (d2 >= inner * inner) & (d2 <= outer * outer)
+            };
+            let mut want = Vec::new();
+            cache.visit(region, seen, |o: &Obstacle| {
+                if keep(o.centre) {
+                    want.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
+                }
+            });
+            let mut got = Vec::new();
+            cache.visit_where(region, seen, keep, |o: &Obstacle| {
+                assert!(!o.centre.x.is_nan(), "a placeholder was visited");
+                got.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
+            });
+            want.sort();
+            got.sort();
+            assert_eq!(got, want, "case {case}");
+            got.len()
+        }
         for geometry in [Geometry::Plane, Geometry::Periodic { side: 23.0 }] {
             let mut cache = CellCache::new(Disorder::new(21, 0.3, geometry));
             let mut seed = SplitMix64::new(3);
-            let mut kept_total = 0;
+            let mut kept = [0, 0];
             assert!(!cache.caged());
             for case in 0..600 {
                 let c = Vec2::new(seed.next_f64() * 200.0 - 100.0, seed.next_f64() * 200.0 - 100.0);
                 let half = if case % 10 == 0 { 60.0 + 40.0 * seed.next_f64() } else { 0.5 + 6.0 * seed.next_f64() };
-                let region = Aabb::around(c, half);
-                let seen = (case % 3 == 0).then(|| Aabb::around(c + Vec2::new(half, 0.0), half));
-                let (inner, outer) = (half * 0.2, half * 0.8);
-                let keep = |p: Vec2| {
-                    let d2 = (p - c).norm2();
-                    (d2 >= inner * inner) & (d2 <= outer * outer)
-                };
-                let mut want = Vec::new();
-                cache.visit(region, seen, |o: &Obstacle| {
-                    if keep(o.centre) {
-                        want.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
-                    }
-                });
-                let mut got = Vec::new();
-                cache.visit_where(region, seen, keep, |o: &Obstacle| {
-                    assert!(!o.centre.x.is_nan(), "a placeholder was visited");
-                    got.push((o.id, o.centre.x.to_bits(), o.centre.y.to_bits()))
-                });
-                want.sort();
-                got.sort();
-                assert_eq!(got, want, "case {case}");
-                kept_total += got.len();
+                kept[0] += compare(&mut cache, case, c, half, case % 3 == 0);
+            }
+            // A 30 x 30 patch: 12 x 12 cells, all held at once by the 32 x 32 slots.
+            for case in 0..800 {
+                let c = Vec2::new(seed.next_f64() * 20.0, seed.next_f64() * 20.0);
+                kept[1] += compare(&mut cache, case, c, 0.5 + 4.5 * seed.next_f64(), case % 3 == 0);
             }
             assert!(cache.caged());
-            assert!(kept_total > 10_000, "too few discs kept to test anything ({kept_total})");
+            assert!(kept[0] > 10_000 && kept[1] > 1_000, "too few discs kept to test anything ({kept:?})");
         }
     }
 

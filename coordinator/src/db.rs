@@ -416,7 +416,10 @@ pub struct TaskRow {
     pub snapshot: Option<String>,
 }
 
-pub async fn task_rows(conn: &mut SqliteConnection, with_snapshots: bool) -> Result<Vec<TaskRow>> {
+/// `points` is the number of grid points: a task naming any other point is refused
+/// (a database edited or damaged by hand: the sqlite3 shell, unlike meander, does not
+/// enforce foreign keys).
+pub async fn task_rows(conn: &mut SqliteConnection, points: usize, with_snapshots: bool) -> Result<Vec<TaskRow>> {
     let sql: &'static str = if with_snapshots {
         "SELECT task_id, point_id, state, simulated_time, d_estimate, snapshot FROM tasks ORDER BY task_id"
     } else {
@@ -425,9 +428,19 @@ pub async fn task_rows(conn: &mut SqliteConnection, with_snapshots: bool) -> Res
     let rows = sqlx::query(sql).fetch_all(&mut *conn).await?;
     rows.into_iter()
         .map(|r| {
+            let task_id = r.try_get::<i64, _>(0)? as u64;
+            let point = r.try_get::<i64, _>(1)?;
+            let point_id = usize::try_from(point).ok().filter(|&p| p < points).with_context(|| {
+                format!(
+                    "campaign.db is inconsistent: task {task_id} belongs to grid point {point}, but the campaign \
+                     has {points} points (0 to {}); the database was edited or damaged: restore the campaign \
+                     folder from a copy",
+                    points.saturating_sub(1)
+                )
+            })?;
             Ok(TaskRow {
-                task_id: r.try_get::<i64, _>(0)? as u64,
-                point_id: r.try_get::<i64, _>(1)? as usize,
+                task_id,
+                point_id,
                 state: r.try_get(2)?,
                 simulated_time: r.try_get(3)?,
                 d_estimate: r.try_get(4)?,

@@ -155,7 +155,7 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
 
 async fn status_doc_in(conn: &mut SqliteConnection) -> Result<StatusDoc> {
     let points = db::load_points(conn).await?;
-    let rows = db::task_rows(conn, false).await?;
+    let rows = db::task_rows(conn, points.len(), false).await?;
     let mut counts = vec![TaskCounts::default(); points.len()];
     let mut time = vec![0.0f64; points.len()];
     let mut ds: Vec<Vec<f64>> = vec![Vec::new(); points.len()];
@@ -198,7 +198,7 @@ async fn status_doc_in(conn: &mut SqliteConnection) -> Result<StatusDoc> {
 
 pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
     let points = db::load_points(conn).await?;
-    let rows = db::task_rows(conn, true).await?;
+    let rows = db::task_rows(conn, points.len(), true).await?;
     let mut snaps: Vec<Vec<TaskSnapshot>> = (0..points.len()).map(|_| Vec::new()).collect();
     let mut done = vec![0u64; points.len()];
     for r in rows {
@@ -253,7 +253,7 @@ pub struct CampaignData {
 
 pub async fn task_curves(conn: &mut SqliteConnection) -> Result<(Vec<TaskCurveRow>, NeverCollided)> {
     let points = db::load_points(conn).await?;
-    let rows = db::task_rows(conn, true).await?;
+    let rows = db::task_rows(conn, points.len(), true).await?;
     let mut never = vec![(0u64, 0u64); points.len()];
     let mut curves = Vec::new();
     for r in rows {
@@ -432,6 +432,26 @@ mod tests {
             failed: t.failed + p.failed,
         });
         assert_eq!(sum, counts);
+        // A task naming a grid point that does not exist (an edit in the sqlite3
+        // shell, which does not enforce foreign keys): every reader refuses with
+        // the reason, none panics.
+        rt.block_on(async {
+            let mut c = db::open_rw(&path, false, true).await?;
+            sqlx::query("PRAGMA foreign_keys = OFF").execute(&mut c).await?;
+            sqlx::query("UPDATE tasks SET point_id = 99 WHERE task_id = 13").execute(&mut c).await?;
+            c.close().await?;
+            anyhow::Ok(())
+        })
+        .expect("damage");
+        let why = |e: anyhow::Error| format!("{e:#}");
+        for message in [
+            access.status_doc().map(|_| ()).map_err(why),
+            access.results_doc().map(|_| ()).map_err(why),
+            crate::access::read_database(&path, async |c| task_curves(c).await).map(|_| ()).map_err(why),
+        ] {
+            let message = message.expect_err("a damaged database is refused");
+            assert!(message.contains("task 13 belongs to grid point 99, but the campaign has 6 points"), "{message}");
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -14,6 +14,11 @@
 //! - `GET /v1/status` -> the `meander.status/1` document.
 //! - `GET /v1/task-counts` -> `{queued, running, done, failed}`: that document's
 //!   `tasks` alone (what `meander slurm autoscale` reads at each look).
+//! - `GET /v1/results` -> the `meander.results/1` document (as `meander results
+//!   --format json` prints it).
+//! - `GET /v1/slurm-jobs` -> `[{job_id, kind, array_size}]`, the recorded SLURM jobs,
+//!   oldest first; `POST /v1/slurm-jobs` records one that `meander slurm` submitted
+//!   (200 [`OkResponse`], 400 for an unknown kind).
 //! - Errors: [`ErrorResponse`] with 400 (bad JSON, schema mismatch, a checkpoint
 //!   that is not this task's), 401 (token), 404, 409, 413 (body over [`MAX_BODY_BYTES`]).
 

@@ -61,15 +61,15 @@ impl CoordinatorClient {
     }
 
     pub fn get_json<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
-        let what = format!("GET {}{path}", self.base);
-        let resp = self.agent.get(format!("{}{path}", self.base)).header("Authorization", &self.auth).call();
-        answer(resp.with_context(|| what.clone())?, &what)
+        let url = format!("{}{path}", self.base);
+        let resp = self.agent.get(&url).header("Authorization", &self.auth).call();
+        answer(resp, &format!("GET {url}"))
     }
 
     pub fn post_json<B: Serialize, T: DeserializeOwned>(&self, path: &str, body: &B) -> Result<T> {
-        let what = format!("POST {}{path}", self.base);
-        let resp = self.agent.post(format!("{}{path}", self.base)).header("Authorization", &self.auth).send_json(body);
-        answer(resp.with_context(|| what.clone())?, &what)
+        let url = format!("{}{path}", self.base);
+        let resp = self.agent.post(&url).header("Authorization", &self.auth).send_json(body);
+        answer(resp, &format!("POST {url}"))
     }
 }
 
@@ -83,8 +83,9 @@ pub struct HttpError {
     pub message: String,
 }
 
-/// The body of a 200 as `T`, or the coordinator's error message.
-fn answer<T: DeserializeOwned>(mut resp: ureq::http::Response<ureq::Body>, what: &str) -> Result<T> {
+/// The body of a 200 as `T`, or why not: no answer, or the coordinator's message.
+fn answer<T: DeserializeOwned>(resp: Result<ureq::http::Response<ureq::Body>, ureq::Error>, what: &str) -> Result<T> {
+    let mut resp = resp.with_context(|| what.to_owned())?;
     let status = resp.status().as_u16();
     if status != 200 {
         let text = resp.body_mut().read_to_string().unwrap_or_default();

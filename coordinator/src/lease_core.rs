@@ -12,6 +12,7 @@
 //! Task states: `Queued -> Running(lease) -> Done`, `Running -> Queued` (release,
 //! expiry, failure with attempts left) and `Running -> Failed` (attempts used up).
 
+use serde::{Deserialize, Serialize};
 use std::collections::hash_map::Entry;
 use std::collections::{BTreeSet, HashMap};
 use std::ops::Deref;
@@ -96,8 +97,10 @@ pub struct ReleaseDecision {
     pub seq: u64,
 }
 
-#[derive(Clone, Debug, PartialEq)]
-pub struct Counts {
+/// Tasks by state: what the core holds now, the `tasks` object of the status
+/// document, and the answer of `GET /v1/task-counts`.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TaskCounts {
     pub queued: u64,
     pub running: u64,
     pub done: u64,
@@ -198,8 +201,8 @@ impl Core {
         self.tasks.len()
     }
 
-    pub fn counts(&self) -> Counts {
-        Counts {
+    pub fn counts(&self) -> TaskCounts {
+        TaskCounts {
             queued: self.queue.len() as u64,
             running: self.leases.len() as u64,
             done: self.done,
@@ -469,7 +472,7 @@ mod tests {
         // The lease is gone once done.
         assert_eq!(report(&mut c, 30, "a", 0, 3, 10.0, false), Err(Refusal::UnknownLease));
         assert!(!c.campaign_done());
-        assert_eq!(c.counts(), Counts { queued: 2, running: 1, done: 1, failed: 0 });
+        assert_eq!(c.counts(), TaskCounts { queued: 2, running: 1, done: 1, failed: 0 });
     }
 
     #[test]
@@ -577,12 +580,12 @@ mod tests {
         // Completion ends the lease for the rest of the batch.
         report(&mut t, "b", 1, 1, 9.0, true).unwrap();
         assert_eq!(report(&mut t, "b", 1, 2, 9.0, false), Err(Refusal::UnknownLease));
-        assert_eq!(t.counts(), Counts { queued: 2, running: 1, done: 1, failed: 0 });
+        assert_eq!(t.counts(), TaskCounts { queued: 2, running: 1, done: 1, failed: 0 });
         t.commit();
         assert_eq!(c.task(0).unwrap().simulated_time, 3.0);
         assert!(matches!(&c.task(0).unwrap().state, TaskState::Running(l) if l.seq == Some(3)));
         assert_eq!(c.task(1).unwrap().state, TaskState::Done);
-        assert_eq!(c.counts(), Counts { queued: 2, running: 1, done: 1, failed: 0 });
+        assert_eq!(c.counts(), TaskCounts { queued: 2, running: 1, done: 1, failed: 0 });
     }
 
     /// The operations a batch and a bare core both apply, so one random sequence can

@@ -662,13 +662,6 @@ pub fn count_workers(entries: &[QueueEntry], seen_failed: &mut HashSet<String>) 
     (active, failed)
 }
 
-/// (queued, running, failed) tasks: the counts alone, not the status document (whose
-/// per-point pass over every task would run at each look).
-fn task_counts(access: &CampaignAccess) -> Result<(u64, u64, u64)> {
-    let t = access.task_counts()?;
-    Ok((t.queued, t.running, t.failed))
-}
-
 /// One look of the autoscale loop: observe, decide, act. Returns the decision.
 pub fn autoscale_step(
     dir: &Path,
@@ -678,15 +671,17 @@ pub fn autoscale_step(
     seen_failed: &mut HashSet<String>,
 ) -> Result<Decision> {
     let access = CampaignAccess::for_folder(dir)?;
-    let (queued, running, _) = task_counts(&access)?;
+    // The counts alone, not the status document (whose per-point pass over every
+    // task would run at each look).
+    let tasks = access.task_counts()?;
     let recorded = access.recorded_jobs()?;
     let ids: Vec<u64> = recorded.iter().filter(|j| j.kind == "worker").map(|j| j.job_id).collect();
     let entries = slurm.squeue(&ids).context("squeue failed")?;
     let (active, newly_failed) = count_workers(&entries, seen_failed);
     let obs = Observation {
         now_ms: db::now_ms(),
-        queued_tasks: queued,
-        running_tasks: running,
+        queued_tasks: tasks.queued,
+        running_tasks: tasks.running,
         active_workers: active,
         newly_failed_workers: newly_failed,
     };
@@ -707,7 +702,8 @@ pub fn autoscale_step(
         }
     }
     eprintln!(
-        "meander slurm autoscale: {queued} queued, {running} running tasks; {active} active workers: {decision:?}"
+        "meander slurm autoscale: {} queued, {} running tasks; {active} active workers: {decision:?}",
+        tasks.queued, tasks.running
     );
     Ok(decision)
 }
@@ -744,7 +740,7 @@ fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
     loop {
         match autoscale_step(&dir, &spec, &mut scaler, slurm, &mut seen_failed) {
             Ok(Decision::Finished) => {
-                let (_, _, failed) = task_counts(&CampaignAccess::for_folder(&dir)?)?;
+                let failed = CampaignAccess::for_folder(&dir)?.task_counts()?.failed;
                 if failed > 0 {
                     println!("meander slurm autoscale: no task left to run ({failed} failed); stopping");
                 } else {

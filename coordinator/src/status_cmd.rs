@@ -48,15 +48,7 @@ pub struct ResultsArgs {
     pub format: ResultsFormat,
 }
 
-/// Tasks by state: the `tasks` object of the status document, and the answer of
-/// `GET /v1/task-counts`.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct TaskCounts {
-    pub queued: u64,
-    pub running: u64,
-    pub done: u64,
-    pub failed: u64,
-}
+pub use crate::lease_core::TaskCounts;
 
 impl TaskCounts {
     /// Counts `n` tasks in `state` (a state the database does not know is counted

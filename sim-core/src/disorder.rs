@@ -37,8 +37,9 @@ pub struct Obstacle {
 
 /// What fills the unused inline places of a cache slot: a disc at a NaN centre,
 /// which every `keep` test of [`ObstacleSource::visit_where`] rejects, so that a
-/// cell's inline discs are tested in a loop of fixed length without branches.
-const NO_OBSTACLE: Obstacle =
+/// cell's inline discs are tested in a loop of fixed length without branches. Also
+/// the placeholder of any "no disc yet".
+pub(crate) const NO_OBSTACLE: Obstacle =
     Obstacle { centre: Vec2 { x: f64::NAN, y: f64::NAN }, id: ObstacleId { cell_x: 0, cell_y: 0, index: 0 } };
 
 /// An axis-aligned box `[lo, hi]`.
@@ -415,15 +416,18 @@ impl CellCache {
         if stored { &self.slots[index].corners[start..] } else { &self.scratch }
     }
 
-    /// Calls `per_cell` with the slot index of every cell meeting `region`, except
-    /// those wholly in `already_seen`'s cells; returns whether two of those cells
-    /// can share a slot (a region of `WIDTH` cells or more along an axis).
+    /// Calls `per_cell` with the slot index of every cell of `cells` (a region's
+    /// [`cell_range`]), except those of `already_seen`'s cells.
     #[inline(always)]
-    fn for_cells(&mut self, region: Aabb, already_seen: Option<Aabb>, mut per_cell: impl FnMut(&mut Self, usize)) {
+    fn for_cells(
+        &mut self,
+        (x0, x1, y0, y1): (i64, i64, i64, i64),
+        already_seen: Option<Aabb>,
+        mut per_cell: impl FnMut(&mut Self, usize),
+    ) {
         if self.disorder.is_empty() {
             return;
         }
-        let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
         // An empty range when nothing was seen before.
         let (sx0, sx1, sy0, sy1) = already_seen.map_or((1, 0, 1, 0), |b| cell_range(&self.disorder, &b));
         // One flat loop over the cells, the next cell chosen without a branch: the
@@ -495,7 +499,8 @@ impl ObstacleSource for CellCache {
     }
 
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
-        self.for_cells(region, already_seen, |cache, index| {
+        let cells = cell_range(&self.disorder, &region);
+        self.for_cells(cells, already_seen, |cache, index| {
             let slot = &cache.slots[index];
             let n = slot.len as usize;
             if n <= INLINE {
@@ -517,7 +522,7 @@ impl ObstacleSource for CellCache {
         keep: impl Fn(Vec2) -> bool,
         mut visit: impl FnMut(&Obstacle),
     ) {
-        let (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
+        let cells @ (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
         self.queries_since_news = self.queries_since_news.saturating_add(1);
         if self.caged() || x1.saturating_sub(x0) >= WIDTH as i64 || y1.saturating_sub(y0) >= WIDTH as i64 {
             // In a cage the plain loop's branches repeat and are predicted, and it
@@ -550,7 +555,7 @@ impl ObstacleSource for CellCache {
                 }
             }
         }
-        self.for_cells(region, already_seen, |cache, index| {
+        self.for_cells(cells, already_seen, |cache, index| {
             let slot = &cache.slots[index];
             if m + INLINE > GATHERED {
                 flush(cache, &gathered[..m], &mut visit);

@@ -2,7 +2,7 @@
 //! where a free orbit next hits a disc, and where a slide on a disc's wall ends
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
-use crate::disorder::{Aabb, Corner, Obstacle, ObstacleId, ObstacleSource};
+use crate::disorder::{Aabb, Corner, NO_OBSTACLE, Obstacle, ObstacleId, ObstacleSource};
 use crate::geometry::{Approach, Orbit};
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
@@ -127,8 +127,7 @@ struct Earliest<'a> {
 
 impl<'a> Earliest<'a> {
     fn new(orbit: &'a Orbit, departed: Option<ObstacleId>, allow_immediate: bool) -> Self {
-        let disc = Obstacle { centre: Vec2::new(0.0, 0.0), id: ObstacleId { cell_x: 0, cell_y: 0, index: 0 } };
-        Earliest { orbit, departed, allow_immediate, key: f64::INFINITY, disc, found: false }
+        Earliest { orbit, departed, allow_immediate, key: f64::INFINITY, disc: NO_OBSTACLE, found: false }
     }
 
     #[inline(always)]
@@ -255,13 +254,12 @@ mod tests {
         for case in 0..20_000u32 {
             let kappa = if case % 4 == 0 { 0.0 } else { uniform(0.05, 3.0) };
             let orbit = Orbit::new(Vec2::new(0.0, 0.0), Vec2::from_angle(uniform(0.0, TAU)), kappa);
-            let discs: Vec<Obstacle> = (0..uniform(1.0, 12.0) as u32)
+            let mut discs: Vec<Obstacle> = (0..uniform(1.0, 12.0) as u32)
                 .map(|index| {
                     let centre = Vec2::from_angle(uniform(0.0, TAU)) * uniform(0.0, 4.0);
                     Obstacle { centre, id: ObstacleId { cell_x: (index % 3) as i32, cell_y: 0, index } }
                 })
                 .collect();
-            let mut discs = discs;
             if case % 5 == 0 {
                 let twin = Obstacle { id: ObstacleId { index: 100, ..discs[0].id }, ..discs[0] };
                 discs.insert(0, twin);

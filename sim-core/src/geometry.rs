@@ -115,14 +115,17 @@ impl Orbit {
         }
         let big_a = 1.0 - kappa * b + 0.25 * kappa * kappa * c;
         if c == 0.0 {
+            // On the boundary: the roots are s' = 0 (here) and s' = 2a/A.
             if a > 0.0 {
+                // Pointing into the disc: a contact now, unless it is the disc just
+                // left (impossible for exit angles below pi/2; treated as no contact).
                 return match approach {
                     Approach::Fresh => Some(f64::NEG_INFINITY),
                     Approach::Departed => None,
                 };
             }
             if a == 0.0 {
-                return None;
+                return None; // tangent: touches and leaves
             }
             let key = -big_a / (2.0 * a);
             return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };

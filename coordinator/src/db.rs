@@ -30,6 +30,13 @@ fn migrator() -> Migrator {
             false,
         ),
         Migration::new(
+            2,
+            Cow::Borrowed("tasks_by_state"),
+            MigrationType::Simple,
+            SqlStr::from_static(include_str!("../migrations/0002_tasks_by_state.sql")),
+            false,
+        ),
+        Migration::new(
             100,
             Cow::Borrowed("slurm_jobs"),
             MigrationType::Simple,

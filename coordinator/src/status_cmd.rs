@@ -63,11 +63,13 @@ impl TaskCounts {
     }
 }
 
+const TASK_COUNTS_SQL: &str = "SELECT state, COUNT(*) FROM tasks GROUP BY state";
+
 /// The campaign's tasks by state, in one `GROUP BY` (what `meander slurm autoscale`
 /// needs at each look, without the per-point pass of [`status_doc`]).
+/// The query reads only the `tasks_by_state` index (migration 0002).
 pub async fn task_counts(conn: &mut SqliteConnection) -> Result<TaskCounts> {
-    let rows: Vec<(String, i64)> =
-        sqlx::query_as("SELECT state, COUNT(*) FROM tasks GROUP BY state").fetch_all(&mut *conn).await?;
+    let rows: Vec<(String, i64)> = sqlx::query_as(TASK_COUNTS_SQL).fetch_all(&mut *conn).await?;
     let mut counts = TaskCounts::default();
     for (state, n) in rows {
         counts.add(&state, n.max(0) as u64);
@@ -380,20 +382,28 @@ pub fn run_results(a: ResultsArgs) -> Result<()> {
 mod tests {
     use super::*;
 
+    /// A fresh campaign `name` (3 seeds per point of `grid`, the `[grid]` table's
+    /// density and radius lines) in a temporary folder: the runtime, the folder and
+    /// its database's path.
+    fn new_campaign(name: &str, grid: &str) -> (tokio::runtime::Runtime, PathBuf, PathBuf) {
+        let dir = std::env::temp_dir().join(format!("meander-status-unit-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = schemas::CampaignSpec::from_toml(&format!(
+            "name = \"{name}\"\nrule = \"wall-follow\"\ntime = 10.0\nbox = \"infinite\"\n[grid]\n{grid}\nseeds = 3\n[run]\ntracers_per_task = 1\n"
+        ))
+        .expect("spec");
+        let rt = crate::access::runtime().expect("rt");
+        rt.block_on(crate::init_cmd::init(&spec, &dir, false)).expect("init");
+        let path = dir.join(db::DB_FILE);
+        (rt, dir, path)
+    }
+
     /// On a real campaign database with tasks in every state, the counts read alone
     /// (as `meander slurm autoscale` reads them without a coordinator) are the status
     /// document's totals, which are the sums of its points.
     #[test]
     fn task_counts_are_the_status_documents_totals() {
-        let dir = std::env::temp_dir().join(format!("meander-status-unit-counts-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let spec = schemas::CampaignSpec::from_toml(
-            "name = \"counts\"\nrule = \"wall-follow\"\ntime = 10.0\nbox = \"infinite\"\n[grid]\ndensity = [0.1, 0.2, 0.3]\nradius = [1.0, \"inf\"]\nseeds = 3\n[run]\ntracers_per_task = 1\n",
-        )
-        .expect("spec");
-        let rt = crate::access::runtime().expect("rt");
-        rt.block_on(crate::init_cmd::init(&spec, &dir, false)).expect("init");
-        let path = dir.join(db::DB_FILE);
+        let (rt, dir, path) = new_campaign("counts", "density = [0.1, 0.2, 0.3]\nradius = [1.0, \"inf\"]");
         // 18 tasks: 4 running, 5 done, 2 failed, 7 queued, spread over the points.
         rt.block_on(async {
             let mut c = db::open_rw(&path, false, true).await?;
@@ -444,6 +454,45 @@ mod tests {
             let message = message.expect_err("a damaged database is refused");
             assert!(message.contains("task 13 belongs to grid point 99, but the campaign has 6 points"), "{message}");
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Counting tasks reads the state index alone, not the task rows (whose MSD
+    /// snapshots make them large), also in a campaign made before the index existed:
+    /// a writer's next open adds it.
+    #[test]
+    fn task_counts_read_the_state_index_also_in_an_older_campaign() {
+        let (rt, dir, path) = new_campaign("index", "density = [0.1]\nradius = [1.0]");
+        async fn plan(c: &mut SqliteConnection) -> Result<String> {
+            let rows: Vec<(i64, i64, i64, String)> =
+                sqlx::query_as(sqlx::AssertSqlSafe(format!("EXPLAIN QUERY PLAN {TASK_COUNTS_SQL}")))
+                    .fetch_all(c)
+                    .await?;
+            Ok(rows.into_iter().map(|r| r.3).collect::<Vec<_>>().join("; "))
+        }
+        let (new_plan, old_plan, migrated_plan, counts) = rt
+            .block_on(async {
+                let mut c = db::open_rw(&path, false, true).await?;
+                let new_plan = plan(&mut c).await?;
+                // What a campaign made before migration 0002 looks like.
+                sqlx::query("DROP INDEX tasks_by_state").execute(&mut c).await?;
+                sqlx::query("DELETE FROM _sqlx_migrations WHERE version = 2").execute(&mut c).await?;
+                c.close().await?;
+                // A reader does not migrate.
+                let mut c = db::open_ro(&path).await?;
+                let old_plan = plan(&mut c).await?;
+                c.close().await?;
+                let mut c = db::open_rw(&path, false, true).await?;
+                let migrated_plan = plan(&mut c).await?;
+                let counts = task_counts(&mut c).await?;
+                c.close().await?;
+                anyhow::Ok((new_plan, old_plan, migrated_plan, counts))
+            })
+            .expect("plans");
+        assert!(new_plan.contains("COVERING INDEX tasks_by_state"), "{new_plan}");
+        assert!(!old_plan.contains("tasks_by_state"), "{old_plan}");
+        assert!(migrated_plan.contains("COVERING INDEX tasks_by_state"), "{migrated_plan}");
+        assert_eq!(counts, TaskCounts { queued: 3, ..TaskCounts::default() });
         let _ = std::fs::remove_dir_all(&dir);
     }
 

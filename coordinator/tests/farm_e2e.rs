@@ -4,17 +4,21 @@
 //! Each ends with the same `meander results --format json`, byte for byte, as an
 //! uninterrupted `meander run` of the same spec.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-// Tasks of a second or more on one core, so a signal sent after a progress line
-// always lands mid-task (with 1.2e6 a fast core could finish the task in between).
+// Tasks of a few seconds on one core (~2 s at 5e6 events/s), several slices of the
+// worker's 500 ms, so that a signal sent at a progress line below half way always
+// lands mid-task. (At 4e6, a core of 2026-12-15, ~1.9x faster than the day before,
+// finished a task between its 65 % line and the signal, and the SIGTERM test failed.)
 const SPEC: &str = r#"
 name = "e2e"
 rule = "wall-follow"
-time = 4e6
+time = 1.2e7
 box = "infinite"
 [grid]
 density = [0.1, 0.3]
@@ -124,16 +128,19 @@ fn log_of(dir: &Path, name: &str) -> String {
 
 /// Waits until the worker's log shows an accepted progress report of a task that is
 /// not done yet (so the worker is mid-task, with a checkpoint at the coordinator).
+/// Waits for a progress line of `name` below half way through its task, so that at
+/// least one more slice of the worker's simulation is left when the caller's signal
+/// lands, however fast the core.
 fn wait_mid_task(dir: &Path, name: &str) {
     let start = Instant::now();
     while start.elapsed() < LIMIT {
         let log = log_of(dir, name);
-        if log.lines().any(|l| l.contains("% (t = ") && !l.contains("done")) {
+        if log.lines().any(|l| common::progress_percent(l).is_some_and(|p| p < 50.0)) {
             return;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    panic!("{name} never reported progress:\n{}", log_of(dir, name));
+    panic!("{name} never reported progress below 50 %:\n{}", log_of(dir, name));
 }
 
 fn wait_exit(c: &mut Child, what: &str, limit: Duration) -> std::process::ExitStatus {

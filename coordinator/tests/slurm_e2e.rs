@@ -11,6 +11,8 @@
 //! ```
 //! The tests take turns (the node has few CPUs), and cancel their jobs when they end.
 
+mod common;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -353,15 +355,23 @@ fn scancel_of_a_running_element_loses_nothing() {
         return;
     }
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
-    let run = Setup::new("scancel", 6.0);
+    let run = Setup::new("scancel", 12.0);
     let s = &run.s;
     let out = run.submit_two();
     let job = out.trim().to_owned();
     let dir = s.path("campaign");
     wait_for("both tasks to be running", Duration::from_secs(60), || status(&dir)["tasks"]["running"] == 2);
-    // Let it get past its first checkpoint (every 2 s).
-    std::thread::sleep(Duration::from_secs(4));
+    // Past its first checkpoint (every 2 s), and less than half way, so that the
+    // signal lands mid-task however fast the core. (A fixed 4 s wait on a 6 s task
+    // let a faster core finish the task before SLURM's SIGTERM reached it.)
     let element = format!("{job}_0");
+    let element_log = dir.join(format!("slurm-logs/worker-{element}.out"));
+    wait_for("element 0's first checkpoint", Duration::from_secs(60), || {
+        std::fs::read_to_string(&element_log)
+            .unwrap_or_default()
+            .lines()
+            .any(|l| common::progress_percent(l).is_some_and(|p| p < 50.0))
+    });
     let ok = Command::new("scancel").arg(&element).status().expect("scancel");
     assert!(ok.success());
     wait_for("the campaign to complete", Duration::from_secs(120), || all_done(&dir));

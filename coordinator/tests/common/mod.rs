@@ -235,3 +235,11 @@ pub fn task_keys(camp: &Path) -> Vec<(i64, i64, i64)> {
         sqlx::query_as("SELECT task_id, point_id, seed_index FROM tasks ORDER BY task_id").fetch_all(c).await.unwrap()
     })
 }
+
+/// The percentage of a worker's progress line ("task 3: 12.5% (t = ..."), if `line`
+/// is one. The e2e tests signal a worker at a line below half way, so that however
+/// fast the core, more than one slice of simulation is left when the signal lands.
+pub fn progress_percent(line: &str) -> Option<f64> {
+    let (head, _) = line.split_once("% (t = ")?;
+    head.rsplit(' ').next()?.parse().ok()
+}

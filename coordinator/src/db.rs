@@ -99,10 +99,17 @@ async fn open_with(
         .foreign_keys(true)
         .disable_statement_logging();
     let mut conn = opts.connect().await.with_context(|| format!("cannot open {}", path.display()))?;
-    migrator()
-        .run_direct(None, &mut conn, false)
-        .await
-        .with_context(|| format!("cannot migrate {}", path.display()))?;
+    let migrator = migrator();
+    // sqlx takes no lock around SQLite migrations, so two writers opening a campaign
+    // that lacks one (a `serve` starting while `meander slurm coordinator` records its
+    // job) both apply it, and the later fails ("index ... already exists", or busy).
+    // It looks again: by then the migration is applied and there is nothing to do.
+    if migrator.run_direct(None, &mut conn, false).await.is_err() {
+        migrator
+            .run_direct(None, &mut conn, false)
+            .await
+            .with_context(|| format!("cannot migrate {}", path.display()))?;
+    }
     Ok(conn)
 }
 

@@ -381,6 +381,7 @@ pub fn run_results(a: ResultsArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     /// A fresh campaign `name` (3 seeds per point of `grid`, the `[grid]` table's
     /// density and radius lines) in a temporary folder: the runtime, the folder and
@@ -397,6 +398,22 @@ mod tests {
         let path = dir.join(db::DB_FILE);
         (rt, dir, path)
     }
+
+    /// Runs `statements` on a writer's connection to `path` (opened, so migrated).
+    fn write_sql(rt: &tokio::runtime::Runtime, path: &Path, statements: &[&'static str]) {
+        rt.block_on(async {
+            let mut c = db::open_rw(path, false, true).await?;
+            for &sql in statements {
+                sqlx::query(sql).execute(&mut c).await?;
+            }
+            c.close().await?;
+            anyhow::Ok(())
+        })
+        .expect("sql");
+    }
+
+    /// What a campaign made before migration 0002 looks like.
+    const MAKE_OLDER: [&str; 2] = ["DROP INDEX tasks_by_state", "DELETE FROM _sqlx_migrations WHERE version = 2"];
 
     /// On a real campaign database with tasks in every state, the counts read alone
     /// (as `meander slurm autoscale` reads them without a coordinator) are the status
@@ -437,14 +454,7 @@ mod tests {
         // A task naming a grid point that does not exist (an edit in the sqlite3
         // shell, which does not enforce foreign keys): every reader refuses with
         // the reason, none panics.
-        rt.block_on(async {
-            let mut c = db::open_rw(&path, false, true).await?;
-            sqlx::query("PRAGMA foreign_keys = OFF").execute(&mut c).await?;
-            sqlx::query("UPDATE tasks SET point_id = 99 WHERE task_id = 13").execute(&mut c).await?;
-            c.close().await?;
-            anyhow::Ok(())
-        })
-        .expect("damage");
+        write_sql(&rt, &path, &["PRAGMA foreign_keys = OFF", "UPDATE tasks SET point_id = 99 WHERE task_id = 13"]);
         let why = |e: anyhow::Error| format!("{e:#}");
         for message in [
             access.status_doc().map(|_| ()).map_err(why),
@@ -470,29 +480,60 @@ mod tests {
                     .await?;
             Ok(rows.into_iter().map(|r| r.3).collect::<Vec<_>>().join("; "))
         }
-        let (new_plan, old_plan, migrated_plan, counts) = rt
-            .block_on(async {
-                let mut c = db::open_rw(&path, false, true).await?;
-                let new_plan = plan(&mut c).await?;
-                // What a campaign made before migration 0002 looks like.
-                sqlx::query("DROP INDEX tasks_by_state").execute(&mut c).await?;
-                sqlx::query("DELETE FROM _sqlx_migrations WHERE version = 2").execute(&mut c).await?;
-                c.close().await?;
-                // A reader does not migrate.
-                let mut c = db::open_ro(&path).await?;
-                let old_plan = plan(&mut c).await?;
-                c.close().await?;
-                let mut c = db::open_rw(&path, false, true).await?;
-                let migrated_plan = plan(&mut c).await?;
-                let counts = task_counts(&mut c).await?;
-                c.close().await?;
-                anyhow::Ok((new_plan, old_plan, migrated_plan, counts))
-            })
-            .expect("plans");
+        // A reader does not migrate, so it shows the plan of the database as it is.
+        let read_plan = || crate::access::read_database(&path, async |c| plan(c).await).expect("plan");
+        let new_plan = read_plan();
+        write_sql(&rt, &path, &MAKE_OLDER);
+        let old_plan = read_plan();
+        write_sql(&rt, &path, &[]);
+        let migrated_plan = read_plan();
+        let counts = CampaignAccess::Database(path.clone()).task_counts().expect("counts");
         assert!(new_plan.contains("COVERING INDEX tasks_by_state"), "{new_plan}");
         assert!(!old_plan.contains("tasks_by_state"), "{old_plan}");
         assert!(migrated_plan.contains("COVERING INDEX tasks_by_state"), "{migrated_plan}");
         assert_eq!(counts, TaskCounts { queued: 3, ..TaskCounts::default() });
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Two writers opening a campaign that lacks a migration at the same moment (a
+    /// `serve` starting while `meander slurm coordinator` records its job) both
+    /// succeed: sqlx takes no lock on SQLite, so the later one meets the migration
+    /// half done or done by the other, and must look again rather than fail.
+    #[test]
+    fn two_writers_migrating_an_older_campaign_at_once_both_open_it() {
+        let seeds = "density = [0.1, 0.2, 0.3, 0.4]\nradius = [1.0, 2.0, 3.0, 4.0, 5.0]";
+        let (rt, dir, path) = new_campaign("race", seeds);
+        // Many tasks, so that building the index takes long enough to overlap.
+        write_sql(
+            &rt,
+            &path,
+            &["WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n WHERE i < 4000) \
+                 INSERT INTO tasks (point_id, seed_index, snapshot) \
+                 SELECT point_id, seed_index + 3 * i, printf('%.*c', 600, 'x') FROM tasks, n"],
+        );
+        write_sql(&rt, &path, &MAKE_OLDER);
+        for round in 0..3 {
+            let opened: Vec<std::result::Result<(), String>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..2)
+                    .map(|_| {
+                        scope.spawn(|| {
+                            let rt = crate::access::runtime().map_err(|e| e.to_string())?;
+                            rt.block_on(async {
+                                let c = db::open_rw(&path, false, true).await?;
+                                c.close().await?;
+                                anyhow::Ok(())
+                            })
+                            .map_err(|e| format!("{e:#}"))
+                        })
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("panicked".into()))).collect()
+            });
+            for r in &opened {
+                assert!(r.is_ok(), "round {round}: {r:?}");
+            }
+            write_sql(&rt, &path, &MAKE_OLDER);
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 

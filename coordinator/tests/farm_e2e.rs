@@ -126,11 +126,10 @@ fn log_of(dir: &Path, name: &str) -> String {
     std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
 }
 
-/// Waits until the worker's log shows an accepted progress report of a task that is
-/// not done yet (so the worker is mid-task, with a checkpoint at the coordinator).
-/// Waits for a progress line of `name` below half way through its task, so that at
-/// least one more slice of the worker's simulation is left when the caller's signal
-/// lands, however fast the core.
+/// Waits until the worker's log shows an accepted progress report of a task below
+/// half way (so the worker is mid-task, with a checkpoint at the coordinator, and at
+/// least one more slice of simulation is left when the caller's signal lands, however
+/// fast the core).
 fn wait_mid_task(dir: &Path, name: &str) {
     let start = Instant::now();
     while start.elapsed() < LIMIT {
@@ -140,7 +139,10 @@ fn wait_mid_task(dir: &Path, name: &str) {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    panic!("{name} never reported progress below 50 %:\n{}", log_of(dir, name));
+    panic!(
+        "{name} never reported progress below 50 % (if its tasks finish in under two reports, lengthen SPEC's time):\n{}",
+        log_of(dir, name)
+    );
 }
 
 fn wait_exit(c: &mut Child, what: &str, limit: Duration) -> std::process::ExitStatus {

@@ -16,7 +16,7 @@ mod common;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 static TURN: Mutex<()> = Mutex::new(());
@@ -230,10 +230,29 @@ fn spec(name: &str, time: f64, seeds: u32) -> String {
 }
 
 /// Simulated time per tracer for a task of about `seconds` of one core's work at
-/// n* = 0.2, R = inf (about 5.7e6 time units per second on this project's machines;
-/// R = inf: the cost is linear in the time, with no free orbits that cost nothing).
+/// n* = 0.2, R = inf (R = inf: the cost is linear in the time, with no free orbits that
+/// cost nothing).
 fn time_for_seconds(seconds: f64) -> f64 {
-    (seconds * 5e6).round()
+    (seconds * time_units_per_second()).round()
+}
+
+/// One core's speed at n* = 0.2, R = inf, in time units per second, measured once by
+/// a short `meander simulate`. A fixed figure (5e6) made the tasks too short on a
+/// faster core: the scancel test's task finished before SLURM's SIGTERM reached it,
+/// and a time-limited job could finish its task before its signal.
+fn time_units_per_second() -> f64 {
+    static RATE: OnceLock<f64> = OnceLock::new();
+    *RATE.get_or_init(|| {
+        let time = 1e7;
+        let out = meander_words(&format!(
+            "simulate --rule wall-follow --density 0.2 --radius inf --time {time:e} --tracers 1 --seed 1 --threads 1"
+        ));
+        let v: Value = serde_json::from_str(&out).expect("simulate JSON");
+        let wall = v["wall_seconds"].as_f64().expect("wall_seconds");
+        let rate = time / wall.max(1e-3);
+        eprintln!("this core: {rate:.3e} time units per second at n* = 0.2, R = inf");
+        rate
+    })
 }
 
 /// A campaign of two tasks of about `seconds` of work each, its reference results,
@@ -366,7 +385,7 @@ fn scancel_of_a_running_element_loses_nothing() {
     // let a faster core finish the task before SLURM's SIGTERM reached it.)
     let element = format!("{job}_0");
     let element_log = dir.join(format!("slurm-logs/worker-{element}.out"));
-    wait_for("element 0's first checkpoint", Duration::from_secs(60), || {
+    wait_for("element 0's first checkpoint below half way", Duration::from_secs(60), || {
         std::fs::read_to_string(&element_log)
             .unwrap_or_default()
             .lines()

@@ -215,6 +215,45 @@ pub struct Corner {
     pub entry_pa: f64,
 }
 
+/// What a slide that starts at a corner finds first, whatever its exit angle: the
+/// first corner counter-clockwise from there on the disc slid on. The slide's only
+/// other outcome is an exit before it, so with this memo a slide from a corner that
+/// was met before needs neither the disc's corner list nor, when it ends at that
+/// corner again, an `atan2`. Kept with the corner the slide starts at (see
+/// [`ObstacleSource::slide_memo`]); a cache, which never changes a result.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlideMemo {
+    /// The first corner's pseudo-angle relative to the slide's start, as
+    /// `find_slide_end` measures it (infinite for no corner, NaN while unknown).
+    pub relative_pa: f64,
+    /// The slide's duration when it ends at that corner; NaN until one has.
+    pub duration: f64,
+    /// The first corner's place in the list of the disc slid on, and its neighbour,
+    /// which checks the place.
+    pub place: u32,
+    pub next: ObstacleId,
+}
+
+impl SlideMemo {
+    pub const UNKNOWN: SlideMemo = SlideMemo {
+        relative_pa: f64::NAN,
+        duration: f64::NAN,
+        place: u32::MAX,
+        next: ObstacleId { cell_x: 0, cell_y: 0, index: 0 },
+    };
+    pub fn is_known(&self) -> bool {
+        !self.relative_pa.is_nan()
+    }
+}
+
+/// Where a source keeps one [`SlideMemo`] (opaque to the dynamics).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoHandle {
+    cell: (i64, i64),
+    slot: u32,
+    place: u32,
+}
+
 /// The corners of `disc` with every disc closer than 2, found by a scan and
 /// appended to `out`.
 pub fn scan_corners<S: ObstacleSource>(source: &mut S, disc: &Obstacle, out: &mut Vec<Corner>) {
@@ -255,8 +294,24 @@ pub trait ObstacleSource {
             }
         });
     }
-    /// The corners of a disc with its overlapping neighbours, in any order.
+    /// The corners of a disc with its overlapping neighbours, in any order (but the
+    /// same order every time for a source that keeps slide memos).
     fn corners(&mut self, disc: &Obstacle) -> &[Corner];
+    /// The [`SlideMemo`] kept with corner `k` of `disc`'s list and where it is, if
+    /// this source keeps memos and still holds that list, and its corner `k` is the
+    /// one into `next` that continues at `from` (so `k` is only a hint). `None`: no
+    /// place for a memo.
+    fn slide_memo(
+        &mut self,
+        _disc: &Obstacle,
+        _k: u32,
+        _next: ObstacleId,
+        _from: Vec2,
+    ) -> Option<(MemoHandle, SlideMemo)> {
+        None
+    }
+    /// Stores `memo` at `at`, from [`ObstacleSource::slide_memo`] (if the list is still held).
+    fn set_slide_memo(&mut self, _at: MemoHandle, _memo: SlideMemo) {}
     /// Whether the queries have been going round the same discs for a while (no
     /// new disc met), so that branches on the data repeat and are predicted. Only
     /// chooses between equal ways of computing the same answer.
@@ -280,6 +335,8 @@ struct Slot {
     /// the same discs again and again), back to back; `spans[k]` says where disc
     /// `k`'s list is. Kept allocated across regenerations, so no list allocates.
     corners: Vec<Corner>,
+    /// One slide memo per corner of `corners`, at the same places.
+    memos: Vec<SlideMemo>,
     spans: Vec<Span>,
 }
 
@@ -322,6 +379,7 @@ impl CellCache {
                 inline: [NO_OBSTACLE; INLINE],
                 overflow: Vec::new(),
                 corners: Vec::new(),
+                memos: Vec::new(),
                 spans: Vec::new(),
             })
             .collect();
@@ -335,6 +393,7 @@ impl CellCache {
         let held = |s: &Slot| {
             s.overflow.capacity() * std::mem::size_of::<Obstacle>()
                 + s.corners.capacity() * std::mem::size_of::<Corner>()
+                + s.memos.capacity() * std::mem::size_of::<SlideMemo>()
                 + s.spans.capacity() * std::mem::size_of::<Span>()
         };
         self.slots.len() * std::mem::size_of::<Slot>() + self.slots.iter().map(held).sum::<usize>()
@@ -382,6 +441,7 @@ impl CellCache {
             *len += 1;
         });
         slot.corners.clear();
+        slot.memos.clear();
         slot.spans.clear();
         slot.spans.resize(slot.len as usize, Span::UNKNOWN);
     }
@@ -413,6 +473,7 @@ impl CellCache {
             }
         }
         slot.corners = arena;
+        slot.memos.resize(slot.corners.len(), SlideMemo::UNKNOWN);
         if stored { &self.slots[index].corners[start..] } else { &self.scratch }
     }
 
@@ -492,6 +553,39 @@ impl ObstacleSource for CellCache {
         }
         let corners = &self.slots[index].corners;
         &corners[span.start as usize..][..span.len as usize]
+    }
+
+    fn slide_memo(&mut self, disc: &Obstacle, k: u32, next: ObstacleId, from: Vec2) -> Option<(MemoHandle, SlideMemo)> {
+        let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
+        let index = Self::slot_index(x, y);
+        let slot = &self.slots[index];
+        if slot.key != (x, y) {
+            return None;
+        }
+        let span = *slot.spans.get(disc.id.index as usize)?;
+        if span.start == Span::UNKNOWN.start || k >= span.len {
+            return None;
+        }
+        let place = (span.start + k) as usize;
+        let c = slot.corners.get(place)?;
+        if c.next.id != next || c.continue_from != from {
+            return None;
+        }
+        let memo = *slot.memos.get(place)?;
+        Some((MemoHandle { cell: (x, y), slot: index as u32, place: place as u32 }, memo))
+    }
+
+    fn set_slide_memo(&mut self, at: MemoHandle, memo: SlideMemo) {
+        // Between `slide_memo` and this, the slide only reads or scans the list of the
+        // disc slid on, whose neighbourhood holds the arrival disc's cell (the two
+        // overlap), so that cell's slot is never refilled meanwhile; the key check
+        // is a guard.
+        if let Some(slot) = self.slots.get_mut(at.slot as usize)
+            && slot.key == at.cell
+            && let Some(m) = slot.memos.get_mut(at.place as usize)
+        {
+            *m = memo;
+        }
     }
 
     fn caged(&self) -> bool {

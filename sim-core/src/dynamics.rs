@@ -2,7 +2,7 @@
 //! where a free orbit next hits a disc, and where a slide on a disc's wall ends
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
-use crate::disorder::{Aabb, Corner, NO_OBSTACLE, Obstacle, ObstacleId, ObstacleSource};
+use crate::disorder::{Aabb, NO_OBSTACLE, Obstacle, ObstacleId, ObstacleSource, SlideMemo};
 use crate::geometry::{Approach, Orbit};
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
@@ -179,39 +179,106 @@ impl<'a> Earliest<'a> {
 }
 
 /// How a slide on a wall ends.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 pub enum SlideEnd {
     /// Leaves the disc at polar direction `at` (unit vector from its centre).
     Exit { at: Vec2 },
     /// Reaches the neighbour `next` first, continuing on it from polar direction `from`.
-    Corner { next: Obstacle, from: Vec2 },
+    /// `via` is the corner's place in the list of the disc slid on: a hint for the
+    /// next slide's memo, checked before use, so not part of the state (neither
+    /// compared nor saved).
+    Corner {
+        next: Obstacle,
+        from: Vec2,
+        #[serde(skip, default = "no_hint")]
+        via: u32,
+    },
+}
+
+fn no_hint() -> u32 {
+    u32::MAX
+}
+
+impl PartialEq for SlideEnd {
+    fn eq(&self, other: &SlideEnd) -> bool {
+        match (self, other) {
+            (SlideEnd::Exit { at: a }, SlideEnd::Exit { at: b }) => a == b,
+            (SlideEnd::Corner { next: n, from: f, .. }, SlideEnd::Corner { next: m, from: g, .. }) => n == m && f == g,
+            _ => false,
+        }
+    }
+}
+
+/// The corner a slide starts at: the disc the swimmer came from and the corner's
+/// place in that disc's list (a hint; see [`SlideEnd::Corner`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Arrival {
+    pub disc: Obstacle,
+    pub via: u32,
 }
 
 /// Where the counter-clockwise slide on `disc`, from polar direction `from`,
 /// aiming at polar direction `target`, ends, and after which angle (= time).
-/// `arrived_from` is the disc the slide came from at a corner, which is never taken
-/// as "already behind". `allow_immediate` permits a zero-length slide.
+/// `arrival` is the corner the slide starts at, if it starts at one: the disc it
+/// came from is never taken as "already behind", and the source's memo of what such
+/// a slide meets first is used and kept. `allow_immediate` permits a zero-length
+/// slide.
 pub fn find_slide_end<S: ObstacleSource>(
     source: &mut S,
     disc: &Obstacle,
     from: Vec2,
     target: Vec2,
-    arrived_from: Option<ObstacleId>,
+    arrival: Option<Arrival>,
     allow_immediate: bool,
 ) -> (f64, SlideEnd) {
     // Angular order counter-clockwise from `from` is the order of pseudo-angles
     // measured from `pseudo_angle(from)` modulo 4 (the pseudo-angle is a strictly
-    // increasing map of the polar angle onto [0, 4)). Which corner comes first is
-    // data-dependent and unpredictable, so the common path selects without
-    // branching; exact ties and roundoff contacts behind the start are rare.
+    // increasing map of the polar angle onto [0, 4)). The slide ends at the first
+    // corner in that order (ties to the smaller neighbour id) unless the target comes
+    // strictly before it. The first corner does not depend on the target, so for a
+    // slide from a corner it is memoised; which corner comes first is unpredictable,
+    // so the search selects without branching; exact ties and roundoff contacts
+    // behind the start are rare.
     let pa_from = pseudo_angle(from);
     let relative = |pa: f64| {
         let d = pa - pa_from;
         d + if d < 0.0 { 4.0 } else { 0.0 }
     };
-    let mut best_pa = relative(pseudo_angle(target));
-    let mut best: Option<(&Corner, bool)> = None;
-    for c in source.corners(disc) {
+    let pa_target = relative(pseudo_angle(target));
+    let arrived_from = arrival.map(|a| a.disc.id);
+    // The memo is only valid for the slides it was made for: from this corner, with
+    // immediate contacts allowed.
+    let memo = match arrival {
+        Some(a) if allow_immediate => source.slide_memo(&a.disc, a.via, disc.id, from),
+        _ => None,
+    };
+    if let Some((at, m)) = memo
+        && m.is_known()
+    {
+        // The target strictly before the first corner (a known memo's pseudo-angle
+        // is a number, possibly infinite): an exit.
+        if m.relative_pa > pa_target {
+            return (ccw_angle(from, target), SlideEnd::Exit { at: target });
+        }
+        if let Some(c) = source.corners(disc).get(m.place as usize).copied()
+            && c.next.id == m.next
+        {
+            let duration = if m.duration.is_nan() {
+                // The first slide from here to end at this corner (the memo was made
+                // by one that exited before it).
+                let d = ccw_angle(from, c.entry);
+                source.set_slide_memo(at, SlideMemo { duration: d, ..m });
+                d
+            } else {
+                m.duration
+            };
+            return (duration, SlideEnd::Corner { next: c.next, from: c.continue_from, via: m.place });
+        }
+    }
+    let mut best_pa = f64::INFINITY;
+    let mut best: Option<(usize, bool)> = None;
+    let corners = source.corners(disc);
+    for (i, c) in corners.iter().enumerate() {
         let mut pa = relative(c.entry_pa);
         let mut forced = false;
         if pa > 4.0 - BEHIND_TOLERANCE && Some(c.next.id) != arrived_from && allow_immediate {
@@ -219,28 +286,109 @@ pub fn find_slide_end<S: ObstacleSource>(
             forced = true;
         }
         if pa == best_pa {
-            if best.is_none_or(|(b, _)| c.next.id < b.next.id) {
-                best = Some((c, forced));
+            if best.is_none_or(|(b, _)| c.next.id < corners[b].next.id) {
+                best = Some((i, forced));
             }
             continue;
         }
         let earlier = pa < best_pa;
         best_pa = if earlier { pa } else { best_pa };
-        best = if earlier { Some((c, forced)) } else { best };
+        best = if earlier { Some((i, forced)) } else { best };
     }
-    match best {
-        Some((c, forced)) => {
+    let first = best.map(|(i, forced)| (i, forced, corners[i]));
+    let ends_at_corner = best_pa <= pa_target;
+    let (duration, end) = match first {
+        Some((i, forced, c)) if ends_at_corner => {
             let duration = if forced { 0.0 } else { ccw_angle(from, c.entry) };
-            (duration, SlideEnd::Corner { next: c.next, from: c.continue_from })
+            (duration, SlideEnd::Corner { next: c.next, from: c.continue_from, via: i as u32 })
         }
-        None => (ccw_angle(from, target), SlideEnd::Exit { at: target }),
+        _ => (ccw_angle(from, target), SlideEnd::Exit { at: target }),
+    };
+    if let Some((at, _)) = memo {
+        let m = match first {
+            Some((i, forced, c)) => SlideMemo {
+                relative_pa: best_pa,
+                duration: if forced {
+                    0.0
+                } else if ends_at_corner {
+                    duration
+                } else {
+                    f64::NAN
+                },
+                place: i as u32,
+                next: c.next.id,
+            },
+            None => SlideMemo { relative_pa: f64::INFINITY, ..SlideMemo::UNKNOWN },
+        };
+        source.set_slide_memo(at, m);
     }
+    (duration, end)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::disorder::{CellCache, Disorder};
+    use crate::params::Geometry;
     use crate::seeds::SplitMix64;
+
+    #[test]
+    fn a_memoised_slide_ends_where_a_full_search_does() {
+        // Slides from every corner of the discs near the origin, each with many exit
+        // targets, some exactly at a corner's entry (a tie, which goes to the
+        // corner), some with immediate contacts refused: once with the memo hint
+        // (the first slide makes the memo, the others use it) and once with the
+        // hint withheld (a full search every time). The same duration, bit for bit,
+        // and the same end, hint included.
+        for density in [0.2, 0.4, 0.7] {
+            let mut cache = CellCache::new(Disorder::new(42, density, Geometry::Plane));
+            let mut rng = SplitMix64::new(3);
+            let mut discs = Vec::new();
+            cache.visit(Aabb::around(Vec2::new(0.0, 0.0), 8.0), None, |o: &Obstacle| discs.push(*o));
+            let (mut slides, mut memo_used, mut ends_at_corner) = (0, 0, 0);
+            for a in &discs {
+                let arrivals = cache.corners(a).to_vec();
+                for (k, c) in arrivals.iter().enumerate() {
+                    let (disc, from) = (c.next, c.continue_from);
+                    let entries: Vec<Vec2> = cache.corners(&disc).iter().map(|c| c.entry).collect();
+                    for j in 0..24 {
+                        let target = if j % 4 == 3 && !entries.is_empty() {
+                            entries[j % entries.len()]
+                        } else {
+                            Vec2::from_angle(TAU * rng.next_f64())
+                        };
+                        let allow = j % 5 != 4;
+                        let known = cache.slide_memo(a, k as u32, disc.id, from).is_some_and(|(_, m)| m.is_known());
+                        let hinted = Arrival { disc: *a, via: k as u32 };
+                        let with = find_slide_end(&mut cache, &disc, from, target, Some(hinted), allow);
+                        let withheld = Arrival { disc: *a, via: u32::MAX };
+                        let without = find_slide_end(&mut cache, &disc, from, target, Some(withheld), allow);
+                        assert_eq!(
+                            with.0.to_bits(),
+                            without.0.to_bits(),
+                            "n* {density}: disc {:?} from corner {k}",
+                            a.id
+                        );
+                        match (with.1, without.1) {
+                            (SlideEnd::Corner { via: v, .. }, SlideEnd::Corner { via: w, .. }) => {
+                                assert_eq!(v, w);
+                                ends_at_corner += 1;
+                            }
+                            (SlideEnd::Exit { .. }, SlideEnd::Exit { .. }) => {}
+                            _ => panic!("n* {density}: one ends at a corner, the other exits"),
+                        }
+                        assert_eq!(with.1, without.1);
+                        slides += 1;
+                        memo_used += usize::from(known && allow);
+                    }
+                }
+            }
+            assert!(
+                memo_used > slides / 2 && ends_at_corner > slides / 10,
+                "n* {density}: {memo_used} of {slides} slides used a memo, {ends_at_corner} ended at a corner"
+            );
+        }
+    }
 
     #[test]
     fn both_ways_of_keeping_the_earliest_contact_agree() {

@@ -7,7 +7,7 @@
 //! The obstacles are not part of the state: they are regenerated from the seed.
 
 use crate::disorder::{Aabb, Disorder, Obstacle, ObstacleId, ObstacleSource};
-use crate::dynamics::{FreeEnd, SlideEnd, find_free_end, find_slide_end};
+use crate::dynamics::{Arrival, FreeEnd, SlideEnd, find_free_end, find_slide_end};
 use crate::geometry::Orbit;
 use crate::math::{TAU, Time, Vec2};
 use crate::observables::Sampler;
@@ -313,12 +313,12 @@ impl Tracer {
                         obs.event(e, point, EventKind::Exit, Some(&disc));
                         self.start_free(source, point, theta, Some(disc.id), e, obs);
                     }
-                    SlideEnd::Corner { next, from } => {
+                    SlideEnd::Corner { next, from, via } => {
                         if counted {
                             self.counters.corners += 1;
                         }
                         obs.event(e, next.centre + from, EventKind::Corner, Some(&next));
-                        self.start_slide(source, next, from, theta, Some(disc.id), e, obs);
+                        self.start_slide(source, next, from, theta, Some(Arrival { disc, via }), e, obs);
                     }
                 }
             }
@@ -332,14 +332,14 @@ impl Tracer {
         disc: Obstacle,
         from: Vec2,
         theta: Vec2,
-        arrived_from: Option<ObstacleId>,
+        arrival: Option<Arrival>,
         t0: Time,
         obs: &mut O,
     ) {
         let delta = self.params.delta_max() * (2.0 * self.rng.random::<f64>() - 1.0);
         let target = theta.rotate_by(-delta);
         let allow = self.zero_chain < ZERO_CHAIN_LIMIT;
-        let (duration, end) = find_slide_end(source, &disc, from, target, arrived_from, allow);
+        let (duration, end) = find_slide_end(source, &disc, from, target, arrival, allow);
         self.note_length(duration);
         self.segment = Segment::Slide { disc, from, theta, t0, duration, end };
         obs.segment(&self.segment);

@@ -219,7 +219,8 @@ pub struct Corner {
 /// first corner counter-clockwise from there on the disc slid on. The slide's only
 /// other outcome is an exit before it, so with this memo a slide from a corner that
 /// was met before needs neither the disc's corner list nor, when it ends at that
-/// corner again, an `atan2`. Kept with the corner the slide starts at (see
+/// corner again, an `atan2`. Kept with the corner the slide starts at, which is
+/// checked to be the slide's start before the memo is used (see
 /// [`ObstacleSource::slide_memo`]); a cache, which never changes a result.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SlideMemo {
@@ -294,8 +295,7 @@ pub trait ObstacleSource {
             }
         });
     }
-    /// The corners of a disc with its overlapping neighbours, in any order (but the
-    /// same order every time for a source that keeps slide memos).
+    /// The corners of a disc with its overlapping neighbours, in any order.
     fn corners(&mut self, disc: &Obstacle) -> &[Corner];
     /// The [`SlideMemo`] kept with corner `k` of `disc`'s list and where it is, if
     /// this source keeps memos and still holds that list, and its corner `k` is the
@@ -577,9 +577,10 @@ impl ObstacleSource for CellCache {
 
     fn set_slide_memo(&mut self, at: MemoHandle, memo: SlideMemo) {
         // Between `slide_memo` and this, the slide only reads or scans the list of the
-        // disc slid on, whose neighbourhood holds the arrival disc's cell (the two
-        // overlap), so that cell's slot is never refilled meanwhile; the key check
-        // is a guard.
+        // disc slid on. That scan covers at most 4 cells per axis (cells are at least
+        // 2 wide), which all have slots of their own, and one of them is the arrival
+        // disc's cell (the two discs overlap), so its slot is not refilled meanwhile.
+        // Were it refilled, its memos would be empty and nothing stored.
         if let Some(slot) = self.slots.get_mut(at.slot as usize)
             && slot.key == at.cell
             && let Some(m) = slot.memos.get_mut(at.place as usize)

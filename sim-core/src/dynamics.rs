@@ -255,9 +255,10 @@ pub fn find_slide_end<S: ObstacleSource>(
     if let Some((at, m)) = memo
         && m.is_known()
     {
-        // The target strictly before the first corner (a known memo's pseudo-angle
-        // is a number, possibly infinite): an exit.
-        if m.relative_pa > pa_target {
+        // Unless the first corner comes no later than the target, an exit: the
+        // exact negation of the full search's test below (a NaN target included).
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        if !(m.relative_pa <= pa_target) {
             return (ccw_angle(from, target), SlideEnd::Exit { at: target });
         }
         if let Some(c) = source.corners(disc).get(m.place as usize).copied()
@@ -332,60 +333,104 @@ mod tests {
     use crate::params::Geometry;
     use crate::seeds::SplitMix64;
 
+    /// The slide search as it was before the memo (commit 2eddc20), on a given
+    /// corner list: the reference that pins the rewritten loop to the old results.
+    fn slide_end_before_the_memo(
+        corners: &[crate::disorder::Corner],
+        from: Vec2,
+        target: Vec2,
+        arrived_from: Option<ObstacleId>,
+        allow_immediate: bool,
+    ) -> (f64, Option<(Obstacle, Vec2)>) {
+        let pa_from = pseudo_angle(from);
+        let relative = |pa: f64| {
+            let d = pa - pa_from;
+            d + if d < 0.0 { 4.0 } else { 0.0 }
+        };
+        let mut best_pa = relative(pseudo_angle(target));
+        let mut best: Option<(&crate::disorder::Corner, bool)> = None;
+        for c in corners {
+            let mut pa = relative(c.entry_pa);
+            let mut forced = false;
+            if pa > 4.0 - BEHIND_TOLERANCE && Some(c.next.id) != arrived_from && allow_immediate {
+                pa = 0.0;
+                forced = true;
+            }
+            if pa == best_pa {
+                if best.is_none_or(|(b, _)| c.next.id < b.next.id) {
+                    best = Some((c, forced));
+                }
+                continue;
+            }
+            let earlier = pa < best_pa;
+            best_pa = if earlier { pa } else { best_pa };
+            best = if earlier { Some((c, forced)) } else { best };
+        }
+        match best {
+            Some((c, forced)) => (if forced { 0.0 } else { ccw_angle(from, c.entry) }, Some((c.next, c.continue_from))),
+            None => (ccw_angle(from, target), None),
+        }
+    }
+
     #[test]
     fn a_memoised_slide_ends_where_a_full_search_does() {
         // Slides from every corner of the discs near the origin, each with many exit
-        // targets, some exactly at a corner's entry (a tie, which goes to the
-        // corner), some with immediate contacts refused: once with the memo hint
-        // (the first slide makes the memo, the others use it) and once with the
-        // hint withheld (a full search every time). The same duration, bit for bit,
-        // and the same end, hint included.
+        // targets, some exactly at one of the disc's corners (a tie, which goes to
+        // the corner), some with immediate contacts refused, and every so often the
+        // whole cache evicted (lists rebuilt, memos lost): with the memo hint (the
+        // first slide makes the memo, the others use it), with a wrong hint (another
+        // of the arrival disc's corners, which the check must refuse), with the hint
+        // withheld (a full search), and by the search as it was before the memo. The
+        // same duration, bit for bit, and the same end.
         for density in [0.2, 0.4, 0.7] {
             let mut cache = CellCache::new(Disorder::new(42, density, Geometry::Plane));
             let mut rng = SplitMix64::new(3);
             let mut discs = Vec::new();
             cache.visit(Aabb::around(Vec2::new(0.0, 0.0), 8.0), None, |o: &Obstacle| discs.push(*o));
-            let (mut slides, mut memo_used, mut ends_at_corner) = (0, 0, 0);
+            let (mut slides, mut memo_used, mut ends_at_corner, mut evictions) = (0, 0, 0, 0);
             for a in &discs {
                 let arrivals = cache.corners(a).to_vec();
                 for (k, c) in arrivals.iter().enumerate() {
                     let (disc, from) = (c.next, c.continue_from);
-                    let entries: Vec<Vec2> = cache.corners(&disc).iter().map(|c| c.entry).collect();
                     for j in 0..24 {
-                        let target = if j % 4 == 3 && !entries.is_empty() {
-                            entries[j % entries.len()]
+                        let corners = cache.corners(&disc).to_vec();
+                        let target = if j % 4 == 3 && !corners.is_empty() {
+                            corners[(j / 4) % corners.len()].entry
                         } else {
                             Vec2::from_angle(TAU * rng.next_f64())
                         };
                         let allow = j % 5 != 4;
                         let known = cache.slide_memo(a, k as u32, disc.id, from).is_some_and(|(_, m)| m.is_known());
-                        let hinted = Arrival { disc: *a, via: k as u32 };
-                        let with = find_slide_end(&mut cache, &disc, from, target, Some(hinted), allow);
-                        let withheld = Arrival { disc: *a, via: u32::MAX };
-                        let without = find_slide_end(&mut cache, &disc, from, target, Some(withheld), allow);
-                        assert_eq!(
-                            with.0.to_bits(),
-                            without.0.to_bits(),
-                            "n* {density}: disc {:?} from corner {k}",
-                            a.id
-                        );
-                        match (with.1, without.1) {
-                            (SlideEnd::Corner { via: v, .. }, SlideEnd::Corner { via: w, .. }) => {
-                                assert_eq!(v, w);
-                                ends_at_corner += 1;
+                        let reference = slide_end_before_the_memo(&corners, from, target, Some(a.id), allow);
+                        let wrong = (k + 1) % arrivals.len();
+                        for via in [k as u32, wrong as u32, u32::MAX] {
+                            let hint = Arrival { disc: *a, via };
+                            let (duration, end) = find_slide_end(&mut cache, &disc, from, target, Some(hint), allow);
+                            let what = format!("n* {density}: disc {:?} from corner {k}, hint {via}", a.id);
+                            assert_eq!(duration.to_bits(), reference.0.to_bits(), "{what}");
+                            match (end, reference.1) {
+                                (SlideEnd::Corner { next, from, via }, Some((n, f))) => {
+                                    assert_eq!((next, from), (n, f), "{what}");
+                                    assert_eq!(cache.corners(&disc).get(via as usize).map(|c| c.next.id), Some(n.id));
+                                    ends_at_corner += 1;
+                                }
+                                (SlideEnd::Exit { at }, None) => assert_eq!(at, target, "{what}"),
+                                _ => panic!("{what}: one ends at a corner, the other exits"),
                             }
-                            (SlideEnd::Exit { .. }, SlideEnd::Exit { .. }) => {}
-                            _ => panic!("n* {density}: one ends at a corner, the other exits"),
                         }
-                        assert_eq!(with.1, without.1);
                         slides += 1;
                         memo_used += usize::from(known && allow);
+                        if slides % 211 == 0 {
+                            // Far away: every slot refilled.
+                            cache.visit(Aabb::around(Vec2::new(1e4, 0.0), 60.0), None, |_: &Obstacle| {});
+                            evictions += 1;
+                        }
                     }
                 }
             }
             assert!(
-                memo_used > slides / 2 && ends_at_corner > slides / 10,
-                "n* {density}: {memo_used} of {slides} slides used a memo, {ends_at_corner} ended at a corner"
+                memo_used > slides / 8 && ends_at_corner > slides / 10 && evictions > 10,
+                "n* {density}: {memo_used} of {slides} slides used a memo, {ends_at_corner} ended at a corner, {evictions} evictions"
             );
         }
     }

@@ -67,7 +67,7 @@ const TASK_COUNTS_SQL: &str = "SELECT state, COUNT(*) FROM tasks GROUP BY state"
 
 /// The campaign's tasks by state, in one `GROUP BY` (what `meander slurm autoscale`
 /// needs at each look, without the per-point pass of [`status_doc`]).
-/// The query reads only the `tasks_by_state` index (migration 0002).
+/// Once migration 0002 has added the `tasks_by_state` index, the query reads that alone.
 pub async fn task_counts(conn: &mut SqliteConnection) -> Result<TaskCounts> {
     let rows: Vec<(String, i64)> = sqlx::query_as(TASK_COUNTS_SQL).fetch_all(&mut *conn).await?;
     let mut counts = TaskCounts::default();

@@ -11,7 +11,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-// Tasks of a few seconds on one core (~2 s at 5e6 events/s), several slices of the
+// Tasks of a few seconds on one core (1-4 s on the core of 2026-12-15), several slices of the
 // worker's 500 ms, so that a signal sent at a progress line below half way always
 // lands mid-task. (At 4e6, a core of 2026-12-15, ~1.9x faster than the day before,
 // finished a task between its 65 % line and the signal, and the SIGTERM test failed.)
@@ -133,8 +133,7 @@ fn log_of(dir: &Path, name: &str) -> String {
 fn wait_mid_task(dir: &Path, name: &str) {
     let start = Instant::now();
     while start.elapsed() < LIMIT {
-        let log = log_of(dir, name);
-        if log.lines().any(|l| common::progress_percent(l).is_some_and(|p| p < 50.0)) {
+        if common::shows_progress_below_half(&log_of(dir, name)) {
             return;
         }
         std::thread::sleep(Duration::from_millis(20));

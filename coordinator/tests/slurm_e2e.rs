@@ -386,10 +386,7 @@ fn scancel_of_a_running_element_loses_nothing() {
     let element = format!("{job}_0");
     let element_log = dir.join(format!("slurm-logs/worker-{element}.out"));
     wait_for("element 0's first checkpoint below half way", Duration::from_secs(60), || {
-        std::fs::read_to_string(&element_log)
-            .unwrap_or_default()
-            .lines()
-            .any(|l| common::progress_percent(l).is_some_and(|p| p < 50.0))
+        common::shows_progress_below_half(&std::fs::read_to_string(&element_log).unwrap_or_default())
     });
     let ok = Command::new("scancel").arg(&element).status().expect("scancel");
     assert!(ok.success());

@@ -236,12 +236,8 @@ pub struct SlideMemo {
 }
 
 impl SlideMemo {
-    pub const UNKNOWN: SlideMemo = SlideMemo {
-        relative_pa: f64::NAN,
-        duration: f64::NAN,
-        place: u32::MAX,
-        next: ObstacleId { cell_x: 0, cell_y: 0, index: 0 },
-    };
+    pub const UNKNOWN: SlideMemo =
+        SlideMemo { relative_pa: f64::NAN, duration: f64::NAN, place: u32::MAX, next: NO_OBSTACLE.id };
     pub fn is_known(&self) -> bool {
         !self.relative_pa.is_nan()
     }
@@ -404,12 +400,6 @@ impl CellCache {
         ((x as usize) & (WIDTH - 1)) * WIDTH + ((y as usize) & (WIDTH - 1))
     }
 
-    #[inline(always)]
-    fn cell(&mut self, x: i64, y: i64) -> &Slot {
-        let index = self.cell_index(x, y);
-        &self.slots[index]
-    }
-
     /// The slot of cell `(x, y)`, generated into it if it is not there.
     #[inline(always)]
     fn cell_index(&mut self, x: i64, y: i64) -> usize {
@@ -475,6 +465,20 @@ impl CellCache {
         slot.corners = arena;
         slot.memos.resize(slot.corners.len(), SlideMemo::UNKNOWN);
         if stored { &self.slots[index].corners[start..] } else { &self.scratch }
+    }
+
+    /// The slot holding `disc`'s cell and where its corner list lies there, if the
+    /// slot holds that cell and the list has been computed. Generates nothing.
+    #[inline(always)]
+    fn held_list(&self, disc: &Obstacle) -> Option<(usize, Span)> {
+        let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
+        let index = Self::slot_index(x, y);
+        let slot = &self.slots[index];
+        if slot.key != (x, y) {
+            return None;
+        }
+        let span = *slot.spans.get(disc.id.index as usize)?;
+        (span.start != Span::UNKNOWN.start).then_some((index, span))
     }
 
     /// Calls `per_cell` with the slot index of every cell of `cells` (a region's
@@ -544,35 +548,27 @@ impl ObstacleSource for CellCache {
     }
 
     fn corners(&mut self, disc: &Obstacle) -> &[Corner] {
-        let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
-        let k = disc.id.index as usize;
-        let index = Self::slot_index(x, y);
-        let span = self.cell(x, y).spans.get(k).copied().unwrap_or(Span::UNKNOWN);
-        if span.start == Span::UNKNOWN.start {
-            return self.scan_into_slot(index, disc, (x, y), k);
+        if let Some((index, span)) = self.held_list(disc) {
+            return &self.slots[index].corners[span.start as usize..][..span.len as usize];
         }
-        let corners = &self.slots[index].corners;
-        &corners[span.start as usize..][..span.len as usize]
+        let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
+        let index = self.cell_index(x, y);
+        self.scan_into_slot(index, disc, (x, y), disc.id.index as usize)
     }
 
     fn slide_memo(&mut self, disc: &Obstacle, k: u32, next: ObstacleId, from: Vec2) -> Option<(MemoHandle, SlideMemo)> {
-        let (x, y) = (disc.id.cell_x as i64, disc.id.cell_y as i64);
-        let index = Self::slot_index(x, y);
+        let (index, span) = self.held_list(disc)?;
+        if k >= span.len {
+            return None;
+        }
         let slot = &self.slots[index];
-        if slot.key != (x, y) {
-            return None;
-        }
-        let span = *slot.spans.get(disc.id.index as usize)?;
-        if span.start == Span::UNKNOWN.start || k >= span.len {
-            return None;
-        }
         let place = (span.start + k) as usize;
         let c = slot.corners.get(place)?;
         if c.next.id != next || c.continue_from != from {
             return None;
         }
         let memo = *slot.memos.get(place)?;
-        Some((MemoHandle { cell: (x, y), slot: index as u32, place: place as u32 }, memo))
+        Some((MemoHandle { cell: slot.key, slot: index as u32, place: place as u32 }, memo))
     }
 
     fn set_slide_memo(&mut self, at: MemoHandle, memo: SlideMemo) {

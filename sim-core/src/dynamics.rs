@@ -333,9 +333,13 @@ mod tests {
     use crate::params::Geometry;
     use crate::seeds::SplitMix64;
 
-    /// The slide search as it was before the memo (commit 2eddc20), on a given
-    /// corner list: the reference that pins the rewritten loop to the old results.
-    fn slide_end_before_the_memo(
+    /// The slide's end as the model states it, written plainly on a given corner
+    /// list: the first corner counter-clockwise from `from` (a corner a roundoff
+    /// behind the start counts as at the start, unless it leads back to the disc
+    /// the slide came from or immediate contacts are refused), ties to the smaller
+    /// neighbour id; the slide ends there unless the target comes strictly first.
+    /// The same arithmetic as the search, so its bits are comparable.
+    fn slide_end_by_the_definition(
         corners: &[crate::disorder::Corner],
         from: Vec2,
         target: Vec2,
@@ -347,28 +351,19 @@ mod tests {
             let d = pa - pa_from;
             d + if d < 0.0 { 4.0 } else { 0.0 }
         };
-        let mut best_pa = relative(pseudo_angle(target));
-        let mut best: Option<(&crate::disorder::Corner, bool)> = None;
-        for c in corners {
-            let mut pa = relative(c.entry_pa);
-            let mut forced = false;
-            if pa > 4.0 - BEHIND_TOLERANCE && Some(c.next.id) != arrived_from && allow_immediate {
-                pa = 0.0;
-                forced = true;
+        let first = corners
+            .iter()
+            .map(|c| {
+                let pa = relative(c.entry_pa);
+                let behind = pa > 4.0 - BEHIND_TOLERANCE && Some(c.next.id) != arrived_from && allow_immediate;
+                (if behind { 0.0 } else { pa }, behind, c)
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.2.next.id.cmp(&b.2.next.id)));
+        match first {
+            Some((pa, behind, c)) if pa <= relative(pseudo_angle(target)) => {
+                (if behind { 0.0 } else { ccw_angle(from, c.entry) }, Some((c.next, c.continue_from)))
             }
-            if pa == best_pa {
-                if best.is_none_or(|(b, _)| c.next.id < b.next.id) {
-                    best = Some((c, forced));
-                }
-                continue;
-            }
-            let earlier = pa < best_pa;
-            best_pa = if earlier { pa } else { best_pa };
-            best = if earlier { Some((c, forced)) } else { best };
-        }
-        match best {
-            Some((c, forced)) => (if forced { 0.0 } else { ccw_angle(from, c.entry) }, Some((c.next, c.continue_from))),
-            None => (ccw_angle(from, target), None),
+            _ => (ccw_angle(from, target), None),
         }
     }
 
@@ -380,8 +375,8 @@ mod tests {
         // whole cache evicted (lists rebuilt, memos lost): with the memo hint (the
         // first slide makes the memo, the others use it), with a wrong hint (another
         // of the arrival disc's corners, which the check must refuse), with the hint
-        // withheld (a full search), and by the search as it was before the memo. The
-        // same duration, bit for bit, and the same end.
+        // withheld (a full search), and by the definition. The same duration, bit for
+        // bit, and the same end.
         for density in [0.2, 0.4, 0.7] {
             let mut cache = CellCache::new(Disorder::new(42, density, Geometry::Plane));
             let mut rng = SplitMix64::new(3);
@@ -401,7 +396,7 @@ mod tests {
                         };
                         let allow = j % 5 != 4;
                         let known = cache.slide_memo(a, k as u32, disc.id, from).is_some_and(|(_, m)| m.is_known());
-                        let reference = slide_end_before_the_memo(&corners, from, target, Some(a.id), allow);
+                        let reference = slide_end_by_the_definition(&corners, from, target, Some(a.id), allow);
                         let wrong = (k + 1) % arrivals.len();
                         for via in [k as u32, wrong as u32, u32::MAX] {
                             let hint = Arrival { disc: *a, via };

@@ -237,9 +237,15 @@ pub fn task_keys(camp: &Path) -> Vec<(i64, i64, i64)> {
 }
 
 /// The percentage of a worker's progress line ("task 3: 12.5% (t = ..."), if `line`
-/// is one. The e2e tests signal a worker at a line below half way, so that however
-/// fast the core, more than one slice of simulation is left when the signal lands.
+/// is one.
 pub fn progress_percent(line: &str) -> Option<f64> {
     let (head, _) = line.split_once("% (t = ")?;
     head.rsplit(' ').next()?.parse().ok()
+}
+
+/// Whether a worker's log shows a progress report below half way through a task.
+/// The e2e tests signal a worker then, so that however fast the core, more than one
+/// slice of simulation is left when the signal lands.
+pub fn shows_progress_below_half(log: &str) -> bool {
+    log.lines().any(|l| progress_percent(l).is_some_and(|p| p < 50.0))
 }

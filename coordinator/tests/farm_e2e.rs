@@ -129,12 +129,19 @@ fn log_of(dir: &Path, name: &str) -> String {
 /// Waits until the worker's log shows an accepted progress report of a task below
 /// half way (so the worker is mid-task, with a checkpoint at the coordinator, and at
 /// least one more slice of simulation is left when the caller's signal lands, however
-/// fast the core).
-fn wait_mid_task(dir: &Path, name: &str) {
+/// fast the core). Fails at once if the worker exits first (its tasks all finished
+/// in under two reports each, or it failed).
+fn wait_mid_task(dir: &Path, name: &str, worker: &mut Child) {
     let start = Instant::now();
     while start.elapsed() < LIMIT {
         if common::shows_progress_below_half(&log_of(dir, name)) {
             return;
+        }
+        if let Some(st) = worker.try_wait().unwrap() {
+            panic!(
+                "{name} exited ({st}) before it reported progress below 50 % (if its tasks finish in under two reports, lengthen SPEC's time):\n{}",
+                log_of(dir, name)
+            );
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -227,7 +234,7 @@ fn a_worker_killed_mid_task_loses_nothing() {
     procs.0.push(serve(&dir, "coordinator.log"));
     procs.0.push(worker(&dir, "a"));
     procs.0.push(worker(&dir, "b"));
-    wait_mid_task(&dir, "a");
+    wait_mid_task(&dir, "a", &mut procs.0[1]);
     signal(&procs.0[1], 9);
     let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));
     assert!(!st.success());
@@ -245,7 +252,7 @@ fn the_coordinator_killed_and_restarted_loses_nothing() {
     procs.0.push(serve(&dir, "coordinator-1.log"));
     procs.0.push(worker(&dir, "a"));
     procs.0.push(worker(&dir, "b"));
-    wait_mid_task(&dir, "a");
+    wait_mid_task(&dir, "a", &mut procs.0[1]);
     signal(&procs.0[0], 9);
     wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(1500));
@@ -275,7 +282,7 @@ fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
     let mut procs = Procs::default();
     procs.0.push(serve(&dir, "coordinator.log"));
     procs.0.push(worker(&dir, "a"));
-    wait_mid_task(&dir, "a");
+    wait_mid_task(&dir, "a", &mut procs.0[1]);
     let t0 = Instant::now();
     signal(&procs.0[1], 15);
     let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));

@@ -64,6 +64,14 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    if sim_core::cpu::lacks_build_features() {
+        // Plain writes of constant text: this CPU cannot run the formatting code
+        // as this build compiled it.
+        use std::io::Write;
+        let _ = std::io::stderr().write_all(b"meander: ");
+        let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
+        return ExitCode::from(2);
+    }
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

@@ -18,9 +18,11 @@
 //!   D, localisation length, state classification);
 //! - [`percolation`]: the static continuum percolation of the discs (n*_c);
 //! - [`params`], [`seeds`], [`math`]: parameters and validation, seed derivation,
-//!   numerics (double-double time, libm).
+//!   numerics (double-double time, libm);
+//! - [`cpu`]: whether this CPU has the instruction-set extensions the build uses.
 
 pub mod analysis;
+pub mod cpu;
 pub mod disorder;
 pub mod dynamics;
 pub mod ensemble;

@@ -100,6 +100,14 @@ fn job_end() -> Option<i64> {
 }
 
 fn main() -> ExitCode {
+    if sim_core::cpu::lacks_build_features() {
+        // Plain writes of constant text: this CPU cannot run the formatting code
+        // as this build compiled it.
+        use std::io::Write;
+        let _ = std::io::stderr().write_all(b"meander-worker: ");
+        let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
+        return ExitCode::from(2);
+    }
     let args = match Args::try_parse() {
         Ok(a) => a,
         Err(e) => {

@@ -463,3 +463,33 @@ pub async fn task_rows(conn: &mut SqliteConnection, points: usize, with_snapshot
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    /// The SHA-384 checksums, as sqlx records them in `_sqlx_migrations`, of the
+    /// migrations released so far.
+    const RELEASED: &[(i64, &str)] = &[
+        (1, "c8961390002628b0a73b854be1b576e127be140ca77c10e8c4f64109a06068f92ada1b63a6ad3d243de82dd4b0487f54"),
+        (2, "227994d9b2b3fb9a2b87ad2ef70281160a86412cf0d964da454c4ee65541634503008f507024132f0cc933e1754d69fc"),
+        (100, "e1509e6db492eaacd22962577a40292eeb9de545c02b6efc39ba62dc0fce83783dc37f5b42ba28ab4aaddeffdf6ba16f"),
+    ];
+
+    #[test]
+    fn released_migrations_are_never_edited() {
+        // A campaign migrated by a released migration keeps its checksum, and sqlx
+        // refuses to open it ("previously applied but has been modified") once the
+        // file's text differs by a byte, a comment's included.
+        let migrator = super::migrator();
+        for &(version, released) in RELEASED {
+            let migration = migrator.iter().find(|m| m.version == version);
+            let checksum: Option<String> = migration.map(|m| m.checksum.iter().map(|b| format!("{b:02x}")).collect());
+            assert_eq!(
+                checksum.as_deref(),
+                Some(released),
+                "migration {version} is gone or its text changed, so every campaign it has migrated would be \
+                 refused: restore coordinator/migrations/ from git and put the change in a new migration"
+            );
+        }
+        assert_eq!(migrator.iter().count(), RELEASED.len(), "a new migration: add its checksum to RELEASED");
+    }
+}

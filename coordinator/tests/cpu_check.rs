@@ -36,9 +36,24 @@ fn version_on(qemu: &str, cpu: &str, binary: &PathBuf) -> (i32, String) {
     (code, String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
+/// What this test can expect of the build it tests: the workspace's own (x86-64-v3),
+/// or a baseline one (RUSTFLAGS="-C target-cpu=x86-64", which `.ci/run` falls back
+/// to on an older CPU). Builds for other CPUs are not the emulated models' business.
+fn build_kind() -> Option<&'static str> {
+    if cfg!(target_feature = "avx2") && !cfg!(target_feature = "avx512f") {
+        Some("x86-64-v3")
+    } else if !cfg!(target_feature = "sse3") {
+        Some("baseline")
+    } else {
+        eprintln!("skipped: a build for neither x86-64-v3 nor baseline x86-64");
+        None
+    }
+}
+
 #[test]
 fn on_a_cpu_without_the_builds_extensions_the_binaries_refuse_in_one_line() {
     let Some(qemu) = qemu() else { return };
+    let Some(kind) = build_kind() else { return };
     // QEMU's generic x86-64 (SSE2 only); Nehalem (2008: SSE4.2, POPCNT, no AVX);
     // Sandy Bridge (2011: AVX, but neither AVX2 nor FMA nor BMI).
     for ((binary, name), cpu) in
@@ -46,15 +61,14 @@ fn on_a_cpu_without_the_builds_extensions_the_binaries_refuse_in_one_line() {
     {
         let (code, stderr) = version_on(qemu, cpu, &binary);
         let refusals: Vec<&str> = stderr.lines().filter(|l| l.starts_with(name)).collect();
-        if cfg!(target_feature = "avx2") {
+        if kind == "x86-64-v3" {
             assert_eq!(code, 2, "{name} on {cpu}: exit {code} (a negative one is the signal), stderr:\n{stderr}");
             assert_eq!(refusals.len(), 1, "{name} on {cpu}: not one refusal line:\n{stderr}");
-            for needed in ["x86-64-v3", "target-cpu=x86-64\"", "target-cpu=native"] {
+            for needed in ["x86-64-v3", "RUSTFLAGS=\"-C target-cpu=x86-64\" cargo build --release --workspace"] {
                 assert!(refusals[0].contains(needed), "{name}'s refusal does not say {needed}: {}", refusals[0]);
             }
         } else {
-            // A baseline build (RUSTFLAGS overriding .cargo/config.toml) runs anywhere.
-            assert_eq!(code, 0, "{name} (a build without AVX2) on {cpu}: exit {code}:\n{stderr}");
+            assert_eq!(code, 0, "{name} (a baseline build) on {cpu}: exit {code}:\n{stderr}");
         }
     }
 }
@@ -62,6 +76,9 @@ fn on_a_cpu_without_the_builds_extensions_the_binaries_refuse_in_one_line() {
 #[test]
 fn on_a_cpu_with_the_builds_extensions_the_binaries_run() {
     let Some(qemu) = qemu() else { return };
+    if build_kind().is_none() {
+        return;
+    }
     // Haswell (2013): the first x86-64-v3 CPU.
     for (binary, name) in binaries() {
         let (code, stderr) = version_on(qemu, "Haswell", &binary);

@@ -1,24 +1,28 @@
 //! Whether the CPU running this build has the instruction-set extensions the build
 //! was compiled to use. The workspace builds x86-64 code for x86-64-v3 (AVX2, FMA,
 //! BMI1/2, ...; `.cargo/config.toml`), which runs the simulator faster than baseline
-//! x86-64 (BENCHMARKS.md) and gives the same bits: Rust never fuses a multiply and
-//! an add on its own, and the operations the extensions replace (`fma`, `floor`,
-//! `sqrt`) are exactly rounded either way. A CPU without them would stop at the
-//! first such instruction with SIGILL; the binaries ask here first and refuse with
+//! x86-64 (BENCHMARKS.md) and gives the same bits: without fast-math flags (Rust has
+//! none, and never fuses a multiply and an add by itself) LLVM only picks
+//! instructions with the same IEEE results, and the simulation's transcendental
+//! functions are the pure-Rust `libm`'s, not the C library's (whose variants are
+//! chosen by CPU at run time). A CPU without the extensions would stop at the first
+//! such instruction with SIGILL; the binaries ask here first and refuse with
 //! [`REFUSAL`].
 //!
 //! `is_x86_feature_detected!` cannot answer this: it is `true` at compile time for
 //! every feature the build enables. So this reads CPUID (and XGETBV, for the
 //! operating system's support of the AVX registers) itself, and is written so that
 //! it compiles to plain scalar code, which any x86-64 runs (checked under QEMU with
-//! older CPU models: `coordinator/tests/cpu_check.rs`).
+//! older CPU models: `coordinator/tests/cpu_check.rs`). It knows the features of the
+//! x86-64 levels v1 to v4, so it covers builds for any of them; a build for a
+//! particular CPU (`-C target-cpu=native`) may use more than it checks.
 
 /// What a binary prints after its name, and exits with status 2, when
 /// [`lacks_build_features`] is true.
 pub const REFUSAL: &str = "this build uses CPU instruction-set extensions that this CPU lacks (the workspace \
      builds for x86-64-v3: AVX2, FMA, BMI1/2, set in .cargo/config.toml, unless RUSTFLAGS chose others); \
-     rebuild for this CPU with RUSTFLAGS=\"-C target-cpu=native\" cargo build --release --workspace, or for any \
-     x86-64 with RUSTFLAGS=\"-C target-cpu=x86-64\" (the same results, slower)\n";
+     rebuild with RUSTFLAGS=\"-C target-cpu=x86-64\" cargo build --release --workspace, which runs on any x86-64 \
+     (the same results, slower)\n";
 
 #[cfg(target_arch = "x86_64")]
 const fn bit(enabled: bool, position: u32) -> u32 {
@@ -26,11 +30,13 @@ const fn bit(enabled: bool, position: u32) -> u32 {
 }
 
 /// The bits CPUID must show for the features this build enables, by register:
-/// leaf 1 ECX, leaf 7 EBX, leaf 0x8000_0001 ECX.
+/// leaf 1 ECX, leaf 7 EBX, leaf 0x8000_0001 ECX. (SSE and SSE2, the rest of
+/// x86-64-v1, every x86-64 has.)
 #[cfg(target_arch = "x86_64")]
 const LEAF_1_ECX: u32 = bit(cfg!(target_feature = "sse3"), 0)
     | bit(cfg!(target_feature = "ssse3"), 9)
     | bit(cfg!(target_feature = "fma"), 12)
+    | bit(cfg!(target_feature = "cmpxchg16b"), 13)
     | bit(cfg!(target_feature = "sse4.1"), 19)
     | bit(cfg!(target_feature = "sse4.2"), 20)
     | bit(cfg!(target_feature = "movbe"), 22)
@@ -48,7 +54,7 @@ const LEAF_7_EBX: u32 = bit(cfg!(target_feature = "bmi1"), 3)
     | bit(cfg!(target_feature = "avx512bw"), 30)
     | bit(cfg!(target_feature = "avx512vl"), 31);
 #[cfg(target_arch = "x86_64")]
-const LEAF_EXT_ECX: u32 = bit(cfg!(target_feature = "lzcnt"), 5);
+const LEAF_EXT_ECX: u32 = bit(cfg!(target_feature = "lahfsahf"), 0) | bit(cfg!(target_feature = "lzcnt"), 5);
 /// The register state the operating system must save for the vector registers the
 /// build uses (XCR0): SSE and AVX; AVX-512's three.
 #[cfg(target_arch = "x86_64")]

@@ -234,7 +234,7 @@ pub async fn extend_campaign(conn: &mut SqliteConnection, new: &CampaignSpec) ->
     let mut points = load_points(&mut tx).await?;
     let mut added_points = Vec::new();
     for p in new.points() {
-        if !points.iter().any(|q| q.key() == p.key()) {
+        if !points.iter().any(|q| p.is_stored_as(q)) {
             added_points.push((points.len(), p));
             points.push(p);
         }
@@ -247,7 +247,7 @@ pub async fn extend_campaign(conn: &mut SqliteConnection, new: &CampaignSpec) ->
         .fetch_one(&mut *tx)
         .await? as u64;
     let wanted: Vec<usize> =
-        new.points().iter().map(|p| points.iter().position(|q| q.key() == p.key()).expect("just added")).collect();
+        new.points().iter().map(|p| points.iter().position(|q| p.is_stored_as(q)).expect("just added")).collect();
     let mut tasks = Vec::new();
     for seed_index in 0..new.grid.seeds {
         for &point in &wanted {

@@ -89,6 +89,41 @@ fn init_is_atomic_idempotent_and_only_extends() {
 }
 
 #[test]
+fn extending_a_campaign_whose_log_axis_densities_are_stored_a_bit_off_adds_no_points() {
+    // A campaign made by a build that took log-axis densities from the C library's
+    // exp and ln (whose last bit depends on the CPU) holds them up to 2 units in the
+    // last place off what this build computes. Extending it by a seed must add tasks
+    // at its own points, not a near-twin of each.
+    let dir = scratch("extend-log");
+    let text = SPEC.replace("[0.1, 0.3]", r#"{ from = 0.02, to = 0.35, steps = 5, scale = "log" }"#);
+    let camp = init(&dir, &text);
+    let c = camp.to_str().unwrap();
+    let before = status_json(&camp)["points"].as_array().unwrap().len();
+    assert_eq!(before, 10);
+    // Nudge every stored density: +1, -2, +2, ... units in the last place.
+    let nudge = r#"
+import sqlite3, struct, sys
+db = sqlite3.connect(sys.argv[1])
+for (i, d) in db.execute("SELECT point_id, density FROM points").fetchall():
+    bits = struct.unpack("<q", struct.pack("<d", d))[0] + [1, -2, 2][i % 3]
+    db.execute("UPDATE points SET density = ? WHERE point_id = ?", (struct.unpack("<d", struct.pack("<q", bits))[0], i))
+db.commit()
+print(db.execute("SELECT COUNT(*) FROM points").fetchone()[0])
+"#;
+    let out =
+        std::process::Command::new("python3").arg("-c").arg(nudge).arg(camp.join("campaign.db")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let more = write(&dir.join("more.toml"), &text.replace("seeds   = 2", "seeds = 3"));
+    let (code, out, err) = meander(&["init", &more, "--dir", c, "--extend"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("10 new tasks, 0 new grid points"), "{out}");
+    let s = status_json(&camp);
+    assert_eq!(s["points"].as_array().unwrap().len(), before);
+    assert_eq!(s["tasks"]["queued"], 30);
+    assert_eq!(integrity(&camp), "ok");
+}
+
+#[test]
 fn init_a_million_tasks() {
     let dir = scratch("million");
     let spec = SPEC

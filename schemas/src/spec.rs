@@ -4,7 +4,7 @@ use crate::CampaignSchema;
 use crate::wire::TaskSpec;
 use serde::{Deserialize, Serialize};
 use sim_core::seeds::{derive, stream};
-use sim_core::{Geometry, Params, Radius, Rule, Seeds};
+use sim_core::{Geometry, Params, Radius, Rule, Seeds, math};
 use std::fmt;
 
 /// A refused spec: which field and why.
@@ -148,6 +148,17 @@ impl GridPoint {
     /// Identity of the point: the bits of its coordinates.
     pub fn key(&self) -> (u64, u64) {
         (self.density.to_bits(), self.radius.value().to_bits())
+    }
+
+    /// Whether `stored`, a point of a campaign's database, is this point of its spec:
+    /// the same radius and a density at most 2 units in the last place away. Log-axis
+    /// densities used to be computed with the C library's `exp` and `ln`, whose last
+    /// bit depends on the CPU (glibc picks a variant at run time), so a campaign
+    /// made then, or elsewhere, can hold them a bit off what this build computes;
+    /// distinct values of an axis are never that close (validation refuses them as
+    /// appearing twice).
+    pub fn is_stored_as(&self, stored: &GridPoint) -> bool {
+        self.radius.value().to_bits() == stored.radius.value().to_bits() && same_value(self.density, stored.density)
     }
 }
 
@@ -394,8 +405,19 @@ fn locate(text: &str, offset: usize) -> String {
     }
 }
 
+/// Whether two axis values are one: at most [`ULPS_OF_ONE_VALUE`] units in the last
+/// place apart (see [`GridPoint::is_stored_as`]).
+fn same_value(a: f64, b: f64) -> bool {
+    a.to_bits().abs_diff(b.to_bits()) <= ULPS_OF_ONE_VALUE
+}
+
+/// How far apart in the last place a density may be stored and computed: one
+/// rounding of each of the C library's `exp` and `ln` (which are faithful, not
+/// always correctly rounded, and vary by CPU).
+const ULPS_OF_ONE_VALUE: u64 = 2;
+
 fn first_duplicate(values: &[f64]) -> Option<f64> {
-    values.iter().enumerate().find(|(i, v)| values[..*i].iter().any(|w| w.to_bits() == v.to_bits())).map(|(_, v)| *v)
+    values.iter().enumerate().find(|(i, v)| values[..*i].iter().any(|w| same_value(*w, **v))).map(|(_, v)| *v)
 }
 
 impl DensityAxis {
@@ -415,7 +437,11 @@ impl DensityAxis {
                         let f = i as f64 / n;
                         match r.scale {
                             Scale::Lin => r.from + (r.to - r.from) * f,
-                            Scale::Log => (r.from.ln() + (r.to.ln() - r.from.ln()) * f).exp(),
+                            // libm's, not the C library's: glibc picks its exp/ln by
+                            // CPU at run time, and a point's bits are its identity
+                            // (and seed its disorder), so they must not depend on the
+                            // machine that reads the spec.
+                            Scale::Log => math::exp(math::ln(r.from) + (math::ln(r.to) - math::ln(r.from)) * f),
                         }
                     })
                     .collect()

@@ -58,6 +58,7 @@
 //! 4. Otherwise the plateau: orbiting if it is within a factor of 2 of the free-circle
 //!    average `2 R^2`, localised otherwise. A weak heuristic, flagged as such.
 
+use crate::math;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -157,9 +158,9 @@ pub fn diffusivity_curve(points: &[MsdPoint]) -> Result<Vec<DiffusivityPoint>> {
         .windows(2)
         .map(|w| {
             let (p, q) = (&w[0], &w[1]);
-            let h = (q.t / p.t).ln();
+            let h = math::ln(q.t / p.t);
             let tm = (p.t * q.t).sqrt();
-            let lr = (q.msd / p.msd).ln();
+            let lr = math::ln(q.msd / p.msd);
             let c = 1.0 / (4.0 * tm * h);
             let d = (p.msd * q.msd).sqrt() * lr * c;
             let da = (q.msd / p.msd).sqrt() * (0.5 * lr - 1.0) * c;
@@ -271,7 +272,7 @@ fn fit_line(x: &[f64], y: &[f64], s: &[f64]) -> Option<Line> {
 pub fn local_exponent(points: &[MsdPoint], opts: &ExponentOptions) -> Result<Vec<ExponentPoint>> {
     opts.check()?;
     validate(points, 2)?;
-    let lt: Vec<f64> = points.iter().map(|p| p.t.log10()).collect();
+    let lt: Vec<f64> = points.iter().map(|p| math::log10(p.t)).collect();
     let (first, last) = (lt[0], lt[lt.len() - 1]);
     let half = 0.5 * opts.window_decades;
     let k0 = ((first - half) * opts.bins_per_decade).floor() as i64;
@@ -287,12 +288,12 @@ pub fn local_exponent(points: &[MsdPoint], opts: &ExponentOptions) -> Result<Vec
         }
         prev = Some((lo, hi));
         let w = &points[lo..hi];
-        let x: Vec<f64> = w.iter().map(|p| p.t.ln()).collect();
-        let y: Vec<f64> = w.iter().map(|p| p.msd.ln()).collect();
+        let x: Vec<f64> = w.iter().map(|p| math::ln(p.t)).collect();
+        let y: Vec<f64> = w.iter().map(|p| math::ln(p.msd)).collect();
         let s: Vec<f64> = w.iter().map(|p| sigma(p) / p.msd).collect();
         if let Some(line) = fit_line(&x, &y, &s) {
             out.push(ExponentPoint {
-                t: line.x_mean.exp(),
+                t: math::exp(line.x_mean),
                 gamma: line.b,
                 gamma_err: line.b_err,
                 t_min: w[0].t,
@@ -380,9 +381,9 @@ fn fit_range(points: &[MsdPoint], opts: &FitOptions, target: f64, need: usize) -
         FitWindow::Auto => {
             let n = points.len();
             let t_last = points[n - 1].t;
-            let earliest = points.partition_point(|p| p.t < t_last / 10f64.powf(opts.max_decades));
+            let earliest = points.partition_point(|p| p.t < t_last / math::pow10(opts.max_decades));
             // Latest start whose tail spans min_decades (and holds `need` points).
-            let span_ok = |i: usize| (t_last / points[i].t).log10() >= opts.min_decades - 1e-9;
+            let span_ok = |i: usize| math::log10(t_last / points[i].t) >= opts.min_decades - 1e-9;
             let Some(mut s) = (0..n).rev().find(|&i| span_ok(i) && n - i >= need.max(3)) else {
                 return Err(AnalysisError::NoFitWindow("the curve is shorter than min_decades"));
             };
@@ -391,8 +392,8 @@ fn fit_range(points: &[MsdPoint], opts: &FitOptions, target: f64, need: usize) -
             }
             let consistent = |i: usize| {
                 let w = &points[i..];
-                let x: Vec<f64> = w.iter().map(|p| p.t.ln()).collect();
-                let y: Vec<f64> = w.iter().map(|p| p.msd.ln()).collect();
+                let x: Vec<f64> = w.iter().map(|p| math::ln(p.t)).collect();
+                let y: Vec<f64> = w.iter().map(|p| math::ln(p.msd)).collect();
                 let e: Vec<f64> = w.iter().map(|p| sigma(p) / p.msd).collect();
                 fit_line(&x, &y, &e)
                     .is_some_and(|l| (l.b - target).abs() <= (opts.sigmas * l.b_err).max(opts.gamma_tolerance))
@@ -536,7 +537,7 @@ pub fn final_growth(points: &[MsdPoint]) -> Result<Option<FinalGrowth>> {
         let m = w.len() as f64;
         let mean = w.iter().map(|p| p.msd).sum::<f64>() / m;
         let err = w.iter().map(|p| p.msd_err * p.msd_err).sum::<f64>().sqrt() / m;
-        let lt = w.iter().map(|p| p.t.ln()).sum::<f64>() / m;
+        let lt = w.iter().map(|p| math::ln(p.t)).sum::<f64>() / m;
         (mean, err, lt)
     };
     let (m0, e0, l0) = stats(&points[i0..i1]);
@@ -546,7 +547,7 @@ pub fn final_growth(points: &[MsdPoint]) -> Result<Option<FinalGrowth>> {
     }
     let dl = l1 - l0;
     Ok(Some(FinalGrowth {
-        gamma: (m1 / m0).ln() / dl,
+        gamma: math::ln(m1 / m0) / dl,
         gamma_err: ((e0 / m0).powi(2) + (e1 / m1).powi(2)).sqrt() / dl,
         t_min: points[i0].t,
         t_max: t_last,
@@ -702,7 +703,7 @@ pub fn density_from_never_collided(p0: f64, r: f64) -> Option<f64> {
     if !((0.0..=1.0).contains(&p0) && r.is_finite() && r > 0.0) {
         return None;
     }
-    Some(-p0.ln() / (swept_area(r) - std::f64::consts::PI))
+    Some(-math::ln(p0) / (swept_area(r) - std::f64::consts::PI))
 }
 
 /// Classifies a grid point's MSD curve (see the module docs).

@@ -100,6 +100,18 @@ pub fn pow10(x: f64) -> f64 {
     libm::pow(10.0, x)
 }
 
+/// `log10(x)` via libm.
+#[inline]
+pub fn log10(x: f64) -> f64 {
+    libm::log10(x)
+}
+
+/// `x^y` via libm.
+#[inline]
+pub fn pow(x: f64, y: f64) -> f64 {
+    libm::pow(x, y)
+}
+
 /// A point or direction in the plane.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct Vec2 {

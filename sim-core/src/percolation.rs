@@ -47,6 +47,7 @@
 
 use std::f64::consts::PI;
 
+use crate::math;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
@@ -435,7 +436,7 @@ pub fn wrapping_probability(sorted_counts: &[usize], l: f64, n: f64) -> f64 {
     let span = 12.0 * lambda.sqrt() + 12.0;
     let lo = (lambda - span).max(0.0).floor() as usize;
     let hi = (lambda + span).ceil() as usize;
-    let ln_lambda = lambda.ln();
+    let ln_lambda = math::ln(lambda);
     let mut r = 0.0;
     // The Poisson mass outside [lo, hi] (12 standard deviations) is negligible.
     let mut idx = sorted_counts.partition_point(|&c| c < lo);
@@ -446,7 +447,7 @@ pub fn wrapping_probability(sorted_counts: &[usize], l: f64, n: f64) -> f64 {
         let f = idx as f64 / total;
         let kf = k as f64;
         let ln_p = kf * ln_lambda - lambda - libm::lgamma(kf + 1.0);
-        r += ln_p.exp() * f;
+        r += math::exp(ln_p) * f;
     }
     r.min(1.0)
 }
@@ -583,7 +584,7 @@ pub fn extrapolate(
     if sizes.len() < 3 {
         return Err(PercolationError::TooFewSizes { need: 3, got: sizes.len() });
     }
-    let x: Vec<f64> = sizes.iter().map(|s| s.l.powf(-1.0 / nu)).collect();
+    let x: Vec<f64> = sizes.iter().map(|s| math::pow(s.l, -1.0 / nu)).collect();
     let y: Vec<f64> = sizes.iter().map(|s| s.n_l).collect();
     let e: Vec<f64> = sizes.iter().map(|s| s.n_l_err).collect();
     let (c, c_err, a, a_err, chi2) = weighted_line(&x, &y, &e).ok_or(PercolationError::SingularFit)?;

@@ -436,6 +436,33 @@ impl CellCache {
         slot.spans.resize(slot.len as usize, Span::UNKNOWN);
     }
 
+    /// Puts discs at `centres` in cell `(x, y)` in place of the generated ones, and
+    /// returns them: for tests of shapes that random discs (almost) never make. They
+    /// last until the slot is refilled.
+    #[cfg(test)]
+    pub(crate) fn replace_cell(&mut self, x: i64, y: i64, centres: &[Vec2]) -> Vec<Obstacle> {
+        let index = self.cell_index(x, y);
+        let discs: Vec<Obstacle> = centres
+            .iter()
+            .enumerate()
+            .map(|(k, &centre)| Obstacle {
+                centre,
+                id: ObstacleId { cell_x: x as i32, cell_y: y as i32, index: k as u32 },
+            })
+            .collect();
+        let slot = &mut self.slots[index];
+        slot.len = discs.len() as u32;
+        slot.inline = [NO_OBSTACLE; INLINE];
+        for (place, o) in slot.inline.iter_mut().zip(&discs) {
+            *place = *o;
+        }
+        slot.overflow = discs.iter().skip(INLINE).copied().collect();
+        slot.corners.clear();
+        slot.memos.clear();
+        slot.spans = vec![Span::UNKNOWN; discs.len()];
+        discs
+    }
+
     /// Computes and stores the corner list of disc `k` of cell `(x, y)` (in slot
     /// `index`): a corner-cache miss.
     #[cold]

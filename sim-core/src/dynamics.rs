@@ -431,6 +431,56 @@ mod tests {
     }
 
     #[test]
+    fn a_memo_made_at_a_roundoff_corner_is_not_used_when_immediate_contacts_are_refused() {
+        // Three discs placed by hand: the swimmer slides on P into A, and a third disc
+        // Q passes through that corner a roundoff behind it on A, so with immediate
+        // contacts allowed the slide on A ends at once at Q (a forced corner, kept in
+        // the memo), and refused, it must not. Random discs never make this shape.
+        let mut cache = CellCache::new(Disorder::new(1, 1e-12, Geometry::Plane));
+        let h = cache.disorder().cell_size();
+        let a = Vec2::new(0.5 * h, 0.5 * h);
+        let p = a + Vec2::new(1.2, 0.0);
+        let [disc_a, disc_p] = cache.replace_cell(0, 0, &[a, p])[..] else { unreachable!() };
+        let from = cache.corners(&disc_p).iter().find(|c| c.next.id == disc_a.id).map(|c| c.continue_from);
+        let from = from.expect("P overlaps A");
+        let epsilon = 2e-11;
+        let q = a + Vec2::from_angle(crate::math::atan2(from.y, from.x) - epsilon + libm::acos(0.65)) * 1.3;
+        let discs = cache.replace_cell(0, 0, &[a, p, q]);
+        let (disc_a, disc_p, disc_q) = (discs[0], discs[1], discs[2]);
+        let via = cache.corners(&disc_p).iter().position(|c| c.next.id == disc_a.id).expect("P overlaps A") as u32;
+        let corners = cache.corners(&disc_a).to_vec();
+        let behind = corners.iter().find(|c| c.next.id == disc_q.id).map(|c| c.entry_pa - pseudo_angle(from));
+        assert!(
+            behind.is_some_and(|b| b < 0.0 && b > -BEHIND_TOLERANCE),
+            "Q's corner is not a roundoff behind: {behind:?}"
+        );
+        let arrival = Some(Arrival { disc: disc_p, via });
+        let mut forced = 0;
+        for (k, allow) in [true, false, true, false].into_iter().enumerate() {
+            for target in [from.rotate_by(-0.3), from.rotate_by(2.0), from.rotate_by(-2.5)] {
+                let reference = slide_end_by_the_definition(&corners, from, target, Some(disc_p.id), allow);
+                let (duration, end) = find_slide_end(&mut cache, &disc_a, from, target, arrival, allow);
+                let what = format!("slide {k}, immediate contacts allowed: {allow}");
+                assert_eq!(duration.to_bits(), reference.0.to_bits(), "{what}");
+                match (end, reference.1) {
+                    (SlideEnd::Corner { next, from, .. }, Some((n, f))) => assert_eq!((next, from), (n, f), "{what}"),
+                    (SlideEnd::Exit { at }, None) => assert_eq!(at, target, "{what}"),
+                    _ => panic!("{what}: one ends at a corner, the other exits"),
+                }
+                if allow {
+                    assert_eq!((duration, reference.1.map(|(n, _)| n.id)), (0.0, Some(disc_q.id)), "{what}");
+                    forced += 1;
+                } else {
+                    assert!(duration > 0.0, "{what}: an immediate contact although refused");
+                }
+            }
+        }
+        let memo = cache.slide_memo(&disc_p, via, disc_a.id, from).map(|(_, m)| m);
+        assert_eq!(memo.map(|m| (m.next, m.duration)), Some((disc_q.id, 0.0)), "the forced corner was not memoised");
+        assert_eq!(forced, 6);
+    }
+
+    #[test]
     fn both_ways_of_keeping_the_earliest_contact_agree() {
         // Random orbits among random discs, some containing the start (immediate
         // contacts), the departed disc among them, and exact twins (equal keys,

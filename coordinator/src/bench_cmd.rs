@@ -39,6 +39,8 @@ struct Row {
     checkpoint_bytes: usize,
     cores: usize,
     scaling_efficiency: f64,
+    /// The instruction-set level the binary was built for (`sim_core::cpu`).
+    build: &'static str,
 }
 
 struct Measured {
@@ -114,12 +116,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
             checkpoint_bytes: single.checkpoint_bytes,
             cores,
             scaling_efficiency: (parallel_events as f64 / wall) / (cores as f64 * single_rate),
+            build: sim_core::cpu::build_level(),
         });
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(());
     }
+    println!("built for {}", sim_core::cpu::build_level());
     println!(
         "{:<12} {:>6} {:>4} {:>9} {:>10} {:>7} {:>10} {:>7} {:>9} {:>9} {:>9} {:>8}",
         "rule", "n*", "R", "events", "sim time", "s", "events/s", "ns/ev", "tracer B", "cache B", "ckpt B", "scaling"

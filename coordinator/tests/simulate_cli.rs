@@ -133,3 +133,51 @@ fn impossible_input_is_refused_in_one_line() {
     assert_ne!(code, 0);
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 }
+
+#[test]
+fn bench_measures_the_four_configurations_and_names_the_build() {
+    // The speed figures themselves are for BENCHMARKS.md, not for a test; this
+    // checks what the bench reports: the four configurations, the events
+    // asked for (fewer only where tracers settle on eternal orbits), and the
+    // instruction-set level of the binary, so that recorded figures say what ran.
+    let (code, out, err) = meander(&["bench", "--events", "40000", "--tracers", "4", "--time", "1e5", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
+    let configs: Vec<(String, f64, String)> = rows
+        .iter()
+        .map(|r| {
+            (r["rule"].as_str().unwrap().into(), r["density"].as_f64().unwrap(), r["radius"].as_str().unwrap().into())
+        })
+        .collect();
+    let want = [
+        ("wall-follow", 0.3, "1"),
+        ("wall-follow", 0.16, "0.5"),
+        ("wall-follow", 0.05, "2"),
+        ("specular", 0.005, "inf"),
+    ];
+    assert_eq!(configs, want.map(|(a, b, c)| (a.to_string(), b, c.to_string())));
+    let build = if cfg!(all(target_feature = "avx2", not(target_feature = "avx512f"))) {
+        "x86-64-v3"
+    } else if cfg!(all(target_arch = "x86_64", not(target_feature = "sse4.2"))) {
+        "x86-64"
+    } else {
+        ""
+    };
+    for r in &rows {
+        let events = r["events"].as_u64().unwrap();
+        assert!(events > 0 && events <= 40_000, "{r}");
+        assert!(r["events_per_second"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["tracer_bytes"].as_u64().unwrap() > 0 && r["checkpoint_bytes"].as_u64().unwrap() > 0, "{r}");
+        if !build.is_empty() {
+            assert_eq!(r["build"], build, "{r}");
+        }
+    }
+    // At (0.3, 1) no tracer settles on an orbit: every event asked for is run.
+    assert_eq!(rows[0]["events"], 40_000);
+    let (code, table, _) = meander(&["bench", "--events", "4000", "--tracers", "2", "--time", "1e4"]);
+    assert_eq!(code, 0);
+    assert!(
+        table.lines().next().is_some_and(|l| l.starts_with("built for x86")) || !cfg!(target_arch = "x86_64"),
+        "{table}"
+    );
+}

@@ -17,6 +17,25 @@
 //! x86-64 levels v1 to v4, so it covers builds for any of them; a build for a
 //! particular CPU (`-C target-cpu=native`) may use more than it checks.
 
+/// The instruction-set level this build was compiled for, for benchmark records:
+/// the highest x86-64 level (v2, v3, v4) whose features it enables, `x86-64` for
+/// the baseline, or the architecture's name elsewhere.
+pub fn build_level() -> &'static str {
+    if cfg!(target_arch = "x86_64") {
+        let v2 = cfg!(all(target_feature = "sse4.2", target_feature = "popcnt", target_feature = "cmpxchg16b"));
+        let v3 = v2 && cfg!(all(target_feature = "avx2", target_feature = "fma", target_feature = "bmi2"));
+        let v4 = v3 && cfg!(all(target_feature = "avx512f", target_feature = "avx512bw", target_feature = "avx512vl"));
+        match (v2, v3, v4) {
+            (_, _, true) => "x86-64-v4",
+            (_, true, _) => "x86-64-v3",
+            (true, _, _) => "x86-64-v2",
+            _ => "x86-64",
+        }
+    } else {
+        std::env::consts::ARCH
+    }
+}
+
 /// What a binary prints after its name, and exits with status 2, when
 /// [`lacks_build_features`] is true.
 pub const REFUSAL: &str = "this build uses CPU instruction-set extensions that this CPU lacks (the workspace \

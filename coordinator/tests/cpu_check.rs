@@ -40,12 +40,11 @@ fn version_on(qemu: &str, cpu: &str, binary: &PathBuf) -> (i32, String) {
 /// or a baseline one (RUSTFLAGS="-C target-cpu=x86-64", which `.ci/run` falls back
 /// to on an older CPU). Builds for other CPUs are not the emulated models' business.
 fn build_kind() -> Option<&'static str> {
-    if cfg!(target_feature = "avx2") && !cfg!(target_feature = "avx512f") {
-        Some("x86-64-v3")
-    } else if !cfg!(target_feature = "sse3") {
-        Some("baseline")
+    let level = sim_core::cpu::build_level();
+    if level == "x86-64-v3" || level == "x86-64" {
+        Some(level)
     } else {
-        eprintln!("skipped: a build for neither x86-64-v3 nor baseline x86-64");
+        eprintln!("skipped: a build for {level}, neither x86-64-v3 nor baseline x86-64");
         None
     }
 }

@@ -336,6 +336,38 @@ struct Slot {
     spans: Vec<Span>,
 }
 
+impl Slot {
+    /// Empties the slot for cell `key`'s discs (their lists kept allocated).
+    #[inline(always)]
+    fn hold(&mut self, key: (i64, i64)) {
+        self.key = key;
+        self.len = 0;
+        self.inline = [NO_OBSTACLE; INLINE];
+        self.overflow.clear();
+    }
+
+    /// Adds the cell's next disc.
+    #[inline(always)]
+    fn push(&mut self, o: Obstacle) {
+        if (self.len as usize) < INLINE {
+            self.inline[self.len as usize] = o;
+        } else {
+            self.overflow.push(o);
+        }
+        self.len += 1;
+    }
+
+    /// Drops the corner lists and memos of the discs held before, leaving one
+    /// unknown span per disc now held.
+    #[inline(always)]
+    fn forget_lists(&mut self) {
+        self.corners.clear();
+        self.memos.clear();
+        self.spans.clear();
+        self.spans.resize(self.len as usize, Span::UNKNOWN);
+    }
+}
+
 /// Where one disc's corner list lies in its slot's `corners`.
 #[derive(Clone, Copy)]
 struct Span {
@@ -417,23 +449,9 @@ impl CellCache {
         self.misses += 1;
         self.queries_since_news = 0;
         let slot = &mut self.slots[index];
-        slot.key = (x, y);
-        slot.len = 0;
-        slot.inline = [NO_OBSTACLE; INLINE];
-        slot.overflow.clear();
-        let (inline, overflow, len) = (&mut slot.inline, &mut slot.overflow, &mut slot.len);
-        self.disorder.generate_cell(x, y, |o| {
-            if (*len as usize) < INLINE {
-                inline[*len as usize] = o;
-            } else {
-                overflow.push(o);
-            }
-            *len += 1;
-        });
-        slot.corners.clear();
-        slot.memos.clear();
-        slot.spans.clear();
-        slot.spans.resize(slot.len as usize, Span::UNKNOWN);
+        slot.hold((x, y));
+        self.disorder.generate_cell(x, y, |o| slot.push(o));
+        slot.forget_lists();
     }
 
     /// Puts discs at `centres` in cell `(x, y)` in place of the generated ones, and
@@ -451,15 +469,11 @@ impl CellCache {
             })
             .collect();
         let slot = &mut self.slots[index];
-        slot.len = discs.len() as u32;
-        slot.inline = [NO_OBSTACLE; INLINE];
-        for (place, o) in slot.inline.iter_mut().zip(&discs) {
-            *place = *o;
+        slot.hold((x, y));
+        for &o in &discs {
+            slot.push(o);
         }
-        slot.overflow = discs.iter().skip(INLINE).copied().collect();
-        slot.corners.clear();
-        slot.memos.clear();
-        slot.spans = vec![Span::UNKNOWN; discs.len()];
+        slot.forget_lists();
         discs
     }
 

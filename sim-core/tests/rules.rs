@@ -18,6 +18,8 @@
 //!   point where the counter-clockwise motion enters the next disc, or at an exit at
 //!   polar angle theta - Delta with |Delta| <= Dmax, leaving along theta;
 //! - specular: the outgoing direction is the incoming one reflected in the normal;
+//! - the per-tracer counters (collisions, corners, events, time on walls) of runs
+//!   that finish agree with the referee's own count;
 //! - on isolated discs (no neighbour closer than 2, so no corner can cut a slide)
 //!   Delta is uniform on [-Dmax, Dmax]: a Kolmogorov-Smirnov test.
 //!
@@ -464,6 +466,47 @@ fn ks_distance_from_uniform(sample: &mut [f64], a: f64) -> f64 {
     d
 }
 
+/// The per-tracer counters of a finished run (no equilibration) against the
+/// referee's own count of its events and its own sum of the time slid on walls.
+fn check_counters(case: &str, counters: &sim_core::Counters, first: Segment, records: &[Record], end_of_run: f64) {
+    let (mut collisions, mut corners, mut events, mut wall_time) = (0, 0, 0, 0.0);
+    let mut last = first;
+    for record in records {
+        match record {
+            Record::Segment(s) => last = *s,
+            Record::Event { kind, .. } => {
+                if let Segment::Slide { duration, .. } = last {
+                    wall_time += duration;
+                }
+                match kind {
+                    EventKind::Collision => collisions += 1,
+                    EventKind::Corner => corners += 1,
+                    EventKind::Exit => {}
+                    EventKind::Orbiting => continue,
+                }
+                events += 1;
+            }
+        }
+    }
+    // A run that ends on a wall counts the slide up to the end.
+    if let Segment::Slide { t0, .. } = last {
+        wall_time += end_of_run - t0.to_f64();
+    }
+    assert_eq!(
+        (counters.collisions, counters.corners, counters.events),
+        (collisions, corners, events),
+        "{case}: counters"
+    );
+    // Two sums of the same terms in different groupings: roundoff of order 1e-16
+    // per term relative to the total.
+    let tolerance = 1e-12 * end_of_run;
+    assert!(
+        (counters.wall_time - wall_time).abs() <= tolerance,
+        "{case}: wall time {} counted, {wall_time} slid",
+        counters.wall_time
+    );
+}
+
 /// Runs `tracers` tracers of a case and referees every event.
 fn referee_case(case: &str, params: Params, seed: u64, tracers: u64, max_events: u64) -> Tally {
     let mut tally = Tally { worst_clearance: f64::INFINITY, ..Tally::default() };
@@ -482,6 +525,9 @@ fn referee_case(case: &str, params: Params, seed: u64, tracers: u64, max_events:
             case: format!("{case}, tracer {t}"),
         };
         referee.check_run(first, &recorder.records);
+        if tracer.is_finished() {
+            check_counters(&format!("{case}, tracer {t}"), tracer.counters(), first, &recorder.records, params.time);
+        }
     }
     println!(
         "rules {case}: {} collisions, {} corners, {} exits, {} eternal orbits, {} flights beyond the end; \
@@ -560,6 +606,7 @@ fn flights_past_the_end_of_a_run_meet_no_disc_before_it() {
         ("short runs, n*=0.1 R=3", case(Rule::WallFollow, 0.1, Radius::Finite(3.0), 30.0, Geometry::Plane)),
     ];
     for (k, (name, params)) in cases.into_iter().enumerate() {
+        // These runs end by time, so each one's counters are checked too.
         let tally = referee_case(name, params, 960 + k as u64, 60, 1_000_000);
         assert!(tally.beyond >= 10, "{name}: too few flights past the end refereed: {}", tally.beyond);
     }

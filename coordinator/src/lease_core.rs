@@ -107,6 +107,39 @@ pub struct TaskCounts {
     pub failed: u64,
 }
 
+/// Notices when the coordinator itself was away, so that its absence is not blamed
+/// on its workers. A worker keeps its lease only by heartbeats the coordinator
+/// handles; while the coordinator is stopped (SIGSTOP, a suspended laptop, a paused
+/// VM), its wall clock steps forward or its database refuses writes, none are
+/// handled, and at the next expiry check every live worker's lease would look
+/// expired and cost its task an attempt (a task out of attempts fails for good).
+/// Batches come at least once a second (the expiry tick), so a longer gap between
+/// two of them on either clock (the monotonic one does not count a suspend, the
+/// wall clock counts a step), or a last batch that was not persisted, means the
+/// coordinator was away; the writer then gives every lease a full timeout, as after
+/// a restart ([`Core::grace`]). A dead worker's task is re-queued one timeout later.
+#[derive(Debug, Default)]
+pub struct Watchdog {
+    /// The wall and monotonic clocks at the last batch.
+    last: Option<(Ms, Ms)>,
+    last_failed: bool,
+}
+
+impl Watchdog {
+    /// Before a batch, at wall time `wall` and monotonic time `mono`: how long since
+    /// the last batch, if the coordinator was away (a gap over `allowed`, or a last
+    /// batch that was not persisted).
+    pub fn before_batch(&mut self, wall: Ms, mono: Ms, allowed: Ms) -> Option<Ms> {
+        let gap = self.last.map(|(w, m)| wall.saturating_sub(w).max(mono.saturating_sub(m)));
+        self.last = Some((wall, mono));
+        gap.filter(|&g| g > allowed || self.last_failed)
+    }
+
+    pub fn after_batch(&mut self, persisted: bool) {
+        self.last_failed = !persisted;
+    }
+}
+
 // Clone and PartialEq for the tests: a rolled-back batch must leave the core equal
 // to a copy taken before it, indexes included.
 #[cfg_attr(test, derive(Clone, Debug, PartialEq))]
@@ -545,6 +578,30 @@ mod tests {
             TaskState::Failed { reason } => assert_eq!(reason, "failed 3 times, last: boom"),
             s => panic!("{s:?}"),
         }
+    }
+
+    #[test]
+    fn a_coordinator_away_longer_than_allowed_is_noticed_on_either_clock() {
+        let mut w = Watchdog::default();
+        assert_eq!(w.before_batch(1_000_000, 0, 2_000), None, "the first batch has nothing to compare with");
+        w.after_batch(true);
+        // The once-a-second tick, a little late.
+        assert_eq!(w.before_batch(1_001_500, 1_500, 2_000), None);
+        w.after_batch(true);
+        // Stopped for 35 s: both clocks moved.
+        assert_eq!(w.before_batch(1_036_500, 36_500, 2_000), Some(35_000));
+        w.after_batch(true);
+        // Suspended: the monotonic clock stood still, the wall clock moved.
+        assert_eq!(w.before_batch(1_100_000, 37_000, 2_000), Some(63_500));
+        w.after_batch(true);
+        // The wall clock stepped back: the monotonic gap decides.
+        assert_eq!(w.before_batch(1_000_000, 38_000, 2_000), None);
+        w.after_batch(false);
+        // After a batch that was not persisted (its heartbeats were lost), even a
+        // short gap counts.
+        assert_eq!(w.before_batch(1_001_000, 39_000, 2_000), Some(1_000));
+        w.after_batch(true);
+        assert_eq!(w.before_batch(1_002_000, 40_000, 2_000), None);
     }
 
     #[test]

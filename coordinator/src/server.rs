@@ -111,7 +111,7 @@ impl ApiError {
         ApiError(StatusCode::CONFLICT, r.to_string())
     }
     fn internal(e: anyhow::Error) -> ApiError {
-        eprintln!("meander serve: internal error: {e:#}");
+        note(format_args!("internal error: {e:#}"));
         ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error: {e:#}"))
     }
     /// The writer stopped (the coordinator is shutting down): whether a request it
@@ -417,6 +417,14 @@ fn say(line: std::fmt::Arguments) {
     let _ = out.flush();
 }
 
+/// A log line on stderr, prefixed `meander serve: `, that never panics: when the
+/// log's disk is full (often the database's disk too) `eprintln!` would kill the
+/// coordinator over a log line, while its batches only fail and are retried.
+pub(crate) fn note(line: std::fmt::Arguments) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "meander serve: {line}");
+}
+
 fn previous_address(dir: &Path) -> Option<String> {
     let url = std::fs::read_to_string(dir.join(folder::URL_FILE)).ok()?;
     let addr = url.trim().strip_prefix("http://")?.trim_end_matches('/');
@@ -483,7 +491,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
             Ok(l) => l,
             Err(e) if a.bind.is_none() => {
-                eprintln!("meander serve: the last address {addr} is taken ({e}); picking a free port");
+                note(format_args!("the last address {addr} is taken ({e}); picking a free port"));
                 tokio::net::TcpListener::bind("127.0.0.1:0").await?
             }
             Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
@@ -497,7 +505,11 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         format!("http://{local}")
     };
     let (jobs, queue) = mpsc::channel(4 * writer::MAX_BATCH);
-    let writer = writer::spawn(core, conn, queue).context("cannot start the writer thread")?;
+    // A live worker's last heartbeat can be up to `heartbeat_ms` old when the
+    // coordinator goes away, so an absence longer than the rest of the timeout could
+    // expire its lease; the expiry tick makes gaps of ~1 s normal.
+    let allowed_gap_ms = lease_timeout_ms.saturating_sub(heartbeat_ms).clamp(1_500, 5_000);
+    let writer = writer::spawn(core, conn, queue, allowed_gap_ms).context("cannot start the writer thread")?;
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
         reader: Mutex::new(db::open_ro(&db_path).await?),
@@ -521,7 +533,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
             tokio::select! {
                 _ = shutdown_signal() => {},
                 // Without its writer the coordinator can only answer 503: stop.
-                _ = writer_gone.closed() => eprintln!("meander serve: the writer stopped"),
+                _ = writer_gone.closed() => note(format_args!("the writer stopped")),
             }
         })
         .await

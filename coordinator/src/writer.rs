@@ -18,10 +18,11 @@
 //! for a batch to fill.
 
 use crate::db::{self, ReportData};
-use crate::lease_core::{Core, Ms, Refusal, Tentative};
+use crate::lease_core::{Core, Ms, Refusal, Tentative, Watchdog};
 use anyhow::{Context, Result};
 use sqlx::{Connection, SqliteConnection};
 use std::thread::JoinHandle;
+use std::time::Instant;
 use tokio::sync::{mpsc, oneshot};
 
 /// Most jobs in one transaction: bounds its size (a report writes ~35 kB) and how
@@ -148,11 +149,16 @@ impl std::fmt::Display for Stats {
 /// on the server's runtime: each statement of a batch is a trip to sqlx's SQLite
 /// thread and back, and on the shared runtime every return waited behind handlers
 /// busy parsing large reports, which measured as the cap on throughput.
-pub fn spawn(core: Core, conn: SqliteConnection, rx: mpsc::Receiver<Job>) -> Result<JoinHandle<Result<Stats>>> {
+pub fn spawn(
+    core: Core,
+    conn: SqliteConnection,
+    rx: mpsc::Receiver<Job>,
+    allowed_gap_ms: Ms,
+) -> Result<JoinHandle<Result<Stats>>> {
     let thread = std::thread::Builder::new().name("meander-writer".into()).spawn(move || {
         let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
         rt.block_on(async move {
-            let (conn, stats) = Writer::new(core, conn).run(rx).await;
+            let (conn, stats) = Writer::new(core, conn, allowed_gap_ms).run(rx).await;
             conn.close().await?;
             Ok(stats)
         })
@@ -164,11 +170,23 @@ pub struct Writer {
     core: Core,
     conn: SqliteConnection,
     stats: Stats,
+    watchdog: Watchdog,
+    /// The longest gap between batches not taken for an absence of the coordinator.
+    allowed_gap_ms: Ms,
+    /// The origin of the monotonic clock the watchdog reads.
+    started: Instant,
 }
 
 impl Writer {
-    pub fn new(core: Core, conn: SqliteConnection) -> Writer {
-        Writer { core, conn, stats: Stats::default() }
+    pub fn new(core: Core, conn: SqliteConnection, allowed_gap_ms: Ms) -> Writer {
+        Writer {
+            core,
+            conn,
+            stats: Stats::default(),
+            watchdog: Watchdog::default(),
+            allowed_gap_ms,
+            started: Instant::now(),
+        }
     }
 
     /// Serves jobs until [`Job::Stop`] or until every sender is gone; returns the
@@ -199,8 +217,21 @@ impl Writer {
     /// its outcome if the transaction committed, with [`JobError::NotPersisted`] if
     /// not (and then the core is as before the batch).
     pub async fn run_batch(&mut self, batch: Vec<(Request, Option<Reply>)>) {
-        let Writer { core, conn, stats } = self;
+        let Writer { core, conn, stats, watchdog, allowed_gap_ms, started } = self;
         let now = db::now_ms();
+        let mono = started.elapsed().as_millis() as Ms;
+        if let Some(gap) = watchdog.before_batch(now, mono, *allowed_gap_ms) {
+            core.grace(now);
+            let running = core.counts().running;
+            if running > 0 {
+                crate::server::note(format_args!(
+                    "nothing was persisted for {:.1} s (the coordinator was stopped or suspended, its clock \
+                     stepped, or its database refused writes): the {running} running lease(s) get a full \
+                     timeout to report again",
+                    gap as f64 / 1000.0
+                ));
+            }
+        }
         let mut outcomes = Vec::with_capacity(batch.len());
         let mut logs = Vec::new();
         let mut t = core.tentative();
@@ -219,11 +250,12 @@ impl Writer {
         match written {
             Ok(()) => {
                 t.commit();
+                watchdog.after_batch(true);
                 stats.transactions += 1;
                 stats.jobs += batch.len() as u64;
                 stats.largest = stats.largest.max(batch.len());
                 for line in logs {
-                    eprintln!("meander serve: {line}");
+                    crate::server::note(format_args!("{line}"));
                 }
                 for ((_, reply), outcome) in batch.into_iter().zip(outcomes) {
                     if let Some(reply) = reply {
@@ -236,9 +268,10 @@ impl Writer {
                 // Undo the core before anyone can see it; the transaction was dropped
                 // uncommitted, so SQLite rolls it back.
                 drop(t);
+                watchdog.after_batch(false);
                 stats.failed += 1;
                 let why = format!("{e:#}");
-                eprintln!("meander serve: a batch of {} requests was not persisted: {why}", batch.len());
+                crate::server::note(format_args!("a batch of {} requests was not persisted: {why}", batch.len()));
                 for (_, reply) in batch {
                     if let Some(reply) = reply {
                         let _ = reply.send(Err(JobError::NotPersisted(why.clone())));
@@ -349,7 +382,7 @@ mod tests {
         let mut conn = db::open_rw(&dir.join(db::DB_FILE), true, false).await.unwrap();
         db::create_campaign(&mut conn, &spec).await.unwrap();
         let core = db::load_core(&mut conn, spec.run.max_attempts, 60_000).await.unwrap();
-        Writer::new(core, conn)
+        Writer::new(core, conn, 5_000)
     }
 
     /// Runs `reqs` as one batch; their answers, in order.

@@ -1,6 +1,7 @@
 //! End-to-end runs of the farm with real processes (`meander init/serve/run/results`,
 //! `meander-worker`) and real SQLite files in temporary folders: a worker SIGKILLed
-//! mid-task, the coordinator SIGKILLed and restarted, a worker SIGTERMed mid-task.
+//! mid-task, the coordinator SIGKILLed and restarted, the coordinator SIGSTOPped for
+//! longer than the lease timeout, a worker SIGTERMed mid-task.
 //! Each ends with the same `meander results --format json`, byte for byte, as an
 //! uninterrupted `meander run` of the same spec.
 
@@ -273,6 +274,30 @@ fn the_coordinator_killed_and_restarted_loses_nothing() {
         "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('PRAGMA integrity_check').fetchone()[0])",
     ).arg(dir.join("campaign.db")));
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "ok");
+}
+
+/// A coordinator stopped (SIGSTOP: as a suspended laptop or a paused VM) for twice
+/// its lease timeout while its workers live: on waking it must not take its own
+/// absence for theirs, expire their leases and spend their tasks' attempts.
+#[test]
+fn a_coordinator_stopped_longer_than_the_lease_timeout_costs_no_attempt() {
+    let root = scratch("sigstop-coordinator");
+    let dir = init(&root);
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, "coordinator.log"));
+    procs.0.push(worker(&dir, "a"));
+    wait_mid_task(&dir, "a", &mut procs.0[1]);
+    signal(&procs.0[0], 19); // SIGSTOP
+    std::thread::sleep(Duration::from_secs(6)); // the lease timeout is 3 s
+    signal(&procs.0[0], 18); // SIGCONT
+    let st = wait_exit(&mut procs.0[1], "worker a", LIMIT);
+    assert!(st.success(), "worker a failed:\n{}", log_of(&dir, "a"));
+    let coordinator = log_of(&dir, "coordinator");
+    assert!(!coordinator.contains("lease expired"), "a live worker's lease expired:\n{coordinator}");
+    assert!(coordinator.contains("get a full timeout"), "the absence went unnoticed:\n{coordinator}");
+    assert_eq!(common::attempts(&dir), vec![0; 4], "attempts were spent:\n{coordinator}");
+    assert_eq!(status_done(&dir), (4, 4));
+    assert_same_points(&results(&dir), reference());
 }
 
 #[test]

@@ -14,11 +14,14 @@ pub mod retry;
 pub mod run;
 pub mod task;
 
-/// One progress line on stderr.
+/// One progress line on stderr. A line that cannot be written (the log's disk is
+/// full, its reader gone) is dropped: `eprintln!` would panic and lose the task's
+/// work since its last checkpoint over a log line.
 pub fn log(msg: &str) {
+    use std::io::Write;
     let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let (h, m, s) = ((t / 3600) % 24, (t / 60) % 60, t % 60);
-    eprintln!("{h:02}:{m:02}:{s:02} meander-worker[{}]: {msg}", std::process::id());
+    let _ = writeln!(std::io::stderr().lock(), "{h:02}:{m:02}:{s:02} meander-worker[{}]: {msg}", std::process::id());
 }
 
 /// Parses a duration: `500ms`, `30s`, `2m`, `1h`, `1d` or a plain number of seconds.

@@ -229,6 +229,13 @@ pub fn task_row(camp: &Path, task_id: u64) -> TaskRow {
     })
 }
 
+/// Every task's attempts (crashes counted against it), in task order.
+pub fn attempts(camp: &Path) -> Vec<i64> {
+    with_db(camp, async |c| {
+        sqlx::query_scalar("SELECT attempts FROM tasks ORDER BY task_id").fetch_all(c).await.unwrap()
+    })
+}
+
 /// (task_id, point_id, seed_index) of every task, in task order.
 pub fn task_keys(camp: &Path) -> Vec<(i64, i64, i64)> {
     with_db(camp, async |c| {

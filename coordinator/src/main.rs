@@ -63,6 +63,23 @@ enum Command {
     Percolation(percolation_cmd::PercolationArgs),
 }
 
+/// clap's error as one line: its first line, with the indented list that follows it
+/// (the missing arguments, for one) joined on, without the usage block.
+fn one_line(text: &str) -> String {
+    let mut lines = text.lines();
+    let mut line = lines.next().unwrap_or("invalid arguments").trim_end().to_string();
+    let listed: Vec<&str> =
+        lines.take_while(|l| l.starts_with("  ")).map(str::trim).filter(|l| !l.is_empty()).collect();
+    if !listed.is_empty() {
+        if !line.ends_with(':') {
+            line.push(':');
+        }
+        line.push(' ');
+        line.push_str(&listed.join(", "));
+    }
+    line
+}
+
 fn main() -> ExitCode {
     if sim_core::cpu::lacks_build_features() {
         // Plain writes of constant text: this CPU cannot run the formatting code
@@ -87,8 +104,8 @@ fn main() -> ExitCode {
             }
             // One line: what was wrong, and where to look.
             let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("invalid arguments");
-            eprintln!("{first} (see meander --help)");
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "{} (see meander --help)", one_line(&text));
             return ExitCode::from(2);
         }
     };
@@ -109,7 +126,8 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "error: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -106,6 +106,30 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// Makes a child get SIGTERM when `meander run` dies, even by SIGKILL, so that no
+/// coordinator or worker is left running on its own (SIGTERM: workers checkpoint
+/// and release, the coordinator stops cleanly). Linux sends it when the thread that
+/// spawned the child exits: every child is spawned from the main thread, which
+/// lives as long as the run.
+fn dies_with_parent(cmd: &mut Command) -> &mut Command {
+    use std::os::unix::process::CommandExt;
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: the closure runs in the child between fork and exec and only makes
+    // async-signal-safe calls (prctl, getppid, raise).
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The parent died before the prctl: nobody will send the signal.
+            if libc::getppid() != parent {
+                libc::raise(libc::SIGTERM);
+            }
+            Ok(())
+        })
+    }
+}
+
 fn terminate(child: &Child) {
     // SAFETY: kill(2) with a pid we spawned and still own (not yet reaped).
     unsafe {
@@ -152,6 +176,9 @@ fn fmt_duration(secs: f64) -> String {
     }
 }
 
+/// The most workers `meander run` starts on one machine.
+const MAX_WORKERS: usize = 1024;
+
 pub fn run(a: RunArgs) -> Result<()> {
     let text = std::fs::read_to_string(&a.spec).with_context(|| format!("cannot read {}", a.spec.display()))?;
     // Only what the progress bar needs; `meander init` validates the whole spec.
@@ -161,8 +188,18 @@ pub fn run(a: RunArgs) -> Result<()> {
     if workers == 0 {
         bail!("--workers must be at least 1");
     }
+    if workers > MAX_WORKERS {
+        bail!("--workers {workers}: at most {MAX_WORKERS} (one per core, with --threads-per-worker 1, is fastest)");
+    }
     if a.threads_per_worker == 0 {
         bail!("--threads-per-worker must be at least 1");
+    }
+    if a.threads_per_worker > crate::simulate_cmd::MAX_THREADS {
+        bail!("--threads-per-worker {}: at most {}", a.threads_per_worker, crate::simulate_cmd::MAX_THREADS);
+    }
+    if let Some(t) = &a.lease_timeout {
+        // Checked here too, so that a typo fails before the campaign is created.
+        schemas::parse_duration_ms(t).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
     }
     let meander = std::env::current_exe().context("cannot find the meander executable")?;
     let worker_bin = sibling_binary("meander-worker")?;
@@ -197,7 +234,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(t) = &a.lease_timeout {
         serve.args(["--lease-timeout", t]);
     }
-    let mut coordinator = serve
+    let mut coordinator = dies_with_parent(&mut serve)
         .stdin(Stdio::null())
         .stdout(log_file(&dir, "coordinator.log")?)
         .stderr(log_file(&dir, "coordinator.log")?)
@@ -209,10 +246,10 @@ pub fn run(a: RunArgs) -> Result<()> {
     let started = Instant::now();
     let http = loop {
         if let Ok(Some(st)) = coordinator.try_wait() {
-            bail!(
-                "meander serve exited ({st}) before it was ready: see {}",
-                dir.join("logs/coordinator.log").display()
-            );
+            let log = dir.join("logs/coordinator.log");
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            let last = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("(nothing logged)");
+            bail!("meander serve exited ({st}) before it was ready: {} (log: {})", last.trim(), log.display());
         }
         if let Ok(u) = std::fs::read_to_string(&url_file)
             && !u.trim().is_empty()
@@ -232,7 +269,7 @@ pub fn run(a: RunArgs) -> Result<()> {
 
     // 3. the workers.
     let spawn_worker = |i: usize| -> Result<Child> {
-        Command::new(&worker_bin)
+        dies_with_parent(&mut Command::new(&worker_bin))
             .arg("--server-file")
             .arg(&url_file)
             .arg("--token-file")
@@ -248,7 +285,21 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     let mut children: Vec<Option<Child>> = Vec::new();
     for i in 0..workers {
-        children.push(Some(spawn_worker(i)?));
+        match spawn_worker(i) {
+            Ok(c) => children.push(Some(c)),
+            Err(e) => {
+                // Leave nothing running: the workers started so far, then the coordinator.
+                for c in children.iter_mut().flatten() {
+                    terminate(c);
+                }
+                for c in children.iter_mut().flatten() {
+                    wait_or_kill(c, Duration::from_secs(20));
+                }
+                terminate(&coordinator);
+                wait_or_kill(&mut coordinator, Duration::from_secs(15));
+                return Err(e.context(format!("after starting {i} of {workers} workers (all stopped again)")));
+            }
+        }
     }
     eprintln!(
         "campaign {} in {}: coordinator {}, {workers} worker(s) (logs in {}/logs)",

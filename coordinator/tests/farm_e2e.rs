@@ -1,7 +1,8 @@
 //! End-to-end runs of the farm with real processes (`meander init/serve/run/results`,
 //! `meander-worker`) and real SQLite files in temporary folders: a worker SIGKILLed
 //! mid-task, the coordinator SIGKILLed and restarted, the coordinator SIGSTOPped for
-//! longer than the lease timeout, a worker SIGTERMed mid-task.
+//! longer than the lease timeout, a worker SIGTERMed mid-task, `meander run` itself
+//! SIGKILLed (and rerun).
 //! Each ends with the same `meander results --format json`, byte for byte, as an
 //! uninterrupted `meander run` of the same spec.
 
@@ -183,21 +184,26 @@ fn status_done(dir: &Path) -> (u64, u64) {
     )
 }
 
+/// `meander run` of `root`'s spec in `dir`, logging to `root/run.log`.
+fn start_run(root: &Path, dir: &Path, workers: u32) -> Child {
+    Command::new(meander())
+        .arg("run")
+        .arg(root.join("spec.toml"))
+        .args(["--workers", &workers.to_string(), "--dir"])
+        .arg(dir)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(root.join("run.log")).unwrap())
+        .spawn()
+        .unwrap()
+}
+
 /// The results of an uninterrupted `meander run --workers 1` of the spec.
 fn reference() -> &'static str {
     static R: OnceLock<String> = OnceLock::new();
     R.get_or_init(|| {
         let root = scratch("reference");
         let dir = root.join("campaign");
-        let mut run = Command::new(meander())
-            .arg("run")
-            .arg(root.join("spec.toml"))
-            .args(["--workers", "1", "--dir"])
-            .arg(&dir)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(root.join("run.log")).unwrap())
-            .spawn()
-            .unwrap();
+        let mut run = start_run(&root, &dir, 1);
         let st = wait_exit(&mut run, "meander run", LIMIT);
         let log = std::fs::read_to_string(root.join("run.log")).unwrap();
         assert!(st.success(), "meander run failed:\n{log}");
@@ -321,6 +327,60 @@ fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
     let log_b = log_of(&dir, "b");
     assert!(st.success(), "worker b failed:\n{log_b}");
     assert!(log_b.contains("from its checkpoint"), "{log_b}");
+    assert_eq!(status_done(&dir), (4, 4));
+    assert_same_points(&results(&dir), reference());
+}
+
+/// The pids of the processes whose command line names `dir` (its coordinator and
+/// workers), from /proc.
+fn processes_of(dir: &Path) -> Vec<u32> {
+    let needle = dir.to_string_lossy().into_owned();
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
+        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
+        // Zombies (state Z) have exited; their parent just has not reaped them.
+        let zombie = stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z'));
+        if !zombie && String::from_utf8_lossy(&cmdline).contains(&needle) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// `meander run` SIGKILLed mid-campaign takes its coordinator and workers with it
+/// (they get SIGTERM: checkpoint, release, stop), and the same command then resumes
+/// the campaign to the same results.
+#[test]
+fn meander_run_killed_leaves_nothing_running_and_resumes() {
+    let root = scratch("sigkill-run");
+    let dir = root.join("campaign");
+    let mut procs = Procs::default();
+    procs.0.push(start_run(&root, &dir, 2));
+    let logs = dir.join("logs");
+    let start = Instant::now();
+    while !common::shows_progress_below_half(&std::fs::read_to_string(logs.join("worker-0.log")).unwrap_or_default()) {
+        assert!(start.elapsed() < LIMIT, "worker 0 of meander run never reported progress below 50 %");
+        assert!(procs.0[0].try_wait().unwrap().is_none(), "meander run exited early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(processes_of(&dir).len() >= 3, "expected a coordinator and two workers: {:?}", processes_of(&dir));
+    signal(&procs.0[0], 9);
+    wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(5));
+    let start = Instant::now();
+    while !processes_of(&dir).is_empty() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "left running after meander run died: {:?}",
+            processes_of(&dir)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    procs.0.push(start_run(&root, &dir, 2));
+    let st = wait_exit(&mut procs.0[1], "the resumed meander run", LIMIT);
+    let log = std::fs::read_to_string(root.join("run.log")).unwrap();
+    assert!(st.success(), "the resumed meander run failed:\n{log}");
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
 }

@@ -114,6 +114,9 @@ fn impossible_input_is_refused_in_one_line() {
         ("--delta-max-frac", "1.0", "delta-max-frac"),
         ("--box", "3", "box"),
         ("--radius", "banana", "radius"),
+        ("--radius", "4e-320", "radius"),
+        ("--equilibrate", "1e300", "equilibrate"),
+        ("--threads", "100000", "threads"),
     ];
     for (flag, value, name) in cases {
         let mut args: Vec<&str> = BASE.to_vec();
@@ -132,6 +135,13 @@ fn impossible_input_is_refused_in_one_line() {
     let (code, _, err) = meander(&["simulate", "--bogus"]);
     assert_ne!(code, 0);
     assert_eq!(err.trim().lines().count(), 1, "{err}");
+    // Missing arguments are named, on the one line.
+    let (code, _, err) = meander(&["simulate", "--rule", "wall-follow", "--density", "0.3"]);
+    assert_eq!(code, 2);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    for missing in ["--radius", "--time", "--tracers", "--seed"] {
+        assert!(err.contains(missing), "{missing} is not named: {err}");
+    }
 }
 
 #[test]

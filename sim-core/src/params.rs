@@ -172,6 +172,10 @@ pub struct Params {
 /// Densities above this are refused: the void is then far below percolation and the
 /// start point search would mostly fail.
 pub const MAX_DENSITY: f64 = 5.0;
+/// The longest run (equilibration included).
+pub const MAX_TIME: f64 = 1e15;
+/// The smallest finite orbit radius.
+pub const MIN_RADIUS: f64 = 1e-6;
 /// The shortest lag of the MSD grid.
 pub const SHORTEST_LAG: f64 = 0.01;
 
@@ -211,6 +215,13 @@ impl Params {
             Radius::Finite(r) if !(r.is_finite() && r > 0.0) => {
                 return Err(ParamError::new("radius", r, "must be a number > 0, or inf for straight lines"));
             }
+            Radius::Finite(r) if r < MIN_RADIUS => {
+                return Err(ParamError::new(
+                    "radius",
+                    r,
+                    format!("must be at least {MIN_RADIUS:e} (a smaller orbit is below what positions resolve)"),
+                ));
+            }
             Radius::Finite(r) if r > 1e12 => {
                 return Err(ParamError::new("radius", r, "must be at most 1e12; use inf for straight lines"));
             }
@@ -223,11 +234,18 @@ impl Params {
                 format!("must be a number >= {SHORTEST_LAG} (the shortest lag)"),
             ));
         }
-        if self.time > 1e15 {
-            return Err(ParamError::new("time", self.time, "must be at most 1e15"));
+        if self.time > MAX_TIME {
+            return Err(ParamError::new("time", self.time, format!("must be at most {MAX_TIME:e}")));
         }
         if !(self.equilibrate.is_finite() && self.equilibrate >= 0.0) {
             return Err(ParamError::new("equilibrate", self.equilibrate, "must be a number >= 0"));
+        }
+        if self.equilibrate + self.time > MAX_TIME {
+            return Err(ParamError::new(
+                "equilibrate",
+                self.equilibrate,
+                format!("equilibration plus measured time must be at most {MAX_TIME:e}"),
+            ));
         }
         let f = self.delta_max_frac;
         if !(f.is_finite() && (0.0..1.0).contains(&f)) {
@@ -271,7 +289,13 @@ pub struct ParamError {
 
 impl ParamError {
     pub fn new(name: &'static str, value: impl fmt::Display, reason: impl Into<String>) -> ParamError {
-        ParamError { name, value: value.to_string(), reason: reason.into() }
+        // Rust prints floats in full decimal: 1e300 would take 300 digits.
+        let shown = value.to_string();
+        let value = match shown.parse::<f64>() {
+            Ok(x) if shown.len() > 16 => format!("{x:e}"),
+            _ => shown,
+        };
+        ParamError { name, value, reason: reason.into() }
     }
 }
 
@@ -294,13 +318,19 @@ mod tests {
             (Params { time: -5.0, ..base() }, "time"),
             (Params { delta_max_frac: 1.0, ..base() }, "delta-max-frac"),
             (Params { delta_max_frac: 1.2, ..base() }, "delta-max-frac"),
+            (Params { radius: Radius::Finite(4e-320), ..base() }, "radius"),
+            (Params { radius: Radius::Finite(1e13), ..base() }, "radius"),
+            (Params { equilibrate: 1e300, ..base() }, "equilibrate"),
+            (Params { equilibrate: 1e15, ..base() }, "equilibrate"),
+            (Params { time: 2e15, ..base() }, "time"),
             (Params { geometry: Geometry::Periodic { side: 3.9 }, ..base() }, "box"),
             (Params { geometry: Geometry::Periodic { side: 10.0 }, radius: Radius::Finite(5.0), ..base() }, "box"),
         ];
         for (p, name) in cases {
             let e = p.validate().expect_err("must be refused");
             assert_eq!(e.name, name, "{e}");
-            assert!(!e.to_string().is_empty());
+            // One short line, whatever the value.
+            assert!(!e.to_string().is_empty() && e.to_string().len() < 200, "{e}");
         }
         assert!(base().validate().is_ok());
         assert!(

@@ -142,6 +142,8 @@ fn real_main(args: Args) -> Result<()> {
     let env = slurm::SlurmEnv::from_env();
     let threads = match args.threads {
         Some(0) => bail!("--threads must be at least 1"),
+        // Far above any node's cores, far below where starting them takes seconds.
+        Some(n) if n > 1024 => bail!("--threads {n}: at most 1024 (one per core is fastest)"),
         Some(n) => n,
         None => env
             .cpus_per_task

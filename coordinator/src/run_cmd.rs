@@ -183,7 +183,21 @@ pub fn run(a: RunArgs) -> Result<()> {
     let text = std::fs::read_to_string(&a.spec).with_context(|| format!("cannot read {}", a.spec.display()))?;
     // Only what the progress bar needs; `meander init` validates the whole spec.
     let spec: SpecSummary = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", a.spec.display()))?;
-    let dir = a.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&spec.name));
+    let dir = match &a.dir {
+        Some(d) => d.clone(),
+        None => {
+            // The name becomes one folder under ./runs: never a path that leaves it.
+            let mut parts = Path::new(&spec.name).components();
+            let single = matches!((parts.next(), parts.next()), (Some(std::path::Component::Normal(_)), None));
+            if !single || spec.name.contains('/') {
+                bail!(
+                    "the campaign name {:?} is not a plain folder name, so it cannot go under ./runs: give --dir",
+                    spec.name
+                );
+            }
+            PathBuf::from("runs").join(&spec.name)
+        }
+    };
     let workers = a.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if workers == 0 {
         bail!("--workers must be at least 1");

@@ -336,10 +336,18 @@ fn coordinator_job_active(recorded: &[RecordedJob], slurm: &dyn SlurmCommands) -
     !ids.is_empty() && slurm.squeue(&ids).is_ok_and(|e| e.iter().any(|q| q.state.is_active()))
 }
 
+/// The most worker jobs one `meander slurm submit` asks for (autoscale never asks
+/// for more than the tasks left): beyond any cluster's queue limits, and far below
+/// what would take gigabytes of scripts to render.
+const MAX_JOBS: u64 = 100_000;
+
 /// `meander slurm submit`: returns the job ids submitted (none for a dry run).
 pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) -> Result<Vec<u64>> {
     if a.jobs == 0 {
         bail!("--jobs: at least 1");
+    }
+    if a.jobs > MAX_JOBS {
+        bail!("--jobs {}: at most {MAX_JOBS} per submission (each job runs tasks until none is left)", a.jobs);
     }
     let dir = campaign_dir(&a.job.dir)?;
     let worker = match &a.job.worker {

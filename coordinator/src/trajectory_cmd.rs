@@ -20,7 +20,8 @@ use sim_core::disorder::Aabb;
 use sim_core::math::{Time, Vec2};
 use sim_core::tracer::{EventKind, Segment};
 use sim_core::{
-    CellCache, Geometry, Observer, Obstacle, ObstacleSource, Params, Radius, Rule, RunLimit, Tracer, simulation_seeds,
+    CellCache, Geometry, Observer, Obstacle, ObstacleSource, Params, Radius, Rule, RunLimit, RunStatus, Tracer,
+    simulation_seeds,
 };
 use std::collections::HashSet;
 use std::f64::consts::TAU;
@@ -65,6 +66,9 @@ pub struct TrajectoryArgs {
     #[arg(long)]
     pub out: PathBuf,
 }
+
+/// The most segments (events) of a drawn path.
+const MAX_SEGMENTS: u64 = 1_000_000;
 
 /// A segment as drawn: wall or free, and its time span.
 #[derive(Clone, Copy)]
@@ -241,7 +245,16 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
     let mut rec = Recorder { end: Time::from_f64(args.time), free_radius, pieces: Vec::new(), touched: Vec::new() };
     let first = rec.piece(tracer.segment());
     rec.pieces.push(first);
-    tracer.run(&mut cache, RunLimit::default(), &mut rec);
+    // Every segment is kept until the picture's extent is known: bounded, so that a
+    // long --time is refused rather than exhausting the memory (~220 B a segment with its bookkeeping).
+    let status = tracer.run(&mut cache, RunLimit { until: None, max_events: Some(MAX_SEGMENTS) }, &mut rec);
+    if status == RunStatus::Paused {
+        bail!(
+            "the path has more than {MAX_SEGMENTS} segments by t = {:.4e}: draw a shorter --time (at most about that; \
+             a path of that many segments is no longer readable anyway)",
+            tracer.time()
+        );
+    }
 
     // Extent and the cells (side 2) the path passes through.
     let (mut lo, mut hi) = (Vec2::new(f64::MAX, f64::MAX), Vec2::new(f64::MIN, f64::MIN));

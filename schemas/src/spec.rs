@@ -280,6 +280,12 @@ impl CampaignSpec {
                 return Err(SpecError::new("grid.density", "a log scale needs from > 0 and to > 0"));
             }
         }
+        // Before any axis is built: a range of 4e9 steps would take 32 GB to list.
+        let planned =
+            self.grid.density.len() as u128 * self.grid.radius.values().len() as u128 * self.grid.seeds as u128;
+        if planned > MAX_TASKS as u128 {
+            return Err(SpecError::new("grid", format!("{planned} tasks is more than the limit of {MAX_TASKS}")));
+        }
         let densities = self.grid.density.values();
         if densities.is_empty() {
             return Err(SpecError::new("grid.density", "list at least one density"));
@@ -417,10 +423,26 @@ fn same_value(a: f64, b: f64) -> bool {
 const ULPS_OF_ONE_VALUE: u64 = 2;
 
 fn first_duplicate(values: &[f64]) -> Option<f64> {
-    values.iter().enumerate().find(|(i, v)| values[..*i].iter().any(|w| same_value(*w, **v))).map(|(_, v)| *v)
+    // Sorted, values the same within a few ulps are neighbours: O(n log n), where
+    // comparing every pair took minutes for an axis of a million steps.
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted.windows(2).find(|w| same_value(w[0], w[1])).map(|w| w[1])
 }
 
 impl DensityAxis {
+    /// How many densities [`DensityAxis::values`] lists, without listing them.
+    pub fn len(&self) -> usize {
+        match self {
+            DensityAxis::List(v) => v.len(),
+            DensityAxis::Range(r) => r.steps as usize,
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
     pub fn values(&self) -> Vec<f64> {
         match self {
             DensityAxis::List(v) => v.clone(),
@@ -590,6 +612,16 @@ checkpoint_every = "500ms"
         assert_eq!(e.field, "rule");
         let e = err(&FIG3.replace("[run]", "[run]\nmax_attempts = 0"));
         assert_eq!(e.field, "run.max_attempts");
+        // Refused from the axis lengths, before a density is listed (this axis alone
+        // would take 32 GB).
+        let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "{ from = 0.1, to = 0.3, steps = 4294967295 }"));
+        assert_eq!(e.field, "grid");
+        assert!(e.reason.contains("more than the limit"), "{e}");
+        // Near-twins anywhere in a long axis are found.
+        let many: Vec<String> = (0..20_000).map(|i| format!("{}", 0.01 + i as f64 * 1e-5)).collect();
+        let twin = format!("[{}, {}]", many.join(", "), 0.01 + 12_345.0 * 1e-5);
+        let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", &twin));
+        assert!(e.reason.contains("twice"), "{e}");
     }
 
     #[test]

@@ -63,6 +63,9 @@ pub const NU_2D: f64 = 4.0 / 3.0;
 /// Smallest accepted box side: the cell list needs at least 3 cells of side >= 2 per
 /// direction, so that the 3x3 neighbourhood of a cell never repeats a cell.
 pub const MIN_BOX_SIDE: f64 = 6.0;
+/// Largest accepted box side: a sample's memory grows as L^2 (about 0.6 GB at
+/// 1e4, the paper's box; 60 GB at 1e5).
+pub const MAX_BOX_SIDE: f64 = 1e4;
 /// A sample that has not wrapped at this density is reported as an error (at this
 /// density the void fraction is `exp(-5 pi)`, so it does not happen for any sane size).
 pub const MAX_DENSITY: f64 = 5.0;
@@ -70,8 +73,8 @@ pub const MAX_DENSITY: f64 = 5.0;
 /// Errors of the percolation analysis.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PercolationError {
-    /// A box side that is not finite or is smaller than [`MIN_BOX_SIDE`].
-    #[error("box side {0} is invalid: it must be finite and at least {MIN_BOX_SIDE}")]
+    /// A box side that is not finite or outside [`MIN_BOX_SIDE`, `MAX_BOX_SIDE`].
+    #[error("box side {0:e} is invalid: it must be finite, at least {MIN_BOX_SIDE} and at most {MAX_BOX_SIDE:e}")]
     InvalidSize(f64),
     /// The same box side was asked for twice.
     #[error("box side {0} is listed twice")]
@@ -377,7 +380,11 @@ impl Clusters {
 }
 
 fn check_size(l: f64) -> Result<(), PercolationError> {
-    if l.is_finite() && l >= MIN_BOX_SIDE { Ok(()) } else { Err(PercolationError::InvalidSize(l)) }
+    if l.is_finite() && (MIN_BOX_SIDE..=MAX_BOX_SIDE).contains(&l) {
+        Ok(())
+    } else {
+        Err(PercolationError::InvalidSize(l))
+    }
 }
 
 /// Adds the discs `centres` (any real coordinates; they are reduced modulo `l`) to an
@@ -703,6 +710,11 @@ mod tests {
         assert_eq!(estimate_threshold(&cfg), Err(PercolationError::DuplicateSize(8.0)));
         cfg.sizes = vec![8.0, 16.0, f64::INFINITY];
         assert!(matches!(estimate_threshold(&cfg), Err(PercolationError::InvalidSize(_))));
+        // Refused before any work: 1e5 would need 60 GB, 1e300 overflowed an index.
+        for huge in [1e5, 1e300] {
+            cfg.sizes = vec![8.0, 16.0, huge];
+            assert_eq!(estimate_threshold(&cfg), Err(PercolationError::InvalidSize(huge)));
+        }
         cfg.sizes = vec![8.0, 12.0, 16.0];
         cfg.samples = 1;
         assert!(matches!(estimate_threshold(&cfg), Err(PercolationError::TooFewSamples { .. })));

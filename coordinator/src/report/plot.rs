@@ -320,6 +320,10 @@ pub fn render<D: Drawing>(dir: &Path, name: &str, size: (u32, u32), d: &D) -> Re
 /// Renders `d` to one file, SVG or PNG by its extension.
 pub fn render_to<D: Drawing>(path: &Path, size: (u32, u32), d: &D) -> Result<()> {
     register_font();
+    // The backends report a file they cannot write only as a debug dump, at the end.
+    if matches!(path.extension().and_then(|e| e.to_str()), Some("svg" | "png")) {
+        std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    }
     match path.extension().and_then(|e| e.to_str()) {
         Some("svg") => {
             let area = SVGBackend::new(path, size).into_drawing_area();

@@ -1,0 +1,48 @@
+//! Inputs beyond what a command can do are refused at once, in one line that says
+//! what is wrong, instead of a panic, an allocation abort, a fork bomb or a run that
+//! never ends (each case was found by trying: see the commit that added this file).
+
+mod common;
+
+use common::{SPEC, init, meander, scratch, write};
+
+/// Runs `meander args`, which must fail in one line naming `expected`.
+fn refused(args: &[&str], expected: &str) {
+    let (code, out, err) = meander(args);
+    assert_ne!(code, 0, "{args:?} was accepted:\n{out}{err}");
+    assert_ne!(code, 101, "{args:?} panicked:\n{err}");
+    assert!(!err.contains("panicked") && !err.contains("memory allocation"), "{args:?}:\n{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{args:?}: not one line:\n{err}");
+    assert!(err.contains(expected), "{args:?}: {expected:?} not said:\n{err}");
+}
+
+#[test]
+fn commands_refuse_what_they_cannot_do_in_one_line() {
+    let dir = scratch("limits");
+    let d = dir.to_str().unwrap();
+    // An index overflow, and 60 GB of cells.
+    refused(&["percolation", "--sizes", "8,16,1e300", "--samples", "2"], "at most 1e4");
+    refused(&["percolation", "--sizes", "8,16,100000", "--samples", "2"], "at most 1e4");
+    // A trajectory's segments are kept for drawing: about 5e6 of them here.
+    let out = format!("{d}/long.svg");
+    let long = ["trajectory", "--rule", "wall-follow", "--density", "0.25", "--radius", "1", "--seed", "3"];
+    refused(&[&long[..], &["--time", "1e7", "--out", &out]].concat(), "shorter --time");
+    refused(&[&long[..], &["--time", "100", "--out", "/nonexistent/dir/a.svg"]].concat(), "cannot write");
+    // 32 GB to list the density axis.
+    let huge_axis = SPEC.replace("[0.1, 0.3]", "{ from = 0.1, to = 0.3, steps = 4294967295 }");
+    let spec = write(&dir.join("huge.toml"), &huge_axis);
+    refused(&["init", &spec, "--dir", &format!("{d}/huge")], "more than the limit");
+    // 18 exabytes of job scripts.
+    let camp = init(&dir, SPEC);
+    let camp = camp.to_str().unwrap();
+    let submit = ["slurm", "submit", "--dry-run", "--dir", camp, "--cpus-per-task", "1", "--time", "01:00:00"];
+    refused(&[&submit[..], &["--jobs", "18446744073709551615"]].concat(), "at most 100000");
+    // A fork bomb, and a campaign folder outside ./runs.
+    let spec = write(&dir.join("spec.toml"), SPEC);
+    refused(&["run", &spec, "--workers", "100000", "--dir", &format!("{d}/many")], "at most 1024");
+    assert!(!dir.join("many").exists(), "the campaign was created before the refusal");
+    let escaping = write(&dir.join("escape.toml"), &SPEC.replace("farm-test", "../../escapee"));
+    refused(&["run", &escaping], "give --dir");
+    refused(&["run", &spec, "--lease-timeout", "garbage", "--dir", &format!("{d}/typo")], "--lease-timeout");
+    assert!(!dir.join("typo").exists(), "the campaign was created before the refusal");
+}

@@ -401,6 +401,20 @@ pub async fn apply_release(
     Ok(())
 }
 
+/// Puts every failed task back in the queue with no attempts spent (`meander
+/// retry`); returns how many. Their checkpoints are kept.
+pub async fn requeue_failed(conn: &mut SqliteConnection, now: u64) -> Result<u64> {
+    let done = sqlx::query(
+        "UPDATE tasks SET state = 'queued', reason = NULL, attempts = 0,
+           lease_id = NULL, worker = NULL, lease_expires_ms = NULL, seq = NULL, updated_ms = ?
+         WHERE state = 'failed'",
+    )
+    .bind(now as i64)
+    .execute(&mut *conn)
+    .await?;
+    Ok(done.rows_affected())
+}
+
 /// Persists re-queues (expired leases, failures), in the caller's transaction.
 pub async fn apply_requeues(conn: &mut SqliteConnection, rs: &[Requeue], now: u64) -> Result<()> {
     for r in rs {

@@ -12,6 +12,7 @@ mod lease_core;
 mod percolation_cmd;
 mod report;
 mod report_body;
+mod retry_cmd;
 mod run_cmd;
 mod server;
 mod simulate_cmd;
@@ -53,6 +54,8 @@ enum Command {
     BenchFarm(bench_farm::BenchFarmArgs),
     /// Run a campaign on this machine: init or resume, serve, N workers, progress.
     Run(run_cmd::RunArgs),
+    /// Queue a campaign's failed tasks again (attempts reset, checkpoints kept).
+    Retry(retry_cmd::RetryArgs),
     /// Run a campaign's workers (and, if need be, its coordinator) as SLURM jobs.
     Slurm(slurm_cmd::SlurmArgs),
     /// Figures, fits and states of a campaign's results (the paper's Figs. 3-7).
@@ -118,6 +121,7 @@ fn main() -> ExitCode {
         Command::Results(a) => status_cmd::run_results(a),
         Command::BenchFarm(a) => bench_farm::run(a),
         Command::Run(a) => run_cmd::run(a),
+        Command::Retry(a) => retry_cmd::run(a),
         Command::Slurm(a) => slurm_cmd::run(a),
         Command::Report(a) => report::run(a),
         Command::Trajectory(a) => trajectory_cmd::run(a),

@@ -453,7 +453,12 @@ pub fn run(a: RunArgs) -> Result<()> {
             eprintln!("results are in {} (campaign.db); print them with:", dir.display());
             eprintln!("  {results}");
             if final_counts.failed > 0 {
-                eprintln!("{} task(s) failed: see meander status --dir {}", final_counts.failed, dir.display());
+                eprintln!(
+                    "{} task(s) failed: see meander status --dir {}; meander retry --dir {} queues them again",
+                    final_counts.failed,
+                    dir.display(),
+                    dir.display()
+                );
             }
             Ok(())
         }

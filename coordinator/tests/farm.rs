@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use schemas::{CAMPAIGN_HEADER, HeartbeatRequest, ReleaseRequest, ReportResponse};
+use schemas::{CAMPAIGN_HEADER, HeartbeatRequest, LeaseResponse, ReleaseRequest, ReportRequest, ReportResponse};
 use std::time::{Duration, Instant};
 
 #[test]
@@ -465,4 +465,48 @@ fn bench_farm_runs_bounded() {
     let s = status_json(&camp);
     assert_eq!(s["tasks"]["done"], 40);
     assert_eq!(integrity(&camp), "ok");
+}
+
+/// A task out of attempts stays failed across restarts, and `meander retry` (refused
+/// while a coordinator serves) queues it again with its attempts reset and its last
+/// checkpoint kept; the next coordinator leases it from that checkpoint.
+#[test]
+fn retry_queues_failed_tasks_again_from_their_checkpoints() {
+    let dir = scratch("retry");
+    let camp = init(&dir, SPEC);
+    let c = camp.to_str().unwrap();
+    let (code, out, _) = meander(&["retry", "--dir", c]);
+    assert_eq!((code, out.trim()), (0, format!("no failed task in {c}").as_str()));
+    let server = Server::start(&camp, &[]);
+    let fail = |lease: &LeaseResponse| {
+        let body = format!(r#"{{"lease_id":"{}","task_id":{},"reason":"boom"}}"#, lease.lease_id, lease.task.task_id);
+        assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
+    };
+    // Task 0 reports progress (a checkpoint), then fails twice (max_attempts = 2).
+    let first = server.lease();
+    assert_eq!(first.task.task_id, 0);
+    let (checkpoint, snapshot) = progress(&first.task, 5.0);
+    let req = ReportRequest { lease_id: first.lease_id.clone(), task_id: 0, seq: 1, snapshot, checkpoint, done: false };
+    assert_eq!(server.post_json("/v1/report", &req).status, 200);
+    fail(&first);
+    let second = server.lease();
+    assert_eq!(second.task.task_id, 0);
+    fail(&second);
+    assert_eq!(status_json(&camp)["tasks"]["failed"], 1);
+    let (code, _, err) = meander(&["retry", "--dir", c]);
+    assert_ne!(code, 0);
+    assert!(err.contains("a coordinator is serving") && err.contains("stop it first"), "{err}");
+    server.stop();
+    let (code, out, err) = meander(&["retry", "--dir", c]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("1 failed task(s)"), "{out}");
+    assert_eq!(status_json(&camp)["tasks"]["failed"], 0);
+    assert_eq!(common::attempts(&camp)[0], 0);
+    let server = Server::start(&camp, &[]);
+    let again = server.lease();
+    assert_eq!(again.task.task_id, 0, "the retried task is first in the queue again");
+    let resumed: schemas::TaskCheckpoint =
+        serde_json::from_str(again.checkpoint.as_deref().expect("its checkpoint was kept")).unwrap();
+    assert_eq!(resumed.task_id, 0);
+    server.stop();
 }

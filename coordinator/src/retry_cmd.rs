@@ -1,0 +1,45 @@
+//! `meander retry --dir D`: puts a campaign's failed tasks (out of attempts: their
+//! workers crashed or their leases expired `max_attempts` times) back in the queue
+//! with their attempts reset, so that the next `meander serve` or `meander run`
+//! runs them again, from their last accepted checkpoint. Done and running tasks are
+//! not touched. It writes the database directly, so a serving coordinator (which
+//! holds the tasks in memory) must be stopped first.
+
+use crate::db;
+use crate::folder;
+use anyhow::{Result, bail};
+use sqlx::Connection;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct RetryArgs {
+    /// The campaign folder.
+    #[arg(long)]
+    pub dir: PathBuf,
+}
+
+pub fn run(a: RetryArgs) -> Result<()> {
+    let db_path = a.dir.join(db::DB_FILE);
+    if !db_path.exists() {
+        bail!("{} is not a campaign folder (no {})", a.dir.display(), db::DB_FILE);
+    }
+    let _lock = folder::lock(&a.dir)
+        .map_err(|e| anyhow::anyhow!("{e}: stop it first (SIGTERM; its workers keep their checkpoints), then retry"))?;
+    let rt = crate::access::runtime()?;
+    let retried = rt.block_on(async {
+        let mut conn = db::open_rw(&db_path, false, true).await?;
+        let n = db::requeue_failed(&mut conn, db::now_ms()).await?;
+        conn.close().await?;
+        Ok::<u64, anyhow::Error>(n)
+    })?;
+    if retried == 0 {
+        println!("no failed task in {}", a.dir.display());
+    } else {
+        println!(
+            "{retried} failed task(s) of {} queued again, from their last checkpoints; run `meander serve --dir {}` or `meander run` to run them",
+            a.dir.display(),
+            a.dir.display()
+        );
+    }
+    Ok(())
+}

@@ -124,11 +124,27 @@ pub async fn open_ro(path: &Path) -> Result<SqliteConnection> {
     }
     let base =
         SqliteConnectOptions::new().filename(path).busy_timeout(Duration::from_secs(10)).disable_statement_logging();
-    match base.clone().read_only(true).connect().await {
-        Ok(c) => Ok(c),
+    let mut conn = match base.clone().read_only(true).connect().await {
+        Ok(c) => c,
         // A WAL database whose -shm file is gone (no coordinator running) cannot be
         // opened read-only; opening it read-write only recreates that file.
-        Err(_) => base.connect().await.with_context(|| format!("cannot open {}", path.display())),
+        Err(_) => base.connect().await.with_context(|| format!("cannot open {}", path.display()))?,
+    };
+    // SQLite reads a file only at the first query: ask now, so that a file that is
+    // not a campaign is named as such instead of failing some query later.
+    let tables = sqlx::query_scalar::<_, i64>(
+        "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name IN ('meta', 'points', 'tasks')",
+    )
+    .fetch_one(&mut conn)
+    .await;
+    match tables {
+        Ok(3) => Ok(conn),
+        Ok(_) => bail!(
+            "{} is not a meander campaign database (its tables are missing): `meander init` makes one",
+            path.display()
+        ),
+        // sqlx's error repeats SQLite's message as its source: say it once.
+        Err(e) => bail!("{} is not a readable campaign database ({e}): `meander init` makes one", path.display()),
     }
 }
 

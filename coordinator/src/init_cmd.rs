@@ -44,7 +44,9 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    std::fs::create_dir_all(&parent).with_context(|| {
+        format!("cannot create {} (the folder that is to hold {})", parent.display(), dir.display())
+    })?;
     let base = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "campaign".into());
     let tmp = parent.join(format!(".{base}.init-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
@@ -82,9 +84,11 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
 }
 
 async fn build(spec: &CampaignSpec, tmp: &Path) -> Result<u64> {
-    std::fs::create_dir_all(tmp)?;
-    folder::write_token(&tmp.join("token"))?;
-    folder::write_atomic(&tmp.join(folder::SPEC_COPY), spec.to_toml().as_bytes())?;
+    let parent = tmp.parent().unwrap_or(tmp);
+    std::fs::create_dir_all(tmp).with_context(|| format!("cannot create a folder in {}", parent.display()))?;
+    folder::write_token(&tmp.join("token")).with_context(|| format!("cannot write in {}", parent.display()))?;
+    folder::write_atomic(&tmp.join(folder::SPEC_COPY), spec.to_toml().as_bytes())
+        .with_context(|| format!("cannot write in {}", parent.display()))?;
     let mut conn = db::open_build(&tmp.join(db::DB_FILE)).await?;
     let n = db::create_campaign(&mut conn, spec).await?;
     db::finish_build(conn).await?;

@@ -45,4 +45,14 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
     refused(&["run", &escaping], "give --dir");
     refused(&["run", &spec, "--lease-timeout", "garbage", "--dir", &format!("{d}/typo")], "--lease-timeout");
     assert!(!dir.join("typo").exists(), "the campaign was created before the refusal");
+    // Files that are not campaign databases are named as such (sqlx's text said
+    // neither which file nor what to do, and twice over).
+    for (name, bytes) in [("garbage", &b"not a database\n"[..]), ("empty", &b""[..])] {
+        let folder = dir.join(name);
+        std::fs::create_dir_all(&folder).unwrap();
+        std::fs::write(folder.join("campaign.db"), bytes).unwrap();
+        let f = folder.to_str().unwrap();
+        refused(&["status", "--dir", f], "campaign database");
+        refused(&["results", "--dir", f, "--format", "json"], "meander init");
+    }
 }

@@ -182,7 +182,27 @@ impl CampaignSpec {
     pub fn from_toml(text: &str) -> Result<CampaignSpec, SpecError> {
         let spec: CampaignSpec = toml::from_str(text).map_err(|e| {
             let msg = e.message().to_string();
-            let field = e.span().map(|s| locate(text, s.start)).unwrap_or_else(|| "spec".into());
+            let start = e.span().map(|s| s.start);
+            let field = match start {
+                // A missing field's span is its whole table: name the table, not the
+                // line the table starts on (the first line of the file, for the top).
+                Some(at) if msg.starts_with("missing field") => match text[at..].trim_start().strip_prefix('[') {
+                    Some(rest) => rest.split(']').next().unwrap_or("spec").trim().to_string(),
+                    None => "spec (top level)".into(),
+                },
+                Some(at) => locate(text, at),
+                None => "spec".into(),
+            };
+            // serde's words for an untagged enum that matched no form say nothing useful.
+            let msg = if msg.contains("untagged enum DensityAxis") {
+                "expected a list of densities, e.g. [0.1, 0.2], or a range { from = 0.1, to = 0.3, steps = 5, \
+                 scale = \"lin\" or \"log\" }"
+                    .to_string()
+            } else if msg.contains("untagged enum RadiusAxis") {
+                "expected a radius (a number or \"inf\") or a list of them, e.g. [0.5, 2.0, \"inf\"]".to_string()
+            } else {
+                msg
+            };
             SpecError::new(field, msg)
         })?;
         spec.validate()?;
@@ -612,6 +632,12 @@ checkpoint_every = "500ms"
         assert_eq!(e.field, "rule");
         let e = err(&FIG3.replace("[run]", "[run]\nmax_attempts = 0"));
         assert_eq!(e.field, "run.max_attempts");
+        // A missing top-level field is not blamed on the first line.
+        let e = err(&format!("# a comment\n{}", FIG3.replace("rule = \"wall-follow\"\n", "")));
+        assert_eq!(e.field, "spec (top level)", "{e}");
+        assert!(e.reason.contains("missing field `rule`"), "{e}");
+        let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "0.2"));
+        assert!(e.reason.contains("expected a list of densities"), "{e}");
         // Refused from the axis lengths, before a density is listed (this axis alone
         // would take 32 GB).
         let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "{ from = 0.1, to = 0.3, steps = 4294967295 }"));

@@ -453,7 +453,10 @@ pub fn run(a: ServeArgs) -> Result<()> {
     if lease_timeout_ms < 1000 {
         anyhow::bail!("--lease-timeout: at least 1s");
     }
-    if heartbeat_ms == 0 || heartbeat_ms >= lease_timeout_ms {
+    if heartbeat_ms == 0 {
+        anyhow::bail!("--heartbeat: must be longer than 0");
+    }
+    if heartbeat_ms >= lease_timeout_ms {
         anyhow::bail!("--heartbeat: must be shorter than --lease-timeout ({})", a.lease_timeout);
     }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;

@@ -339,7 +339,7 @@ fn check_mem(mem: &str) -> Result<(), ScriptError> {
     let digits = mem.trim_end_matches(['K', 'M', 'G', 'T', 'k', 'm', 'g', 't']);
     let suffix_len = mem.len() - digits.len();
     if digits.is_empty() || suffix_len > 1 || !digits.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(invalid("mem", format!("{mem:?} is not a memory size such as 4G, 500M or 2048 (megabytes)")));
+        return Err(invalid("--mem", format!("{mem:?} is not a memory size such as 4G, 500M or 2048 (megabytes)")));
     }
     Ok(())
 }
@@ -356,9 +356,9 @@ impl Header<'_> {
     fn render(&self, out: &mut String, array: Option<String>) -> Result<(), ScriptError> {
         let r = self.resources;
         check_signal_lead(r.signal_lead_seconds, r.time_limit)?;
-        check_line_text("job_name", &r.job_name)?;
+        check_line_text("--job-name", &r.job_name)?;
         if r.cpus_per_task == 0 {
-            return Err(invalid("cpus_per_task", "it must be at least 1"));
+            return Err(invalid("--cpus-per-task", "it must be at least 1"));
         }
         let mut line = |s: String| {
             out.push_str("#SBATCH ");
@@ -374,11 +374,11 @@ impl Header<'_> {
         line("--ntasks=1".into());
         line(format!("--cpus-per-task={}", r.cpus_per_task));
         if let Some(p) = r.partition.as_deref() {
-            check_line_text("partition", p)?;
+            check_line_text("--partition", p)?;
             line(format!("--partition={}", shell_escape(p)));
         }
         if let Some(a) = r.account.as_deref() {
-            check_line_text("account", a)?;
+            check_line_text("--account", a)?;
             line(format!("--account={}", shell_escape(a)));
         }
         if let Some(m) = r.mem.as_deref() {
@@ -388,11 +388,11 @@ impl Header<'_> {
         line(format!("--output={}", shell_escape(&self.output)));
         line(format!("--signal={}@{}", self.signal, r.signal_lead_seconds));
         for extra in &r.extra_sbatch_lines {
-            check_line_text("extra_sbatch_lines", extra)?;
+            check_line_text("an sbatch option after --", extra)?;
             let option = extra.trim().strip_prefix("#SBATCH").map(str::trim_start).unwrap_or(extra.trim());
             if !option.starts_with('-') {
                 return Err(invalid(
-                    "extra_sbatch_lines",
+                    "an sbatch option after --",
                     format!("{extra:?} is not an sbatch option (it should start with '-')"),
                 ));
             }
@@ -405,13 +405,13 @@ impl Header<'_> {
 fn check_signal_lead(lead: u32, limit: TimeLimit) -> Result<(), ScriptError> {
     if lead > MAX_SIGNAL_LEAD_SECONDS {
         return Err(invalid(
-            "signal_lead_seconds",
+            "--signal-lead",
             format!("{lead} is more than SLURM's maximum of {MAX_SIGNAL_LEAD_SECONDS}"),
         ));
     }
     if u64::from(lead) >= limit.as_seconds() {
         return Err(invalid(
-            "signal_lead_seconds",
+            "--signal-lead",
             format!("{lead} s is not shorter than the time limit {limit}: the job would be told to stop as it starts"),
         ));
     }
@@ -462,18 +462,18 @@ pub fn render_worker_script(spec: &WorkerJobSpec, array_range: (u64, u64)) -> Re
         return Err(ScriptError::InvalidArrayRange { start, end });
     }
     let array = match spec.throttle {
-        Some(0) => return Err(invalid("throttle", "it must be at least 1")),
+        Some(0) => return Err(invalid("--throttle", "it must be at least 1")),
         Some(k) => format!("{start}-{end}%{k}"),
         None => format!("{start}-{end}"),
     };
     let threads = match spec.threads {
-        Some(0) => return Err(invalid("threads", "it must be at least 1")),
+        Some(0) => return Err(invalid("--threads", "it must be at least 1")),
         Some(t) => t.to_string(),
         None => format!("${{SLURM_CPUS_PER_TASK:-{}}}", spec.resources.cpus_per_task),
     };
-    let worker = shell_escape(path_text("worker_command", &spec.worker_command)?);
-    let url_file = shell_escape(path_text("server_url_file", &spec.server_url_file)?);
-    let token = shell_escape(path_text("token_file", &spec.token_file)?);
+    let worker = shell_escape(path_text("the worker path (--worker)", &spec.worker_command)?);
+    let url_file = shell_escape(path_text("the coordinator URL file path", &spec.server_url_file)?);
+    let token = shell_escape(path_text("the token file path", &spec.token_file)?);
     let header = Header {
         resources: &spec.resources,
         output: output_pattern("log_dir", &spec.log_dir, "worker-%A_%a.out")?,
@@ -534,8 +534,8 @@ fi
 /// 0.0.0.0:PORT`, forwarding TERM and USR1 to it as TERM (the pre-timeout signal is
 /// `--signal=B:TERM@lead`).
 pub fn render_coordinator_script(spec: &CoordinatorJobSpec) -> Result<String, ScriptError> {
-    let meander = shell_escape(path_text("meander_command", &spec.meander_command)?);
-    let dir = shell_escape(path_text("campaign_dir", &spec.campaign_dir)?);
+    let meander = shell_escape(path_text("the meander path", &spec.meander_command)?);
+    let dir = shell_escape(path_text("the campaign folder path (--dir)", &spec.campaign_dir)?);
     let header = Header {
         resources: &spec.resources,
         output: output_pattern("log_dir", &spec.log_dir, "coordinator-%j.out")?,

@@ -81,6 +81,13 @@ fn measure(params: &Params, events: u64, tracers: u64) -> Measured {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    anyhow::ensure!(args.tracers >= 1, "--tracers: at least 1");
+    anyhow::ensure!(
+        args.events >= args.tracers,
+        "--events {}: at least one per tracer (--tracers {}); a rate needs events to time",
+        args.events,
+        args.tracers
+    );
     let configs = [
         (Rule::WallFollow, 0.3, Radius::Finite(1.0)),
         (Rule::WallFollow, 0.16, Radius::Finite(0.5)),
@@ -93,6 +100,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let params = Params::new(rule, density, radius, args.time);
         params.validate()?;
         let single = measure(&params, args.events, args.tracers);
+        anyhow::ensure!(
+            single.events > 0,
+            "no event to time at n* = {density}, R = {radius}: every tracer ended its --time {} (or orbits for ever) \
+             before its first event; give a longer --time",
+            args.time
+        );
         // The same work on every core at once; its rate is all events over the
         // slowest core's event-loop time (the loops run side by side).
         let parallel: Vec<Measured> = std::thread::scope(|s| {

@@ -176,6 +176,12 @@ fn percentile(sorted: &[u32], p: f64) -> f64 {
 }
 
 pub fn run(a: BenchFarmArgs) -> Result<()> {
+    for (flag, value) in
+        [("--workers", u64::from(a.workers)), ("--tasks", u64::from(a.tasks)), ("--max-seconds", a.max_seconds)]
+    {
+        anyhow::ensure!(value >= 1, "{flag}: at least 1");
+    }
+    anyhow::ensure!(a.reports_per_task >= 1, "--reports-per-task: at least 1 (the last one completes the task)");
     raise_fd_limit();
     let scratch = a.dir.is_none();
     let dir = a

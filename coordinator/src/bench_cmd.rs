@@ -80,6 +80,11 @@ fn measure(params: &Params, events: u64, tracers: u64) -> Measured {
     m
 }
 
+/// A rate as the table shows it: "-" when there was nothing to time.
+fn shown(x: f64, f: impl Fn(f64) -> String) -> String {
+    if x.is_finite() { f(x) } else { "-".into() }
+}
+
 pub fn run(args: BenchArgs) -> Result<()> {
     anyhow::ensure!(args.tracers >= 1, "--tracers: at least 1");
     anyhow::ensure!(
@@ -100,12 +105,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let params = Params::new(rule, density, radius, args.time);
         params.validate()?;
         let single = measure(&params, args.events, args.tracers);
-        anyhow::ensure!(
-            single.events > 0,
-            "no event to time at n* = {density}, R = {radius}: every tracer ended its --time {} (or orbits for ever) \
-             before its first event; give a longer --time",
-            args.time
-        );
         // The same work on every core at once; its rate is all events over the
         // slowest core's event-loop time (the loops run side by side).
         let parallel: Vec<Measured> = std::thread::scope(|s| {
@@ -123,12 +122,18 @@ pub fn run(args: BenchArgs) -> Result<()> {
             simulated_time: single.simulated,
             seconds: single.seconds,
             events_per_second: single_rate,
-            ns_per_event: 1e9 / single_rate.max(1e-9),
+            // No event (every tracer orbits for ever from its start, or --time is
+            // shorter than a flight): no rate to speak of; null in JSON, "-" in the table.
+            ns_per_event: if single.events > 0 { 1e9 / single_rate } else { f64::NAN },
             tracer_bytes: single.tracer_bytes,
             cache_bytes: single.cache_bytes,
             checkpoint_bytes: single.checkpoint_bytes,
             cores,
-            scaling_efficiency: (parallel_events as f64 / wall) / (cores as f64 * single_rate),
+            scaling_efficiency: if single.events > 0 {
+                (parallel_events as f64 / wall) / (cores as f64 * single_rate)
+            } else {
+                f64::NAN
+            },
             build: sim_core::cpu::build_level(),
         });
     }
@@ -143,7 +148,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     );
     for r in &rows {
         println!(
-            "{:<12} {:>6} {:>4} {:>9} {:>10.3e} {:>7.2} {:>10.3e} {:>7.1} {:>9} {:>9} {:>9} {:>7.0}% ({} cores)",
+            "{:<12} {:>6} {:>4} {:>9} {:>10.3e} {:>7.2} {:>10.3e} {:>7} {:>9} {:>9} {:>9} {:>8} ({} cores)",
             r.rule,
             r.density,
             r.radius,
@@ -151,11 +156,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
             r.simulated_time,
             r.seconds,
             r.events_per_second,
-            r.ns_per_event,
+            shown(r.ns_per_event, |x| format!("{x:.1}")),
             r.tracer_bytes,
             r.cache_bytes,
             r.checkpoint_bytes,
-            100.0 * r.scaling_efficiency,
+            shown(r.scaling_efficiency, |x| format!("{:.0}%", 100.0 * x)),
             r.cores
         );
     }

@@ -100,6 +100,9 @@ struct JsonOutput<'a> {
     events_per_second: f64,
 }
 
+/// The most tracers of one `meander simulate`.
+const MAX_TRACERS: u64 = 1_000_000;
+
 /// The most threads a pool may ask for: far above any node's cores, and far below
 /// the point where starting them takes seconds or exhausts the process limit.
 pub const MAX_THREADS: usize = 1024;
@@ -121,6 +124,13 @@ pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 pub fn run(args: SimulateArgs) -> Result<()> {
     if args.tracers == 0 {
         anyhow::bail!("--tracers must be at least 1");
+    }
+    // Every tracer's result stays in memory until the ensemble is combined (~4 kB).
+    if args.tracers > MAX_TRACERS {
+        anyhow::bail!(
+            "--tracers {}: at most {MAX_TRACERS} in one process (about 4 kB each); run more as a campaign (meander run)",
+            args.tracers
+        );
     }
     let params = args.params();
     params.validate()?;

@@ -45,10 +45,9 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
     refused(&["run", &escaping], "give --dir");
     refused(&["run", &spec, "--lease-timeout", "garbage", "--dir", &format!("{d}/typo")], "--lease-timeout");
     assert!(!dir.join("typo").exists(), "the campaign was created before the refusal");
-    // Rates of nothing (they printed 1e18 ns per event and NaN %).
+    // Rates of nothing.
     refused(&["bench", "--events", "0"], "at least one per tracer");
     refused(&["bench", "--tracers", "0"], "--tracers");
-    refused(&["bench", "--time", "0.01", "--events", "1000"], "longer --time");
     refused(&["bench-farm", "--workers", "0"], "--workers");
     // Files that are not campaign databases are named as such (sqlx's text said
     // neither which file nor what to do, and twice over).

@@ -117,6 +117,7 @@ fn impossible_input_is_refused_in_one_line() {
         ("--radius", "4e-320", "radius"),
         ("--equilibrate", "1e300", "equilibrate"),
         ("--threads", "100000", "threads"),
+        ("--tracers", "4294967296", "tracers"),
     ];
     for (flag, value, name) in cases {
         let mut args: Vec<&str> = BASE.to_vec();

@@ -139,6 +139,8 @@ fn real_main(args: Args) -> Result<()> {
         (None, Some(f)) => Server::File(f),
         (None, None) => bail!("give --server URL or --server-file FILE"),
     };
+    // A URL that can never work is refused now, not retried for --unreachable-timeout.
+    server.check().map_err(anyhow::Error::msg)?;
     let env = slurm::SlurmEnv::from_env();
     let threads = match args.threads {
         Some(0) => bail!("--threads must be at least 1"),

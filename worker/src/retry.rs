@@ -78,19 +78,27 @@ pub enum RetryError {
     Stopped,
 }
 
+/// The least time an attempt is given, even when less than that is left of the limit.
+pub const MIN_ATTEMPT: Duration = Duration::from_secs(1);
+
 /// Calls `f` until it succeeds or fails for a reason other than a transient one,
-/// waiting with backoff in between; gives up after `limit` of failures in a row.
+/// waiting with backoff in between; gives up after `limit` of failures in a row,
+/// counted from the start of the first failed attempt. `f` gets the time left of
+/// `limit` (at least [`MIN_ATTEMPT`]), the longest its call should wait on the
+/// coordinator, so a coordinator that never answers is given up on close to `limit`.
 /// When `stop` is set, stops waiting (without it, waits the whole `limit`).
 pub fn retry<T>(
     what: &str,
     limit: Duration,
     stop: Option<&AtomicBool>,
-    mut f: impl FnMut() -> Result<T, ApiError>,
+    mut f: impl FnMut(Duration) -> Result<T, ApiError>,
 ) -> Result<T, RetryError> {
     let mut backoff = Backoff::new(Duration::from_millis(200), Duration::from_secs(10));
     let mut first_failure: Option<Instant> = None;
     loop {
-        match f() {
+        let attempt = Instant::now();
+        let left = first_failure.map_or(limit, |t| limit.saturating_sub(t.elapsed()));
+        match f(left.max(MIN_ATTEMPT)) {
             Ok(v) => {
                 if let Some(t) = first_failure {
                     crate::log(&format!("the coordinator answers again (after {:.1} s)", t.elapsed().as_secs_f64()));
@@ -98,7 +106,7 @@ pub fn retry<T>(
                 return Ok(v);
             }
             Err(ApiError::Transient(msg)) => {
-                let since = *first_failure.get_or_insert_with(Instant::now);
+                let since = *first_failure.get_or_insert(attempt);
                 let waited = since.elapsed();
                 if waited >= limit {
                     return Err(Unreachable { what: what.to_string(), waited, limit, last: msg }.into());
@@ -133,15 +141,34 @@ mod tests {
     fn retry_gives_up_after_the_limit() {
         let started = Instant::now();
         let r: Result<(), _> =
-            retry("lease", Duration::from_millis(300), None, || Err(ApiError::Transient("connection refused".into())));
+            retry("lease", Duration::from_millis(300), None, |_| Err(ApiError::Transient("connection refused".into())));
         assert!(matches!(r, Err(RetryError::Unreachable(_))), "{r:?}");
         assert!(started.elapsed() < Duration::from_secs(2));
+    }
+
+    /// A coordinator that takes 600 ms to fail each call: the limit counts from the
+    /// start of the first call (not its end), and each call gets the time left of it.
+    #[test]
+    fn retry_counts_the_limit_from_the_start_of_the_first_failed_call() {
+        let limit = Duration::from_millis(1500);
+        let mut waits = Vec::new();
+        let r: Result<(), _> = retry("lease", limit, None, |wait| {
+            waits.push(wait);
+            std::thread::sleep(Duration::from_millis(600));
+            Err(ApiError::Transient("timeout: receive response".into()))
+        });
+        let Err(RetryError::Unreachable(u)) = r else { panic!("{r:?}") };
+        assert!(u.waited >= limit, "{u}");
+        assert_eq!(waits[0], limit, "{waits:?}");
+        // 600 ms and a backoff were gone of the 1.5 s: less than 1 s left, so the floor.
+        assert_eq!(waits[1], MIN_ATTEMPT, "{waits:?}");
+        assert!(waits.len() <= 3, "{waits:?}");
     }
 
     #[test]
     fn retry_succeeds_after_transient_errors() {
         let mut n = 0;
-        let r = retry("lease", Duration::from_secs(5), None, || {
+        let r = retry("lease", Duration::from_secs(5), None, |_| {
             n += 1;
             if n < 3 { Err(ApiError::Transient("down".into())) } else { Ok(n) }
         });

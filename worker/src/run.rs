@@ -109,12 +109,13 @@ pub fn run(api: Arc<dyn Api>, cfg: &Config, ctl: &Control, pool: &rayon::ThreadP
             return Ok((Exit::Walltime, stats));
         }
         let req = LeaseRequest { worker: cfg.name.clone(), threads: cfg.threads as u32 };
-        let outcome = match retry("lease a task", cfg.unreachable_timeout, Some(&ctl.stop), || api.lease(&req)) {
-            Ok(o) => o,
-            Err(RetryError::Stopped) => return Ok((Exit::Signal, stats)),
-            Err(RetryError::Unreachable(u)) => return Err(u.into()),
-            Err(RetryError::Api(e)) => return Err(e.into()),
-        };
+        let outcome =
+            match retry("lease a task", cfg.unreachable_timeout, Some(&ctl.stop), |wait| api.lease(&req, wait)) {
+                Ok(o) => o,
+                Err(RetryError::Stopped) => return Ok((Exit::Signal, stats)),
+                Err(RetryError::Unreachable(u)) => return Err(u.into()),
+                Err(RetryError::Api(e)) => return Err(e.into()),
+            };
         match outcome {
             LeaseOutcome::Nothing { pending: false } => {
                 crate::log("the campaign is done: nothing left to lease");
@@ -162,7 +163,8 @@ struct Heartbeat {
 }
 
 impl Heartbeat {
-    fn start(api: Arc<dyn Api>, lease_id: String, every: Duration) -> Heartbeat {
+    /// `wait`: the longest one heartbeat waits on the coordinator.
+    fn start(api: Arc<dyn Api>, lease_id: String, every: Duration, wait: Duration) -> Heartbeat {
         let (stop_tx, stop_rx) = mpsc::channel::<()>();
         let lost = Arc::new(AtomicBool::new(false));
         let flag = lost.clone();
@@ -171,7 +173,7 @@ impl Heartbeat {
             .spawn(move || {
                 let req = HeartbeatRequest { lease_id };
                 while let Err(mpsc::RecvTimeoutError::Timeout) = stop_rx.recv_timeout(every) {
-                    match api.heartbeat(&req) {
+                    match api.heartbeat(&req, wait) {
                         Ok(Ack::Accepted) => {}
                         Ok(Ack::Stale) => {
                             flag.store(true, Ordering::Relaxed);
@@ -231,7 +233,8 @@ fn run_lease(
         spec.params.time,
         if resumed { ", from its checkpoint" } else { "" }
     ));
-    let heartbeat = Heartbeat::start(api.clone(), lease_id.clone(), Duration::from_millis(lease.heartbeat_ms.max(100)));
+    let every = Duration::from_millis(lease.heartbeat_ms.max(100));
+    let heartbeat = Heartbeat::start(api.clone(), lease_id.clone(), every, cfg.unreachable_timeout);
     let built = pool.install(|| std::panic::catch_unwind(|| TaskRunner::new(spec, lease.checkpoint.as_deref())));
     let mut runner = match built {
         Ok(Ok(r)) => r,
@@ -276,7 +279,7 @@ fn run_lease(
         // On a stop, do not wait the whole unreachable timeout: the job is ending.
         let limit =
             if stop.is_some() { cfg.unreachable_timeout.min(Duration::from_secs(20)) } else { cfg.unreachable_timeout };
-        let ack = match retry("report progress", limit, None, || api.report(&report)) {
+        let ack = match retry("report progress", limit, None, |wait| api.report(&report, wait)) {
             Ok(a) => a,
             Err(RetryError::Api(ApiError::Refused { status, body })) => {
                 // The coordinator will not take this report: give the task back.
@@ -316,7 +319,7 @@ fn run_lease(
         if let Some(exit) = stop {
             // The checkpoint went with the report just acknowledged.
             let rel = ReleaseRequest { lease_id: lease_id.clone(), task_id, checkpoint: None, seq: seq + 1 };
-            match retry("release the task", limit, None, || api.release(&rel)) {
+            match retry("release the task", limit, None, |wait| api.release(&rel, wait)) {
                 Ok(_) => {
                     stats.tasks_released += 1;
                     crate::log(&format!(
@@ -353,7 +356,7 @@ fn fail(
     crate::log(&format!("task {}: failed: {reason}", lease.task.task_id));
     stats.tasks_failed += 1;
     let req = FailRequest { lease_id: lease.lease_id.clone(), task_id: lease.task.task_id, reason };
-    match retry("report a failure", cfg.unreachable_timeout, None, || api.fail(&req)) {
+    match retry("report a failure", cfg.unreachable_timeout, None, |wait| api.fail(&req, wait)) {
         Ok(_) => Ok(LeaseEnd::Failed),
         Err(RetryError::Unreachable(u)) => Err(u.into()),
         Err(RetryError::Api(e)) => {

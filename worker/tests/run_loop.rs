@@ -28,7 +28,7 @@ struct State {
 struct Fake(Mutex<State>);
 
 impl Api for Fake {
-    fn lease(&self, _req: &LeaseRequest) -> Result<LeaseOutcome, ApiError> {
+    fn lease(&self, _req: &LeaseRequest, _wait: Duration) -> Result<LeaseOutcome, ApiError> {
         let mut s = self.0.lock().unwrap();
         if s.transient_failures > 0 {
             s.transient_failures -= 1;
@@ -50,7 +50,7 @@ impl Api for Fake {
             None => Ok(LeaseOutcome::Nothing { pending: !s.running.is_empty() }),
         }
     }
-    fn report(&self, req: &ReportRequest) -> Result<Ack, ApiError> {
+    fn report(&self, req: &ReportRequest, _wait: Duration) -> Result<Ack, ApiError> {
         let mut s = self.0.lock().unwrap();
         if s.stale_once {
             s.stale_once = false;
@@ -77,11 +77,11 @@ impl Api for Fake {
         }
         Ok(Ack::Accepted)
     }
-    fn heartbeat(&self, req: &HeartbeatRequest) -> Result<Ack, ApiError> {
+    fn heartbeat(&self, req: &HeartbeatRequest, _wait: Duration) -> Result<Ack, ApiError> {
         let s = self.0.lock().unwrap();
         Ok(if s.running.contains_key(&req.lease_id) { Ack::Accepted } else { Ack::Stale })
     }
-    fn release(&self, req: &ReleaseRequest) -> Result<Ack, ApiError> {
+    fn release(&self, req: &ReleaseRequest, _wait: Duration) -> Result<Ack, ApiError> {
         let mut s = self.0.lock().unwrap();
         let (task, cp, seq) = s.running.remove(&req.lease_id).unwrap();
         assert!(req.seq > seq, "release seq must advance");
@@ -89,7 +89,7 @@ impl Api for Fake {
         s.releases += 1;
         Ok(Ack::Accepted)
     }
-    fn fail(&self, req: &FailRequest) -> Result<Ack, ApiError> {
+    fn fail(&self, req: &FailRequest, _wait: Duration) -> Result<Ack, ApiError> {
         panic!("task {} failed: {}", req.task_id, req.reason);
     }
 }

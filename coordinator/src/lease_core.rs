@@ -118,21 +118,27 @@ pub struct TaskCounts {
 /// wall clock counts a step), or a last batch that was not persisted, means the
 /// coordinator was away; the writer then gives every lease a full timeout, as after
 /// a restart ([`Core::grace`]). A dead worker's task is re-queued one timeout later.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Watchdog {
+    /// The longest gap between batches that is not an absence.
+    allowed: Ms,
     /// The wall and monotonic clocks at the last batch.
     last: Option<(Ms, Ms)>,
     last_failed: bool,
 }
 
 impl Watchdog {
+    pub fn new(allowed: Ms) -> Watchdog {
+        Watchdog { allowed, last: None, last_failed: false }
+    }
+
     /// Before a batch, at wall time `wall` and monotonic time `mono`: how long since
     /// the last batch, if the coordinator was away (a gap over `allowed`, or a last
     /// batch that was not persisted).
-    pub fn before_batch(&mut self, wall: Ms, mono: Ms, allowed: Ms) -> Option<Ms> {
+    pub fn before_batch(&mut self, wall: Ms, mono: Ms) -> Option<Ms> {
         let gap = self.last.map(|(w, m)| wall.saturating_sub(w).max(mono.saturating_sub(m)));
         self.last = Some((wall, mono));
-        gap.filter(|&g| g > allowed || self.last_failed)
+        gap.filter(|&g| g > self.allowed || self.last_failed)
     }
 
     pub fn after_batch(&mut self, persisted: bool) {
@@ -582,26 +588,26 @@ mod tests {
 
     #[test]
     fn a_coordinator_away_longer_than_allowed_is_noticed_on_either_clock() {
-        let mut w = Watchdog::default();
-        assert_eq!(w.before_batch(1_000_000, 0, 2_000), None, "the first batch has nothing to compare with");
+        let mut w = Watchdog::new(2_000);
+        assert_eq!(w.before_batch(1_000_000, 0), None, "the first batch has nothing to compare with");
         w.after_batch(true);
         // The once-a-second tick, a little late.
-        assert_eq!(w.before_batch(1_001_500, 1_500, 2_000), None);
+        assert_eq!(w.before_batch(1_001_500, 1_500), None);
         w.after_batch(true);
         // Stopped for 35 s: both clocks moved.
-        assert_eq!(w.before_batch(1_036_500, 36_500, 2_000), Some(35_000));
+        assert_eq!(w.before_batch(1_036_500, 36_500), Some(35_000));
         w.after_batch(true);
         // Suspended: the monotonic clock stood still, the wall clock moved.
-        assert_eq!(w.before_batch(1_100_000, 37_000, 2_000), Some(63_500));
+        assert_eq!(w.before_batch(1_100_000, 37_000), Some(63_500));
         w.after_batch(true);
         // The wall clock stepped back: the monotonic gap decides.
-        assert_eq!(w.before_batch(1_000_000, 38_000, 2_000), None);
+        assert_eq!(w.before_batch(1_000_000, 38_000), None);
         w.after_batch(false);
         // After a batch that was not persisted (its heartbeats were lost), even a
         // short gap counts.
-        assert_eq!(w.before_batch(1_001_000, 39_000, 2_000), Some(1_000));
+        assert_eq!(w.before_batch(1_001_000, 39_000), Some(1_000));
         w.after_batch(true);
-        assert_eq!(w.before_batch(1_002_000, 40_000, 2_000), None);
+        assert_eq!(w.before_batch(1_002_000, 40_000), None);
     }
 
     #[test]

@@ -83,8 +83,8 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         seed: args.seed,
         wrapping: if args.wrapping == "either" { Wrapping::Either } else { Wrapping::Horizontal },
     };
-    if args.threads == Some(0) {
-        bail!("--threads must be at least 1");
+    if let Some(n) = args.threads {
+        schemas::check_threads("--threads", n).map_err(anyhow::Error::msg)?;
     }
     let started = Instant::now();
     let res = percolation::estimate_threshold_with_threads(&cfg, args.threads.unwrap_or(0))?;

@@ -176,6 +176,28 @@ fn fmt_duration(secs: f64) -> String {
     }
 }
 
+/// Stops the workers within `grace` in all (SIGTERM at once if `terminate_workers`,
+/// else only to those still running half way: a finished campaign's workers exit by
+/// themselves), killing those that do not, then the coordinator within 15 s.
+fn shut_down(children: &mut [Option<Child>], coordinator: &mut Child, terminate_workers: bool, grace: Duration) {
+    if terminate_workers {
+        for c in children.iter().flatten() {
+            terminate(c);
+        }
+    }
+    let end = Instant::now() + grace;
+    for c in children.iter_mut().flatten() {
+        let left = end.saturating_duration_since(Instant::now());
+        if !wait_or_kill_after_term(c, left) {
+            eprintln!("a worker did not stop within {} s and was killed", grace.as_secs());
+        }
+    }
+    terminate(coordinator);
+    if !wait_or_kill(coordinator, Duration::from_secs(15)) {
+        eprintln!("the coordinator did not stop within 15 s and was killed");
+    }
+}
+
 /// The most workers `meander run` starts on one machine.
 const MAX_WORKERS: usize = 1024;
 
@@ -205,12 +227,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if workers > MAX_WORKERS {
         bail!("--workers {workers}: at most {MAX_WORKERS} (one per core, with --threads-per-worker 1, is fastest)");
     }
-    if a.threads_per_worker == 0 {
-        bail!("--threads-per-worker must be at least 1");
-    }
-    if a.threads_per_worker > crate::simulate_cmd::MAX_THREADS {
-        bail!("--threads-per-worker {}: at most {}", a.threads_per_worker, crate::simulate_cmd::MAX_THREADS);
-    }
+    schemas::check_threads("--threads-per-worker", a.threads_per_worker).map_err(anyhow::Error::msg)?;
     if let Some(t) = &a.lease_timeout {
         // Checked here too, so that a typo fails before the campaign is created.
         schemas::parse_duration_ms(t).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
@@ -303,14 +320,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             Ok(c) => children.push(Some(c)),
             Err(e) => {
                 // Leave nothing running: the workers started so far, then the coordinator.
-                for c in children.iter_mut().flatten() {
-                    terminate(c);
-                }
-                for c in children.iter_mut().flatten() {
-                    wait_or_kill(c, Duration::from_secs(20));
-                }
-                terminate(&coordinator);
-                wait_or_kill(&mut coordinator, Duration::from_secs(15));
+                shut_down(&mut children, &mut coordinator, true, Duration::from_secs(20));
                 return Err(e.context(format!("after starting {i} of {workers} workers (all stopped again)")));
             }
         }
@@ -423,22 +433,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         Outcome::Done => Duration::from_secs(15),
         _ => Duration::from_secs(30),
     };
-    if !matches!(outcome, Outcome::Done) {
-        for c in children.iter().flatten() {
-            terminate(c);
-        }
-    }
-    let end = Instant::now() + grace;
-    for c in children.iter_mut().flatten() {
-        let left = end.saturating_duration_since(Instant::now());
-        if !wait_or_kill_after_term(c, left) {
-            eprintln!("a worker did not stop within {} s and was killed", grace.as_secs());
-        }
-    }
-    terminate(&coordinator);
-    if !wait_or_kill(&mut coordinator, Duration::from_secs(15)) {
-        eprintln!("the coordinator did not stop within 15 s and was killed");
-    }
+    shut_down(&mut children, &mut coordinator, !matches!(outcome, Outcome::Done), grace);
 
     let results = format!("meander results --dir {} --format csv", dir.display());
     match outcome {

@@ -103,19 +103,11 @@ struct JsonOutput<'a> {
 /// The most tracers of one `meander simulate`.
 const MAX_TRACERS: u64 = 1_000_000;
 
-/// The most threads a pool may ask for: far above any node's cores, and far below
-/// the point where starting them takes seconds or exhausts the process limit.
-pub const MAX_THREADS: usize = 1024;
-
 /// Builds the rayon pool `--threads` asks for.
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = threads {
-        anyhow::ensure!(n >= 1, "--threads must be at least 1");
-        anyhow::ensure!(
-            n <= MAX_THREADS,
-            "--threads {n}: at most {MAX_THREADS} (one per core is fastest; results do not depend on it)"
-        );
+        schemas::check_threads("--threads", n).map_err(anyhow::Error::msg)?;
         b = b.num_threads(n);
     }
     b.build().context("could not start the worker threads")

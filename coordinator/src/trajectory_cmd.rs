@@ -246,7 +246,8 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
     let first = rec.piece(tracer.segment());
     rec.pieces.push(first);
     // Every segment is kept until the picture's extent is known: bounded, so that a
-    // long --time is refused rather than exhausting the memory (~220 B a segment with its bookkeeping).
+    // long --time is refused rather than exhausting the memory (~220 B a segment,
+    // bookkeeping included).
     let status = tracer.run(&mut cache, RunLimit { until: None, max_events: Some(MAX_SEGMENTS) }, &mut rec);
     if status == RunStatus::Paused {
         bail!(

@@ -171,22 +171,13 @@ pub struct Writer {
     conn: SqliteConnection,
     stats: Stats,
     watchdog: Watchdog,
-    /// The longest gap between batches not taken for an absence of the coordinator.
-    allowed_gap_ms: Ms,
     /// The origin of the monotonic clock the watchdog reads.
     started: Instant,
 }
 
 impl Writer {
     pub fn new(core: Core, conn: SqliteConnection, allowed_gap_ms: Ms) -> Writer {
-        Writer {
-            core,
-            conn,
-            stats: Stats::default(),
-            watchdog: Watchdog::default(),
-            allowed_gap_ms,
-            started: Instant::now(),
-        }
+        Writer { core, conn, stats: Stats::default(), watchdog: Watchdog::new(allowed_gap_ms), started: Instant::now() }
     }
 
     /// Serves jobs until [`Job::Stop`] or until every sender is gone; returns the
@@ -217,10 +208,10 @@ impl Writer {
     /// its outcome if the transaction committed, with [`JobError::NotPersisted`] if
     /// not (and then the core is as before the batch).
     pub async fn run_batch(&mut self, batch: Vec<(Request, Option<Reply>)>) {
-        let Writer { core, conn, stats, watchdog, allowed_gap_ms, started } = self;
+        let Writer { core, conn, stats, watchdog, started } = self;
         let now = db::now_ms();
         let mono = started.elapsed().as_millis() as Ms;
-        if let Some(gap) = watchdog.before_batch(now, mono, *allowed_gap_ms) {
+        if let Some(gap) = watchdog.before_batch(now, mono) {
             core.grace(now);
             let running = core.counts().running;
             if running > 0 {

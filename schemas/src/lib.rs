@@ -24,6 +24,22 @@ pub use wire::*;
 /// The HTTP protocol version: routes are `/v{PROTOCOL_VERSION}/...`.
 pub const PROTOCOL_VERSION: u32 = 1;
 
+/// The most threads any meander process may be asked for: far above any node's
+/// cores, and far below where starting them takes seconds or exhausts the process
+/// limit.
+pub const MAX_THREADS: usize = 1024;
+
+/// Checks a thread count given with `flag` (`--threads`, `--threads-per-worker`).
+pub fn check_threads(flag: &str, n: usize) -> Result<(), String> {
+    match n {
+        0 => Err(format!("{flag} must be at least 1")),
+        n if n > MAX_THREADS => {
+            Err(format!("{flag} {n}: at most {MAX_THREADS} (one per core is fastest; results do not depend on it)"))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Declares a unit type that serialises as one fixed schema string and refuses any
 /// other on reading, naming both.
 macro_rules! schema_tag {

@@ -300,7 +300,8 @@ impl CampaignSpec {
                 return Err(SpecError::new("grid.density", "a log scale needs from > 0 and to > 0"));
             }
         }
-        // Before any axis is built: a range of 4e9 steps would take 32 GB to list.
+        // The task count (`task_count`), from the axis lengths before any axis is
+        // built: a range of 4e9 steps would take 32 GB to list.
         let planned =
             self.grid.density.len() as u128 * self.grid.radius.values().len() as u128 * self.grid.seeds as u128;
         if planned > MAX_TASKS as u128 {
@@ -320,10 +321,6 @@ impl CampaignSpec {
         let radius_values: Vec<f64> = radii.iter().map(|r| r.value()).collect();
         if let Some(r) = first_duplicate(&radius_values) {
             return Err(SpecError::new("grid.radius", format!("{r} appears twice")));
-        }
-        let tasks = self.task_count();
-        if tasks > MAX_TASKS {
-            return Err(SpecError::new("grid", format!("{tasks} tasks is more than the limit of {MAX_TASKS}")));
         }
         for p in self.points() {
             self.params(p).validate().map_err(|e| {

@@ -202,10 +202,10 @@ impl Params {
     pub fn validate(&self) -> Result<(), ParamError> {
         let d = self.density;
         if !d.is_finite() || d < 0.0 {
-            return Err(ParamError::new("density", d, "must be a number >= 0"));
+            return Err(ParamError::number("density", d, "must be a number >= 0"));
         }
         if d > MAX_DENSITY {
-            return Err(ParamError::new(
+            return Err(ParamError::number(
                 "density",
                 d,
                 format!("must be at most {MAX_DENSITY} (the void no longer percolates above 0.359)"),
@@ -213,35 +213,35 @@ impl Params {
         }
         match self.radius {
             Radius::Finite(r) if !(r.is_finite() && r > 0.0) => {
-                return Err(ParamError::new("radius", r, "must be a number > 0, or inf for straight lines"));
+                return Err(ParamError::number("radius", r, "must be a number > 0, or inf for straight lines"));
             }
             Radius::Finite(r) if r < MIN_RADIUS => {
-                return Err(ParamError::new(
+                return Err(ParamError::number(
                     "radius",
                     r,
                     format!("must be at least {MIN_RADIUS:e} (a smaller orbit is below what positions resolve)"),
                 ));
             }
             Radius::Finite(r) if r > 1e12 => {
-                return Err(ParamError::new("radius", r, "must be at most 1e12; use inf for straight lines"));
+                return Err(ParamError::number("radius", r, "must be at most 1e12; use inf for straight lines"));
             }
             _ => {}
         }
         if !(self.time.is_finite() && self.time >= SHORTEST_LAG) {
-            return Err(ParamError::new(
+            return Err(ParamError::number(
                 "time",
                 self.time,
                 format!("must be a number >= {SHORTEST_LAG} (the shortest lag)"),
             ));
         }
         if self.time > MAX_TIME {
-            return Err(ParamError::new("time", self.time, format!("must be at most {MAX_TIME:e}")));
+            return Err(ParamError::number("time", self.time, format!("must be at most {MAX_TIME:e}")));
         }
         if !(self.equilibrate.is_finite() && self.equilibrate >= 0.0) {
-            return Err(ParamError::new("equilibrate", self.equilibrate, "must be a number >= 0"));
+            return Err(ParamError::number("equilibrate", self.equilibrate, "must be a number >= 0"));
         }
         if self.equilibrate + self.time > MAX_TIME {
-            return Err(ParamError::new(
+            return Err(ParamError::number(
                 "equilibrate",
                 self.equilibrate,
                 format!("equilibration plus measured time must be at most {MAX_TIME:e}"),
@@ -249,7 +249,7 @@ impl Params {
         }
         let f = self.delta_max_frac;
         if !(f.is_finite() && (0.0..1.0).contains(&f)) {
-            return Err(ParamError::new(
+            return Err(ParamError::number(
                 "delta-max-frac",
                 f,
                 "must be in [0, 1): Dmax = frac * pi/2 must stay below pi/2 so the swimmer leaves the wall",
@@ -264,14 +264,14 @@ impl Params {
                 Radius::Infinite => 0.0,
             };
             if !side.is_finite() || side <= orbit + 2.0 {
-                return Err(ParamError::new(
+                return Err(ParamError::number(
                     "box",
                     side,
                     format!("the box side must exceed the orbit diameter 2R plus a disc diameter ({})", orbit + 2.0),
                 ));
             }
             if side > 1e9 {
-                return Err(ParamError::new("box", side, "must be at most 1e9; use infinite for the plane"));
+                return Err(ParamError::number("box", side, "must be at most 1e9; use infinite for the plane"));
             }
         }
         Ok(())
@@ -289,12 +289,14 @@ pub struct ParamError {
 
 impl ParamError {
     pub fn new(name: &'static str, value: impl fmt::Display, reason: impl Into<String>) -> ParamError {
-        // Rust prints floats in full decimal: 1e300 would take 300 digits.
-        let shown = value.to_string();
-        let value = match shown.parse::<f64>() {
-            Ok(x) if shown.len() > 16 => format!("{x:e}"),
-            _ => shown,
-        };
+        ParamError { name, value: value.to_string(), reason: reason.into() }
+    }
+
+    /// A refused number, shown short: Rust prints floats in full decimal, so 1e300
+    /// would take 300 digits and 4e-320 as many.
+    fn number(name: &'static str, value: f64, reason: impl Into<String>) -> ParamError {
+        let plain = value.to_string();
+        let value = if plain.len() > 16 { format!("{value:e}") } else { plain };
         ParamError { name, value, reason: reason.into() }
     }
 }

@@ -566,17 +566,16 @@ fn every_wall_follow_event_obeys_the_rules() {
             case(Rule::WallFollow, 0.3, Radius::Finite(1.0), 1e5, Geometry::Periodic { side: 12.0 }),
         ),
     ];
-    let mut totals = Tally::default();
+    let (mut corners, mut orbiting) = (0, 0);
     for (k, (name, params)) in cases.into_iter().enumerate() {
         let tally = referee_case(name, params, 900 + k as u64, 3, 15_000);
         assert!(tally.collisions > 0 && tally.exits > 0, "{name}: nothing refereed");
-        totals.collisions += tally.collisions;
-        totals.corners += tally.corners;
-        totals.orbiting += tally.orbiting;
+        corners += tally.corners;
+        orbiting += tally.orbiting;
     }
     // Every kind of ending was met and checked somewhere.
-    assert!(totals.corners > 10_000, "too few corners refereed: {}", totals.corners);
-    assert!(totals.orbiting > 0, "no eternal orbit refereed");
+    assert!(corners > 10_000, "too few corners refereed: {corners}");
+    assert!(orbiting > 0, "no eternal orbit refereed");
 }
 
 #[test]

@@ -130,8 +130,9 @@ impl Server {
                 if raw.trim().is_empty() {
                     return Err(ApiError::Transient(format!("the server URL file {} is empty", p.display())));
                 }
-                parse_server_url(&raw)
-                    .map_err(|e| ApiError::Transient(format!("{} holds {}: {e}", p.display(), quoted(&raw))))
+                parse_server_url(&raw).map_err(|e| {
+                    ApiError::Transient(format!("--server-file {} holds {}: {e}", p.display(), quoted(&raw)))
+                })
             }
         }
     }
@@ -140,15 +141,12 @@ impl Server {
     /// in the `--server-file`. A missing or empty file is fine: the coordinator may be
     /// restarting, and the calls wait for it.
     pub fn check(&self) -> Result<(), String> {
-        match self {
-            Server::Url(u) => parse_server_url(u).map(drop).map_err(|e| format!("--server {u}: {e}")),
-            Server::File(p) => match std::fs::read_to_string(p) {
-                Ok(raw) if !raw.trim().is_empty() => parse_server_url(&raw)
-                    .map(drop)
-                    .map_err(|e| format!("--server-file {} holds {}: {e}", p.display(), quoted(&raw))),
-                _ => Ok(()),
-            },
+        if let Server::File(p) = self
+            && std::fs::read_to_string(p).map_or(true, |raw| raw.trim().is_empty())
+        {
+            return Ok(());
         }
+        self.base_url().map(drop).map_err(|e| e.to_string())
     }
 }
 

@@ -143,10 +143,10 @@ fn real_main(args: Args) -> Result<()> {
     server.check().map_err(anyhow::Error::msg)?;
     let env = slurm::SlurmEnv::from_env();
     let threads = match args.threads {
-        Some(0) => bail!("--threads must be at least 1"),
-        // Far above any node's cores, far below where starting them takes seconds.
-        Some(n) if n > 1024 => bail!("--threads {n}: at most 1024 (one per core is fastest)"),
-        Some(n) => n,
+        Some(n) => {
+            schemas::check_threads("--threads", n).map_err(anyhow::Error::msg)?;
+            n
+        }
         None => env
             .cpus_per_task
             .map(|c| c as usize)

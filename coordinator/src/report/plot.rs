@@ -320,22 +320,20 @@ pub fn render<D: Drawing>(dir: &Path, name: &str, size: (u32, u32), d: &D) -> Re
 /// Renders `d` to one file, SVG or PNG by its extension.
 pub fn render_to<D: Drawing>(path: &Path, size: (u32, u32), d: &D) -> Result<()> {
     register_font();
-    // The backends report a file they cannot write only as a debug dump, at the end.
-    if matches!(path.extension().and_then(|e| e.to_str()), Some("svg" | "png")) {
-        std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    let ext = path.extension().and_then(|e| e.to_str());
+    if !matches!(ext, Some("svg" | "png")) {
+        anyhow::bail!("{}: the file name must end in .svg or .png", path.display());
     }
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("svg") => {
-            let area = SVGBackend::new(path, size).into_drawing_area();
-            d.draw(&area)?;
-            area.present().map_err(err)?;
-        }
-        Some("png") => {
-            let area = BitMapBackend::new(path, size).into_drawing_area();
-            d.draw(&area)?;
-            area.present().map_err(err)?;
-        }
-        _ => anyhow::bail!("{}: the file name must end in .svg or .png", path.display()),
+    // The backends report a file they cannot write only as a debug dump, at the end.
+    std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    if ext == Some("svg") {
+        let area = SVGBackend::new(path, size).into_drawing_area();
+        d.draw(&area)?;
+        area.present().map_err(err)?;
+    } else {
+        let area = BitMapBackend::new(path, size).into_drawing_area();
+        d.draw(&area)?;
+        area.present().map_err(err)?;
     }
     Ok(())
 }

@@ -1,0 +1,483 @@
+//! An experiment, not the simulator: how fast could a redesigned event loop be?
+//!
+//! The wall-follow model (MODEL.md) stripped to its arithmetic: polar angles in
+//! radians on the discs (a slide's duration is a subtraction, a corner's entry and
+//! continuation angles come from one `atan2` and one `acos`, as MODEL.md states
+//! them), and per-disc lists built once per disc (its corners, and every disc within
+//! 2R + 2 of it, which holds every disc a flight leaving it can hit), in a box of
+//! side 2000 whose discs are all generated up front. It keeps what costs time in
+//! the real loop (the double-double clock, the real MSD `Sampler` on the lag grid
+//! of a run of `--time`, a Delta draw per slide, the earliest-contact search with
+//! the annulus test and pseudo-angle keys) and leaves out what the product cannot:
+//! exact ties, roundoff contacts at corners, eternal orbits (a tracer on one stops),
+//! the infinite plane, checkpoints. Its MSD agrees with `meander simulate` within
+//! the error bars (BENCHMARKS.md), so its events are the model's events.
+//!
+//! With `--prebuilt` every disc's lists exist before the clock starts (a fully
+//! precomputed disorder, as fixed-box codes have); without, each disc's lists are
+//! built when the tracer first meets it (an exploring tracer, like `meander bench`).
+//!
+//! ```sh
+//! cargo run --release -p sim-core --example speed_floor -- [--prebuilt] \
+//!     [--density 0.3] [--radius 1] [--events 4000000] [--tracers 16] [--time 1e10]
+//! ```
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+use sim_core::MsdAccumulator;
+use sim_core::math::{Time, Vec2, atan2, pseudo_angle, sin_cos};
+use sim_core::observables::{Sampler, ensemble_rows};
+use sim_core::params::{Params, Radius, Rule};
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+use std::process::ExitCode;
+use std::time::Instant;
+
+const NONE: u32 = u32::MAX;
+const BOX_SIDE: f64 = 2000.0;
+const CELL: f64 = 2.0;
+
+/// Where a counter-clockwise slide on a disc meets a neighbour: the polar angle on
+/// this disc, and the one on the neighbour to continue from.
+#[derive(Clone, Copy)]
+struct Corner {
+    entry: f64,
+    continue_at: f64,
+    next: u32,
+}
+
+/// A disc a flight leaving the list's disc may hit.
+#[derive(Clone, Copy)]
+struct Candidate {
+    x: f64,
+    y: f64,
+    id: u32,
+}
+
+/// Where a disc's lists lie in the arenas (`corners_at == NONE`: not built yet).
+#[derive(Clone, Copy)]
+struct Lists {
+    corners_at: u32,
+    corners_len: u32,
+    candidates_at: u32,
+    candidates_len: u32,
+}
+
+const UNBUILT: Lists = Lists { corners_at: NONE, corners_len: 0, candidates_at: 0, candidates_len: 0 };
+
+struct World {
+    cells_per_side: i64,
+    radius: f64,
+    /// Disc centres in cell order, so that a cell's discs are contiguous.
+    x: Vec<f64>,
+    y: Vec<f64>,
+    cell_start: Vec<u32>,
+    lists: Vec<Lists>,
+    corners: Vec<Corner>,
+    candidates: Vec<Candidate>,
+    built: u64,
+}
+
+/// An angle brought into [0, 2 pi).
+#[inline(always)]
+fn wrap(angle: f64) -> f64 {
+    let a = angle - TAU * (angle * (1.0 / TAU)).floor();
+    if a >= TAU { a - TAU } else { a }
+}
+
+impl World {
+    fn new(seed: u64, density: f64, radius: f64) -> World {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let n = (density * BOX_SIDE * BOX_SIDE).round() as usize;
+        let cells_per_side = (BOX_SIDE / CELL).ceil() as i64;
+        let centres: Vec<(f64, f64)> =
+            (0..n).map(|_| (BOX_SIDE * rng.random::<f64>(), BOX_SIDE * rng.random::<f64>())).collect();
+        let cell_of = |(x, y): (f64, f64)| {
+            let last = cells_per_side - 1;
+            (((x / CELL) as i64).min(last) + ((y / CELL) as i64).min(last) * cells_per_side) as usize
+        };
+        let mut cell_start = vec![0u32; (cells_per_side * cells_per_side + 1) as usize];
+        for &c in &centres {
+            cell_start[cell_of(c) + 1] += 1;
+        }
+        for k in 1..cell_start.len() {
+            cell_start[k] += cell_start[k - 1];
+        }
+        let mut order = vec![0usize; n];
+        let mut next = cell_start.clone();
+        for (i, &c) in centres.iter().enumerate() {
+            let cell = cell_of(c);
+            order[next[cell] as usize] = i;
+            next[cell] += 1;
+        }
+        World {
+            cells_per_side,
+            radius,
+            x: order.iter().map(|&i| centres[i].0).collect(),
+            y: order.iter().map(|&i| centres[i].1).collect(),
+            cell_start,
+            lists: vec![UNBUILT; n],
+            corners: Vec::new(),
+            candidates: Vec::new(),
+            built: 0,
+        }
+    }
+
+    fn forget_lists(&mut self) {
+        self.lists.fill(UNBUILT);
+        self.corners.clear();
+        self.candidates.clear();
+    }
+
+    /// Every disc whose cell meets the square of half-side `reach` around (px, py).
+    fn for_discs_near(&self, px: f64, py: f64, reach: f64, mut visit: impl FnMut(u32)) {
+        let cell = |v: f64| ((v / CELL).floor() as i64).clamp(0, self.cells_per_side - 1);
+        for cy in cell(py - reach)..=cell(py + reach) {
+            for cx in cell(px - reach)..=cell(px + reach) {
+                let c = (cx + cy * self.cells_per_side) as usize;
+                for i in self.cell_start[c]..self.cell_start[c + 1] {
+                    visit(i)
+                }
+            }
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn build(&mut self, o: u32) {
+        self.built += 1;
+        let (ox, oy) = (self.x[o as usize], self.y[o as usize]);
+        let mut corners = std::mem::take(&mut self.corners);
+        let mut candidates = std::mem::take(&mut self.candidates);
+        let corners_at = corners.len() as u32;
+        self.for_discs_near(ox, oy, 2.0, |n| {
+            let (dx, dy) = (self.x[n as usize] - ox, self.y[n as usize] - oy);
+            let d2 = dx * dx + dy * dy;
+            if d2 < 4.0 && n != o {
+                let towards = atan2(dy, dx);
+                let half = libm::acos(0.5 * d2.sqrt());
+                corners.push(Corner { entry: wrap(towards - half), continue_at: wrap(towards + PI + half), next: n });
+            }
+        });
+        let candidates_at = candidates.len() as u32;
+        let reach = 2.0 * self.radius + 2.0;
+        self.for_discs_near(ox, oy, reach, |n| {
+            let (x, y) = (self.x[n as usize], self.y[n as usize]);
+            if (x - ox) * (x - ox) + (y - oy) * (y - oy) <= reach * reach {
+                candidates.push(Candidate { x, y, id: n });
+            }
+        });
+        self.lists[o as usize] = Lists {
+            corners_at,
+            corners_len: corners.len() as u32 - corners_at,
+            candidates_at,
+            candidates_len: candidates.len() as u32 - candidates_at,
+        };
+        self.corners = corners;
+        self.candidates = candidates;
+    }
+
+    #[inline(always)]
+    fn lists(&mut self, o: u32) -> Lists {
+        if self.lists[o as usize].corners_at == NONE {
+            self.build(o);
+        }
+        self.lists[o as usize]
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Segment {
+    /// On disc `o` from polar angle `from`; ends at a corner into `next` (continuing
+    /// at polar angle `end_angle` there) or, `next == NONE`, exits at `end_angle`.
+    Slide { o: u32, from: f64, theta: f64, next: u32, end_angle: f64 },
+    /// On the circle of centre `centre` from angle `psi0` around it; hits `hit` at
+    /// its polar angle `hit_angle`, moving along `theta_hit`.
+    Flight { centre: Vec2, psi0: f64, hit: u32, hit_angle: f64, theta_hit: f64 },
+    /// An orbit that meets nothing: the tracer stops (the product fast-forwards it).
+    Orbiting,
+}
+
+struct Swimmer {
+    segment: Segment,
+    t0: Time,
+    duration: f64,
+    rng: Pcg64,
+    delta_max: f64,
+    events: u64,
+    collisions: u64,
+    wall_time: f64,
+}
+
+/// The earliest entry into a candidate of the circle (centre `c`, radius `r`)
+/// starting at `c + r u0`: its pseudo-angle key, disc and entry direction from `c`.
+#[inline(always)]
+fn earliest_entry(candidates: &[Candidate], c: Vec2, u0: Vec2, r: f64) -> Option<(u32, Vec2)> {
+    let outer = (r + 1.0) * (r + 1.0);
+    let inner = if r > 1.0 { (r - 1.0) * (r - 1.0) } else { -1.0 };
+    let (mut best_key, mut best_id, mut best_w) = (f64::INFINITY, NONE, Vec2::new(0.0, 0.0));
+    for k in candidates {
+        let (dx, dy) = (k.x - c.x, k.y - c.y);
+        let d2 = dx * dx + dy * dy;
+        if (d2 <= outer) & (d2 >= inner) {
+            let d = d2.sqrt();
+            let cos_b = (r * r + d2 - 1.0) / (2.0 * r * d);
+            let sin_b = (1.0 - cos_b * cos_b).max(0.0).sqrt();
+            let (ex, ey) = (dx / d, dy / d);
+            let w = Vec2::new(ex * cos_b + ey * sin_b, -ex * sin_b + ey * cos_b);
+            let key = pseudo_angle(Vec2::new(w.dot(u0), u0.cross(w)));
+            // The start point itself (the departed disc grazed): not an entry.
+            let key = if key < 1e-9 { f64::INFINITY } else { key };
+            let better = key < best_key;
+            best_key = if better { key } else { best_key };
+            best_id = if better { k.id } else { best_id };
+            best_w = if better { w } else { best_w };
+        }
+    }
+    (best_id != NONE).then_some((best_id, best_w))
+}
+
+impl Swimmer {
+    fn start_slide(&mut self, world: &mut World, o: u32, from: f64, theta: f64) {
+        let delta = self.delta_max * (2.0 * self.rng.random::<f64>() - 1.0);
+        let target = wrap(theta - delta);
+        let ahead = |angle: f64| {
+            let d = angle - from;
+            d + if d < 0.0 { TAU } else { 0.0 }
+        };
+        let to_target = ahead(target);
+        let lists = world.lists(o);
+        let (mut first, mut first_k) = (f64::INFINITY, NONE);
+        let corners = &world.corners[lists.corners_at as usize..][..lists.corners_len as usize];
+        for (k, corner) in corners.iter().enumerate() {
+            let a = ahead(corner.entry);
+            let a = if a > TAU - 1e-10 { f64::INFINITY } else { a };
+            let better = a < first;
+            first = if better { a } else { first };
+            first_k = if better { k as u32 } else { first_k };
+        }
+        if first <= to_target {
+            let corner = corners[first_k as usize];
+            self.segment = Segment::Slide { o, from, theta, next: corner.next, end_angle: corner.continue_at };
+            self.duration = first;
+        } else {
+            self.segment = Segment::Slide { o, from, theta, next: NONE, end_angle: target };
+            self.duration = to_target;
+        }
+    }
+
+    fn start_flight(&mut self, world: &World, x: Vec2, theta: f64, candidates: &[Candidate]) {
+        let r = world.radius;
+        let (s, c) = sin_cos(theta);
+        let centre = Vec2::new(x.x - r * s, x.y + r * c);
+        let u0 = Vec2::new(s, -c);
+        let Some((hit, w)) = earliest_entry(candidates, centre, u0, r) else {
+            self.segment = Segment::Orbiting;
+            self.duration = f64::INFINITY;
+            return;
+        };
+        let turned = {
+            let a = atan2(u0.cross(w), w.dot(u0));
+            a + if a < 0.0 { TAU } else { 0.0 }
+        };
+        let p = centre + w * r;
+        let hit_angle = wrap(atan2(p.y - world.y[hit as usize], p.x - world.x[hit as usize]));
+        self.segment =
+            Segment::Flight { centre, psi0: theta - FRAC_PI_2, hit, hit_angle, theta_hit: wrap(theta + turned) };
+        self.duration = r * turned;
+    }
+
+    #[inline]
+    fn position(&self, world: &World, t: Time) -> Vec2 {
+        let dt = t.minus(self.t0);
+        match self.segment {
+            Segment::Slide { o, from, .. } => {
+                let (s, c) = sin_cos(from + dt);
+                Vec2::new(world.x[o as usize] + c, world.y[o as usize] + s)
+            }
+            Segment::Flight { centre, psi0, .. } => {
+                let (s, c) = sin_cos(psi0 + dt / world.radius);
+                Vec2::new(centre.x + world.radius * c, centre.y + world.radius * s)
+            }
+            Segment::Orbiting => Vec2::new(f64::NAN, f64::NAN),
+        }
+    }
+
+    fn next_event(&mut self, world: &mut World) {
+        self.events += 1;
+        match self.segment {
+            Segment::Slide { o, theta, next, end_angle, .. } => {
+                self.wall_time += self.duration;
+                if next != NONE {
+                    self.start_slide(world, next, end_angle, theta);
+                } else {
+                    let (s, c) = sin_cos(end_angle);
+                    let x = Vec2::new(world.x[o as usize] + c, world.y[o as usize] + s);
+                    let lists = world.lists(o);
+                    let candidates = std::mem::take(&mut world.candidates);
+                    let mine = &candidates[lists.candidates_at as usize..][..lists.candidates_len as usize];
+                    self.start_flight(world, x, theta, mine);
+                    world.candidates = candidates;
+                }
+            }
+            Segment::Flight { hit, hit_angle, theta_hit, .. } => {
+                self.collisions += 1;
+                self.start_slide(world, hit, hit_angle, theta_hit);
+            }
+            Segment::Orbiting => {}
+        }
+    }
+}
+
+struct Options {
+    density: f64,
+    radius: f64,
+    events: u64,
+    tracers: u64,
+    time: f64,
+    prebuilt: bool,
+    print_msd: bool,
+}
+
+fn parse_options() -> Result<Options, String> {
+    let mut o = Options {
+        density: 0.3,
+        radius: 1.0,
+        events: 4_000_000,
+        tracers: 16,
+        time: 1e10,
+        prebuilt: false,
+        print_msd: false,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(flag) = args.next() {
+        if flag == "--prebuilt" {
+            o.prebuilt = true;
+            continue;
+        }
+        if flag == "--msd" {
+            o.print_msd = true;
+            continue;
+        }
+        let value = args.next().ok_or(format!("{flag} needs a value"))?;
+        let number = || value.parse::<f64>().map_err(|_| format!("{flag} {value}: not a number"));
+        match flag.as_str() {
+            "--density" => o.density = number()?,
+            "--radius" => o.radius = number()?,
+            "--events" => o.events = number()? as u64,
+            "--tracers" => o.tracers = number()? as u64,
+            "--time" => o.time = number()?,
+            _ => return Err(format!("unknown flag {flag}: see the doc at the top of speed_floor.rs")),
+        }
+    }
+    if !(o.density > 0.01 && o.density <= 0.5) {
+        return Err(format!("--density {}: give 0.01 < n* <= 0.5 (the box holds n* x 4e6 discs)", o.density));
+    }
+    if !(o.radius >= 0.1 && o.radius <= 10.0) {
+        return Err(format!("--radius {}: give 0.1 <= R <= 10 (finite: this loop has no straight lines)", o.radius));
+    }
+    if o.tracers == 0 || o.tracers > 1024 || o.events < o.tracers || !(o.time > 1.0 && o.time <= 1e15) {
+        return Err("give --tracers from 1 to 1024, --events at least --tracers, and 1 < --time <= 1e15".into());
+    }
+    Ok(o)
+}
+
+fn main() -> ExitCode {
+    let o = match parse_options() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("speed_floor: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut world = World::new(12345, o.density, o.radius);
+    if o.prebuilt {
+        for disc in 0..world.x.len() as u32 {
+            world.build(disc);
+        }
+    }
+    let params = Params::new(Rule::WallFollow, o.density, Radius::Finite(o.radius), o.time);
+    let per_tracer = o.events / o.tracers;
+    let (mut events, mut seconds, mut sim_time, mut collisions, mut wall_time, mut built) = (0, 0.0, 0.0, 0, 0.0, 0);
+    let mut msd: Vec<MsdAccumulator> = Vec::new();
+    for k in 0..o.tracers {
+        if !o.prebuilt {
+            world.forget_lists();
+        }
+        world.built = 0;
+        let mut rng = Pcg64::seed_from_u64(1000 + k);
+        // Start in the void near the middle: tracers of a long run stay far from the
+        // walls of the box for the events asked of them.
+        let start = loop {
+            let p = Vec2::new(0.5 * BOX_SIDE + 50.0 * rng.random::<f64>(), 0.5 * BOX_SIDE + 50.0 * rng.random::<f64>());
+            let mut void = true;
+            world.for_discs_near(p.x, p.y, 1.0, |i| {
+                void &= (world.x[i as usize] - p.x).powi(2) + (world.y[i as usize] - p.y).powi(2) >= 1.0;
+            });
+            if void {
+                break p;
+            }
+        };
+        let theta = TAU * rng.random::<f64>();
+        let mut sampler = Sampler::new(&params, Time::ZERO);
+        let end = sampler.end();
+        let mut swimmer = Swimmer {
+            segment: Segment::Orbiting,
+            t0: Time::ZERO,
+            duration: 0.0,
+            rng,
+            delta_max: params.delta_max(),
+            events: 0,
+            collisions: 0,
+            wall_time: 0.0,
+        };
+        let mut first = Vec::new();
+        world.for_discs_near(start.x, start.y, 2.0 * o.radius + 1.0, |i| {
+            first.push(Candidate { x: world.x[i as usize], y: world.y[i as usize], id: i })
+        });
+        swimmer.start_flight(&world, start, theta, &first);
+        let started = Instant::now();
+        let mut last = Time::ZERO;
+        while swimmer.events < per_tracer && !matches!(swimmer.segment, Segment::Orbiting) {
+            let e = swimmer.t0.add_f64(swimmer.duration);
+            while let Some(t) = sampler.next_time() {
+                if !t.lt(e) {
+                    break;
+                }
+                let x = swimmer.position(&world, t);
+                sampler.record(x);
+            }
+            if !e.lt(end) {
+                break;
+            }
+            swimmer.next_event(&mut world);
+            swimmer.t0 = e;
+            last = e;
+        }
+        seconds += started.elapsed().as_secs_f64();
+        events += swimmer.events;
+        sim_time += last.to_f64();
+        collisions += swimmer.collisions;
+        wall_time += swimmer.wall_time;
+        built += world.built;
+        msd.push(sampler.ta.clone());
+    }
+    println!(
+        "n* {} R {}{}: {events} events in {seconds:.3} s: {:.3e} events/s, {:.1} ns/event; \
+         {:.3} events per unit time, {:.3} collisions per event, {:.3} list builds per event, wall-time fraction {:.3}",
+        o.density,
+        o.radius,
+        if o.prebuilt { " (prebuilt)" } else { "" },
+        events as f64 / seconds,
+        1e9 * seconds / events as f64,
+        events as f64 / sim_time,
+        collisions as f64 / events as f64,
+        built as f64 / events as f64,
+        wall_time / sim_time
+    );
+    if o.print_msd {
+        let groups: Vec<&MsdAccumulator> = msd.iter().collect();
+        for row in ensemble_rows(&groups).into_iter().filter(|r| r.count > 0) {
+            println!("{:.4e} {:.6e} {}", row.t, row.msd, row.msd_err.unwrap_or(f64::NAN));
+        }
+    }
+    ExitCode::SUCCESS
+}

@@ -12,18 +12,44 @@ use crate::db;
 use crate::folder;
 use crate::slurm_cmd::{RecordedJob, SlurmJobRecord};
 use crate::status_cmd::{ResultsDoc, StatusDoc, TaskCounts};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use sqlx::Connection;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+/// How long `GET /health` may take: the route does no work, so a live coordinator
+/// answers within milliseconds; one that accepts the connection and is still silent
+/// after this is stopped or stuck.
+const HEALTH_WAIT: Duration = Duration::from_secs(10);
+/// How long the other routes may take to start answering: building a large campaign's
+/// results document takes a while. Reads that stall for `READ_WAIT` fail, so a large
+/// answer that keeps arriving is never cut short.
+const ANSWER_WAIT: Duration = Duration::from_secs(300);
+const READ_WAIT: Duration = Duration::from_secs(60);
+/// How long a command waits for the holder of the folder's lock to answer or let go:
+/// a coordinator starting up (migrations, its URL not yet written), an `init
+/// --extend` or a `retry`.
+const LOCK_HOLDER_WAIT: Duration = Duration::from_secs(30);
+
 /// A client of a running coordinator (blocking; for the CLI).
 pub struct CoordinatorClient {
     agent: ureq::Agent,
     base: String,
     auth: String,
+}
+
+/// What answers at a coordinator's URL.
+enum Probe {
+    /// A coordinator: `GET /health` answered 200.
+    Answering,
+    /// Nothing listens there (refused, unreachable, no such host), or something
+    /// other than a coordinator answered.
+    Nobody,
+    /// The connection was accepted and no answer came in time: a coordinator that is
+    /// stopped (SIGSTOP, a suspended job or laptop) or stuck.
+    Silent(String),
 }
 
 impl CoordinatorClient {
@@ -33,31 +59,96 @@ impl CoordinatorClient {
         let base = if base.contains("://") { base.to_string() } else { format!("http://{base}") };
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
-            .timeout_global(Some(Duration::from_secs(30)))
             .timeout_connect(Some(Duration::from_secs(3)))
+            .timeout_send_request(Some(READ_WAIT))
+            .timeout_per_write(Some(READ_WAIT))
+            .timeout_recv_response(Some(ANSWER_WAIT))
+            .timeout_per_read(Some(READ_WAIT))
             .build()
             .into();
         CoordinatorClient { agent, base, auth: format!("Bearer {}", token.trim()) }
     }
 
-    /// The coordinator serving `dir`, if its URL file names one that answers.
+    /// How the campaign in `dir` must be reached: through the coordinator its URL
+    /// file names if that one answers; else, if nothing listens there and no process
+    /// holds the folder's lock, through its database. A coordinator that accepts
+    /// connections but does not answer, or a lock holder that neither answers nor
+    /// lets go within [`LOCK_HOLDER_WAIT`], is an error: the database is never opened
+    /// beside a live coordinator (DESIGN.md), which on NFS or Lustre could be on
+    /// another host.
     pub fn serving(dir: &Path) -> Result<Option<CoordinatorClient>> {
-        let Ok(url) = std::fs::read_to_string(dir.join(folder::URL_FILE)) else {
-            return Ok(None);
-        };
-        if url.trim().is_empty() {
-            return Ok(None);
+        let started = std::time::Instant::now();
+        let mut told = false;
+        loop {
+            let client = match std::fs::read_to_string(dir.join(folder::URL_FILE)) {
+                Ok(url) if !url.trim().is_empty() => Some(CoordinatorClient::new(&url, &folder::read_token(dir)?)),
+                _ => None,
+            };
+            let probe = client.as_ref().map_or(Probe::Nobody, |c| c.probe());
+            match (probe, client) {
+                (Probe::Answering, Some(c)) => return Ok(Some(c)),
+                (Probe::Silent(why), Some(c)) => bail!(
+                    "the coordinator at {} ({}) accepted the connection but did not answer within {} s ({why}): \
+                     it is stopped (SIGSTOP, a suspended job or laptop) or stuck, and campaign.db is not read beside \
+                     a live coordinator. Try again; resume it (kill -CONT) or stop it (kill) first; if no coordinator \
+                     runs there, delete {}",
+                    c.base,
+                    pid_note(dir),
+                    HEALTH_WAIT.as_secs(),
+                    dir.join(folder::URL_FILE).display()
+                ),
+                _ if !folder::lock_is_held(dir) => return Ok(None),
+                _ if started.elapsed() >= LOCK_HOLDER_WAIT => bail!(
+                    "a process holds {} ({}) but no coordinator answers at its URL: a coordinator still starting, or \
+                     an `init --extend` or a `retry` still running, after {} s; campaign.db is not opened beside it. \
+                     Try again once it has started or finished",
+                    dir.join(folder::LOCK_FILE).display(),
+                    pid_note(dir),
+                    LOCK_HOLDER_WAIT.as_secs()
+                ),
+                _ => {
+                    if !told {
+                        eprintln!(
+                            "meander: waiting (at most {} s) for the process holding {} to answer or finish",
+                            LOCK_HOLDER_WAIT.as_secs(),
+                            dir.join(folder::LOCK_FILE).display()
+                        );
+                        told = true;
+                    }
+                    std::thread::sleep(Duration::from_millis(250));
+                }
+            }
         }
-        let client = CoordinatorClient::new(&url, &folder::read_token(dir)?);
-        Ok(client.health().then_some(client))
     }
 
     pub fn base(&self) -> &str {
         &self.base
     }
 
+    /// Whether a coordinator answers `GET /health` (within [`HEALTH_WAIT`]).
     pub fn health(&self) -> bool {
-        self.agent.get(format!("{}/health", self.base)).call().is_ok_and(|r| r.status().as_u16() == 200)
+        matches!(self.probe(), Probe::Answering)
+    }
+
+    fn probe(&self) -> Probe {
+        let wait = Some(HEALTH_WAIT);
+        let resp = self
+            .agent
+            .get(format!("{}/health", self.base))
+            .config()
+            .timeout_send_request(wait)
+            .timeout_recv_response(wait)
+            .timeout_recv_body(wait)
+            .build()
+            .call();
+        use ureq::Timeout as T;
+        match resp {
+            Ok(r) if r.status().as_u16() == 200 => Probe::Answering,
+            Err(ureq::Error::Timeout(
+                t @ (T::SendRequest | T::SendBody | T::RecvResponse | T::RecvBody | T::PerRead | T::PerWrite),
+            )) => Probe::Silent(format!("{t:?} timed out")),
+            _ => Probe::Nobody,
+        }
     }
 
     pub fn get_json<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
@@ -70,6 +161,14 @@ impl CoordinatorClient {
         let url = format!("{}{path}", self.base);
         let resp = self.agent.post(&url).header("Authorization", &self.auth).send_json(body);
         answer(resp, &format!("POST {url}"))
+    }
+}
+
+/// "pid N" from the folder's pid file, for messages.
+fn pid_note(dir: &Path) -> String {
+    match std::fs::read_to_string(dir.join(folder::PID_FILE)) {
+        Ok(pid) if !pid.trim().is_empty() => format!("pid {} in {}", pid.trim(), dir.join(folder::PID_FILE).display()),
+        _ => "no pid file".to_owned(),
     }
 }
 

@@ -70,11 +70,31 @@ pub fn lock(dir: &Path) -> Result<FolderLock> {
         .write(true)
         .open(&path)
         .with_context(|| format!("cannot open {}", path.display()))?;
-    // SAFETY: flock on a file descriptor we own.
-    let rc = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-    if rc != 0 {
-        let pid = std::fs::read_to_string(dir.join(PID_FILE)).unwrap_or_default();
-        bail!("a coordinator is serving {} (pid {})", dir.display(), pid.trim());
+    // A few tries: `lock_is_held` takes the lock for an instant to look.
+    for attempt in 0.. {
+        // SAFETY: flock on a file descriptor we own.
+        if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+            break;
+        }
+        if attempt == 10 {
+            let pid = std::fs::read_to_string(dir.join(PID_FILE)).unwrap_or_default();
+            bail!("a coordinator is serving {} (pid {})", dir.display(), pid.trim());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
     }
     Ok(FolderLock(f))
+}
+
+/// Whether some process holds the folder's lock: a coordinator serving it, or an
+/// `init --extend` or a `retry` at work. It looks by taking a shared lock and
+/// dropping it at once (flock has no "test"), which [`lock`]'s retries absorb.
+pub fn lock_is_held(dir: &Path) -> bool {
+    let Ok(f) = File::open(dir.join(LOCK_FILE)) else {
+        return false;
+    };
+    // SAFETY: flock on a file descriptor we own; closing it releases the lock.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } == 0 {
+        return false;
+    }
+    std::io::Error::last_os_error().raw_os_error() == Some(libc::EWOULDBLOCK)
 }

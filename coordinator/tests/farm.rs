@@ -510,3 +510,87 @@ fn retry_queues_failed_tasks_again_from_their_checkpoints() {
     assert_eq!(resumed.task_id, 0);
     server.stop();
 }
+
+/// `status` (like `results` and `slurm`) never opens campaign.db beside a live
+/// coordinator (DESIGN.md: on NFS or Lustre it may run on another host). A stopped
+/// one, whose port the kernel still accepts connections on, is reported in one line
+/// after the health wait instead of read around; a process that holds the folder's
+/// lock while no coordinator answers is waited for, and reported if it neither
+/// answers nor lets go; once it lets go, or the coordinator is dead, the database is
+/// read.
+#[test]
+fn a_coordinator_that_does_not_answer_is_never_read_around() {
+    use std::os::unix::io::AsRawFd;
+    let dir = scratch("silent");
+    let camp = init(&dir, SPEC);
+    let c = camp.to_str().unwrap();
+    let mut server = Server::start(&camp, &[]);
+    let pid = server.child.id() as i32;
+    // SAFETY: signals to the child this test started.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let started = Instant::now();
+    let (code, out, err) = meander(&["status", "--dir", c, "--json"]);
+    let took = started.elapsed();
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    assert_ne!(code, 0, "a stopped coordinator's campaign was read: {out}");
+    assert!(err.contains("did not answer within 10 s") && err.contains("campaign.db is not read"), "{err}");
+    assert!(err.contains(&format!("pid {pid}")), "{err}");
+    assert!(took >= Duration::from_secs(9) && took < Duration::from_secs(30), "{took:?}");
+    // Resumed, it answers again.
+    let (code, out, err) = meander(&["status", "--dir", c, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("meander.status/1"), "{out}");
+
+    // Killed: its URL file stays, its port is closed and its lock released, so the
+    // database is read.
+    server.kill9();
+    assert!(camp.join("coordinator.url").exists());
+    assert_eq!(status_json(&camp)["tasks"]["queued"], 8);
+
+    // Another process holds the lock (as a coordinator starting up would): waited
+    // for, then read once it lets go...
+    let lock = std::fs::File::open(camp.join("coordinator.lock")).unwrap();
+    // SAFETY: flock on a file descriptor this test owns.
+    assert_eq!(unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) }, 0);
+    let started = Instant::now();
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
+        .args(["status", "--dir", c, "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_UN) };
+    let waited = status.wait_with_output().unwrap();
+    let (out, err) = (String::from_utf8_lossy(&waited.stdout), String::from_utf8_lossy(&waited.stderr));
+    assert!(waited.status.success(), "{err}");
+    assert!(err.contains("waiting (at most 30 s) for the process holding"), "{err}");
+    assert!(out.contains("meander.status/1") && started.elapsed() >= Duration::from_secs(2), "{out}");
+    // ... and reported if it does not.
+    assert_eq!(unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) }, 0);
+    let started = Instant::now();
+    let (code, out, err) = meander(&["status", "--dir", c, "--json"]);
+    let took = started.elapsed();
+    assert_ne!(code, 0, "read beside the lock holder: {out}");
+    assert!(err.contains("no coordinator answers at its URL") && err.contains("not opened beside it"), "{err}");
+    assert!(took >= Duration::from_secs(30) && took < Duration::from_secs(45), "{took:?}");
+    // A coordinator cannot start beside the holder either; once it lets go, it can.
+    let mut beside = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
+        .args(["serve", "--dir", c])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while beside.try_wait().unwrap().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = beside.kill();
+    let refused = beside.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("a coordinator is serving"), "{err}");
+    drop(lock);
+    let server = Server::start(&camp, &[]);
+    assert_eq!(status_json(&camp)["tasks"]["queued"], 8);
+    server.stop();
+}

@@ -3,23 +3,26 @@
 //! The wall-follow model (MODEL.md) stripped to its arithmetic: polar angles in
 //! radians on the discs (a slide's duration is a subtraction, a corner's entry and
 //! continuation angles come from one `atan2` and one `acos`, as MODEL.md states
-//! them), and per-disc lists built once per disc (its corners, and every disc within
-//! 2R + 2 of it, which holds every disc a flight leaving it can hit), in a box of
-//! side 2000 whose discs are all generated up front. It keeps what costs time in
-//! the real loop (the double-double clock, the real MSD `Sampler` on the lag grid
-//! of a run of `--time`, a Delta draw per slide, the earliest-contact search with
-//! the annulus test and pseudo-angle keys) and leaves out what the product cannot:
-//! exact ties, roundoff contacts at corners, eternal orbits (a tracer on one stops),
-//! the infinite plane, checkpoints. Its MSD agrees with `meander simulate` within
-//! the error bars (BENCHMARKS.md), so its events are the model's events.
+//! them), each disc's corner list built once, and a flight searched over the discs
+//! of the cells within R + 1 of its circle's centre, stored so that each row of cells
+//! is one contiguous slice. All discs of a square box (side `--box`) are generated
+//! before the clock starts, each tracer in a disorder of its own, as `meander
+//! simulate` does. It keeps what costs time in the real loop (the double-double
+//! clock, the real MSD `Sampler` on the lag grid of a run of `--time`, a Delta draw
+//! per slide, the earliest-contact search with the annulus test and pseudo-angle
+//! keys, eternal orbits finished analytically) and leaves out what the product
+//! cannot: exact ties, roundoff contacts at corners, the infinite plane (a tracer
+//! that comes near the box's edge stops there, and is counted), checkpoints. Its MSD
+//! agrees with `meander simulate` within the error bars (BENCHMARKS.md), so its
+//! events are the model's events.
 //!
-//! With `--prebuilt` every disc's lists exist before the clock starts (a fully
-//! precomputed disorder, as fixed-box codes have); without, each disc's lists are
+//! With `--prebuilt` every corner list exists before the clock starts (a fully
+//! precomputed disorder, as fixed-box C++ codes have); without, a disc's list is
 //! built when the tracer first meets it (an exploring tracer, like `meander bench`).
 //!
 //! ```sh
-//! cargo run --release -p sim-core --example speed_floor -- [--prebuilt] \
-//!     [--density 0.3] [--radius 1] [--events 4000000] [--tracers 16] [--time 1e10]
+//! cargo run --release -p sim-core --example speed_floor -- [--prebuilt] [--msd] \
+//!     [--density 0.3] [--radius 1] [--events 4000000] [--tracers 16] [--time 1e10] [--box 2000]
 //! ```
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
@@ -32,7 +35,6 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 const NONE: u32 = u32::MAX;
-const BOX_SIDE: f64 = 2000.0;
 const CELL: f64 = 2.0;
 
 /// Where a counter-clockwise slide on a disc meets a neighbour: the polar angle on
@@ -44,35 +46,26 @@ struct Corner {
     next: u32,
 }
 
-/// A disc a flight leaving the list's disc may hit.
+/// Where a disc's corner list lies in the arena (`at == NONE`: not built yet).
 #[derive(Clone, Copy)]
-struct Candidate {
-    x: f64,
-    y: f64,
-    id: u32,
+struct Span {
+    at: u32,
+    len: u32,
 }
 
-/// Where a disc's lists lie in the arenas (`corners_at == NONE`: not built yet).
-#[derive(Clone, Copy)]
-struct Lists {
-    corners_at: u32,
-    corners_len: u32,
-    candidates_at: u32,
-    candidates_len: u32,
-}
-
-const UNBUILT: Lists = Lists { corners_at: NONE, corners_len: 0, candidates_at: 0, candidates_len: 0 };
+const UNBUILT: Span = Span { at: NONE, len: 0 };
 
 struct World {
+    side: f64,
     cells_per_side: i64,
     radius: f64,
-    /// Disc centres in cell order, so that a cell's discs are contiguous.
+    /// Disc centres in cell order, row by row, so that the discs of a row of cells
+    /// are one contiguous slice.
     x: Vec<f64>,
     y: Vec<f64>,
     cell_start: Vec<u32>,
-    lists: Vec<Lists>,
+    lists: Vec<Span>,
     corners: Vec<Corner>,
-    candidates: Vec<Candidate>,
     built: u64,
 }
 
@@ -84,12 +77,12 @@ fn wrap(angle: f64) -> f64 {
 }
 
 impl World {
-    fn new(seed: u64, density: f64, radius: f64) -> World {
+    fn new(seed: u64, density: f64, radius: f64, side: f64) -> World {
         let mut rng = Pcg64::seed_from_u64(seed);
-        let n = (density * BOX_SIDE * BOX_SIDE).round() as usize;
-        let cells_per_side = (BOX_SIDE / CELL).ceil() as i64;
+        let n = (density * side * side).round() as usize;
+        let cells_per_side = (side / CELL).ceil() as i64;
         let centres: Vec<(f64, f64)> =
-            (0..n).map(|_| (BOX_SIDE * rng.random::<f64>(), BOX_SIDE * rng.random::<f64>())).collect();
+            (0..n).map(|_| (side * rng.random::<f64>(), side * rng.random::<f64>())).collect();
         let cell_of = |(x, y): (f64, f64)| {
             let last = cells_per_side - 1;
             (((x / CELL) as i64).min(last) + ((y / CELL) as i64).min(last) * cells_per_side) as usize
@@ -109,6 +102,7 @@ impl World {
             next[cell] += 1;
         }
         World {
+            side,
             cells_per_side,
             radius,
             x: order.iter().map(|&i| centres[i].0).collect(),
@@ -116,28 +110,29 @@ impl World {
             cell_start,
             lists: vec![UNBUILT; n],
             corners: Vec::new(),
-            candidates: Vec::new(),
             built: 0,
         }
     }
 
-    fn forget_lists(&mut self) {
-        self.lists.fill(UNBUILT);
-        self.corners.clear();
-        self.candidates.clear();
-    }
-
-    /// Every disc whose cell meets the square of half-side `reach` around (px, py).
+    /// Every disc whose cell meets the square of half-side `reach` around (px, py):
+    /// one contiguous run of discs per row of cells.
+    #[inline(always)]
     fn for_discs_near(&self, px: f64, py: f64, reach: f64, mut visit: impl FnMut(u32)) {
         let cell = |v: f64| ((v / CELL).floor() as i64).clamp(0, self.cells_per_side - 1);
+        let (x0, x1) = (cell(px - reach), cell(px + reach));
         for cy in cell(py - reach)..=cell(py + reach) {
-            for cx in cell(px - reach)..=cell(px + reach) {
-                let c = (cx + cy * self.cells_per_side) as usize;
-                for i in self.cell_start[c]..self.cell_start[c + 1] {
-                    visit(i)
-                }
+            let row = cy * self.cells_per_side;
+            for i in self.cell_start[(row + x0) as usize]..self.cell_start[(row + x1 + 1) as usize] {
+                visit(i)
             }
         }
+    }
+
+    /// Whether a tracer on disc or circle centre `c` is near enough the box's edge to
+    /// miss discs beyond it.
+    fn near_edge(&self, c: Vec2) -> bool {
+        let margin = 2.0 * self.radius + 4.0;
+        !(c.x > margin && c.y > margin && c.x < self.side - margin && c.y < self.side - margin)
     }
 
     #[cold]
@@ -146,8 +141,7 @@ impl World {
         self.built += 1;
         let (ox, oy) = (self.x[o as usize], self.y[o as usize]);
         let mut corners = std::mem::take(&mut self.corners);
-        let mut candidates = std::mem::take(&mut self.candidates);
-        let corners_at = corners.len() as u32;
+        let at = corners.len() as u32;
         self.for_discs_near(ox, oy, 2.0, |n| {
             let (dx, dy) = (self.x[n as usize] - ox, self.y[n as usize] - oy);
             let d2 = dx * dx + dy * dy;
@@ -157,27 +151,13 @@ impl World {
                 corners.push(Corner { entry: wrap(towards - half), continue_at: wrap(towards + PI + half), next: n });
             }
         });
-        let candidates_at = candidates.len() as u32;
-        let reach = 2.0 * self.radius + 2.0;
-        self.for_discs_near(ox, oy, reach, |n| {
-            let (x, y) = (self.x[n as usize], self.y[n as usize]);
-            if (x - ox) * (x - ox) + (y - oy) * (y - oy) <= reach * reach {
-                candidates.push(Candidate { x, y, id: n });
-            }
-        });
-        self.lists[o as usize] = Lists {
-            corners_at,
-            corners_len: corners.len() as u32 - corners_at,
-            candidates_at,
-            candidates_len: candidates.len() as u32 - candidates_at,
-        };
+        self.lists[o as usize] = Span { at, len: corners.len() as u32 - at };
         self.corners = corners;
-        self.candidates = candidates;
     }
 
     #[inline(always)]
-    fn lists(&mut self, o: u32) -> Lists {
-        if self.lists[o as usize].corners_at == NONE {
+    fn corner_list(&mut self, o: u32) -> Span {
+        if self.lists[o as usize].at == NONE {
             self.build(o);
         }
         self.lists[o as usize]
@@ -192,8 +172,10 @@ enum Segment {
     /// On the circle of centre `centre` from angle `psi0` around it; hits `hit` at
     /// its polar angle `hit_angle`, moving along `theta_hit`.
     Flight { centre: Vec2, psi0: f64, hit: u32, hit_angle: f64, theta_hit: f64 },
-    /// An orbit that meets nothing: the tracer stops (the product fast-forwards it).
-    Orbiting,
+    /// A circle that meets nothing: orbited for ever (finished analytically).
+    Orbiting { centre: Vec2, psi0: f64 },
+    /// Not started yet, or stopped near the box's edge.
+    Stopped,
 }
 
 struct Swimmer {
@@ -207,15 +189,16 @@ struct Swimmer {
     wall_time: f64,
 }
 
-/// The earliest entry into a candidate of the circle (centre `c`, radius `r`)
-/// starting at `c + r u0`: its pseudo-angle key, disc and entry direction from `c`.
+/// The earliest entry into a disc of the circle (centre `c`, radius `r`) starting at
+/// `c + r u0`, by pseudo-angle key along it: the disc and the entry direction from
+/// `c`. Only discs centred within r + 1 of `c` can be met.
 #[inline(always)]
-fn earliest_entry(candidates: &[Candidate], c: Vec2, u0: Vec2, r: f64) -> Option<(u32, Vec2)> {
+fn earliest_entry(world: &World, c: Vec2, u0: Vec2, r: f64) -> Option<(u32, Vec2)> {
     let outer = (r + 1.0) * (r + 1.0);
     let inner = if r > 1.0 { (r - 1.0) * (r - 1.0) } else { -1.0 };
     let (mut best_key, mut best_id, mut best_w) = (f64::INFINITY, NONE, Vec2::new(0.0, 0.0));
-    for k in candidates {
-        let (dx, dy) = (k.x - c.x, k.y - c.y);
+    world.for_discs_near(c.x, c.y, r + 1.0, |i| {
+        let (dx, dy) = (world.x[i as usize] - c.x, world.y[i as usize] - c.y);
         let d2 = dx * dx + dy * dy;
         if (d2 <= outer) & (d2 >= inner) {
             let d = d2.sqrt();
@@ -228,10 +211,10 @@ fn earliest_entry(candidates: &[Candidate], c: Vec2, u0: Vec2, r: f64) -> Option
             let key = if key < 1e-9 { f64::INFINITY } else { key };
             let better = key < best_key;
             best_key = if better { key } else { best_key };
-            best_id = if better { k.id } else { best_id };
+            best_id = if better { i } else { best_id };
             best_w = if better { w } else { best_w };
         }
-    }
+    });
     (best_id != NONE).then_some((best_id, best_w))
 }
 
@@ -244,9 +227,9 @@ impl Swimmer {
             d + if d < 0.0 { TAU } else { 0.0 }
         };
         let to_target = ahead(target);
-        let lists = world.lists(o);
+        let list = world.corner_list(o);
         let (mut first, mut first_k) = (f64::INFINITY, NONE);
-        let corners = &world.corners[lists.corners_at as usize..][..lists.corners_len as usize];
+        let corners = &world.corners[list.at as usize..][..list.len as usize];
         for (k, corner) in corners.iter().enumerate() {
             let a = ahead(corner.entry);
             let a = if a > TAU - 1e-10 { f64::INFINITY } else { a };
@@ -264,13 +247,13 @@ impl Swimmer {
         }
     }
 
-    fn start_flight(&mut self, world: &World, x: Vec2, theta: f64, candidates: &[Candidate]) {
+    fn start_flight(&mut self, world: &World, x: Vec2, theta: f64) {
         let r = world.radius;
         let (s, c) = sin_cos(theta);
         let centre = Vec2::new(x.x - r * s, x.y + r * c);
         let u0 = Vec2::new(s, -c);
-        let Some((hit, w)) = earliest_entry(candidates, centre, u0, r) else {
-            self.segment = Segment::Orbiting;
+        let Some((hit, w)) = earliest_entry(world, centre, u0, r) else {
+            self.segment = Segment::Orbiting { centre, psi0: theta - FRAC_PI_2 };
             self.duration = f64::INFINITY;
             return;
         };
@@ -293,11 +276,20 @@ impl Swimmer {
                 let (s, c) = sin_cos(from + dt);
                 Vec2::new(world.x[o as usize] + c, world.y[o as usize] + s)
             }
-            Segment::Flight { centre, psi0, .. } => {
+            Segment::Flight { centre, psi0, .. } | Segment::Orbiting { centre, psi0 } => {
                 let (s, c) = sin_cos(psi0 + dt / world.radius);
                 Vec2::new(centre.x + world.radius * c, centre.y + world.radius * s)
             }
-            Segment::Orbiting => Vec2::new(f64::NAN, f64::NAN),
+            Segment::Stopped => Vec2::new(f64::NAN, f64::NAN),
+        }
+    }
+
+    /// The centre of the disc or circle the tracer is on.
+    fn centre(&self, world: &World) -> Vec2 {
+        match self.segment {
+            Segment::Slide { o, .. } => Vec2::new(world.x[o as usize], world.y[o as usize]),
+            Segment::Flight { centre, .. } | Segment::Orbiting { centre, .. } => centre,
+            Segment::Stopped => Vec2::new(f64::NAN, f64::NAN),
         }
     }
 
@@ -311,18 +303,14 @@ impl Swimmer {
                 } else {
                     let (s, c) = sin_cos(end_angle);
                     let x = Vec2::new(world.x[o as usize] + c, world.y[o as usize] + s);
-                    let lists = world.lists(o);
-                    let candidates = std::mem::take(&mut world.candidates);
-                    let mine = &candidates[lists.candidates_at as usize..][..lists.candidates_len as usize];
-                    self.start_flight(world, x, theta, mine);
-                    world.candidates = candidates;
+                    self.start_flight(world, x, theta);
                 }
             }
             Segment::Flight { hit, hit_angle, theta_hit, .. } => {
                 self.collisions += 1;
                 self.start_slide(world, hit, hit_angle, theta_hit);
             }
-            Segment::Orbiting => {}
+            Segment::Orbiting { .. } | Segment::Stopped => {}
         }
     }
 }
@@ -333,6 +321,7 @@ struct Options {
     events: u64,
     tracers: u64,
     time: f64,
+    side: f64,
     prebuilt: bool,
     print_msd: bool,
 }
@@ -344,6 +333,7 @@ fn parse_options() -> Result<Options, String> {
         events: 4_000_000,
         tracers: 16,
         time: 1e10,
+        side: 2000.0,
         prebuilt: false,
         print_msd: false,
     };
@@ -365,11 +355,15 @@ fn parse_options() -> Result<Options, String> {
             "--events" => o.events = number()? as u64,
             "--tracers" => o.tracers = number()? as u64,
             "--time" => o.time = number()?,
+            "--box" => o.side = number()?,
             _ => return Err(format!("unknown flag {flag}: see the doc at the top of speed_floor.rs")),
         }
     }
     if !(o.density > 0.01 && o.density <= 0.5) {
-        return Err(format!("--density {}: give 0.01 < n* <= 0.5 (the box holds n* x 4e6 discs)", o.density));
+        return Err(format!("--density {}: give 0.01 < n* <= 0.5", o.density));
+    }
+    if !(o.side >= 100.0 && o.density * o.side * o.side <= 1e8) {
+        return Err(format!("--box {}: give a side of at least 100 and at most 1e8 discs (n* L^2)", o.side));
     }
     if !(o.radius >= 0.1 && o.radius <= 10.0) {
         return Err(format!("--radius {}: give 0.1 <= R <= 10 (finite: this loop has no straight lines)", o.radius));
@@ -388,26 +382,23 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let mut world = World::new(12345, o.density, o.radius);
-    if o.prebuilt {
-        for disc in 0..world.x.len() as u32 {
-            world.build(disc);
-        }
-    }
     let params = Params::new(Rule::WallFollow, o.density, Radius::Finite(o.radius), o.time);
     let per_tracer = o.events / o.tracers;
     let (mut events, mut seconds, mut sim_time, mut collisions, mut wall_time, mut built) = (0, 0.0, 0.0, 0, 0.0, 0);
+    let (mut orbiting, mut stopped) = (0, 0);
     let mut msd: Vec<MsdAccumulator> = Vec::new();
     for k in 0..o.tracers {
-        if !o.prebuilt {
-            world.forget_lists();
+        let mut world = World::new(12345 + k, o.density, o.radius, o.side);
+        if o.prebuilt {
+            for disc in 0..world.x.len() as u32 {
+                world.build(disc);
+            }
+            world.built = 0;
         }
-        world.built = 0;
         let mut rng = Pcg64::seed_from_u64(1000 + k);
-        // Start in the void near the middle: tracers of a long run stay far from the
-        // walls of the box for the events asked of them.
+        let middle = 0.5 * o.side;
         let start = loop {
-            let p = Vec2::new(0.5 * BOX_SIDE + 50.0 * rng.random::<f64>(), 0.5 * BOX_SIDE + 50.0 * rng.random::<f64>());
+            let p = Vec2::new(middle + 50.0 * rng.random::<f64>(), middle + 50.0 * rng.random::<f64>());
             let mut void = true;
             world.for_discs_near(p.x, p.y, 1.0, |i| {
                 void &= (world.x[i as usize] - p.x).powi(2) + (world.y[i as usize] - p.y).powi(2) >= 1.0;
@@ -420,7 +411,7 @@ fn main() -> ExitCode {
         let mut sampler = Sampler::new(&params, Time::ZERO);
         let end = sampler.end();
         let mut swimmer = Swimmer {
-            segment: Segment::Orbiting,
+            segment: Segment::Stopped,
             t0: Time::ZERO,
             duration: 0.0,
             rng,
@@ -429,14 +420,21 @@ fn main() -> ExitCode {
             collisions: 0,
             wall_time: 0.0,
         };
-        let mut first = Vec::new();
-        world.for_discs_near(start.x, start.y, 2.0 * o.radius + 1.0, |i| {
-            first.push(Candidate { x: world.x[i as usize], y: world.y[i as usize], id: i })
-        });
-        swimmer.start_flight(&world, start, theta, &first);
+        swimmer.start_flight(&world, start, theta);
         let started = Instant::now();
         let mut last = Time::ZERO;
-        while swimmer.events < per_tracer && !matches!(swimmer.segment, Segment::Orbiting) {
+        while swimmer.events < per_tracer {
+            if let Segment::Orbiting { .. } = swimmer.segment {
+                sampler.finish_on_orbit(swimmer.t0, |t| swimmer.position(&world, t));
+                orbiting += 1;
+                last = swimmer.t0;
+                break;
+            }
+            if world.near_edge(swimmer.centre(&world)) {
+                swimmer.segment = Segment::Stopped;
+                stopped += 1;
+                break;
+            }
             let e = swimmer.t0.add_f64(swimmer.duration);
             while let Some(t) = sampler.next_time() {
                 if !t.lt(e) {
@@ -446,6 +444,7 @@ fn main() -> ExitCode {
                 sampler.record(x);
             }
             if !e.lt(end) {
+                last = end;
                 break;
             }
             swimmer.next_event(&mut world);
@@ -462,7 +461,8 @@ fn main() -> ExitCode {
     }
     println!(
         "n* {} R {}{}: {events} events in {seconds:.3} s: {:.3e} events/s, {:.1} ns/event; \
-         {:.3} events per unit time, {:.3} collisions per event, {:.3} list builds per event, wall-time fraction {:.3}",
+         {:.3} events per unit time, {:.3} collisions per event, {:.3} list builds per event, \
+         wall-time fraction {:.3}; {orbiting} tracer(s) orbiting for ever, {stopped} stopped near the box's edge",
         o.density,
         o.radius,
         if o.prebuilt { " (prebuilt)" } else { "" },

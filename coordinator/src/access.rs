@@ -55,15 +55,21 @@ enum Probe {
 impl CoordinatorClient {
     /// A client of the coordinator at `url` (with or without `http://`).
     pub fn new(url: &str, token: &str) -> CoordinatorClient {
+        Self::with_waits(url, token, ANSWER_WAIT, READ_WAIT)
+    }
+
+    /// As [`CoordinatorClient::new`], with the wait for an answer to start and the
+    /// wait for each read or write given (for tests).
+    fn with_waits(url: &str, token: &str, answer: Duration, read: Duration) -> CoordinatorClient {
         let base = url.trim().trim_end_matches('/');
         let base = if base.contains("://") { base.to_string() } else { format!("http://{base}") };
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
             .timeout_connect(Some(Duration::from_secs(3)))
-            .timeout_send_request(Some(READ_WAIT))
-            .timeout_per_write(Some(READ_WAIT))
-            .timeout_recv_response(Some(ANSWER_WAIT))
-            .timeout_per_read(Some(READ_WAIT))
+            .timeout_send_request(Some(read))
+            .timeout_per_write(Some(read))
+            .timeout_recv_response(Some(answer))
+            .timeout_per_read(Some(read))
             .build()
             .into();
         CoordinatorClient { agent, base, auth: format!("Bearer {}", token.trim()) }
@@ -344,5 +350,54 @@ mod tests {
             format!("GET {url}/v1/results: HTTP 404: no such route (see schemas::wire for the API)")
         );
         serve.join().expect("server");
+    }
+
+    /// A server that answers one request with `body`, sending its bytes in `pieces`
+    /// parts `gap` apart, and waits `stall` before the last part.
+    fn trickling_server(body: String, pieces: usize, gap: Duration, stall: Duration) -> String {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        let addr = listener.local_addr().expect("address");
+        std::thread::spawn(move || {
+            let (mut stream, _) = listener.accept().expect("accept");
+            let mut reader = BufReader::new(stream.try_clone().expect("clone"));
+            let mut line = String::new();
+            while reader.read_line(&mut line).expect("request") > 0 && line != "\r\n" {
+                line.clear();
+            }
+            let head =
+                format!("HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n", body.len());
+            let _ = stream.write_all(head.as_bytes());
+            let size = body.len().div_ceil(pieces);
+            for (k, part) in body.as_bytes().chunks(size).enumerate() {
+                std::thread::sleep(if k + 1 == pieces { stall } else { gap });
+                if stream.write_all(part).and_then(|()| stream.flush()).is_err() {
+                    return;
+                }
+            }
+        });
+        format!("http://{addr}")
+    }
+
+    #[test]
+    fn an_answer_that_keeps_arriving_is_not_cut_and_one_that_stalls_is() {
+        // Waits of 1 s: a document sent in 8 parts 0.5 s apart (4 s in all, four
+        // times the waits) arrives whole; one whose last part stalls for 3 s fails,
+        // one wait into the stall.
+        let tasks = TaskCounts { queued: 3, running: 2, done: 7, failed: 1 };
+        let body = serde_json::to_string(&tasks).expect("json");
+        let wait = Duration::from_secs(1);
+        let gap = Duration::from_millis(500);
+        let url = trickling_server(body.clone(), 8, gap, gap);
+        let started = std::time::Instant::now();
+        let got = CoordinatorClient::with_waits(&url, "t", wait, wait).get_json::<TaskCounts>("/v1/task-counts");
+        assert_eq!(got.expect("a slow but moving answer"), tasks);
+        assert!(started.elapsed() >= Duration::from_millis(3500), "{:?}", started.elapsed());
+        let url = trickling_server(body, 8, gap, Duration::from_secs(3));
+        let started = std::time::Instant::now();
+        let e = CoordinatorClient::with_waits(&url, "t", wait, wait).get_json::<TaskCounts>("/v1/task-counts");
+        assert!(e.is_err(), "a stalled answer was accepted");
+        // It fails one wait into the stall (3.5 s + 1 s), not when the stall ends (6.5 s).
+        let took = started.elapsed();
+        assert!(took >= Duration::from_millis(4000) && took < Duration::from_millis(5500), "{took:?}");
     }
 }

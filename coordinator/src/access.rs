@@ -23,11 +23,15 @@ use std::time::Duration;
 /// answers within milliseconds; one that accepts the connection and is still silent
 /// after this is stopped or stuck.
 const HEALTH_WAIT: Duration = Duration::from_secs(10);
-/// How long the other routes may take to start answering: building a large campaign's
-/// results document takes a while. Reads that stall for `READ_WAIT` fail, so a large
-/// answer that keeps arriving is never cut short.
-const ANSWER_WAIT: Duration = Duration::from_secs(300);
-const READ_WAIT: Duration = Duration::from_secs(60);
+/// How long any read of an answer may wait for bytes: the other routes' answers
+/// start only once the whole document is built, which for a large campaign's
+/// results takes a while (and ureq's per-read limit also bounds the wait for the
+/// headers). There is no limit on the whole, so a large answer that keeps arriving
+/// is never cut short; a coordinator that is silent altogether is caught by
+/// [`HEALTH_WAIT`] first.
+const READ_WAIT: Duration = Duration::from_secs(300);
+/// How long sending a request may stall.
+const WRITE_WAIT: Duration = Duration::from_secs(60);
 /// How long a command waits for the holder of the folder's lock to answer or let go:
 /// a coordinator starting up (migrations, its URL not yet written), an `init
 /// --extend` or a `retry`.
@@ -55,20 +59,20 @@ enum Probe {
 impl CoordinatorClient {
     /// A client of the coordinator at `url` (with or without `http://`).
     pub fn new(url: &str, token: &str) -> CoordinatorClient {
-        Self::with_waits(url, token, ANSWER_WAIT, READ_WAIT)
+        Self::with_waits(url, token, READ_WAIT, WRITE_WAIT)
     }
 
-    /// As [`CoordinatorClient::new`], with the wait for an answer to start and the
-    /// wait for each read or write given (for tests).
-    fn with_waits(url: &str, token: &str, answer: Duration, read: Duration) -> CoordinatorClient {
+    /// As [`CoordinatorClient::new`], with the waits for each read (the answer's
+    /// start included) and each write given (for tests).
+    fn with_waits(url: &str, token: &str, read: Duration, write: Duration) -> CoordinatorClient {
         let base = url.trim().trim_end_matches('/');
         let base = if base.contains("://") { base.to_string() } else { format!("http://{base}") };
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
             .timeout_connect(Some(Duration::from_secs(3)))
-            .timeout_send_request(Some(read))
-            .timeout_per_write(Some(read))
-            .timeout_recv_response(Some(answer))
+            .timeout_send_request(Some(write))
+            .timeout_per_write(Some(write))
+            .timeout_recv_response(Some(read))
             .timeout_per_read(Some(read))
             .build()
             .into();
@@ -93,16 +97,21 @@ impl CoordinatorClient {
             let probe = client.as_ref().map_or(Probe::Nobody, |c| c.probe());
             match (probe, client) {
                 (Probe::Answering, Some(c)) => return Ok(Some(c)),
-                (Probe::Silent(why), Some(c)) => bail!(
-                    "the coordinator at {} ({}) accepted the connection but did not answer within {} s ({why}): \
+                // A coordinator that runs has its pid file (removed when it stops) or
+                // its lock: a silent program on a stale URL's port without either is
+                // not one.
+                (Probe::Silent(why), Some(c)) if dir.join(folder::PID_FILE).exists() || folder::lock_is_held(dir) => {
+                    bail!(
+                        "the coordinator at {} ({}) accepted the connection but did not answer within {} s ({why}): \
                      it is stopped (SIGSTOP, a suspended job or laptop) or stuck, and campaign.db is not read beside \
                      a live coordinator. Try again; resume it (kill -CONT) or stop it (kill) first; if no coordinator \
                      runs there, delete {}",
-                    c.base,
-                    pid_note(dir),
-                    HEALTH_WAIT.as_secs(),
-                    dir.join(folder::URL_FILE).display()
-                ),
+                        c.base,
+                        pid_note(dir),
+                        HEALTH_WAIT.as_secs(),
+                        dir.join(folder::URL_FILE).display()
+                    )
+                }
                 _ if !folder::lock_is_held(dir) => return Ok(None),
                 _ if started.elapsed() >= LOCK_HOLDER_WAIT => bail!(
                     "a process holds {} ({}) but no coordinator answers at its URL: a coordinator still starting, or \
@@ -367,9 +376,10 @@ mod tests {
             let head =
                 format!("HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n", body.len());
             let _ = stream.write_all(head.as_bytes());
-            let size = body.len().div_ceil(pieces);
-            for (k, part) in body.as_bytes().chunks(size).enumerate() {
-                std::thread::sleep(if k + 1 == pieces { stall } else { gap });
+            let parts: Vec<&[u8]> = body.as_bytes().chunks(body.len().div_ceil(pieces)).collect();
+            assert_eq!(parts.len(), pieces, "a body of {} bytes in {pieces} parts", body.len());
+            for (k, part) in parts.iter().enumerate() {
+                std::thread::sleep(if k + 1 == parts.len() { stall } else { gap });
                 if stream.write_all(part).and_then(|()| stream.flush()).is_err() {
                     return;
                 }

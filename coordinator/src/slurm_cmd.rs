@@ -366,7 +366,9 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
         }
     }
     if !a.dry_run && !dir.join(folder::URL_FILE).exists() {
-        let recorded = CampaignAccess::Database(dir.join(db::DB_FILE)).recorded_jobs()?;
+        // Through `for_folder` even without a URL file: a coordinator job that has just
+        // started holds the folder's lock before it writes its URL.
+        let recorded = CampaignAccess::for_folder(&dir)?.recorded_jobs()?;
         if !coordinator_job_active(&recorded, slurm) {
             bail!(
                 "{} is missing: no coordinator is serving this campaign; start `meander serve --dir {}` first, or `meander slurm coordinator --dir {} --time ...`",

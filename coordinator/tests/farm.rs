@@ -516,8 +516,9 @@ fn retry_queues_failed_tasks_again_from_their_checkpoints() {
 /// one, whose port the kernel still accepts connections on, is reported in one line
 /// after the health wait instead of read around; a process that holds the folder's
 /// lock while no coordinator answers is waited for, and reported if it neither
-/// answers nor lets go; once it lets go, or the coordinator is dead, the database is
-/// read.
+/// answers nor lets go (`slurm submit` without a URL file too); once it lets go, or
+/// the coordinator is dead, or a program that never answers took a cleanly stopped
+/// coordinator's port, the database is read.
 #[test]
 fn a_coordinator_that_does_not_answer_is_never_read_around() {
     use std::os::unix::io::AsRawFd;
@@ -574,6 +575,36 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     assert_ne!(code, 0, "read beside the lock holder: {out}");
     assert!(err.contains("no coordinator answers at its URL") && err.contains("not opened beside it"), "{err}");
     assert!(took >= Duration::from_secs(30) && took < Duration::from_secs(45), "{took:?}");
+    // `slurm submit` without a URL file waits for the holder too (a coordinator job
+    // that has just started) instead of reading the database beside it.
+    std::fs::remove_file(camp.join("coordinator.url")).unwrap();
+    let submit = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
+        .args([
+            "slurm",
+            "submit",
+            "--dir",
+            c,
+            "--jobs",
+            "1",
+            "--time",
+            "00:10:00",
+            "--cpus-per-task",
+            "1",
+            "--worker",
+            "/bin/true",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_UN) };
+    let refused = submit.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{err}");
+    assert!(err.contains("waiting (at most 30 s) for the process holding"), "{err}");
+    assert!(err.contains("coordinator.url is missing: no coordinator is serving this campaign"), "{err}");
+    assert_eq!(unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) }, 0);
     // A coordinator cannot start beside the holder either; once it lets go, it can.
     let mut beside = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
         .args(["serve", "--dir", c])
@@ -593,4 +624,16 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     let server = Server::start(&camp, &[]);
     assert_eq!(status_json(&camp)["tasks"]["queued"], 8);
     server.stop();
+
+    // Stopped cleanly (no pid file, no lock), its port now taken by a program that
+    // accepts and never answers: that is not a coordinator, so after the health
+    // wait the database is read.
+    assert!(!camp.join("coordinator.pid").exists());
+    let squatter = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    std::fs::write(camp.join("coordinator.url"), format!("http://{}\n", squatter.local_addr().unwrap())).unwrap();
+    let started = Instant::now();
+    let (code, out, err) = meander(&["status", "--dir", c, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("meander.status/1") && started.elapsed() >= Duration::from_secs(9), "{out}");
+    drop(squatter);
 }

@@ -553,16 +553,21 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     let lock = std::fs::File::open(camp.join("coordinator.lock")).unwrap();
     // SAFETY: flock on a file descriptor this test owns.
     assert_eq!(unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) }, 0);
+    // Runs meander with `args` while the lock is held, lets go after 2 s, and
+    // returns what it did.
+    let held_for_2s = |args: &[&str]| {
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_secs(2));
+        unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_UN) };
+        child.wait_with_output().unwrap()
+    };
     let started = Instant::now();
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
-        .args(["status", "--dir", c, "--json"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(2));
-    unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_UN) };
-    let waited = status.wait_with_output().unwrap();
+    let waited = held_for_2s(&["status", "--dir", c, "--json"]);
     let (out, err) = (String::from_utf8_lossy(&waited.stdout), String::from_utf8_lossy(&waited.stderr));
     assert!(waited.status.success(), "{err}");
     assert!(err.contains("waiting (at most 30 s) for the process holding"), "{err}");
@@ -578,28 +583,20 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     // `slurm submit` without a URL file waits for the holder too (a coordinator job
     // that has just started) instead of reading the database beside it.
     std::fs::remove_file(camp.join("coordinator.url")).unwrap();
-    let submit = std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
-        .args([
-            "slurm",
-            "submit",
-            "--dir",
-            c,
-            "--jobs",
-            "1",
-            "--time",
-            "00:10:00",
-            "--cpus-per-task",
-            "1",
-            "--worker",
-            "/bin/true",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(2));
-    unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_UN) };
-    let refused = submit.wait_with_output().unwrap();
+    let refused = held_for_2s(&[
+        "slurm",
+        "submit",
+        "--dir",
+        c,
+        "--jobs",
+        "1",
+        "--time",
+        "00:10:00",
+        "--cpus-per-task",
+        "1",
+        "--worker",
+        "/bin/true",
+    ]);
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success(), "{err}");
     assert!(err.contains("waiting (at most 30 s) for the process holding"), "{err}");

@@ -224,6 +224,20 @@ fn reference() -> &'static str {
     })
 }
 
+/// A fresh campaign `name` served by a coordinator logging to `coordinator_log`,
+/// with `workers` started, returned once the first of them is mid-task: the
+/// coordinator is `procs.0[0]`, the workers follow in order.
+fn started_mid_task(name: &str, coordinator_log: &str, workers: &[&str]) -> (PathBuf, Procs) {
+    let dir = init(&scratch(name));
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, coordinator_log));
+    for w in workers {
+        procs.0.push(worker(&dir, w));
+    }
+    wait_mid_task(&dir, workers[0], &mut procs.0[1]);
+    (dir, procs)
+}
+
 fn assert_same_points(got: &str, want: &str) {
     let points = |s: &str| -> String {
         let v: serde_json::Value = serde_json::from_str(s).unwrap();
@@ -235,13 +249,7 @@ fn assert_same_points(got: &str, want: &str) {
 
 #[test]
 fn a_worker_killed_mid_task_loses_nothing() {
-    let root = scratch("sigkill-worker");
-    let dir = init(&root);
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, "coordinator.log"));
-    procs.0.push(worker(&dir, "a"));
-    procs.0.push(worker(&dir, "b"));
-    wait_mid_task(&dir, "a", &mut procs.0[1]);
+    let (dir, mut procs) = started_mid_task("sigkill-worker", "coordinator.log", &["a", "b"]);
     signal(&procs.0[1], 9);
     let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));
     assert!(!st.success());
@@ -253,13 +261,7 @@ fn a_worker_killed_mid_task_loses_nothing() {
 
 #[test]
 fn the_coordinator_killed_and_restarted_loses_nothing() {
-    let root = scratch("sigkill-coordinator");
-    let dir = init(&root);
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, "coordinator-1.log"));
-    procs.0.push(worker(&dir, "a"));
-    procs.0.push(worker(&dir, "b"));
-    wait_mid_task(&dir, "a", &mut procs.0[1]);
+    let (dir, mut procs) = started_mid_task("sigkill-coordinator", "coordinator-1.log", &["a", "b"]);
     signal(&procs.0[0], 9);
     wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(1500));
@@ -287,12 +289,7 @@ fn the_coordinator_killed_and_restarted_loses_nothing() {
 /// absence for theirs, expire their leases and spend their tasks' attempts.
 #[test]
 fn a_coordinator_stopped_longer_than_the_lease_timeout_costs_no_attempt() {
-    let root = scratch("sigstop-coordinator");
-    let dir = init(&root);
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, "coordinator.log"));
-    procs.0.push(worker(&dir, "a"));
-    wait_mid_task(&dir, "a", &mut procs.0[1]);
+    let (dir, mut procs) = started_mid_task("sigstop-coordinator", "coordinator.log", &["a"]);
     signal(&procs.0[0], 19); // SIGSTOP
     std::thread::sleep(Duration::from_secs(6)); // the lease timeout is 3 s
     signal(&procs.0[0], 18); // SIGCONT
@@ -308,12 +305,7 @@ fn a_coordinator_stopped_longer_than_the_lease_timeout_costs_no_attempt() {
 
 #[test]
 fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
-    let root = scratch("sigterm-worker");
-    let dir = init(&root);
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, "coordinator.log"));
-    procs.0.push(worker(&dir, "a"));
-    wait_mid_task(&dir, "a", &mut procs.0[1]);
+    let (dir, mut procs) = started_mid_task("sigterm-worker", "coordinator.log", &["a"]);
     let t0 = Instant::now();
     signal(&procs.0[1], 15);
     let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));

@@ -232,6 +232,7 @@ impl CampaignAccess {
     /// coordinator can then open until this value is dropped: so drop it as soon as
     /// the campaign's state is read or recorded (before calling SLURM or printing).
     pub fn for_folder(dir: &Path) -> Result<CampaignAccess> {
+        folder::require_campaign(dir)?;
         let started = std::time::Instant::now();
         let limit = folder::READERS_WAIT + LOCK_HOLDER_WAIT;
         let mut told = false;
@@ -398,6 +399,8 @@ mod tests {
         use std::sync::Arc;
         use std::sync::atomic::{AtomicBool, Ordering};
         let dir = folder::tests::scratch("access-gate");
+        // A file by the database\'s name: these tests are about the lock, not its content.
+        std::fs::write(dir.join(db::DB_FILE), b"").unwrap();
         let first_reader = CampaignAccess::for_folder(&dir).expect("no coordinator: the database");
         let (first_done, coordinator_done) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
         let coordinator = {
@@ -436,6 +439,8 @@ mod tests {
     fn a_command_that_reads_the_database_holds_a_starting_coordinator_off_until_it_is_done() {
         use std::sync::atomic::{AtomicBool, Ordering};
         let dir = folder::tests::scratch("access-reader");
+        // A file by the database\'s name: these tests are about the lock, not its content.
+        std::fs::write(dir.join(db::DB_FILE), b"").unwrap();
         let access = CampaignAccess::for_folder(&dir).expect("no coordinator: the database");
         assert!(matches!(access, CampaignAccess::Database { _lock: Some(_), .. }), "the database without the lock");
         let done_reading = std::sync::Arc::new(AtomicBool::new(false));

@@ -2,6 +2,7 @@
 //! configurations BENCHMARKS.md reports, plus memory per tracer and the scaling
 //! over cores. A measurement, not a test: it asserts nothing.
 
+use crate::output::outln;
 use anyhow::Result;
 use clap::Args;
 use serde::Serialize;
@@ -138,16 +139,27 @@ pub fn run(args: BenchArgs) -> Result<()> {
         });
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        outln!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(());
     }
-    println!("built for {}", sim_core::cpu::build_level());
-    println!(
+    outln!("built for {}", sim_core::cpu::build_level());
+    outln!(
         "{:<12} {:>6} {:>4} {:>9} {:>10} {:>7} {:>10} {:>7} {:>9} {:>9} {:>9} {:>8}",
-        "rule", "n*", "R", "events", "sim time", "s", "events/s", "ns/ev", "tracer B", "cache B", "ckpt B", "scaling"
+        "rule",
+        "n*",
+        "R",
+        "events",
+        "sim time",
+        "s",
+        "events/s",
+        "ns/ev",
+        "tracer B",
+        "cache B",
+        "ckpt B",
+        "scaling"
     );
     for r in &rows {
-        println!(
+        outln!(
             "{:<12} {:>6} {:>4} {:>9} {:>10.3e} {:>7.2} {:>10.3e} {:>7} {:>9} {:>9} {:>9} {:>8} ({} cores)",
             r.rule,
             r.density,

@@ -12,6 +12,7 @@
 
 use crate::folder;
 use crate::init_cmd;
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use http_body_util::{BodyExt, Full};
 use hyper::body::Bytes;
@@ -194,7 +195,7 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
         "name = \"bench-farm\"\nrule = \"wall-follow\"\ntime = 10\n[grid]\ndensity = {{ from = 0.05, to = 0.3, steps = {points} }}\nradius = [1.0]\nseeds = {seeds}\n[run]\ntracers_per_task = 1\ncheckpoint_every = \"60s\"\n"
     ))?;
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    println!("{}", rt.block_on(init_cmd::init(&spec, &dir, false))?);
+    outln!("{}", rt.block_on(init_cmd::init(&spec, &dir, false))?);
     let mut child = Command::new(std::env::current_exe()?)
         .args(["serve", "--dir", dir.to_str().context("non-UTF-8 folder")?, "--bind", "127.0.0.1:0"])
         .args(["--lease-timeout", "60s"])
@@ -216,7 +217,7 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     let mut rest = String::new();
     let _ = out.read_to_string(&mut rest);
     if let Some(stats) = rest.lines().find_map(|l| l.strip_prefix("meander serve: stopped; ")) {
-        println!("coordinator: {stats}");
+        outln!("coordinator: {stats}");
     }
     if scratch {
         let _ = std::fs::remove_dir_all(&dir);
@@ -255,7 +256,7 @@ fn prepare(spec: &CampaignSpec, reports: u32) -> Result<std::collections::HashMa
             Ok((task.task_id, steps))
         })
         .collect::<Result<std::collections::HashMap<_, _>>>()?;
-    println!(
+    outln!(
         "prepared {} reports in {:.1} s (not timed)",
         prepared.len() as u64 * reports as u64,
         started.elapsed().as_secs_f64()
@@ -312,7 +313,7 @@ async fn drive(
     lat.sort_unstable();
     let reports = ctx.reports.load(Ordering::Relaxed);
     let per_report_ms = server_cpu / reports.max(1) as f64 * 1000.0;
-    println!(
+    outln!(
         "workers {}  leases {}  tasks completed {}  reports accepted {}  refused {}  worker errors {errors}",
         a.workers,
         ctx.leases.load(Ordering::Relaxed),
@@ -320,23 +321,23 @@ async fn drive(
         reports,
         ctx.refused.load(Ordering::Relaxed)
     );
-    println!(
+    outln!(
         "wall {wall:.2} s  throughput {:.0} reports/s  mean report body {:.1} kB",
         reports as f64 / wall,
         ctx.bytes.load(Ordering::Relaxed) as f64 / (reports + ctx.refused.load(Ordering::Relaxed)).max(1) as f64 / 1e3
     );
-    println!(
+    outln!(
         "report latency ms: p50 {:.2}  p90 {:.2}  p99 {:.2}  max {:.2}",
         percentile(&lat, 0.5),
         percentile(&lat, 0.9),
         percentile(&lat, 0.99),
         percentile(&lat, 1.0)
     );
-    println!(
+    outln!(
         "coordinator CPU {server_cpu:.2} s ({per_report_ms:.3} ms per report); load generator CPU {client_cpu:.2} s"
     );
-    println!("coordinator CPU by thread: {}", threads.join(", "));
-    println!(
+    outln!("coordinator CPU by thread: {}", threads.join(", "));
+    outln!(
         "at one report per task per 60 s of one worker core, the coordinator's CPU is {:.4}% of the workers'",
         per_report_ms / 60_000.0 * 100.0
     );

@@ -67,6 +67,15 @@ pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
 /// reader that could not lock (see [`lock_shared`]) and holds nothing.
 pub struct FolderLock(#[allow(dead_code)] Option<File>);
 
+/// Refuses a folder that holds no campaign (missing, not a folder, or without its
+/// database), before anything is created in it.
+pub fn require_campaign(dir: &Path) -> Result<()> {
+    if !dir.join(crate::db::DB_FILE).is_file() {
+        bail!("no campaign in {}: create it with `meander init SPEC --dir {}`", dir.display(), dir.display());
+    }
+    Ok(())
+}
+
 /// The folder's lock is held exclusively by another process: the one refusal that
 /// stopping that process cures ([`lock_advising`] adds how).
 #[derive(Debug, thiserror::Error)]
@@ -178,20 +187,20 @@ pub fn lock_advising(dir: &Path, advice: &str) -> Result<FolderLock> {
 /// file's coordinator if that process lives (a SIGKILLed coordinator leaves its pid
 /// file behind).
 fn holder(dir: &Path) -> String {
-    let pid = recorded_pid(dir);
-    let alive = |pid: i32| {
-        // SAFETY: signal 0 only asks whether the process exists.
-        pid > 0
-            && (unsafe { libc::kill(pid, 0) } == 0
-                || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM))
-    };
-    match pid {
-        Some(pid) if alive(pid) => format!("a coordinator is serving {} (pid {pid})", dir.display()),
+    match recorded_pid(dir) {
+        Some(pid) if process_alive(pid) => format!("a coordinator is serving {} (pid {pid})", dir.display()),
         _ => format!(
             "another process holds {}: a coordinator starting, an `init --extend` or a `retry`",
             dir.join(LOCK_FILE).display()
         ),
     }
+}
+
+/// Whether process `pid` exists on this host (another user's counts).
+pub fn process_alive(pid: i32) -> bool {
+    // SAFETY: signal 0 only asks whether the process exists.
+    pid > 0
+        && (unsafe { libc::kill(pid, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM))
 }
 
 /// The pid in the folder's pid file (a coordinator's, while it runs or after it was

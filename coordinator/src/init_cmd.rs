@@ -4,6 +4,7 @@
 
 use crate::db;
 use crate::folder;
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use schemas::CampaignSpec;
 use std::path::{Path, PathBuf};
@@ -30,7 +31,7 @@ pub fn run(a: InitArgs) -> Result<()> {
     let spec = read_spec(&a.spec)?;
     let rt = crate::access::runtime()?;
     let msg = rt.block_on(init(&spec, &a.dir, a.extend))?;
-    println!("{msg}");
+    outln!("{msg}");
     Ok(())
 }
 
@@ -48,7 +49,9 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
         format!("cannot create {} (the folder that is to hold {})", parent.display(), dir.display())
     })?;
     let base = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "campaign".into());
-    let tmp = parent.join(format!(".{base}.init-{}", std::process::id()));
+    let scratch_prefix = format!(".{base}.init-");
+    remove_abandoned_builds(&parent, &scratch_prefix);
+    let tmp = parent.join(format!("{scratch_prefix}{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let built = build(spec, &tmp).await;
     let tasks = match built {
@@ -58,19 +61,16 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
             return Err(e);
         }
     };
-    // Move into place: the whole folder if it is new, else file by file with the
-    // database last (its presence is what marks a campaign).
-    let moved = if dir.exists() {
-        ["token", folder::SPEC_COPY, db::DB_FILE]
-            .iter()
-            .try_for_each(|f| std::fs::rename(tmp.join(f), dir.join(f)))
-            .and_then(|_| std::fs::remove_dir(&tmp))
-    } else {
-        std::fs::rename(&tmp, dir)
-    };
-    if let Err(e) = moved {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e).with_context(|| format!("cannot create {}", dir.display()));
+    match move_into_place(&tmp, dir) {
+        Ok(Placed::Created) => {}
+        Ok(Placed::CreatedMeanwhile) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return reinit(spec, dir, extend).await;
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
     }
     Ok(format!(
         "created campaign {:?} in {}: {} tasks over {} grid points ({} seeds each) in {:.2} s",
@@ -81,6 +81,45 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
         spec.grid.seeds,
         start.elapsed().as_secs_f64()
     ))
+}
+
+enum Placed {
+    Created,
+    /// Another `init` (or `run`) created the campaign while this one built its own.
+    CreatedMeanwhile,
+}
+
+/// Moves a built campaign from `tmp` into `dir`, file by file with the database last
+/// (its presence is what marks a campaign), holding the folder's lock so that two
+/// `init`s racing on a new folder cannot both move theirs in: the later would replace
+/// the database under the earlier's coordinator.
+fn move_into_place(tmp: &Path, dir: &Path) -> Result<Placed> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let _lock = folder::lock_advising(dir, "another `meander init` or `meander run` is creating this campaign")?;
+    if dir.join(db::DB_FILE).exists() {
+        return Ok(Placed::CreatedMeanwhile);
+    }
+    ["token", folder::SPEC_COPY, db::DB_FILE]
+        .iter()
+        .try_for_each(|f| std::fs::rename(tmp.join(f), dir.join(f)))
+        .and_then(|_| std::fs::remove_dir(tmp))
+        .with_context(|| format!("cannot move the new campaign from {} into {}", tmp.display(), dir.display()))?;
+    Ok(Placed::Created)
+}
+
+/// Removes the scratch folders of earlier `init`s of this folder whose process is
+/// gone (killed by Ctrl-C or SIGKILL while building): they are named after its pid.
+fn remove_abandoned_builds(parent: &Path, prefix: &str) {
+    let Ok(entries) = std::fs::read_dir(parent) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix(prefix)).and_then(|p| p.parse::<i32>().ok()) else {
+            continue;
+        };
+        if !folder::process_alive(pid) && std::fs::remove_dir_all(entry.path()).is_ok() {
+            eprintln!("meander init: removed {}, left by an init that was stopped", entry.path().display());
+        }
+    }
 }
 
 async fn build(spec: &CampaignSpec, tmp: &Path) -> Result<u64> {

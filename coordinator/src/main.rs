@@ -9,6 +9,7 @@ mod db;
 mod folder;
 mod init_cmd;
 mod lease_core;
+mod output;
 mod percolation_cmd;
 mod report;
 mod report_body;
@@ -21,7 +22,7 @@ mod status_cmd;
 mod trajectory_cmd;
 mod writer;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
@@ -30,7 +31,6 @@ use std::process::ExitCode;
     version,
     about = "Ideal circle microswimmers in crowded media: exact simulation and campaign farm"
 )]
-#[command(allow_negative_numbers = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -66,6 +66,30 @@ enum Command {
     Percolation(percolation_cmd::PercolationArgs),
 }
 
+/// The command line with `-1` taken as a value wherever one is expected, in every
+/// subcommand (clap's setting does not pass down to subcommands by itself), so that
+/// `--seed -1` is refused by the flag's own check, which says what is allowed,
+/// rather than as an unknown option `-1`.
+fn command_line() -> clap::Command {
+    fn negative_numbers_everywhere(mut cmd: clap::Command) -> clap::Command {
+        for sub in cmd.get_subcommands_mut() {
+            *sub = negative_numbers_everywhere(std::mem::take(sub));
+        }
+        cmd.allow_negative_numbers(true)
+    }
+    negative_numbers_everywhere(Cli::command())
+}
+
+/// Where a usage error's reader finds help: the subcommand's own `--help` when the
+/// line names one.
+fn help_hint() -> String {
+    let sub = std::env::args().nth(1).filter(|a| Cli::command().find_subcommand(a).is_some());
+    match sub {
+        Some(s) => format!("see meander {s} --help"),
+        None => "see meander --help".to_string(),
+    }
+}
+
 /// clap's error as one line: its first line, with the indented list that follows it
 /// (the missing arguments, for one) joined on, without the usage block.
 fn one_line(text: &str) -> String {
@@ -92,7 +116,7 @@ fn main() -> ExitCode {
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
         return ExitCode::from(2);
     }
-    let cli = match Cli::try_parse() {
+    let cli = match command_line().try_get_matches().and_then(|m| Cli::from_arg_matches(&m)) {
         Ok(cli) => cli,
         Err(e) => {
             use clap::error::ErrorKind;
@@ -108,7 +132,7 @@ fn main() -> ExitCode {
             // One line: what was wrong, and where to look.
             let text = e.render().to_string();
             use std::io::Write;
-            let _ = writeln!(std::io::stderr(), "{} (see meander --help)", one_line(&text));
+            let _ = writeln!(std::io::stderr(), "{} ({})", one_line(&text), help_hint());
             return ExitCode::from(2);
         }
     };
@@ -129,6 +153,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if output::is_stdout_closed(&e) => ExitCode::SUCCESS,
         Err(e) => {
             use std::io::Write;
             let _ = writeln!(std::io::stderr(), "error: {e:#}");

@@ -10,6 +10,7 @@
 //!    "n_median", "curve": [..] } ], "meandering": [ { "radius", "n_m", "n_m_err" } ],
 //!    "wall_seconds" }`.
 
+use crate::output::outln;
 use anyhow::{Result, bail};
 use clap::Args;
 use serde::Serialize;
@@ -111,23 +112,34 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         wall_seconds: wall,
     };
     if args.format == "json" {
-        println!("{}", serde_json::to_string(&out)?);
+        outln!("{}", serde_json::to_string(&out)?);
         return Ok(());
     }
-    println!(
+    outln!(
         "meander percolation: {} samples per size, seed {}, wrapping {:?}, {:.1} s",
-        cfg.samples, cfg.seed, res.wrapping, wall
+        cfg.samples,
+        cfg.seed,
+        res.wrapping,
+        wall
     );
-    println!("{:>8}  {:>10} {:>9}  {:>10}  {:>8}", "L", "n_L", "± err", "median", "width");
+    outln!("{:>8}  {:>10} {:>9}  {:>10}  {:>8}", "L", "n_L", "± err", "median", "width");
     for s in &res.sizes {
-        println!("{:>8}  {:>10.6} {:>9.6}  {:>10.6}  {:>8.5}", s.l, s.n_l, s.n_l_err, s.n_median, s.width);
+        outln!("{:>8}  {:>10.6} {:>9.6}  {:>10.6}  {:>8.5}", s.l, s.n_l, s.n_l_err, s.n_median, s.width);
     }
-    println!(
+    outln!(
         "n*_c = {:.6} ± {:.6}  (eta_c = {:.6} ± {:.6}; reference {N_C_REFERENCE})  fit n_L = n_c + a L^(-1/nu), nu = {:.4}: a = {:.4} ± {:.4}, chi2 = {:.2} / {}",
-        res.n_c, res.n_c_err, res.eta_c, res.eta_c_err, res.nu, res.amplitude, res.amplitude_err, res.chi2, res.dof
+        res.n_c,
+        res.n_c_err,
+        res.eta_c,
+        res.eta_c_err,
+        res.nu,
+        res.amplitude,
+        res.amplitude_err,
+        res.chi2,
+        res.dof
     );
     for m in &line {
-        println!("n*_m(R = {}) = {:.6} ± {:.6}", m.r, m.n_m, m.n_m_err);
+        outln!("n*_m(R = {}) = {:.6} ± {:.6}", m.r, m.n_m, m.n_m_err);
     }
     Ok(())
 }

@@ -7,6 +7,7 @@
 
 use crate::db;
 use crate::folder;
+use crate::output::outln;
 use anyhow::{Result, bail};
 use sqlx::Connection;
 use std::path::PathBuf;
@@ -33,9 +34,9 @@ pub fn run(a: RetryArgs) -> Result<()> {
         Ok::<u64, anyhow::Error>(n)
     })?;
     if retried == 0 {
-        println!("no failed task in {}", a.dir.display());
+        outln!("no failed task in {}", a.dir.display());
     } else {
-        println!(
+        outln!(
             "{retried} failed task(s) of {} queued again, from their last checkpoints; run `meander serve --dir {}` or `meander run` to run them",
             a.dir.display(),
             a.dir.display()

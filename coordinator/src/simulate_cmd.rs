@@ -1,6 +1,7 @@
 //! `meander simulate`: one process, no coordinator. Runs independent tracers on a
 //! rayon pool and prints the DESIGN.md contract (`--format json`) or a table.
 
+use crate::output::outln;
 use anyhow::{Context, Result};
 use clap::Args;
 use serde::Serialize;
@@ -152,9 +153,9 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         events_per_second: result.events as f64 / wall.max(1e-9),
     };
     if args.format == "json" {
-        println!("{}", serde_json::to_string(&out)?);
+        outln!("{}", serde_json::to_string(&out)?);
     } else {
-        print_table(&out);
+        print_table(&out)?;
     }
     Ok(())
 }
@@ -163,13 +164,20 @@ fn fmt_err(e: Option<f64>) -> String {
     e.map_or("-".to_string(), |e| format!("{e:.3e}"))
 }
 
-fn print_table(o: &JsonOutput<'_>) {
+fn print_table(o: &JsonOutput<'_>) -> Result<()> {
     let p = &o.params;
-    println!(
+    outln!(
         "meander simulate: rule {}  n* = {}  R = {}  T = {}  box {}  tracers {}  seed {}  Dmax = {} pi/2",
-        p.rule, p.density, p.radius, p.time, p.geometry, p.tracers, p.seed, p.delta_max_frac
+        p.rule,
+        p.density,
+        p.radius,
+        p.time,
+        p.geometry,
+        p.tracers,
+        p.seed,
+        p.delta_max_frac
     );
-    println!(
+    outln!(
         "events {}  ({:.3e}/s over {:.2} s)  never collided {:.1}%  collisions/tracer {:.4e}  time on walls {:.1}%",
         o.events,
         o.events_per_second,
@@ -178,13 +186,19 @@ fn print_table(o: &JsonOutput<'_>) {
         o.tracers_summary.collisions_mean,
         100.0 * o.tracers_summary.wall_time_fraction
     );
-    println!();
-    println!(
+    outln!();
+    outln!(
         "{:>11}  {:>11} {:>10}  {:>11} {:>10}  {:>9}  {:>12}",
-        "t", "EA msd", "± err", "TA msd", "± err", "TA α2", "TA pairs"
+        "t",
+        "EA msd",
+        "± err",
+        "TA msd",
+        "± err",
+        "TA α2",
+        "TA pairs"
     );
     for (ea, ta) in o.ea.iter().zip(o.ta.iter()) {
-        println!(
+        outln!(
             "{:>11.4e}  {:>11.4e} {:>10}  {:>11.4e} {:>10}  {:>9}  {:>12}",
             ea.t,
             ea.msd,
@@ -195,4 +209,5 @@ fn print_table(o: &JsonOutput<'_>) {
             ta.count
         );
     }
+    Ok(())
 }

@@ -144,7 +144,7 @@ pub struct AutoscaleArgs {
 
 pub fn run(a: SlurmArgs) -> Result<()> {
     let cli = SlurmCli::new();
-    let stdout = &mut std::io::stdout();
+    let stdout = &mut crate::output::Stdout;
     match a.command {
         SlurmCommand::Submit(s) => submit(&s, &cli, stdout).map(|_| ()),
         SlurmCommand::Coordinator(c) => coordinator(&c, &cli, stdout).map(|_| ()),
@@ -154,10 +154,7 @@ pub fn run(a: SlurmArgs) -> Result<()> {
 
 /// The campaign folder as an absolute path (compute nodes do not share our cwd).
 fn campaign_dir(dir: &Path) -> Result<PathBuf> {
-    let db = dir.join(db::DB_FILE);
-    if !db.exists() {
-        bail!("no campaign in {}: create it with `meander init SPEC --dir {}`", dir.display(), dir.display());
-    }
+    crate::folder::require_campaign(dir)?;
     dir.canonicalize().with_context(|| format!("cannot resolve {}", dir.display()))
 }
 
@@ -768,9 +765,9 @@ fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
             Ok(Decision::Finished) => {
                 let failed = CampaignAccess::for_folder(&dir)?.task_counts()?.failed;
                 if failed > 0 {
-                    println!("meander slurm autoscale: no task left to run ({failed} failed); stopping");
+                    crate::output::outln!("meander slurm autoscale: no task left to run ({failed} failed); stopping");
                 } else {
-                    println!("meander slurm autoscale: the campaign is done; stopping");
+                    crate::output::outln!("meander slurm autoscale: the campaign is done; stopping");
                 }
                 return Ok(());
             }

@@ -4,6 +4,7 @@
 
 use crate::access::CampaignAccess;
 use crate::db;
+use crate::output::outln;
 use anyhow::{Context, Result, bail};
 use schemas::{GridPoint, TaskSnapshot};
 use serde::{Deserialize, Serialize};
@@ -12,16 +13,6 @@ use sim_core::{MsdAccumulator, MsdRow, Radius};
 use sqlx::{Connection, SqliteConnection};
 use std::cmp::Ordering;
 use std::path::PathBuf;
-
-/// `println!` that stops quietly when the reader goes away (`| head`).
-macro_rules! outln {
-    ($($arg:tt)*) => {{
-        use std::io::Write;
-        if writeln!(std::io::stdout().lock(), $($arg)*).is_err() {
-            return Ok(());
-        }
-    }};
-}
 
 #[derive(clap::Args, Debug)]
 pub struct StatusArgs {
@@ -349,7 +340,7 @@ pub fn run_status(a: StatusArgs) -> Result<()> {
     }
     if let Some((jobs, err)) = &slurm {
         for line in crate::slurm_cmd::status_lines(jobs, err.as_deref()) {
-            println!("{line}");
+            outln!("{line}");
         }
     }
     Ok(())

@@ -5,7 +5,77 @@ mod common;
 
 use common::*;
 use schemas::{CAMPAIGN_HEADER, HeartbeatRequest, LeaseResponse, ReleaseRequest, ReportRequest, ReportResponse};
+use std::path::Path;
 use std::time::{Duration, Instant};
+
+#[test]
+fn commands_refuse_a_folder_without_a_campaign_and_leave_it_untouched() {
+    // Before, status and results said "cannot open D/coordinator.lock" for a missing
+    // folder and left an empty lock file in a folder without a campaign.
+    let dir = scratch("nocampaign");
+    let empty = dir.join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let file = write(&dir.join("a-file"), "");
+    let missing = dir.join("missing").to_str().unwrap().to_string();
+    for folder in [empty.to_str().unwrap(), file.as_str(), missing.as_str()] {
+        for cmd in ["status", "results"] {
+            let (code, out, err) = meander(&[cmd, "--dir", folder]);
+            assert_ne!(code, 0, "{cmd} {folder}");
+            assert!(out.is_empty());
+            assert_eq!(err.trim().lines().count(), 1, "{cmd} {folder}: {err}");
+            assert!(err.contains("no campaign in") && err.contains("meander init"), "{cmd} {folder}: {err}");
+        }
+    }
+    assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0, "something was created in a folder without a campaign");
+    assert!(!Path::new(&missing).exists());
+}
+
+#[test]
+fn two_inits_racing_on_a_new_folder_create_one_campaign() {
+    // Both build their database in scratch folders at once (~0.5 s each for 160,000
+    // tasks); before, each then moved its own into place and said "created", the later
+    // replacing the database (and spec copy, and token) under the earlier's coordinator.
+    let dir = scratch("initrace");
+    // The scratch folder of an init killed while it built (its pid is gone).
+    let gone = std::process::Command::new("true").spawn().unwrap();
+    let gone_pid = gone.id();
+    let _ = { gone }.wait();
+    let abandoned = dir.join(format!(".camp.init-{gone_pid}"));
+    std::fs::create_dir(&abandoned).unwrap();
+    write(&abandoned.join("campaign.db"), "half built");
+    let big = SPEC.replace("seeds   = 2", "seeds   = 40000");
+    let specs = [write(&dir.join("a.toml"), &big), write(&dir.join("b.toml"), &big.replace("time = 50", "time = 60"))];
+    let spawned: Vec<_> = specs
+        .iter()
+        .map(|s| {
+            std::process::Command::new(env!("CARGO_BIN_EXE_meander"))
+                .args(["init", s, "--dir", dir.join("camp").to_str().unwrap()])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let outcomes: Vec<_> = spawned.into_iter().map(|c| c.wait_with_output().unwrap()).collect();
+    let created: Vec<usize> = (0..2).filter(|&i| outcomes[i].status.success()).collect();
+    let said = |i: usize| {
+        format!("{}{}", String::from_utf8_lossy(&outcomes[i].stdout), String::from_utf8_lossy(&outcomes[i].stderr))
+    };
+    assert_eq!(created.len(), 1, "exactly one init may create the campaign: {} / {}", said(0), said(1));
+    let (winner, loser) = (created[0], 1 - created[0]);
+    assert!(said(winner).contains("created campaign"), "{}", said(winner));
+    assert!(said(loser).contains("another spec"), "the later init must be refused: {}", said(loser));
+    let camp2 = dir.join("camp");
+    assert_eq!(integrity(&camp2), "ok");
+    let copy = std::fs::read_to_string(camp2.join("campaign.toml")).unwrap();
+    let time = if winner == 0 { "time = 50" } else { "time = 60" };
+    assert!(copy.contains(time), "the spec copy is not the winner's: {copy}");
+    let st = status_json(&camp2);
+    assert_eq!(st["tasks"]["queued"].as_u64(), Some(160_000), "{st}");
+    // No scratch folder is left behind, nor the abandoned one.
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name()).collect();
+    assert!(left.iter().all(|n| !n.to_string_lossy().contains(".init-")), "{left:?}");
+}
 
 #[test]
 fn init_is_atomic_idempotent_and_only_extends() {

@@ -1,7 +1,7 @@
 //! `meander simulate` as outside scripts see it: the JSON contract of DESIGN.md,
 //! the same bits on any `--threads`, and one-line refusals of bad input.
 
-use std::process::Command;
+use std::process::{Command, Stdio};
 
 fn meander(args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_meander")).args(args).output().expect("run meander");
@@ -102,6 +102,58 @@ fn table_format_is_for_people() {
     let (code, out, _) = meander(&args);
     assert_eq!(code, 0);
     assert!(out.contains("EA msd") && out.contains("TA msd") && out.lines().count() > 50);
+}
+
+#[test]
+fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
+    // The pipe's read end is closed before the run (tens of milliseconds) can write,
+    // so the first write fails with EPIPE: before, `println!` panicked (status 101).
+    let mut args = BASE.to_vec();
+    let time = args.iter().position(|a| *a == "--time").unwrap() + 1;
+    args[time] = "2e5";
+    for format in ["table", "json"] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_meander"))
+            .args(&args)
+            .args(["--format", format])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "--format {format}: {:?}, {err}", out.status);
+        assert!(err.is_empty(), "--format {format}: {err}");
+    }
+    // A write that fails otherwise (here /dev/full: no space) is an error, in one line.
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_meander")).args(BASE).stdout(full).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("cannot write to stdout") && err.contains("No space left"), "{err}");
+}
+
+#[test]
+fn a_negative_value_is_refused_by_its_own_flag() {
+    // clap took `-1` for an unknown option `-1` in subcommands; now each flag's own
+    // check names it, and the hint names the subcommand's help.
+    for (flag, value) in [("--box", "-10"), ("--equilibrate", "-1"), ("--threads", "-1"), ("--seed", "-1")] {
+        let mut args: Vec<&str> = BASE.to_vec();
+        if let Some(i) = args.iter().position(|a| *a == flag) {
+            args[i + 1] = value;
+        } else {
+            args.extend([flag, value]);
+        }
+        let (code, _, err) = meander(&args);
+        assert_ne!(code, 0, "{flag} {value} was accepted");
+        assert_eq!(err.trim().lines().count(), 1, "{flag} {value}: {err}");
+        assert!(!err.contains("unexpected argument"), "{flag} {value}: {err}");
+        let name = flag.trim_start_matches("--");
+        assert!(err.contains(name), "{flag} {value} is not named: {err}");
+    }
+    let (_, _, err) = meander(&["simulate", "--bogus"]);
+    assert!(err.contains("see meander simulate --help"), "{err}");
 }
 
 #[test]

@@ -296,6 +296,32 @@ impl Time {
         s + (e + (self.lo - b.lo))
     }
 
+    /// `self - b` as the time a unit-speed circle of curvature `curvature` has run
+    /// past its last full turn, rounded to the nearest f64 (the same bits as
+    /// [`Time::minus`] within the first turn). An eternal orbit is sampled at any
+    /// time: at t ~ 1e10 an f64 elapsed time resolves ~2e-6, which would put the
+    /// phase, and so the displacement at a lag of 0.01, off by ~1e-4 relative; reduced
+    /// here in double-double arithmetic with 2 pi to ~1e-32, the phase keeps ~1e-16 of
+    /// a turn whatever the elapsed time (up to 1e15 at R = 1e-6, ~1e20 turns).
+    #[inline]
+    pub fn minus_turns(self, b: Time, curvature: f64) -> f64 {
+        /// 2 pi - TAU, to f64 precision.
+        const TAU_LO: f64 = 2.449_293_598_294_706_4e-16;
+        let (s, e) = two_sum(self.hi, -b.hi);
+        let c = curvature.abs();
+        if s * c <= TAU {
+            return s + (e + (self.lo - b.lo));
+        }
+        let (hi, lo) = quick_two_sum(s, e + (self.lo - b.lo));
+        // One turn, 2 pi / c, as a pair: the residual of the division is exact (fma).
+        let turn_hi = TAU / c;
+        let turn_lo = ((-turn_hi).mul_add(c, TAU) + TAU_LO) / c;
+        let turns = (hi / turn_hi).floor();
+        let whole = Time::product(turns, turn_hi);
+        let (d, f) = two_sum(hi, -whole.hi);
+        d + (f + (lo - whole.lo - turns * turn_lo))
+    }
+
     #[inline]
     pub fn to_f64(self) -> f64 {
         self.hi + self.lo
@@ -491,6 +517,29 @@ mod tests {
         let a = Time::from_f64(5.0).add_f64(1e-20);
         assert!(Time::from_f64(5.0).lt(a));
         assert_eq!(a.minus(Time::from_f64(5.0)), 1e-20);
+    }
+
+    #[test]
+    fn minus_turns_is_minus_within_a_turn_and_whole_turns_shorter_past_it() {
+        let mut u = uniform_in_minus_one_one(0x5eed_0bb1);
+        for _ in 0..100_000 {
+            let curvature = pow10(6.0 * u()); // R from 1e-6 to 1e6
+            let turn = TAU / curvature;
+            let b = Time::from_f64(1e10 * (1.0 + u())).add_f64(1e-7 * u());
+            // Within the first turn: the same bits as `minus`.
+            let short = b.add_f64(0.5 * turn * (1.0 + u()) * 0.999);
+            assert_eq!(short.minus_turns(b, curvature).to_bits(), short.minus(b).to_bits());
+            // k whole turns later: the same phase, to ~1e-15 of a turn, where `minus`
+            // alone keeps only what an f64 near k turns resolves.
+            let k = (1e9 * (1.0 + u())).floor();
+            let turns = Time::product(k, turn)
+                .plus(Time::product(k, ((-turn).mul_add(curvature, TAU) + 2.449_293_598_294_706_4e-16) / curvature));
+            let long = short.plus(turns);
+            let reduced = long.minus_turns(b, curvature);
+            let phase_error = (reduced - short.minus(b)).abs() / turn;
+            let phase_error = phase_error.min((phase_error - 1.0).abs());
+            assert!(phase_error < 1e-14, "curvature {curvature}, {k} turns: phase off by {phase_error:e} of a turn");
+        }
     }
 
     #[test]

@@ -169,9 +169,10 @@ pub struct Params {
     pub lags_per_decade: u32,
 }
 
-/// Densities above this are refused: the void is then far below percolation and the
-/// start point search would mostly fail.
-pub const MAX_DENSITY: f64 = 5.0;
+/// Densities above this are refused: the void is then a fraction exp(-pi n*) = 0.2 %
+/// of the plane, in pockets far below the localisation transition at n*_c = 0.359, and
+/// above it the start point search (at most 4 x 10^6 tries) could fail.
+pub const MAX_DENSITY: f64 = 2.0;
 /// The longest run (equilibration included).
 pub const MAX_TIME: f64 = 1e15;
 /// The smallest finite orbit radius.
@@ -208,7 +209,10 @@ impl Params {
             return Err(ParamError::number(
                 "density",
                 d,
-                format!("must be at most {MAX_DENSITY} (the void no longer percolates above 0.359)"),
+                format!(
+                    "must be at most {MAX_DENSITY}: the void is then 0.2 % of the plane, in pockets (it stops \
+                     percolating at n*_c = 0.359, where every tracer is already localised)"
+                ),
             ));
         }
         match self.radius {

@@ -70,8 +70,9 @@ impl Segment {
     #[inline]
     pub fn position_at(&self, t: Time, curvature: f64) -> Vec2 {
         match self {
+            // Past a full turn only on an eternal orbit, sampled at any later time.
             Segment::Free { start, velocity, t0, .. } => {
-                Orbit::new(*start, *velocity, curvature).position(t.minus(*t0))
+                Orbit::new(*start, *velocity, curvature).position(t.minus_turns(*t0, curvature))
             }
             Segment::Slide { disc, from, t0, .. } => disc.centre + from.rotate_by(t.minus(*t0)),
         }
@@ -151,21 +152,26 @@ impl Tracer {
     pub fn new<S: ObstacleSource>(params: Params, seeds: Seeds, source: &mut S) -> Result<Tracer, SimError> {
         params.validate()?;
         let mut rng = tracer_rng(seeds.start);
-        let (lo, size) = match params.geometry {
-            Geometry::Plane => (0.0, 16.0),
-            Geometry::Periodic { side } => (0.0, side),
+        // In the plane, squares [0, L]^2 of growing side: at high density the first
+        // may hold no void at all (at n* = 2 it holds ~0.5 of void area). The first is
+        // the only one searched before, so start points found there are unchanged.
+        let squares: &[f64] = match params.geometry {
+            Geometry::Plane => &[16.0, 64.0, 256.0, 1024.0],
+            Geometry::Periodic { side } => &[side],
         };
         const TRIES: u32 = 1_000_000;
         let mut start = None;
-        for _ in 0..TRIES {
-            let p = Vec2::new(lo + size * rng.random::<f64>(), lo + size * rng.random::<f64>());
-            if Disorder::is_void(source, p) {
-                start = Some(p);
-                break;
+        'search: for &size in squares {
+            for _ in 0..TRIES {
+                let p = Vec2::new(size * rng.random::<f64>(), size * rng.random::<f64>());
+                if Disorder::is_void(source, p) {
+                    start = Some(p);
+                    break 'search;
+                }
             }
         }
         let Some(start) = start else {
-            return Err(SimError::NoVoid { tries: TRIES, density: params.density });
+            return Err(SimError::NoVoid { tries: TRIES * squares.len() as u32, density: params.density });
         };
         let velocity = Vec2::from_angle(TAU * rng.random::<f64>());
         let sampler = Sampler::new(&params, Time::from_f64(params.equilibrate));

@@ -27,6 +27,47 @@ fn without_obstacles_the_msd_is_the_free_circle_exactly() {
 }
 
 #[test]
+fn an_eternal_orbit_keeps_its_phase_however_long_it_has_run() {
+    // EA positions on an orbit sampled long after it began: at t ~ 1e10 an f64 elapsed
+    // time resolves ~2e-6, which put the EA MSD at a lag of 0.01 off by ~1e-4 (1e-3 at
+    // R ~ 1e-3, tens of per cent at a lag of 1e14). Radii are powers of two, so that the
+    // reference 4 R^2 sin^2(t / 2R) has an exact argument however large t is (the
+    // sine's own reduction is exact); same tolerance as the free circle.
+    let tiny = 1.0 / 1024.0;
+    for &(r, equilibrate, time) in &[(1.0, 1e10, 1000.0), (1.0, 1e12, 1000.0), (tiny, 1e10, 10.0), (0.25, 0.0, 1e14)] {
+        let params = Params { equilibrate, ..Params::new(Rule::WallFollow, 0.0, Radius::Finite(r), time) };
+        let res = simulate(&params, 2, 5).expect("valid parameters");
+        for (name, rows) in [("EA", &res.ea), ("TA", &res.ta)] {
+            assert!(!rows.is_empty());
+            for row in rows.iter() {
+                let half_turn = (row.t / (2.0 * r)).sin();
+                let want = 4.0 * r * r * half_turn * half_turn;
+                let tol = 1e-9 * want + 1e-13 * r * r;
+                assert!(
+                    (row.msd - want).abs() <= tol,
+                    "{name} R={r} T0={equilibrate:e} t={}: {} vs {want} (relative {:e})",
+                    row.t,
+                    row.msd,
+                    (row.msd - want).abs() / want
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn every_tracer_starts_at_the_highest_density_allowed() {
+    // At n* = 2 the square [0, 16]^2 searched before often held no void (one tracer
+    // in ~200 could not start, which failed the whole run); the search now widens.
+    let params = Params::new(Rule::WallFollow, sim_core::params::MAX_DENSITY, Radius::Finite(1.0), 1.0);
+    let res = simulate(&params, 400, 21).expect("every tracer finds a void point");
+    assert!(res.ea.iter().all(|row| row.count == 400));
+    let above = Params::new(Rule::WallFollow, sim_core::params::MAX_DENSITY * 1.01, Radius::Finite(1.0), 1.0);
+    let refusal = simulate(&above, 1, 1).expect_err("refused").to_string();
+    assert!(refusal.contains("density") && refusal.contains("at most 2"), "{refusal}");
+}
+
+#[test]
 fn at_short_times_the_msd_is_ballistic() {
     // MSD/t^2 - 1 is bounded by the probability of an event (a kink) within the lag
     // plus the curvature term t^2/(12 R^2): both known, so the tolerance is derived.

@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use slurm::{
     ArrayPart, CoordinatorJobSpec, JobResources, JobState, QueueEntry, SlurmCli, SlurmCommands, TimeLimit,
-    WorkerJobSpec, render_coordinator_script, render_worker_script, split_array,
+    WorkerJobSpec, render_coordinator_script, render_worker_script, shell_escape, split_array,
 };
 use sqlx::SqliteConnection;
 use std::collections::{BTreeMap, HashSet, VecDeque};
@@ -172,17 +172,22 @@ fn absolute(p: &Path) -> Result<PathBuf> {
     if p.is_absolute() { Ok(p.to_path_buf()) } else { Ok(std::env::current_dir()?.join(p)) }
 }
 
-/// `-- --qos long --constraint=avx2` -> `--qos long`, `--constraint=avx2`: a word that
-/// is not an option is the value of the option before it.
+/// `-- --qos long --constraint=avx2 '--comment=a b'` -> `--qos long`,
+/// `--constraint=avx2`, `--comment='a b'`: a word that is not an option is the value of
+/// the option before it. Values are quoted as the named options' are (sbatch reads an
+/// `#SBATCH` line's words as a shell would: unquoted, `a b` would be two).
 fn extra_lines(extra: &[String]) -> Vec<String> {
     let mut lines: Vec<String> = Vec::new();
     for word in extra {
         match lines.last_mut() {
             Some(last) if !word.starts_with('-') => {
                 last.push(' ');
-                last.push_str(word);
+                last.push_str(&shell_escape(word));
             }
-            _ => lines.push(word.clone()),
+            _ => lines.push(match word.split_once('=') {
+                Some((name, value)) if word.starts_with("--") => format!("{name}={}", shell_escape(value)),
+                _ => word.clone(),
+            }),
         }
     }
     lines
@@ -329,11 +334,88 @@ pub async fn recorded_jobs(conn: &mut SqliteConnection) -> Result<Vec<RecordedJo
     Ok(rows.into_iter().map(|(id, kind, n)| RecordedJob { job_id: id as u64, kind, array_size: n as u64 }).collect())
 }
 
-/// True if a recorded coordinator job is queued or running (its URL file may not be
-/// written yet).
-fn coordinator_job_active(recorded: &[RecordedJob], slurm: &dyn SlurmCommands) -> bool {
+/// The recorded coordinator job that is queued or running, if one is (its URL file may
+/// not be written yet, or still be an earlier coordinator's).
+fn active_coordinator_job(recorded: &[RecordedJob], slurm: &dyn SlurmCommands) -> Option<QueueEntry> {
     let ids: Vec<u64> = recorded.iter().filter(|j| j.kind == "coordinator").map(|j| j.job_id).collect();
-    !ids.is_empty() && slurm.squeue(&ids).is_ok_and(|e| e.iter().any(|q| q.state.is_active()))
+    if ids.is_empty() {
+        return None;
+    }
+    slurm.squeue(&ids).ok()?.into_iter().find(|q| q.state.is_active())
+}
+
+/// Why worker jobs would find no coordinator: `None` if one answers at the folder's
+/// URL or a recorded coordinator job is queued or running (it writes its URL when it
+/// starts). Reached through `for_folder` even without a URL file: a coordinator job
+/// that has just started holds the folder's lock before it writes its URL.
+/// The error is why not; `Ok(Some(job))` is a coordinator job not serving yet.
+fn coordinator_for_workers(
+    dir: &Path,
+    serving: bool,
+    recorded: &[RecordedJob],
+    slurm: &dyn SlurmCommands,
+) -> Result<Option<QueueEntry>, String> {
+    if serving {
+        return Ok(None);
+    }
+    let url_file = dir.join(folder::URL_FILE);
+    if let Some(job) = active_coordinator_job(recorded, slurm) {
+        return Ok(Some(job));
+    }
+    Err(match std::fs::read_to_string(&url_file) {
+        Ok(u) if !u.trim().is_empty() => format!(
+            "no coordinator answers at {} (in {}, left by a coordinator that stopped) and no coordinator job of \
+             this campaign is queued or running",
+            u.trim(),
+            url_file.display()
+        ),
+        _ => format!("{} is missing: no coordinator is serving this campaign", url_file.display()),
+    })
+}
+
+/// Before `slurm submit` queues worker jobs: refuses when they would have nothing to
+/// do (no task queued or running) or no coordinator to work for (they would retry a
+/// URL nobody answers and fail, their allocations spent), saying what to run.
+fn check_work_and_coordinator(dir: &Path, slurm: &dyn SlurmCommands) -> Result<()> {
+    let access = CampaignAccess::for_folder(dir)?;
+    let serving = matches!(access, CampaignAccess::Coordinator(_));
+    let (tasks, recorded) = (access.task_counts()?, access.recorded_jobs()?);
+    drop(access);
+    if tasks.queued + tasks.running == 0 {
+        let retry = if tasks.failed > 0 {
+            format!("; `meander retry --dir {}` queues the failed ones again", dir.display())
+        } else {
+            String::new()
+        };
+        bail!(
+            "no task of this campaign is queued or running ({} done, {} failed): worker jobs would have nothing to \
+             do, so none was submitted{retry}",
+            tasks.done,
+            tasks.failed
+        );
+    }
+    let why = match coordinator_for_workers(dir, serving, &recorded, slurm) {
+        Ok(None) => return Ok(()),
+        Ok(Some(job)) => {
+            eprintln!(
+                "meander slurm: coordinator job {} is {} and has not served yet; worker jobs wait up to {} s for a \
+                 missing {}, and retry an earlier coordinator's URL found there for their --unreachable-timeout \
+                 (120 s), re-reading the file",
+                job.job,
+                job.state,
+                slurm::script::URL_WAIT_SECONDS,
+                folder::URL_FILE
+            );
+            return Ok(());
+        }
+        Err(why) => why,
+    };
+    bail!(
+        "{why}: worker jobs would find no coordinator and fail. Start one first, `meander slurm coordinator --dir \
+         {d} --time ...` (workers submitted while it is queued wait for it) or `meander serve --dir {d} --bind \
+         0.0.0.0:PORT` where daemons may run, then submit; nothing was submitted",
+        d = dir.display()
+    )
 }
 
 /// The most worker jobs one `meander slurm submit` asks for (autoscale never asks
@@ -365,23 +447,8 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
             bail!(msg);
         }
     }
-    if !a.dry_run && !dir.join(folder::URL_FILE).exists() {
-        // Through `for_folder` even without a URL file: a coordinator job that has just
-        // started holds the folder's lock before it writes its URL.
-        let recorded = CampaignAccess::for_folder(&dir)?.recorded_jobs()?;
-        if !coordinator_job_active(&recorded, slurm) {
-            bail!(
-                "{} is missing: no coordinator is serving this campaign; start `meander serve --dir {}` first, or `meander slurm coordinator --dir {} --time ...`",
-                dir.join(folder::URL_FILE).display(),
-                dir.display(),
-                dir.display()
-            );
-        }
-        eprintln!(
-            "meander slurm: the coordinator job has not written {} yet; the workers wait up to {} s for it",
-            folder::URL_FILE,
-            slurm::script::URL_WAIT_SECONDS
-        );
+    if !a.dry_run {
+        check_work_and_coordinator(&dir, slurm)?;
     }
     let spec = worker_spec(&a.job, &dir, worker, a.jobs);
     let max = max_array_size(slurm, a.dry_run)?;
@@ -582,6 +649,30 @@ pub enum WaitReason {
     RateLimited,
     /// Backing off after failures, until this time (ms).
     BackingOff { until_ms: u64 },
+    /// Workers are needed, but no coordinator serves the campaign and no coordinator
+    /// job is queued or running: worker jobs would only fail.
+    NoCoordinator,
+}
+
+impl Decision {
+    /// The decision in words, for the autoscaler's log (`now_ms`: for how long a
+    /// back-off lasts).
+    pub fn describe(&self, now_ms: u64) -> String {
+        match self {
+            Decision::Finished => "no task queued or running: stopping".into(),
+            Decision::Submit { workers: 1 } => "submitting 1 worker".into(),
+            Decision::Submit { workers } => format!("submitting {workers} workers"),
+            Decision::Wait(WaitReason::Enough) => "enough workers for the tasks left (or --max-jobs); waiting".into(),
+            Decision::Wait(WaitReason::RateLimited) => "--max-submit-rate reached; waiting".into(),
+            Decision::Wait(WaitReason::BackingOff { until_ms }) => format!(
+                "backing off after failed submissions or worker jobs, {} s more",
+                until_ms.saturating_sub(now_ms).div_ceil(1000)
+            ),
+            Decision::Wait(WaitReason::NoCoordinator) => {
+                "no coordinator serves the campaign; waiting for one before submitting".into()
+            }
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -697,9 +788,10 @@ pub fn autoscale_step(
 ) -> Result<Decision> {
     // The counts alone, not the status document (whose per-point pass over every
     // task would run at each look); the database let go before SLURM is asked.
-    let (tasks, recorded) = {
+    let (tasks, recorded, serving) = {
         let access = CampaignAccess::for_folder(dir)?;
-        (access.task_counts()?, access.recorded_jobs()?)
+        let serving = matches!(access, CampaignAccess::Coordinator(_));
+        (access.task_counts()?, access.recorded_jobs()?, serving)
     };
     let ids: Vec<u64> = recorded.iter().filter(|j| j.kind == "worker").map(|j| j.job_id).collect();
     let entries = slurm.squeue(&ids).context("squeue failed")?;
@@ -711,7 +803,15 @@ pub fn autoscale_step(
         active_workers: active,
         newly_failed_workers: newly_failed,
     };
-    let decision = scaler.decide(&obs);
+    let mut decision = scaler.decide(&obs);
+    let mut no_coordinator = None;
+    if matches!(decision, Decision::Submit { .. })
+        && let Err(why) = coordinator_for_workers(dir, serving, &recorded, slurm)
+    {
+        // Not a failed submission: no back-off, and it submits once one is there.
+        no_coordinator = Some(why);
+        decision = Decision::Wait(WaitReason::NoCoordinator);
+    }
     if let Decision::Submit { workers } = decision {
         let script = render_worker_script(spec, (0, workers - 1))?;
         let result = submit_scripts(
@@ -728,9 +828,18 @@ pub fn autoscale_step(
         }
     }
     eprintln!(
-        "meander slurm autoscale: {} queued, {} running tasks; {active} active workers: {decision:?}",
-        tasks.queued, tasks.running
+        "meander slurm autoscale: {} queued, {} running task(s); {active} active worker job(s): {}",
+        tasks.queued,
+        tasks.running,
+        decision.describe(db::now_ms())
     );
+    if let Some(why) = no_coordinator {
+        eprintln!(
+            "meander slurm autoscale: {why}: start `meander slurm coordinator --dir {d} --time ...` or `meander serve \
+             --dir {d}`",
+            d = dir.display()
+        );
+    }
     Ok(decision)
 }
 
@@ -875,6 +984,22 @@ mod tests {
     }
 
     #[test]
+    fn decisions_are_logged_in_words() {
+        let said = |d: Decision| d.describe(1_000);
+        assert_eq!(said(Decision::Submit { workers: 1 }), "submitting 1 worker");
+        assert_eq!(said(Decision::Submit { workers: 3 }), "submitting 3 workers");
+        assert!(said(Decision::Wait(WaitReason::Enough)).starts_with("enough workers"));
+        assert!(said(Decision::Wait(WaitReason::RateLimited)).contains("--max-submit-rate"));
+        let b = said(Decision::Wait(WaitReason::BackingOff { until_ms: 25_500 }));
+        assert_eq!(b, "backing off after failed submissions or worker jobs, 25 s more");
+        assert!(said(Decision::Wait(WaitReason::NoCoordinator)).contains("no coordinator"));
+        assert!(said(Decision::Finished).contains("stopping"));
+        for d in [Decision::Submit { workers: 2 }, Decision::Wait(WaitReason::Enough), Decision::Finished] {
+            assert!(!said(d).contains('{') && !said(d).contains("Wait("), "{}", said(d));
+        }
+    }
+
+    #[test]
     fn finished_when_nothing_is_queued_or_running() {
         let mut a = Autoscaler::new(policy());
         assert_eq!(a.decide(&obs(0, 0, 0, 3)), Decision::Finished);
@@ -941,8 +1066,22 @@ mod tests {
 
     #[test]
     fn extra_sbatch_words_join_their_option() {
-        let words: Vec<String> = ["--qos", "long", "--constraint=avx2", "-C", "a b"].map(String::from).into();
-        assert_eq!(extra_lines(&words), vec!["--qos long", "--constraint=avx2", "-C a b"]);
+        let words: Vec<String> =
+            ["--qos", "long", "--constraint=avx2", "-C", "a b", "--comment=a b", "--comment=it's", "--x=$HOME"]
+                .map(String::from)
+                .into();
+        // Quoted as the named options are: unquoted, sbatch reads `a b` as two words.
+        assert_eq!(
+            extra_lines(&words),
+            vec![
+                "--qos long",
+                "--constraint=avx2",
+                "-C 'a b'",
+                "--comment='a b'",
+                "--comment='it'\\''s'",
+                "--x='$HOME'"
+            ]
+        );
     }
 
     #[test]
@@ -959,7 +1098,7 @@ mod tests {
         assert_eq!(err, None);
         let got: Vec<(&str, &str)> = states.iter().map(|s| (s.job_id.as_str(), s.state.as_str())).collect();
         assert_eq!(got, vec![("100_0", "RUNNING"), ("100_[1-2]", "PENDING"), ("101", "ENDED"), ("102", "RUNNING")]);
-        assert!(coordinator_job_active(&recorded, &fake));
+        assert!(active_coordinator_job(&recorded, &fake).is_some());
     }
 
     // The command paths against a real campaign database and the fake SLURM.
@@ -973,6 +1112,16 @@ mod tests {
         .expect("spec");
         runtime().expect("rt").block_on(crate::init_cmd::init(&spec, &dir, false)).expect("init");
         dir
+    }
+
+    /// Records coordinator job 99 of `dir`, running as `fake` has it (its URL not
+    /// written yet).
+    fn record_running_coordinator(dir: &Path, fake: &FakeSlurm) {
+        let job = SubmittedJob { job_id: 99, cluster: None };
+        let limit = "01:00:00".parse().expect("time");
+        let record = SlurmJobRecord::new(&job, "coordinator", 1, "coordinator", limit, "#!/bin/bash\n");
+        CampaignAccess::for_folder(dir).expect("access").record_job(&record).expect("record");
+        fake.queue.borrow_mut().push(entry("99", "RUNNING"));
     }
 
     fn job_args(dir: &Path) -> WorkerJobArgs {
@@ -994,6 +1143,7 @@ mod tests {
         let dir = campaign("split");
         std::fs::write(dir.join(folder::URL_FILE), "http://127.0.0.1:1\n").expect("url");
         let fake = FakeSlurm { max_array_size: Some(3), ..Default::default() };
+        record_running_coordinator(&dir, &fake);
         let args = SubmitArgs { job: job_args(&dir), jobs: 7, dry_run: false };
         let mut out = Vec::new();
         let ids = submit(&args, &fake, &mut out).expect("submit");
@@ -1013,7 +1163,8 @@ mod tests {
                 recorded_jobs(&mut c).await
             })
             .expect("recorded");
-        let sizes: Vec<(u64, u64)> = recorded.iter().map(|j| (j.job_id, j.array_size)).collect();
+        let sizes: Vec<(u64, u64)> =
+            recorded.iter().filter(|j| j.kind == "worker").map(|j| (j.job_id, j.array_size)).collect();
         assert_eq!(sizes, vec![(100, 3), (101, 3), (102, 1)]);
         assert!(dir.join("slurm-logs").is_dir(), "the log folder is made before sbatch");
         let _ = std::fs::remove_dir_all(&dir);
@@ -1033,7 +1184,15 @@ mod tests {
         assert!(e.contains("coordinator.url is missing") && e.contains("meander serve --dir"), "{e}");
         assert!(e.contains("meander slurm coordinator"), "{e}");
 
+        // A URL file a stopped coordinator left, and no coordinator job: refused.
         std::fs::write(dir.join(folder::URL_FILE), "http://127.0.0.1:1\n").expect("url");
+        let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("stale url"));
+        assert!(e.contains("no coordinator answers at http://127.0.0.1:1"), "{e}");
+        assert!(e.contains("no coordinator job of this campaign is queued or running"), "{e}");
+        assert!(e.contains("meander slurm coordinator --dir") && e.contains("nothing was submitted"), "{e}");
+        assert!(fake.scripts.borrow().is_empty());
+
+        record_running_coordinator(&dir, &fake);
         *fake.fail_submit.borrow_mut() = true;
         let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("sbatch fails"));
         assert!(e.contains("sbatch failed") && e.contains("QOSMaxSubmitJobPerUserLimit"), "{e}");
@@ -1042,6 +1201,21 @@ mod tests {
         bad.job.signal_lead = 600;
         let e = format!("{:#}", submit(&bad, &fake, &mut Vec::new()).expect_err("lead too long"));
         assert!(e.contains("not shorter than the time limit"), "{e}");
+
+        // A finished campaign: no work for worker jobs.
+        *fake.fail_submit.borrow_mut() = false;
+        runtime()
+            .expect("rt")
+            .block_on(async {
+                let mut c = db::open_rw(&dir.join(db::DB_FILE), false, true).await?;
+                sqlx::query("UPDATE tasks SET state = 'done'").execute(&mut c).await?;
+                c.close().await?;
+                anyhow::Ok(())
+            })
+            .expect("mark done");
+        let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("done"));
+        assert!(e.contains("no task of this campaign is queued or running (3 done, 0 failed)"), "{e}");
+        assert!(fake.scripts.borrow().is_empty());
         let _ = std::fs::remove_dir_all(&dir);
     }
 
@@ -1053,16 +1227,22 @@ mod tests {
         let mut scaler = Autoscaler::new(AutoscalePolicy { max_jobs: 2, ..policy() });
         let rt = runtime().expect("rt");
         let mut seen = HashSet::new();
+        // No coordinator: it waits for one, submitting nothing, and does not back off.
+        let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
+        assert_eq!(d, Decision::Wait(WaitReason::NoCoordinator));
+        assert!(fake.scripts.borrow().is_empty());
+        assert_eq!(scaler.consecutive_failures(), 0);
+        record_running_coordinator(&dir, &fake);
         // 3 queued tasks, at most 2 workers.
         let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert_eq!(d, Decision::Submit { workers: 2 });
         assert_eq!(fake.scripts.borrow().len(), 1);
         assert!(fake.scripts.borrow()[0].contains("#SBATCH --array=0-1\n"));
-        *fake.queue.borrow_mut() = vec![entry("100_[0-1]", "PENDING")];
+        fake.queue.borrow_mut().push(entry("100_[0-1]", "PENDING"));
         let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert_eq!(d, Decision::Wait(WaitReason::Enough));
         // One element failed at once: back off rather than resubmit.
-        *fake.queue.borrow_mut() = vec![entry("100_0", "FAILED"), entry("100_1", "RUNNING")];
+        *fake.queue.borrow_mut() = vec![entry("99", "RUNNING"), entry("100_0", "FAILED"), entry("100_1", "RUNNING")];
         let d = autoscale_step(&dir, &spec, &mut scaler, &fake, &mut seen).expect("step");
         assert!(matches!(d, Decision::Wait(WaitReason::BackingOff { .. })), "{d:?}");
         assert_eq!(fake.scripts.borrow().len(), 1);

@@ -376,3 +376,80 @@ fn meander_run_killed_leaves_nothing_running_and_resumes() {
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
 }
+
+/// A process group (a bash script and what it started), SIGKILLed when dropped.
+struct Group(Child);
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").args(["-KILL", "--", &format!("-{}", self.0.id())]).stderr(Stdio::null()).status();
+        let _ = self.0.wait();
+    }
+}
+
+/// The worker script `meander slurm submit` generates, run by bash as a SLURM array
+/// element runs it (no SLURM needed), against a coordinator SIGKILLed mid-task and
+/// restarted on a new port, as a coordinator job resubmitted with `--port 0` is: the
+/// worker follows it through coordinator.url, keeps its task, and no attempt is spent.
+/// (A script that read the URL once kept calling the old port until its
+/// `--unreachable-timeout` and exited 1; its lease then expired at the new coordinator.)
+#[test]
+fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
+    let dir = init(&scratch("slurm-script-restart"));
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, "coordinator-1.log"));
+    let old_url = std::fs::read_to_string(dir.join("coordinator.url")).unwrap();
+    // The script runs the --worker program with its own arguments; this one adds a
+    // shorter unreachable timeout, so that a worker that cannot follow fails in 20 s.
+    let wrapper = dir.join("worker-wrapper.sh");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/bash\nexec {} --unreachable-timeout 20s --max-idle never --name a \"$@\"\n",
+            worker_bin().display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let out = run_ok(
+        Command::new(meander())
+            .args(["slurm", "submit", "--jobs", "1", "--time", "00:10:00", "--cpus-per-task", "1"])
+            .args(["--signal-lead", "60", "--dry-run", "--dir"])
+            .arg(&dir)
+            .arg("--worker")
+            .arg(&wrapper),
+    );
+    let script = String::from_utf8(out.stdout).unwrap();
+    std::fs::write(dir.join("worker.sbatch"), &script).unwrap();
+    use std::os::unix::process::CommandExt;
+    let mut job = Group(
+        Command::new("bash")
+            .arg(dir.join("worker.sbatch"))
+            .env("SLURM_CPUS_PER_TASK", "1")
+            .env_remove("SLURM_JOB_ID")
+            .env_remove("SLURM_ARRAY_JOB_ID")
+            .env_remove("SLURM_ARRAY_TASK_ID")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join("a.log")).unwrap())
+            .process_group(0)
+            .spawn()
+            .unwrap(),
+    );
+    wait_mid_task(&dir, "a", &mut job.0);
+    signal(&procs.0[0], 9);
+    wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(1500));
+    procs.0.push(serve(&dir, "coordinator-2.log"));
+    let new_url = std::fs::read_to_string(dir.join("coordinator.url")).unwrap();
+    assert_ne!(new_url, old_url, "the restarted coordinator is on the same port: nothing tested");
+    let st = wait_exit(&mut job.0, "the worker script", LIMIT);
+    let log = log_of(&dir, "a");
+    assert!(st.success(), "the worker script failed ({st}):\n{log}");
+    assert!(log.contains("the coordinator answers again"), "the worker never saw the outage:\n{log}");
+    let coordinator = log_of(&dir, "coordinator-2");
+    assert!(!coordinator.contains("lease expired"), "the worker's lease expired:\n{coordinator}");
+    assert_eq!(common::attempts(&dir), vec![0; 4], "attempts were spent:\n{coordinator}");
+    assert_eq!(status_done(&dir), (4, 4));
+    assert_same_points(&results(&dir), reference());
+}

@@ -234,12 +234,19 @@ fn dry_run_splits_over_max_array_size() {
 fn submit_splits_records_and_status_shows_the_jobs() {
     let env = Env::with_campaign("submit");
     std::fs::write(env.root.join("max-array"), "2").expect("max");
+    // A coordinator job that is running but has not served yet: the URL file is still
+    // an earlier coordinator's. The workers are submitted (they follow the file), with
+    // a line saying so.
     std::fs::write(env.dir.join("coordinator.url"), "http://127.0.0.1:9\n").expect("url");
+    let (code, out, err) = env.words("slurm coordinator --dir @D --time 01:00:00");
+    assert_eq!((code, out.as_str()), (0, "500\n"), "{err}");
+    std::fs::write(env.root.join("queue"), "500|RUNNING|None\n").expect("queue");
     let (code, out, err) =
         env.words("slurm submit --dir @D --jobs 5 --time 00:30:00 --cpus-per-task 2 --worker /bin/true");
     assert_eq!(code, 0, "{err}");
-    assert_eq!(out, "500\n501\n502\n", "the job ids, one a line");
-    let scripts = env.submitted();
+    assert!(err.contains("coordinator job 500 is RUNNING and has not served yet"), "{err}");
+    assert_eq!(out, "501\n502\n503\n", "the job ids, one a line");
+    let scripts: Vec<String> = env.submitted().into_iter().skip(1).collect();
     let arrays: Vec<&str> =
         scripts.iter().flat_map(|s| s.lines().filter(|l| l.starts_with("#SBATCH --array="))).collect();
     assert_eq!(arrays, ["#SBATCH --array=0-1", "#SBATCH --array=0-1", "#SBATCH --array=0-0"]);
@@ -248,7 +255,7 @@ fn submit_splits_records_and_status_shows_the_jobs() {
 
     std::fs::write(
         env.root.join("queue"),
-        "500_0|COMPLETED|None\n500_1|RUNNING|None\n501_[0-1]|PENDING|JobArrayTaskLimit\n",
+        "500|RUNNING|None\n501_0|COMPLETED|None\n501_1|RUNNING|None\n502_[0-1]|PENDING|JobArrayTaskLimit\n",
     )
     .expect("queue");
     let (code, out, err) = env.meander(&["status", "--dir", env.d(), "--json"]);
@@ -262,13 +269,14 @@ fn submit_splits_records_and_status_shows_the_jobs() {
         .iter()
         .map(|j| (j["job_id"].as_str().unwrap_or("").to_owned(), j["state"].as_str().unwrap_or("").to_owned()))
         .collect();
-    let want = [("500_0", "COMPLETED"), ("500_1", "RUNNING"), ("501_[0-1]", "PENDING"), ("502", "ENDED")];
+    let want =
+        [("500", "RUNNING"), ("501_0", "COMPLETED"), ("501_1", "RUNNING"), ("502_[0-1]", "PENDING"), ("503", "ENDED")];
     assert_eq!(jobs, want.map(|(a, b)| (a.to_owned(), b.to_owned())));
 
     let (code, out, err) = env.meander(&["status", "--dir", env.d()]);
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("SLURM jobs: 1 COMPLETED, 1 ENDED, 1 PENDING, 1 RUNNING"), "{out}");
-    assert!(out.contains("501_[0-1]"), "{out}");
+    assert!(out.contains("SLURM jobs: 1 COMPLETED, 1 ENDED, 1 PENDING, 2 RUNNING"), "{out}");
+    assert!(out.contains("502_[0-1]"), "{out}");
 }
 
 #[test]
@@ -309,9 +317,20 @@ fn clear_errors() {
     let (code, _, err) = run(&args(env.d()));
     assert_ne!(code, 0);
     assert!(err.contains("coordinator.url is missing"), "{err}");
-    assert!(err.contains("start `meander serve --dir") && err.contains("meander slurm coordinator"), "{err}");
+    assert!(err.contains("`meander serve --dir") && err.contains("`meander slurm coordinator --dir"), "{err}");
 
+    // A URL file left by a coordinator that stopped, and no coordinator job: refused
+    // (the workers would retry a port nobody answers, and fail), with what to run.
     std::fs::write(env.dir.join("coordinator.url"), "http://127.0.0.1:9\n").expect("url");
+    let (code, _, err) = run(&args(env.d()));
+    assert_ne!(code, 0);
+    assert!(err.contains("no coordinator answers at http://127.0.0.1:9"), "{err}");
+    assert!(err.contains("no coordinator job of this campaign is queued or running"), "{err}");
+    assert!(err.contains("meander slurm coordinator --dir") && err.contains("nothing was submitted"), "{err}");
+    assert!(env.submitted().is_empty(), "a worker job was submitted");
+
+    // A coordinator serves the campaign, but there is no sbatch.
+    let _server = common::Server::start(&env.dir, &[]);
     std::fs::remove_file(env.fake_bin.join("sbatch")).expect("rm sbatch");
     let path_without_sbatch = format!("{}:/usr/bin/nonexistent", env.fake_bin.display());
     let out = Command::new(env!("CARGO_BIN_EXE_meander"))

@@ -208,8 +208,10 @@ pub struct WorkerJobSpec {
     pub throttle: Option<u32>,
     /// The `meander-worker` binary, as seen from the compute nodes.
     pub worker_command: PathBuf,
-    /// The file where the coordinator writes its URL (`D/coordinator.url`); read when
-    /// each job starts, so a coordinator restarted on another port is found.
+    /// The file where the coordinator writes its URL (`D/coordinator.url`): the job
+    /// waits for it to appear, then gives it to the worker (`--server-file`), which
+    /// re-reads it on every call, so a coordinator restarted on another port (a
+    /// coordinator job gets a new one each time) is followed mid-task.
     pub server_url_file: PathBuf,
     /// The bearer token file (0600) the worker passes to the coordinator.
     pub token_file: PathBuf,
@@ -451,11 +453,12 @@ exit "$status"
 /// Renders the sbatch script of one worker array submission covering array indices
 /// `array_range.0..=array_range.1` (see [`crate::split_array`]).
 ///
-/// Each element reads the coordinator URL from [`WorkerJobSpec::server_url_file`] when it
-/// starts (waiting up to [`URL_WAIT_SECONDS`] for it), exports `MEANDER_SLURM_JOB_END`
-/// (the job's end time, unix seconds, best effort) and `MEANDER_SLURM_SIGNAL_LEAD`, and
-/// runs `WORKER --server URL --token-file TOKEN --threads N`, forwarding USR1 and TERM to
-/// the worker as USR1.
+/// Each element waits up to [`URL_WAIT_SECONDS`] for [`WorkerJobSpec::server_url_file`]
+/// to hold a URL, exports `MEANDER_SLURM_JOB_END` (the job's end time, unix seconds,
+/// best effort) and `MEANDER_SLURM_SIGNAL_LEAD`, and runs `WORKER --server-file FILE
+/// --token-file TOKEN --threads N` (the worker re-reads the file on every call, so it
+/// follows a coordinator restarted on a new port), forwarding USR1 and TERM to the
+/// worker as USR1.
 pub fn render_worker_script(spec: &WorkerJobSpec, array_range: (u64, u64)) -> Result<String, ScriptError> {
     let (start, end) = array_range;
     if start > end {
@@ -493,8 +496,9 @@ TOKEN={token}
 THREADS="{threads}"
 export MEANDER_SLURM_SIGNAL_LEAD={lead}
 
-# The coordinator writes its URL when it starts (on a new port after a restart): read it
-# now, waiting for a coordinator that is still starting.
+# The coordinator writes its URL when it starts: wait for a coordinator that is still
+# starting. The worker gets the file, not the URL, and re-reads it on every call, so it
+# follows a coordinator restarted on a new port.
 URL=""
 for _ in $(seq 1 {tries}); do
     if [ -s "$URL_FILE" ]; then
@@ -523,7 +527,7 @@ fi
     ));
     render_run(
         &mut out,
-        r#""$WORKER" --server "$URL" --token-file "$TOKEN" --threads "$THREADS""#,
+        r#""$WORKER" --server-file "$URL_FILE" --token-file "$TOKEN" --threads "$THREADS""#,
         "USR1 TERM",
         "USR1",
     );
@@ -551,7 +555,8 @@ DIR={dir}
 PORT={port}
 
 # The coordinator writes its URL (this node's address, the port it got) to
-# $DIR/coordinator.url; workers read it when they start.
+# $DIR/coordinator.url; workers re-read it on every call, so they follow a coordinator
+# restarted on another port (or node).
 
 "#,
         port = spec.port

@@ -115,7 +115,10 @@ fn worker_gets_its_arguments_and_its_exit_status_is_kept() {
     let code = finish(spawn(&dir, &worker_script(&dir), "exit5", true));
     assert_eq!(code, 5);
     let token = dir.join("token");
-    let expected = format!("--server\nhttp://10.0.0.7:4567\n--token-file\n{}\n--threads\n3\n", token.display());
+    // The URL file, not the URL it holds now: the worker re-reads it when the
+    // coordinator it names stops answering, so it follows one restarted on a new port.
+    let url_file = dir.join("coordinator.url");
+    let expected = format!("--server-file\n{}\n--token-file\n{}\n--threads\n3\n", url_file.display(), token.display());
     assert_eq!(read(&dir.join("args")), expected);
     // MEANDER_SLURM_SIGNAL_LEAD, then MEANDER_SLURM_JOB_END from the (fake) squeue.
     assert_eq!(read(&dir.join("env")), "120\n1797206399\n");

@@ -15,7 +15,8 @@ DIR=@CAMPAIGN@
 PORT=8765
 
 # The coordinator writes its URL (this node's address, the port it got) to
-# $DIR/coordinator.url; workers read it when they start.
+# $DIR/coordinator.url; workers re-read it on every call, so they follow a coordinator
+# restarted on another port (or node).
 
 # Run in the background and wait: bash runs a trap only while it waits. The trap
 # forwards the signal; a trap interrupts `wait`, so wait again until the program is gone.

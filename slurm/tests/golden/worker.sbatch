@@ -21,8 +21,9 @@ TOKEN='/scratch/me/fig 3'\''s run/token'
 THREADS="${SLURM_CPUS_PER_TASK:-8}"
 export MEANDER_SLURM_SIGNAL_LEAD=300
 
-# The coordinator writes its URL when it starts (on a new port after a restart): read it
-# now, waiting for a coordinator that is still starting.
+# The coordinator writes its URL when it starts: wait for a coordinator that is still
+# starting. The worker gets the file, not the URL, and re-reads it on every call, so it
+# follows a coordinator restarted on a new port.
 URL=""
 for _ in $(seq 1 60); do
     if [ -s "$URL_FILE" ]; then
@@ -52,7 +53,7 @@ fi
 pid=""
 forward() { if [ -n "$pid" ]; then kill -USR1 "$pid" 2>/dev/null || true; fi; }
 trap forward USR1 TERM
-"$WORKER" --server "$URL" --token-file "$TOKEN" --threads "$THREADS" &
+"$WORKER" --server-file "$URL_FILE" --token-file "$TOKEN" --threads "$THREADS" &
 pid=$!
 status=0
 while :; do

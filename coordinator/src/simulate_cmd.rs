@@ -105,6 +105,15 @@ struct JsonOutput<'a> {
 const MAX_TRACERS: u64 = 1_000_000;
 
 /// Builds the rayon pool `--threads` asks for.
+/// Half of this machine's memory (MemTotal of /proc/meminfo), or 8 GB where that
+/// cannot be read.
+fn memory_budget() -> f64 {
+    let total_kb = std::fs::read_to_string("/proc/meminfo").ok().and_then(|m| {
+        m.lines().find_map(|l| l.strip_prefix("MemTotal:")?.trim().strip_suffix("kB")?.trim().parse::<f64>().ok())
+    });
+    total_kb.map_or(8e9, |kb| 0.5 * kb * 1024.0)
+}
+
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = threads {
@@ -118,15 +127,30 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     if args.tracers == 0 {
         anyhow::bail!("--tracers must be at least 1");
     }
-    // Every tracer's result stays in memory until the ensemble is combined (~4 kB).
     if args.tracers > MAX_TRACERS {
         anyhow::bail!(
-            "--tracers {}: at most {MAX_TRACERS} in one process (about 4 kB each); run more as a campaign (meander run)",
+            "--tracers {}: at most {MAX_TRACERS} in one process; run more as a campaign (meander run)",
             args.tracers
         );
     }
     let params = args.params();
     params.validate()?;
+    // Every tracer's result stays in memory until the ensemble is combined, and its
+    // size grows with the lags (--lags-per-decade, --time): refused before the run
+    // rather than swapping or killed by the OOM killer after it.
+    let per_tracer = sim_core::TracerResult::bytes_for(&params) as f64;
+    let needed = per_tracer * args.tracers as f64;
+    let budget = memory_budget();
+    if needed > budget {
+        anyhow::bail!(
+            "--tracers {} would keep {:.1} GB of results in memory ({:.0} kB per tracer at these lags), more than \
+             half of this machine's {:.1} GB: use fewer tracers or --lags-per-decade, or run a campaign (meander run)",
+            args.tracers,
+            needed / 1e9,
+            per_tracer / 1e3,
+            2.0 * budget / 1e9
+        );
+    }
     let pool = thread_pool(args.threads)?;
     let started = Instant::now();
     let result = pool.install(|| sim_core::simulate(&params, args.tracers, args.seed))?;

@@ -23,6 +23,13 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
     // An index overflow, and 60 GB of cells.
     refused(&["percolation", "--sizes", "8,16,1e300", "--samples", "2"], "at most 1e4");
     refused(&["percolation", "--sizes", "8,16,100000", "--samples", "2"], "at most 1e4");
+    // Each tracer's result (~128 bytes per lag) is kept until the ensemble is combined:
+    // 10^6 tracers of 17,000 lags would be ~2 TB.
+    let sim = ["simulate", "--rule", "wall-follow", "--density", "0", "--radius", "1", "--seed", "1"];
+    refused(
+        &[&sim[..], &["--time", "1e15", "--tracers", "1000000", "--lags-per-decade", "1000"]].concat(),
+        "GB of results",
+    );
     // A trajectory's segments are kept for drawing: about 5e6 of them here.
     let out = format!("{d}/long.svg");
     let long = ["trajectory", "--rule", "wall-follow", "--density", "0.25", "--radius", "1", "--seed", "3"];

@@ -28,6 +28,15 @@ impl TracerResult {
     pub fn of(tracer: &Tracer) -> TracerResult {
         TracerResult { ea: tracer.sampler().ea.clone(), ta: tracer.sampler().ta.clone(), counters: *tracer.counters() }
     }
+
+    /// The memory one tracer's result takes until the ensemble is combined: its two
+    /// accumulators (a lag time, an orbit term and the sums per lag) grow with the
+    /// number of lags, ~128 bytes per lag (170 lags at T = 1e15 and 10 per decade).
+    pub fn bytes_for(params: &Params) -> usize {
+        let lags = crate::observables::lag_grid(params.lags_per_decade, params.time).len();
+        let per_lag = 2 * std::mem::size_of::<f64>() + std::mem::size_of::<crate::observables::LagSums>();
+        std::mem::size_of::<TracerResult>() + 2 * lags * per_lag
+    }
 }
 
 /// Runs one tracer from its start to the end.

@@ -129,6 +129,117 @@ fn chromium_dom(index: &Path) -> Option<String> {
     Some(String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
+/// The `<text>` elements of an SVG: (x, y, text-anchor, text).
+fn svg_texts(path: &Path) -> Vec<(f64, f64, String, String)> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    doc.descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .map(|n| {
+            let num = |a: &str| n.attribute(a).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+            let s: String = n.children().filter_map(|c| c.text()).collect();
+            (num("x"), num("y"), n.attribute("text-anchor").unwrap_or("start").to_string(), s.trim().to_string())
+        })
+        .collect()
+}
+
+/// The value a log-axis tick label names (`10⁻³`, `2×10⁻³`), or None for other text.
+fn log_label_value(l: &str) -> Option<f64> {
+    let (m, pow) = match l.split_once('×') {
+        Some((m, p)) => (m.parse::<f64>().ok()?, p),
+        None => (1.0, l),
+    };
+    let exp: String = pow
+        .strip_prefix("10")?
+        .chars()
+        .map(|c| match c {
+            '\u{207b}' => Some('-'),
+            '\u{00b9}' => Some('1'),
+            '\u{00b2}' => Some('2'),
+            '\u{00b3}' => Some('3'),
+            c if ('\u{2070}'..='\u{2079}').contains(&c) => char::from_u32(c as u32 - 0x2070 + '0' as u32),
+            _ => None,
+        })
+        .collect::<Option<String>>()?;
+    Some(m * 10f64.powi(exp.parse().ok()?))
+}
+
+/// The tick labels of a plot with log axes say the values at their positions: on each
+/// axis (y labels end-anchored, x labels centred) they are distinct and lie on one
+/// straight line of pixel against log10(value), and no label is in another notation.
+/// The x axis is checked when `x_log`.
+fn assert_log_labels_match_positions(path: &Path, x_log: bool) {
+    let texts = svg_texts(path);
+    for (_, _, _, t) in &texts {
+        assert!(!t.starts_with("0.0"), "{}: a tick label in fixed decimals: {t:?}", path.display());
+    }
+    for (anchor, vertical) in [("end", true), ("middle", false)] {
+        if !vertical && !x_log {
+            continue;
+        }
+        let ticks: Vec<(f64, f64)> = texts
+            .iter()
+            .filter(|t| t.2 == anchor)
+            .filter_map(|t| log_label_value(&t.3).map(|v| (if vertical { t.1 } else { t.0 }, v.log10())))
+            .collect();
+        assert!(ticks.len() >= 2, "{}: fewer than 2 log labels on an axis: {texts:?}", path.display());
+        let (a, b) = (ticks[0], ticks[ticks.len() - 1]);
+        let slope = (b.0 - a.0) / (b.1 - a.1);
+        assert!(slope.is_finite() && slope.abs() > 1.0, "{}: labels repeat: {ticks:?}", path.display());
+        for &(px, lv) in &ticks {
+            let want = a.0 + slope * (lv - a.1);
+            assert!(
+                (px - want).abs() < 2.0,
+                "{}: label 10^{lv:.3} at {px} px, its value is at {want:.1} px",
+                path.display()
+            );
+        }
+    }
+}
+
+/// Where the map's n*c line is, in data units: its x in pixels read on the n* axis
+/// through the tick labels below the plot.
+fn map_n_c_line(path: &Path) -> f64 {
+    let text = std::fs::read_to_string(path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    let line = doc
+        .descendants()
+        .find(|n| {
+            n.has_tag_name("polyline")
+                && n.attribute("stroke-width") == Some("3")
+                && n.attribute("stroke") == Some("#000000")
+        })
+        .expect("the map has no n*c line");
+    let pts: Vec<(f64, f64)> = line
+        .attribute("points")
+        .unwrap()
+        .split_whitespace()
+        .map(|p| {
+            let (x, y) = p.split_once(',').unwrap();
+            (x.parse().unwrap(), y.parse().unwrap())
+        })
+        .collect();
+    let bottom = pts.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+    let ticks: Vec<(f64, f64)> = svg_texts(path)
+        .into_iter()
+        .filter(|t| t.1 > bottom && t.2 == "middle")
+        .filter_map(|t| t.3.parse::<f64>().ok().map(|v| (t.0, v)))
+        .collect();
+    assert!(ticks.len() >= 2, "no n* tick labels: {ticks:?}");
+    let (a, b) = (ticks[0], ticks[ticks.len() - 1]);
+    a.1 + (pts[0].0 - a.0) * (b.1 - a.1) / (b.0 - a.0)
+}
+
+/// The right end of a text in pixels (DejaVu Sans at 13 px: about 0.62 em a character).
+fn text_right(t: &(f64, f64, String, String), size: f64) -> f64 {
+    let w = 0.62 * size * t.3.chars().count() as f64;
+    match t.2.as_str() {
+        "end" => t.0,
+        "middle" => t.0 + w / 2.0,
+        _ => t.0 + w,
+    }
+}
+
 #[test]
 fn report_renders_every_figure_from_a_small_campaign() {
     let dir = tmp_dir("report");
@@ -201,10 +312,34 @@ fn report_renders_every_figure_from_a_small_campaign() {
         assert!(header.contains(&col), "points.csv lacks {col}");
     }
 
+    // The grid's densities end at 0.3 (cells to 0.35): the map still draws n*c where
+    // it is, not clamped to the last cell's edge.
+    let map = out.join("fig3_diffusivity_map.svg");
+    let nc = map_n_c_line(&map);
+    assert!((nc - 0.359081).abs() < 0.003, "the map's n*c line is drawn at n* = {nc}");
+    assert!(svg_texts(&map).iter().any(|t| t.3 == "log₁₀ (D / σv)"), "the colour bar has no units");
+    // Log axes: every label is the value at its tick, in one notation.
+    for (id, x_log) in [("fig4_d_vs_density", false), ("fig5_dt_R0.5", true), ("fig5_msd_R2", true)] {
+        assert_log_labels_match_positions(&out.join(format!("{id}.svg")), x_log);
+    }
+    // Fig. 4's n*c label ends inside the figure.
+    let fig4 = svg_texts(&out.join("fig4_d_vs_density.svg"));
+    let label = fig4.iter().find(|t| t.3.starts_with("n*c")).expect("Fig. 4 has no n*c label");
+    assert!(text_right(label, 13.0) <= 820.0, "Fig. 4's n*c label is cut off: {label:?}");
+
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
     for tag in ["<script", "<link", "src="] {
         assert!(!html.contains(tag), "index.html has {tag}: it must be self-contained");
     }
+    // meander.results/1's msd_err is across tasks (DESIGN.md, README): so say the
+    // page and the Fig. 5 captions.
+    assert!(!html.contains("across tracers"), "index.html says its errors are across tracers");
+    assert!(html.contains("standard errors across tasks"));
+    let fig5 = figures.iter().find(|f| f["id"] == "fig5_msd_R0.5").unwrap();
+    assert!(fig5["caption"].as_str().unwrap().contains("standard errors across tasks"));
+    // A finished grid has no unfinished notice.
+    assert!(!html.contains("id=\"unfinished\""));
+    assert_eq!(summary["progress"]["points_partial"], 0);
     if let Some(dom) = chromium_dom(&out.join("index.html")) {
         for id in &ids {
             assert!(dom.contains(&format!("id=\"{id}\"")), "DOM lacks figure {id}");
@@ -213,6 +348,116 @@ fn report_renders_every_figure_from_a_small_campaign() {
         assert_eq!(dom.matches("<svg").count(), drawn);
         assert!(dom.contains("id=\"points\""));
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A results document of an unfinished campaign: at R = 1, n* = 0.2 has its 2 tasks
+/// done; n* = 0.3 has none done and one running task's snapshot (one tracer, so no
+/// errors); at R = 4, n* = 0.2 has nothing yet. With the per-task curves.
+fn unfinished_campaign() -> (Value, Value) {
+    let p = params(0.2, 1.0, 1500.0);
+    let done = sim_core::simulate(&p, 4, 7).unwrap();
+    let running = sim_core::simulate(&params(0.3, 1.0, 600.0), 1, 8).unwrap();
+    let points = json!([
+        {"density": 0.2, "radius": 1.0, "tasks_done": 2, "tracers": 4, "ea": done.ea, "ta": done.ta},
+        {"density": 0.3, "radius": 1.0, "tasks_done": 0, "tracers": 1, "ea": running.ea, "ta": running.ta},
+        {"density": 0.2, "radius": 4.0, "tasks_done": 0, "tracers": 0, "ea": [], "ta": []},
+    ]);
+    let tasks: Vec<Value> = [(0.2, 0u64, &done.ta), (0.2, 1, &done.ta), (0.3, 2, &running.ta)]
+        .into_iter()
+        .map(|(n, id, ta)| json!({"density": n, "radius": 1.0, "task_id": id, "ta": ta}))
+        .collect();
+    (
+        json!({"schema": "meander.results/1", "campaign": "test-unfinished", "points": points}),
+        json!({"schema": "meander.task-curves/1", "tasks": tasks}),
+    )
+}
+
+#[test]
+fn report_of_an_unfinished_campaign_says_so_and_marks_partial_data() {
+    let dir = tmp_dir("report-unfinished");
+    let (results, tasks) = unfinished_campaign();
+    let rfile = dir.join("results.json");
+    let tfile = dir.join("tasks.json");
+    std::fs::write(&rfile, results.to_string()).unwrap();
+    std::fs::write(&tfile, tasks.to_string()).unwrap();
+    let out = dir.join("out");
+    let run =
+        run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("report: unfinished results: 2 tasks done"), "{stderr}");
+    assert!(stderr.contains("1 of 3 grid points has no results yet"), "{stderr}");
+    assert!(stderr.contains("1 grid point has data from unfinished tasks' partial snapshots"), "{stderr}");
+
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["progress"]["points_without_results"], 1);
+    assert_eq!(summary["progress"]["points_partial"], 1);
+    let pts = &summary["points"];
+    assert_eq!(pts[0]["partial"], false);
+    assert_eq!(pts[1]["partial"], true);
+    assert_eq!(pts[1]["partial_tasks"], 1);
+    let reason = pts[1]["reason"].as_str().unwrap();
+    assert!(reason.starts_with("PARTIAL (0 tasks done; includes 1 unfinished task's partial snapshot)"), "{reason}");
+    // One tracer: the growth has no error, which is not said to be 0.
+    assert!(!reason.contains("+- 0.000"), "{reason}");
+    assert!(reason.contains("(no error: fewer than 2 tasks)"), "{reason}");
+    assert_eq!(pts[2]["reason"], "no results yet (0 tasks done)");
+
+    let csv = std::fs::read_to_string(out.join("points.csv")).unwrap();
+    assert!(csv.contains("\"no results yet (0 tasks done)\""), "{csv}");
+    assert!(!csv.contains("need at least"), "{csv}");
+    // The partial curve is drawn, and labelled so.
+    let msd = svg_texts(&out.join("fig5_msd_R1.svg"));
+    assert!(msd.iter().any(|t| t.3 == "n* = 0.3 (partial)"), "{msd:?}");
+    assert!(msd.iter().any(|t| t.3 == "n* = 0.2"));
+    assert_eq!(svg_curves(&out.join("fig5_msd_R1.svg")), 2);
+    // The radius without results is skipped as such.
+    let figures = summary["figures"].as_array().unwrap();
+    let skipped = figures.iter().find(|f| f["id"] == "fig5_msd_R4").unwrap();
+    assert_eq!(skipped["skipped"], "no results yet at this radius");
+    // Fig. 7: every point is above n*m(1) = 0.0898, so the left panel is empty and
+    // says why inside the figure.
+    let fig7 = svg_texts(&out.join("fig7_rectification.svg"));
+    assert!(fig7.iter().any(|t| t.3.starts_with("no saturated")), "{fig7:?}");
+    // The map tags the partial cell.
+    assert!(svg_texts(&out.join("fig3_diffusivity_map.svg")).iter().any(|t| t.3 == "partial"));
+
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("<p id=\"unfinished\" class=\"unfinished\"><strong>unfinished results: 2 tasks done"));
+    assert!(html.contains("<tr class=\"partial\">"));
+    assert!(html.contains("diffusive (partial)") || html.contains("undetermined (partial)"), "no partial state");
+    if let Some(dom) = chromium_dom(&out.join("index.html")) {
+        assert!(dom.contains("id=\"unfinished\""), "the notice is not in the page Chromium renders");
+        assert!(dom.contains("no results yet"));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn report_of_a_campaign_folder_counts_its_tasks() {
+    // A campaign just made by `meander init`: nothing done, every point without results.
+    let dir = tmp_dir("report-fresh");
+    let spec = dir.join("spec.toml");
+    std::fs::write(
+        &spec,
+        "name = 'fresh'\nrule = 'wall-follow'\ntime = 1000\nbox = 'infinite'\n[grid]\ndensity = [0.2, 0.3]\nradius = [1.0]\nseeds = 3\n[run]\ntracers_per_task = 2\n",
+    )
+    .unwrap();
+    let camp = dir.join("camp");
+    run_ok(meander().arg("init").arg(&spec).arg("--dir").arg(&camp));
+    let out = dir.join("out");
+    let run = run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("report: unfinished campaign: 0 of 6 tasks done; 2 of 2 grid points have no results yet"),
+        "{stderr}"
+    );
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("<strong>unfinished campaign: 0 of 6 tasks done"));
+    assert!(html.contains("no results yet (0 of 3 tasks done)"));
+    let csv = std::fs::read_to_string(out.join("points.csv")).unwrap();
+    assert!(csv.lines().nth(1).unwrap().starts_with("0.2,1,1.2279"), "{csv}");
+    assert!(csv.contains(",0,3,false,0,"), "tasks_done, tasks_total, partial, tracers: {csv}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

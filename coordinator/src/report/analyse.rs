@@ -73,6 +73,9 @@ impl<T> Outcome<T> {
 pub struct TaskReport {
     pub task_id: u64,
     pub class: Outcome<TaskClass>,
+    /// Its curve carries errors (`msd_err`); a campaign's per-task curves do not (one
+    /// group), so their final-growth error is not known.
+    pub has_errors: bool,
 }
 
 /// The per-task subsets of a grid point.
@@ -94,6 +97,17 @@ pub struct PointReport {
     pub density: f64,
     pub radius: Radius,
     pub tasks_done: u64,
+    /// The point's tasks in all (known when read from a campaign folder).
+    pub tasks_total: Option<u64>,
+    /// Unfinished tasks whose partial snapshots are merged into the data (known when
+    /// the per-task curves are: with `--dir` or `--tasks`).
+    pub partial_tasks: Option<u64>,
+    /// The data include unfinished tasks' partial snapshots: drawn, but marked
+    /// "partial" in every figure and table.
+    pub partial: bool,
+    /// Its MSD carries errors (`msd_err`: two or more tasks); without, error bars and
+    /// the final-growth error are not known (not zero).
+    pub has_errors: bool,
     pub tracers: u64,
     /// `(n* - n*_m(R)) / n*_m(R)` for finite R.
     pub epsilon: Option<f64>,
@@ -110,12 +124,37 @@ pub struct PointReport {
     pub l2_fit: Outcome<PlateauFit>,
     pub classification: Outcome<Classification>,
     pub state: MotionState,
+    /// One line for a human: the evidence, why the analysis failed, or that the
+    /// point has no results yet; prefixed with what is partial.
+    pub reason: String,
     pub subsets: Option<Subsets>,
 }
 
 impl PointReport {
     pub fn r(&self) -> f64 {
         radius_value(self.radius)
+    }
+    /// No MSD value for this point yet (no task has reported one).
+    pub fn no_data(&self) -> bool {
+        self.msd.is_empty()
+    }
+    /// "k of n tasks done" (or "k tasks done" when the total is not known).
+    pub fn tasks_text(&self) -> String {
+        match self.tasks_total {
+            Some(n) => format!("{} of {n} tasks done", self.tasks_done),
+            None => format!("{} tasks done", self.tasks_done),
+        }
+    }
+    /// The state, with " (partial)" for a point drawn from partial snapshots.
+    pub fn state_label(&self) -> String {
+        let s = serde_json::to_value(self.state).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+        if self.no_data() {
+            "no results yet".into()
+        } else if self.partial {
+            format!("{s} (partial)")
+        } else {
+            s
+        }
     }
     /// D of a diffusive point (the classifier's fit, else the automatic one).
     pub fn diffusive_d(&self) -> Option<(f64, f64)> {
@@ -148,6 +187,44 @@ pub fn msd_points(rows: &[MsdRow]) -> Vec<MsdPoint> {
         .collect()
 }
 
+/// Whether MSD rows carry errors (any row with a finite `msd_err`).
+fn rows_have_errors(rows: &[MsdRow]) -> bool {
+    rows.iter().any(|r| r.count > 0 && r.msd_err.is_some_and(f64::is_finite))
+}
+
+/// The classifier's reason with its "+- 0.000" (an unknown error read as 0) said as
+/// what it is.
+fn without_unknown_error(reason: &str, c: &Classification) -> String {
+    match c.evidence.final_growth {
+        Some(g) => reason.replace(
+            &format!("{:.3} +- {:.3}", g.gamma, g.gamma_err),
+            &format!("{:.3} (no error: fewer than 2 tasks)", g.gamma),
+        ),
+        None => reason.to_string(),
+    }
+}
+
+fn point_reason(p: &PointReport) -> String {
+    if p.no_data() {
+        let none = if p.tracers > 0 { ", and its snapshots so far have no MSD value" } else { "" };
+        return format!("no results yet ({}{none})", p.tasks_text());
+    }
+    let why = match &p.classification {
+        Outcome::Ok(c) if p.has_errors => c.evidence.reason.clone(),
+        Outcome::Ok(c) => without_unknown_error(&c.evidence.reason, c),
+        Outcome::Failed(e) => format!("analysis failed: {e}"),
+    };
+    if !p.partial {
+        return why;
+    }
+    let unfinished = match p.partial_tasks {
+        Some(1) => "1 unfinished task's partial snapshot".to_string(),
+        Some(k) => format!("{k} unfinished tasks' partial snapshots"),
+        None => "unfinished tasks' partial snapshots".to_string(),
+    };
+    format!("PARTIAL ({}; includes {unfinished}): {why}", p.tasks_text())
+}
+
 fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -> PointReport {
     let msd = msd_points(&p.ta);
     let r = radius_value(p.radius);
@@ -158,14 +235,31 @@ fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -
         .map(|e| e.never_collided_fraction);
     let ctx =
         analysis::StateContext { orbit_radius: r, never_collided_fraction: p0, density: Some(p.density), n_c: N_C };
-    let classification = Outcome::of(analysis::classify_state(&msd, &ctx, opts));
+    let classification = if msd.is_empty() {
+        Outcome::Failed("no results yet".into())
+    } else {
+        Outcome::of(analysis::classify_state(&msd, &ctx, opts))
+    };
     let state = classification.ok().map_or(MotionState::Undetermined, |c| c.state);
     let tasks: Vec<_> = input.tasks.iter().filter(|t| same_point(t.density, t.radius, p.density, p.radius)).collect();
     let subsets = (!tasks.is_empty()).then(|| subsets(&tasks, opts));
-    PointReport {
+    let tasks_total =
+        input.totals.iter().find(|t| same_point(t.density, t.radius, p.density, p.radius)).map(|t| t.tasks);
+    // With the per-task curves, every task with data is one of them; without, a point
+    // with data but no finished task is partial for sure.
+    let partial_tasks = (!tasks.is_empty()).then(|| (tasks.len() as u64).saturating_sub(p.tasks_done));
+    let partial = match partial_tasks {
+        Some(k) => k > 0,
+        None => p.tasks_done == 0 && !msd.is_empty(),
+    };
+    let mut report = PointReport {
         density: p.density,
         radius: p.radius,
         tasks_done: p.tasks_done,
+        tasks_total,
+        partial_tasks,
+        partial,
+        has_errors: rows_have_errors(&p.ta),
         tracers: p.tracers,
         epsilon: r.is_finite().then(|| {
             let m = meandering_density(r);
@@ -179,9 +273,12 @@ fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -
         l2_fit: Outcome::of(analysis::fit_localisation_length(&msd, &FitOptions::plateau())),
         classification,
         state,
+        reason: String::new(),
         subsets,
         msd,
-    }
+    };
+    report.reason = point_reason(&report);
+    report
 }
 
 fn subsets(tasks: &[&super::input::TaskCurve], opts: &ClassifyOptions) -> Subsets {
@@ -189,7 +286,11 @@ fn subsets(tasks: &[&super::input::TaskCurve], opts: &ClassifyOptions) -> Subset
     let reports: Vec<TaskReport> = tasks
         .iter()
         .zip(&curves)
-        .map(|(t, c)| TaskReport { task_id: t.task_id, class: Outcome::of(analysis::classify_task(c, opts)) })
+        .map(|(t, c)| TaskReport {
+            task_id: t.task_id,
+            class: Outcome::of(analysis::classify_task(c, opts)),
+            has_errors: rows_have_errors(&t.ta),
+        })
         .collect();
     let count = |m: Mobility| reports.iter().filter(|r| r.class.ok().map(|c| c.mobility) == Some(m)).count();
     let mobile: Vec<&[MsdPoint]> = reports

@@ -8,6 +8,7 @@ use super::plot::{
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde::Serialize;
 use sim_core::Radius;
 use sim_core::analysis::MotionState;
@@ -39,6 +40,35 @@ fn density_label(n: f64) -> String {
     format!("n* = {n}")
 }
 
+/// The label of a point's curve: " (partial)" for one drawn from partial snapshots.
+fn curve_label(p: &PointReport) -> String {
+    if p.partial { format!("{} (partial)", density_label(p.density)) } else { density_label(p.density) }
+}
+
+/// What a caption adds when some curves are partial.
+fn partial_note(pts: &[&PointReport]) -> &'static str {
+    if pts.iter().any(|p| p.partial && !p.no_data()) {
+        " Curves marked (partial), drawn pale, include unfinished tasks' partial snapshots."
+    } else {
+        ""
+    }
+}
+
+/// Per radius: the points' values split into finished and partial series (the
+/// partial one labelled so, drawn pale with hollow markers).
+fn split_partial(
+    label: String,
+    color: RGBColor,
+    pts: &[&PointReport],
+    value: impl Fn(&PointReport) -> Option<(f64, f64, f64)>,
+) -> [Series; 2] {
+    let of = |partial: bool| pts.iter().filter(|q| q.partial == partial).filter_map(|q| value(q)).collect();
+    let full = Series::new(label.clone(), color, of(false));
+    let mut part = Series::new(format!("{label} (partial)"), color, of(true));
+    part.partial = true;
+    [full, part]
+}
+
 fn draw_or_skip(
     dir: &Path,
     id: String,
@@ -47,16 +77,33 @@ fn draw_or_skip(
     plot: Plot,
     empty_reason: &str,
 ) -> Result<Figure> {
+    draw_or_skip_at(dir, id, paper, caption, plot, empty_reason, &[])
+}
+
+/// [`draw_or_skip`] for the points `pts`: skipped as "no results yet" when none of
+/// them has any.
+fn draw_or_skip_at(
+    dir: &Path,
+    id: String,
+    paper: &str,
+    caption: String,
+    plot: Plot,
+    empty_reason: &str,
+    pts: &[&PointReport],
+) -> Result<Figure> {
     let curves = plot.curve_count();
     if curves == 0 {
-        return Ok(Figure {
-            id,
-            paper: paper.into(),
-            caption,
-            curves: 0,
-            files: None,
-            skipped: Some(empty_reason.into()),
-        });
+        let empty_reason = if !pts.is_empty() && pts.iter().all(|p| p.no_data()) {
+            let done: u64 = pts.iter().map(|p| p.tasks_done).sum();
+            let total: Option<u64> = pts.iter().map(|p| p.tasks_total).sum();
+            match total {
+                Some(n) => format!("no results yet at this radius ({done} of {n} tasks done)"),
+                None => "no results yet at this radius".to_string(),
+            }
+        } else {
+            empty_reason.to_string()
+        };
+        return Ok(Figure { id, paper: paper.into(), caption, curves: 0, files: None, skipped: Some(empty_reason) });
     }
     let files = render(dir, &id, (820, 600), &plot)?;
     Ok(Figure { id, paper: paper.into(), caption, curves, files: Some(files), skipped: None })
@@ -67,7 +114,7 @@ fn per_density(pts: &[&PointReport], f: impl Fn(&PointReport) -> Vec<(f64, f64, 
     let n = pts.len();
     pts.iter()
         .enumerate()
-        .map(|(i, p)| Series { label: density_label(p.density), color: curve_color(i, n), points: f(p) })
+        .map(|(i, p)| Series { label: curve_label(p), color: curve_color(i, n), points: f(p), partial: p.partial })
         .collect()
 }
 
@@ -80,37 +127,40 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
         let rl = radius_label(r);
         let mut p = Plot::new(&format!("MSD, R = {rl}"), "t [σ/v]", "δr²(t) [σ²]", true, true);
         p.series = per_density(&pts, |q| q.msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect());
-        out.push(draw_or_skip(
+        out.push(draw_or_skip_at(
             dir,
             format!("fig5_msd_R{rl}"),
             "Fig. 5a,b",
-            format!("Time-averaged MSD vs t at R = {rl}, one curve per density, with standard errors across tracers."),
+            format!("Time-averaged MSD vs t at R = {rl}, one curve per density, with standard errors across tasks (independent disorder realisations; none for a point with one task).{}", partial_note(&pts)),
             p,
             "no positive MSD values at this radius",
+            &pts,
         )?);
 
         let mut p = Plot::new(&format!("D(t), R = {rl}"), "t [σ/v]", "D(t) = ¼ dδr²/dt [σv]", true, true);
         p.series = per_density(&pts, |q| q.diffusivity.iter().map(|d| (d.t, d.d, d.d_err)).collect());
-        out.push(draw_or_skip(
+        out.push(draw_or_skip_at(
             dir,
             format!("fig5_dt_R{rl}"),
             "Fig. 5c,d",
-            format!("Time-dependent diffusivity at R = {rl} (negative values, e.g. of orbit oscillations, cannot be shown on the log scale and are left out)."),
+            format!("Time-dependent diffusivity at R = {rl} (negative values, e.g. of orbit oscillations, cannot be shown on the log scale and are left out).{}", partial_note(&pts)),
             p,
             "no positive D(t) values at this radius",
+            &pts,
         )?);
 
         let mut p =
             Plot::new(&format!("local exponent γ(t), R = {rl}"), "t [σ/v]", "γ(t) = d log δr² / d log t", true, false);
         p.series = per_density(&pts, |q| q.gamma.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect());
         p.hlines.push((GAMMA_MAGNETO, "2/z = 0.581 (magnetotransport)".into()));
-        out.push(draw_or_skip(
+        out.push(draw_or_skip_at(
             dir,
             format!("fig6a_gamma_R{rl}"),
             "Fig. 6a",
-            format!("Local exponent from half-decade log windows (4 per decade) at R = {rl}, with its standard error; guide: the magnetotransport value 0.581."),
+            format!("Local exponent from half-decade log windows (4 per decade) at R = {rl}, with its standard error; guide: the magnetotransport value 0.581.{}", partial_note(&pts)),
             p,
             "no local exponent could be computed at this radius",
+            &pts,
         )?);
 
         if pts.iter().any(|q| q.subsets.is_some()) {
@@ -152,17 +202,21 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
     p.vlines.push((N_C, format!("n*c = {N_C}")));
     for (i, &r) in rs.iter().enumerate() {
         let pts = points_of(points, r);
-        p.series.push(Series {
-            label: format!("R = {}", radius_label(r)),
-            color: category_color(i),
-            points: pts.iter().filter_map(|q| q.diffusive_d().map(|(d, e)| (q.density, d, e))).collect(),
-        });
+        p.series.extend(split_partial(format!("R = {}", radius_label(r)), category_color(i), &pts, |q| {
+            q.diffusive_d().map(|(d, e)| (q.density, d, e))
+        }));
     }
+    let all: Vec<&PointReport> = points.iter().collect();
+    let hollow = if all.iter().any(|q| q.partial && q.diffusive_d().is_some()) {
+        " Hollow markers, pale: points that include unfinished tasks' partial snapshots."
+    } else {
+        ""
+    };
     out.push(draw_or_skip(
         dir,
         "fig4_d_vs_density".into(),
         "Fig. 4",
-        "Long-time D (fit MSD = 4Dt + c over the automatic window) of the diffusive points, one curve per radius; the vertical line is n*c.".into(),
+        format!("Long-time D (fit MSD = 4Dt + c over the automatic window) of the diffusive points, one curve per radius; the vertical line is n*c.{hollow}"),
         p,
         "no grid point is diffusive",
     )?);
@@ -176,10 +230,45 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
 struct MapDrawing {
     densities: Vec<f64>,
     inv_r: Vec<f64>,
-    /// (density index, 1/R index, state, log10 D)
-    cells: Vec<(usize, usize, MotionState, Option<f64>)>,
+    /// (density index, 1/R index, state, log10 D, partial)
+    cells: Vec<(usize, usize, MotionState, Option<f64>, bool)>,
     vmin: f64,
     vmax: f64,
+    /// The plotted ranges: the cells, and n*c when it is near them.
+    x: (f64, f64),
+    y: (f64, f64),
+    /// Whether the n*c line is inside the x range (else left out, said in the legend).
+    nc_drawn: bool,
+    /// The n*m(R) line's points inside the plot (fewer than 2: left out, said so).
+    meandering: Vec<(f64, f64)>,
+    /// Legend lines for what is left out.
+    notes: Vec<String>,
+}
+
+/// The map's x range and whether n*c is in it: the cells' edges, extended to n*c
+/// (with a margin, so its line is not on the edge) when that adds at most half the
+/// grid's width; beyond, the line is left out.
+fn map_x_range(xe: &[f64]) -> ((f64, f64), bool) {
+    let (x0, x1) = (xe[0].max(0.0), xe[xe.len() - 1]);
+    let w = x1 - x0;
+    if N_C <= x1 - 0.01 * w {
+        ((x0, x1), N_C >= x0)
+    } else if N_C <= x1 + 0.5 * w {
+        ((x0, x1.max(N_C + 0.04 * w)), true)
+    } else {
+        ((x0, x1), false)
+    }
+}
+
+/// The n*m(R) = n*c (σ/R)² / (1 + σ/R)² line over `y` = σ/R, kept inside `x`.
+fn meandering_curve(x: (f64, f64), y: (f64, f64)) -> Vec<(f64, f64)> {
+    (0..=400)
+        .map(|k| {
+            let v = y.0 + (y.1 - y.0) * k as f64 / 400.0;
+            (N_C * v * v / ((1.0 + v) * (1.0 + v)), v)
+        })
+        .filter(|&(n, _)| n >= x.0 && n <= x.1)
+        .collect()
 }
 
 fn edges(v: &[f64]) -> Vec<f64> {
@@ -217,11 +306,10 @@ impl Drawing for MapDrawing {
     fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
         area.fill(&WHITE).map_err(err)?;
         let (w, _) = area.dim_in_pixel();
-        let (main, bar) = area.split_horizontally(w.saturating_sub(120));
+        let (main, bar) = area.split_horizontally(w.saturating_sub(130));
         let xe = edges(&self.densities);
         let ye = edges(&self.inv_r);
-        let (x0, x1) = (xe[0].max(0.0), xe[xe.len() - 1]);
-        let (y0, y1) = (ye[0].max(0.0), ye[ye.len() - 1]);
+        let ((x0, x1), (y0, y1)) = (self.x, self.y);
         let mut chart = ChartBuilder::on(&main)
             .caption("diffusivity map log₁₀ D", ("sans-serif", 20))
             .margin(12)
@@ -239,55 +327,82 @@ impl Drawing for MapDrawing {
             .draw()
             .map_err(err)?;
         let span = (self.vmax - self.vmin).max(1e-12);
+        let cell = |i: usize, j: usize| ((xe[i].max(x0), ye[j].max(y0)), (xe[i + 1].min(x1), ye[j + 1].min(y1)));
         chart
-            .draw_series(self.cells.iter().map(|&(i, j, s, v)| {
+            .draw_series(self.cells.iter().map(|&(i, j, s, v, _)| {
                 let c = match v {
                     Some(v) => viridis((v - self.vmin) / span),
                     None => state_grey(s),
                 };
-                Rectangle::new([(xe[i].max(x0), ye[j].max(y0)), (xe[i + 1], ye[j + 1])], c.filled())
+                let (a, b) = cell(i, j);
+                Rectangle::new([a, b], c.filled())
             }))
             .map_err(err)?;
-        let line = ShapeStyle::from(&BLACK).stroke_width(3);
-        chart
-            .draw_series(std::iter::once(PathElement::new(vec![(N_C, y0), (N_C, y1)], line)))
-            .map_err(err)?
-            .label("n*c")
-            .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], BLACK.filled()));
-        // n*_m(R) = n*_c/(1+R)^2 as a function of y = 1/R: n*_c y^2/(1+y)^2.
-        let red = RGBColor(200, 30, 30);
-        let curve: Vec<(f64, f64)> = (0..=200)
-            .map(|k| {
-                let y = y0 + (y1 - y0) * k as f64 / 200.0;
-                (N_C * y * y / ((1.0 + y) * (1.0 + y)), y)
-            })
-            .filter(|&(x, _)| x >= x0 && x <= x1)
-            .collect();
-        chart
-            .draw_series(std::iter::once(PathElement::new(curve, ShapeStyle::from(&red).stroke_width(3))))
-            .map_err(err)?
-            .label("n*m(R) = n*c/(1+R)²")
-            .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], red.filled()));
+        // A cell drawn from partial snapshots says so, on a white tag.
+        for &(i, j, _, _, partial) in &self.cells {
+            if !partial {
+                continue;
+            }
+            let ((a0, b0), (a1, b1)) = cell(i, j);
+            let (cx, cy) = (0.5 * (a0 + a1), 0.5 * (b0 + b1));
+            let (hw, hh) = ((0.3 * (a1 - a0)).min(0.045 * (x1 - x0)), (0.3 * (b1 - b0)).min(0.025 * (y1 - y0)));
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(cx - hw, cy - hh), (cx + hw, cy + hh)], WHITE.filled())))
+                .map_err(err)?;
+            let style = TextStyle::from(("sans-serif", 13).into_font()).pos(Pos::new(HPos::Center, VPos::Center));
+            chart.draw_series(std::iter::once(Text::new("partial", (cx, cy), style))).map_err(err)?;
+        }
+        if self.nc_drawn {
+            let line = ShapeStyle::from(&BLACK).stroke_width(3);
+            chart
+                .draw_series(std::iter::once(PathElement::new(vec![(N_C, y0), (N_C, y1)], line)))
+                .map_err(err)?
+                .label(format!("n*c = {N_C}"))
+                .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], BLACK.filled()));
+        }
+        if self.meandering.len() >= 2 {
+            let red = RGBColor(200, 30, 30);
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    self.meandering.clone(),
+                    ShapeStyle::from(&red).stroke_width(3),
+                )))
+                .map_err(err)?
+                .label("n*m(R) = n*c/(1+R)²")
+                .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], red.filled()));
+        }
+        for note in &self.notes {
+            chart
+                .draw_series(std::iter::empty::<EmptyElement<(f64, f64), DB>>())
+                .map_err(err)?
+                .label(note.as_str())
+                .legend(|(x, y)| EmptyElement::at((x, y)));
+        }
         chart
             .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
+            .background_style(WHITE.mix(0.9))
             .border_style(RGBColor(180, 180, 180))
             .label_font(("sans-serif", 13))
-            .position(SeriesLabelPosition::UpperRight)
+            // Away from the n*c line, which is on the right when drawn.
+            .position(if self.nc_drawn && N_C > 0.5 * (x0 + x1) {
+                SeriesLabelPosition::UpperLeft
+            } else {
+                SeriesLabelPosition::UpperRight
+            })
             .draw()
             .map_err(err)?;
-        // Colour bar.
+        // Colour bar, in the paper's units.
         let mut cb = ChartBuilder::on(&bar)
             .margin_top(44)
             .margin_bottom(60)
             .margin_right(10)
-            .y_label_area_size(58)
+            .y_label_area_size(68)
             .build_cartesian_2d(0.0..1.0, self.vmin..self.vmin + span)
             .map_err(err)?;
         cb.configure_mesh()
             .disable_mesh()
             .disable_x_axis()
-            .y_desc("log₁₀ D")
+            .y_desc("log₁₀ (D / σv)")
             .label_style(("sans-serif", 13))
             .draw()
             .map_err(err)?;
@@ -304,23 +419,22 @@ impl Drawing for MapDrawing {
 
 fn map_figure(dir: &Path, points: &[PointReport]) -> Result<Figure> {
     let id = "fig3_diffusivity_map".to_string();
-    let caption = "log₁₀ of the long-time D over (n*, σ/R); cells without a D are grey by state (dark: localised, light: orbiting, near-white: undetermined). Black: n*c; red: n*m(R) = n*c/(1+R)².".to_string();
+    let mut caption = "log₁₀ of the long-time D in units of σv over (n*, σ/R); cells without a D are grey by state (dark: localised, light: orbiting, near-white: undetermined or no results yet). Black: n*c; red: n*m(R) = n*c/(1+R)².".to_string();
     let densities = unique_sorted(points.iter().map(|p| p.density).collect());
     let inv_r = unique_sorted(points.iter().map(|p| 1.0 / radius_value(p.radius)).collect());
-    let skip = |why: String| Figure {
-        id: id.clone(),
-        paper: "Fig. 3".into(),
-        caption: caption.clone(),
-        curves: 0,
-        files: None,
-        skipped: Some(why),
-    };
     if densities.len() < 2 || inv_r.len() < 2 {
-        return Ok(skip(format!(
-            "the grid has {} densities and {} radii: a map needs at least 2 of each",
-            densities.len(),
-            inv_r.len()
-        )));
+        return Ok(Figure {
+            id,
+            paper: "Fig. 3".into(),
+            caption,
+            curves: 0,
+            files: None,
+            skipped: Some(format!(
+                "the grid has {} densities and {} radii: a map needs at least 2 of each",
+                densities.len(),
+                inv_r.len()
+            )),
+        });
     }
     let cells: Vec<_> = points
         .iter()
@@ -330,13 +444,42 @@ fn map_figure(dir: &Path, points: &[PointReport]) -> Result<Figure> {
                 index_of(&inv_r, 1.0 / p.r()),
                 p.state,
                 p.diffusive_d().filter(|(d, _)| *d > 0.0).map(|(d, _)| d.log10()),
+                p.partial && !p.no_data(),
             )
         })
         .collect();
     let (vmin, vmax) = padded_range(cells.iter().filter_map(|c| c.3), true);
-    let m = MapDrawing { densities, inv_r, cells, vmin, vmax };
-    let files = render(dir, &id, (900, 640), &m)?;
+    let xe = edges(&densities);
+    let ye = edges(&inv_r);
+    let (x, nc_drawn) = map_x_range(&xe);
+    let y = (ye[0].max(0.0), ye[ye.len() - 1]);
+    let meandering = meandering_curve(x, y);
+    let mut notes = Vec::new();
+    if !nc_drawn {
+        let n = format!("n*c = {N_C} is beyond this grid's densities: not drawn");
+        caption.push_str(&format!(" Here {n}."));
+        notes.push(n);
+    }
+    if meandering.len() < 2 {
+        let (lo, hi) = (analyse_nm(y.0), analyse_nm(y.1));
+        let n = format!(
+            "n*m(R) (from {lo:.3} to {hi:.3} over this σ/R range) is outside the grid's densities ({:.3} to {:.3}): not drawn",
+            x.0, x.1
+        );
+        caption.push_str(&format!(" Here {n}."));
+        notes.push("n*m(R) = n*c/(1+R)² is outside this grid: not drawn".into());
+    }
+    if cells.iter().any(|c| c.4) {
+        caption.push_str(" Cells tagged \"partial\" include unfinished tasks' partial snapshots.");
+    }
+    let m = MapDrawing { densities, inv_r, cells, vmin, vmax, x, y, nc_drawn, meandering, notes };
+    let files = render(dir, &id, (940, 640), &m)?;
     Ok(Figure { id, paper: "Fig. 3".into(), caption, curves: 0, files: Some(files), skipped: None })
+}
+
+/// n*m at σ/R = `v`.
+fn analyse_nm(v: f64) -> f64 {
+    N_C * v * v / ((1.0 + v) * (1.0 + v))
 }
 
 /// Fig. 7: two panels of rectified data.
@@ -375,36 +518,32 @@ fn rectification_figure(dir: &Path, points: &[PointReport], ex: &Exponents) -> R
         }
         let pts = points_of(points, r);
         let label = format!("R = {}", radius_label(r));
-        left.series.push(Series {
-            label: label.clone(),
-            color: category_color(i),
-            points: pts
-                .iter()
-                .filter(|q| q.epsilon.is_some_and(|e| e < 0.0))
-                .filter_map(|q| {
-                    let (l2, e) = q.saturated_l2()?;
-                    (l2 > 0.0).then(|| {
-                        let (y, ye) = power_with_err(l2, e, -1.0 / a);
-                        (q.epsilon.unwrap_or(0.0), y, ye)
-                    })
-                })
-                .collect(),
-        });
-        right.series.push(Series {
-            label,
-            color: category_color(i),
-            points: pts
-                .iter()
-                .filter(|q| q.epsilon.is_some_and(|e| e > 0.0))
-                .filter_map(|q| {
-                    let (d, e) = q.diffusive_d()?;
-                    (d > 0.0).then(|| {
-                        let (y, ye) = power_with_err(d, e, 1.0 / ex.mu);
-                        (q.epsilon.unwrap_or(0.0), y, ye)
-                    })
-                })
-                .collect(),
-        });
+        left.series.extend(split_partial(label.clone(), category_color(i), &pts, |q| {
+            let eps = q.epsilon.filter(|&e| e < 0.0)?;
+            let (l2, e) = q.saturated_l2()?;
+            (l2 > 0.0).then(|| {
+                let (y, ye) = power_with_err(l2, e, -1.0 / a);
+                (eps, y, ye)
+            })
+        }));
+        right.series.extend(split_partial(label, category_color(i), &pts, |q| {
+            let eps = q.epsilon.filter(|&e| e > 0.0)?;
+            let (d, e) = q.diffusive_d()?;
+            (d > 0.0).then(|| {
+                let (y, ye) = power_with_err(d, e, 1.0 / ex.mu);
+                (eps, y, ye)
+            })
+        }));
+    }
+    // An empty panel says why inside the figure.
+    left.empty_x = (-1.0, 0.0);
+    if left.curve_count() == 0 {
+        left.notes.push("no saturated (localised or orbiting) point".into());
+        left.notes.push("at ε < 0 in this grid".into());
+    }
+    if right.curve_count() == 0 {
+        right.notes.push("no diffusive point at ε > 0".into());
+        right.notes.push("in this grid".into());
     }
     let curves = left.curve_count() + right.curve_count();
     if curves == 0 {
@@ -416,6 +555,10 @@ fn rectification_figure(dir: &Path, points: &[PointReport], ex: &Exponents) -> R
             files: None,
             skipped: Some("no saturated point below n*m and no diffusive point above it at a finite radius".into()),
         });
+    }
+    let mut caption = caption;
+    if points.iter().any(|q| q.partial && !q.no_data()) {
+        caption.push_str(" Hollow markers, pale: points that include unfinished tasks' partial snapshots.");
     }
     let files = render(dir, &id, (1200, 520), &Rectification { left, right })?;
     Ok(Figure { id, paper: "Fig. 7".into(), caption, curves, files: Some(files), skipped: None })
@@ -436,5 +579,27 @@ mod tests {
     fn cell_edges_are_midpoints() {
         assert_eq!(edges(&[1.0, 2.0, 4.0]), vec![0.5, 1.5, 3.0, 5.0]);
         assert_eq!(edges(&[3.0]), vec![2.5, 3.5]);
+    }
+
+    #[test]
+    fn the_map_reaches_n_c_when_the_grid_stops_short_of_it() {
+        // Densities 0.2, 0.3 (cells end at 0.35): the range goes on past n*c, whose
+        // line is drawn inside it, not clamped to the edge at 0.35.
+        let ((x0, x1), drawn) = map_x_range(&edges(&[0.2, 0.3]));
+        assert!(drawn && (x0 - 0.15).abs() < 1e-12 && x1 > N_C + 0.001, "{x1}");
+        // A grid far below n*c: the line is left out (and said so), not clamped.
+        let ((_, x1), drawn) = map_x_range(&edges(&[0.02, 0.04]));
+        assert!(!drawn && (x1 - 0.05).abs() < 1e-12);
+        // A grid across n*c: unchanged.
+        let ((_, x1), drawn) = map_x_range(&edges(&[0.3, 0.4]));
+        assert!(drawn && (x1 - 0.45).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_meandering_line_outside_the_grid_has_no_points() {
+        // Densities 0.2-0.3 at sigma/R up to 1.4: n*m <= 0.12, left of the grid.
+        assert!(meandering_curve((0.15, 0.37), (0.0, 1.4)).is_empty());
+        let c = meandering_curve((0.0, 0.37), (0.0, 2.5));
+        assert!(c.len() > 100 && c.iter().all(|&(n, _)| (0.0..=0.37).contains(&n)));
     }
 }

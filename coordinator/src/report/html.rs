@@ -1,7 +1,8 @@
 //! `index.html`: one self-contained page (SVGs inlined, no script, no external
 //! resource) with every figure and table.
 
-use super::analyse::{Exponents, Outcome, PointReport};
+use super::Progress;
+use super::analyse::{Exponents, PointReport};
 use super::figures::{Figure, radius_label};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
@@ -27,6 +28,7 @@ pub fn index_html(
     figures: &[Figure],
     ex: &Exponents,
     has_tasks: bool,
+    progress: &Progress,
 ) -> Result<String> {
     let mut h = String::new();
     let _ = write!(
@@ -43,43 +45,52 @@ figure {{ margin: 1.5em 0; }}
 figure svg {{ max-width: 100%; height: auto; border: 1px solid #eee; }}
 figcaption {{ font-size: 14px; max-width: 900px; }}
 .skipped {{ color: #a40; }}
+.unfinished {{ background: #fff3cd; border: 2px solid #d9a400; padding: 0.6em 1em; font-size: 16px; }}
+tr.partial td {{ background: #fff8e1; }}
+tr.nodata td {{ color: #888; }}
 </style></head><body>
 <h1>meander report: {c}</h1>
-<p>{n} grid points. Analysis of the time-averaged MSD (the paper's choice); errors are standard errors across tracers propagated as if lags were independent (see <code>sim_core::analysis</code>). Constants: n*<sub>c</sub> = 0.359081, n*<sub>m</sub>(R) = n*<sub>c</sub>/(1+R)², ν = {nu:.4}, β = {beta:.4}, μ = {mu}. Data: <a href="summary.json">summary.json</a>, <a href="points.csv">points.csv</a>, <a href="curves.csv">curves.csv</a>{tasks}.</p>
+{banner}<p>{n} grid points. Analysis of the time-averaged MSD (the paper's choice); errors are standard errors across tasks (independent disorder realisations: the spread of the tasks' own MSDs, as <code>meander results</code> merges them; a point with one task has none), propagated to the fits as if lags were independent (see <code>sim_core::analysis</code>). Constants: n*<sub>c</sub> = 0.359081, n*<sub>m</sub>(R) = n*<sub>c</sub>/(1+R)², ν = {nu:.4}, β = {beta:.4}, μ = {mu}. Data: <a href="summary.json">summary.json</a>, <a href="points.csv">points.csv</a>, <a href="curves.csv">curves.csv</a>{tasks}.</p>
 "#,
         c = esc(campaign),
+        banner = progress.notice().map_or(String::new(), |n| format!(
+            "<p id=\"unfinished\" class=\"unfinished\"><strong>{}</strong></p>\n",
+            esc(&n)
+        )),
         n = points.len(),
         nu = ex.nu,
         beta = ex.beta,
         mu = ex.mu,
         tasks = if has_tasks { r#", <a href="tasks.csv">tasks.csv</a>"# } else { "" },
     );
-    h.push_str("<h2>Grid points</h2>\n<table id=\"points\"><tr><th>n*</th><th>R</th><th>ε</th><th>tasks</th><th>tracers</th><th class=\"l\">state</th><th>D [σv]</th><th>D window t</th><th>ℓ² [σ²]</th><th>ℓ² window t</th><th>p₀</th><th class=\"l\">evidence</th></tr>\n");
+    h.push_str("<h2>Grid points</h2>\n<table id=\"points\"><tr><th>n*</th><th>R</th><th>ε</th><th>tasks done</th><th>tracers</th><th class=\"l\">state</th><th>D [σv]</th><th>D window t</th><th>ℓ² [σ²]</th><th>ℓ² window t</th><th>p₀</th><th class=\"l\">evidence</th></tr>\n");
     for p in points {
         let c = p.classification.ok();
         let ev = c.map(|c| &c.evidence);
         let d = ev.and_then(|e| e.diffusivity).or(p.d_fit.ok().copied());
         let l = ev.and_then(|e| e.plateau).or(p.l2_fit.ok().copied());
-        let reason = match &p.classification {
-            Outcome::Ok(c) => c.evidence.reason.clone(),
-            Outcome::Failed(e) => format!("analysis failed: {e}"),
+        let class = if p.no_data() {
+            " class=\"nodata\""
+        } else if p.partial {
+            " class=\"partial\""
+        } else {
+            ""
         };
-        let state = serde_json::to_value(p.state).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
         let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td></tr>",
+            "<tr{class}><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td></tr>",
             p.density,
             radius_label(p.radius),
             p.epsilon.map_or("–".into(), |e| format!("{e:.3}")),
-            p.tasks_done,
+            p.tasks_total.map_or(p.tasks_done.to_string(), |n| format!("{} of {n}", p.tasks_done)),
             p.tracers,
-            state,
+            esc(&p.state_label()),
             pm(d.map(|f| (f.d, f.d_err))),
             d.map_or("–".into(), |f| format!("{:.3e}–{:.3e}", f.window.t_min, f.window.t_max)),
             pm(l.map(|f| (f.l2, f.l2_err))),
             l.map_or("–".into(), |f| format!("{:.3e}–{:.3e}", f.window.t_min, f.window.t_max)),
             p.never_collided_fraction.map_or("–".into(), |x| format!("{x:.4}")),
-            esc(&reason),
+            esc(&p.reason),
         );
     }
     h.push_str("</table>\n");

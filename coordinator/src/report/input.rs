@@ -64,17 +64,28 @@ pub struct TaskCurvesDoc {
     pub points: Vec<PointExtra>,
 }
 
+/// How many tasks a grid point has in all (known when the report reads a campaign
+/// folder; a results file does not say).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PointTasks {
+    pub density: f64,
+    pub radius: Radius,
+    pub tasks: u64,
+}
+
 /// Everything the report is built from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReportInput {
     pub results: ResultsDoc,
     pub tasks: Vec<TaskCurve>,
     pub extras: Vec<PointExtra>,
+    /// Tasks per grid point (empty when not known).
+    pub totals: Vec<PointTasks>,
 }
 
 impl ReportInput {
     pub fn new(results: ResultsDoc) -> Self {
-        Self { results, tasks: Vec::new(), extras: Vec::new() }
+        Self { results, tasks: Vec::new(), extras: Vec::new(), totals: Vec::new() }
     }
 
     /// Adds a `meander.task-curves/1` document.
@@ -126,10 +137,20 @@ pub fn load_task_curves_file(path: &Path) -> Result<TaskCurvesDoc> {
 }
 
 /// The merged results, per-task curves and never-collided fractions of a campaign
-/// folder, read from its database (with or without a running coordinator).
+/// folder, read from its database (with or without a running coordinator), and how
+/// many tasks each grid point has (for the report's "N of M tasks done").
 pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
     let data = crate::status_cmd::campaign_results(dir)
         .with_context(|| format!("cannot read the campaign in {} (is it a `meander init` folder?)", dir.display()))?;
+    // The tasks of a grid point are fixed at `meander init`: a second read, after the
+    // first, counts the same ones (as `meander status` does: all states).
+    let status = {
+        let _no_coordinator_meanwhile = crate::folder::lock_shared(dir)?;
+        crate::access::read_database(&dir.join(crate::db::DB_FILE), async |conn| {
+            crate::status_cmd::status_doc(conn).await
+        })
+        .with_context(|| format!("cannot count the tasks of the campaign in {}", dir.display()))?
+    };
     let mut input = ReportInput::new(data.results);
     input.tasks = data
         .curves
@@ -140,6 +161,11 @@ pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
         .never_collided
         .into_iter()
         .map(|(density, radius, never_collided_fraction)| PointExtra { density, radius, never_collided_fraction })
+        .collect();
+    input.totals = status
+        .points
+        .iter()
+        .map(|p| PointTasks { density: p.density, radius: p.radius, tasks: p.queued + p.running + p.done + p.failed })
         .collect();
     Ok(input)
 }

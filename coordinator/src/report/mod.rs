@@ -56,6 +56,7 @@ pub struct Summary<'a> {
     pub campaign: &'a str,
     pub generator: String,
     pub constants: Constants,
+    pub progress: &'a Progress,
     pub figures: &'a [Figure],
     pub points: &'a [PointReport],
 }
@@ -68,11 +69,76 @@ pub struct Constants {
     pub meandering_line: &'static str,
 }
 
+/// How far the campaign behind the report is: the report says so when it is not
+/// finished (stderr and a banner atop index.html).
+#[derive(Debug, Clone, Serialize)]
+pub struct Progress {
+    pub tasks_done: u64,
+    /// All tasks of the grid (known when read from a campaign folder).
+    pub tasks_total: Option<u64>,
+    pub points: usize,
+    /// Grid points with no MSD value yet.
+    pub points_without_results: usize,
+    /// Grid points drawn from (or with) unfinished tasks' partial snapshots.
+    pub points_partial: usize,
+}
+
+impl Progress {
+    pub fn of(points: &[PointReport]) -> Self {
+        let totals: Option<Vec<u64>> = points.iter().map(|p| p.tasks_total).collect();
+        Self {
+            tasks_done: points.iter().map(|p| p.tasks_done).sum(),
+            tasks_total: totals.filter(|_| !points.is_empty()).map(|t| t.iter().sum()),
+            points: points.len(),
+            points_without_results: points.iter().filter(|p| p.no_data()).count(),
+            points_partial: points.iter().filter(|p| p.partial && !p.no_data()).count(),
+        }
+    }
+    /// Whether anything is missing or partial.
+    pub fn unfinished(&self) -> bool {
+        self.tasks_total.is_some_and(|n| self.tasks_done < n)
+            || self.points_without_results > 0
+            || self.points_partial > 0
+    }
+    /// The notice of an unfinished campaign (None when it is finished).
+    pub fn notice(&self) -> Option<String> {
+        if !self.unfinished() {
+            return None;
+        }
+        let head = match self.tasks_total {
+            Some(n) => format!("unfinished campaign: {} of {n} tasks done", self.tasks_done),
+            None => format!(
+                "unfinished results: {} tasks done (the results file does not say how many tasks the grid has)",
+                self.tasks_done
+            ),
+        };
+        let pl = |k: usize| if k == 1 { "grid point has" } else { "grid points have" };
+        let mut parts = vec![head];
+        if self.points_without_results > 0 {
+            let noun = if self.points == 1 { "grid point" } else { "grid points" };
+            let verb = if self.points_without_results == 1 { "has" } else { "have" };
+            parts.push(format!(
+                "{} of {} {noun} {verb} no results yet (shown as such, not drawn)",
+                self.points_without_results, self.points
+            ));
+        }
+        if self.points_partial > 0 {
+            parts.push(format!(
+                "{} {} data from unfinished tasks' partial snapshots (drawn pale, with hollow markers, and marked \"partial\")",
+                self.points_partial,
+                pl(self.points_partial)
+            ));
+        }
+        Some(parts.join("; "))
+    }
+}
+
 /// What [`write_report`] produced.
 #[derive(Debug)]
 pub struct ReportOutput {
     pub points: Vec<PointReport>,
     pub figures: Vec<Figure>,
+    pub progress: Progress,
     pub index: PathBuf,
 }
 
@@ -81,6 +147,7 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let points = analyse::analyse(input);
     let figures = figures::all_figures(out, &points, ex)?;
+    let progress = Progress::of(&points);
     let summary = Summary {
         schema: REPORT_SCHEMA,
         campaign: &input.results.campaign,
@@ -91,6 +158,7 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
             exponents: *ex,
             meandering_line: "n*_m(R) = n*_c / (1 + R)^2",
         },
+        progress: &progress,
         figures: &figures,
         points: &points,
     };
@@ -101,9 +169,9 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
     if has_tasks {
         write(out, "tasks.csv", &tasks_csv(&points))?;
     }
-    let page = html::index_html(&input.results.campaign, &points, &figures, ex, has_tasks)?;
+    let page = html::index_html(&input.results.campaign, &points, &figures, ex, has_tasks, &progress)?;
     write(out, "index.html", &page)?;
-    Ok(ReportOutput { points, figures, index: out.join("index.html") })
+    Ok(ReportOutput { points, figures, progress, index: out.join("index.html") })
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> Result<()> {
@@ -122,7 +190,7 @@ fn csv_text(s: &str) -> String {
 /// One row per grid point.
 pub fn points_csv(points: &[PointReport]) -> String {
     let mut s = String::from(
-        "density,radius,epsilon,tasks_done,tracers,state,basis,final_growth,final_growth_err,\
+        "density,radius,epsilon,tasks_done,tasks_total,partial,tracers,state,basis,final_growth,final_growth_err,\
 d,d_err,d_t_min,d_t_max,d_auto_window,l2,l2_err,l2_t_min,l2_t_max,l2_auto_window,\
 never_collided_fraction,tasks_mobile,tasks_trapped,tasks_undetermined,reason\n",
     );
@@ -132,17 +200,15 @@ never_collided_fraction,tasks_mobile,tasks_trapped,tasks_undetermined,reason\n",
         let g = ev.and_then(|e| e.final_growth);
         let d = ev.and_then(|e| e.diffusivity).or(p.d_fit.ok().copied());
         let l = ev.and_then(|e| e.plateau).or(p.l2_fit.ok().copied());
-        let reason = match &p.classification {
-            analyse::Outcome::Ok(c) => c.evidence.reason.clone(),
-            analyse::Outcome::Failed(e) => format!("analysis failed: {e}"),
-        };
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             p.density,
             figures::radius_label(p.radius),
             opt(p.epsilon),
             p.tasks_done,
+            p.tasks_total.map_or(String::new(), |n| n.to_string()),
+            p.partial,
             p.tracers,
             serde_json::to_value(p.state).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
             ev.and_then(|e| e.basis)
@@ -150,7 +216,8 @@ never_collided_fraction,tasks_mobile,tasks_trapped,tasks_undetermined,reason\n",
                 .and_then(|v| v.as_str().map(String::from))
                 .unwrap_or_default(),
             opt(g.map(|g| g.gamma)),
-            opt(g.map(|g| g.gamma_err)),
+            // Without errors in the MSD (one task) the growth's error is not known.
+            opt(g.filter(|_| p.has_errors).map(|g| g.gamma_err)),
             opt(d.map(|f| f.d)),
             opt(d.map(|f| f.d_err)),
             opt(d.map(|f| f.window.t_min)),
@@ -165,7 +232,7 @@ never_collided_fraction,tasks_mobile,tasks_trapped,tasks_undetermined,reason\n",
             p.subsets.as_ref().map_or(String::new(), |t| t.mobile.to_string()),
             p.subsets.as_ref().map_or(String::new(), |t| t.trapped.to_string()),
             p.subsets.as_ref().map_or(String::new(), |t| t.undetermined.to_string()),
-            csv_text(&reason),
+            csv_text(&p.reason),
         );
     }
     s
@@ -218,7 +285,8 @@ pub fn tasks_csv(points: &[PointReport]) -> String {
                         .and_then(|v| v.as_str().map(String::from))
                         .unwrap_or_default(),
                     opt(c.final_growth.map(|g| g.gamma)),
-                    opt(c.final_growth.map(|g| g.gamma_err)),
+                    // A campaign's per-task curve is one group: its error is not known.
+                    opt(c.final_growth.filter(|_| t.has_errors).map(|g| g.gamma_err)),
                     String::new(),
                 ),
                 analyse::Outcome::Failed(e) => ("undetermined".into(), String::new(), String::new(), e.clone()),
@@ -250,6 +318,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let ex = Exponents { mu: args.mu, ..Exponents::default() };
     let out = write_report(&input, &args.out, &ex)?;
     let drawn = out.figures.iter().filter(|f| f.files.is_some()).count();
+    if let Some(n) = out.progress.notice() {
+        eprintln!("report: {n}");
+    }
     eprintln!(
         "report: {} grid points, {drawn} figures ({} skipped), {}",
         out.points.len(),

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use serde::Serialize;
 use sim_core::ensemble::TracersSummary;
+use sim_core::params::DEFAULT_DELTA_MAX_FRAC;
 use sim_core::{Geometry, MsdRow, Params, Radius, Rule};
 use std::time::Instant;
 
@@ -33,7 +34,7 @@ pub struct SimulateArgs {
     #[arg(long = "box", default_value = "infinite", value_parser = parse_geometry)]
     pub geometry: Geometry,
     /// Exit-angle range Dmax as a fraction of pi/2 (must be < 1).
-    #[arg(long, default_value_t = 0.9, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = DEFAULT_DELTA_MAX_FRAC, allow_negative_numbers = true)]
     pub delta_max_frac: f64,
     /// MSD lags per decade.
     #[arg(long, default_value_t = 10)]
@@ -135,6 +136,11 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     }
     let params = args.params();
     params.validate()?;
+    if params.rule == Rule::Specular && args.delta_max_frac != DEFAULT_DELTA_MAX_FRAC {
+        eprintln!(
+            "meander simulate: warning: --delta-max-frac has no effect with --rule specular (it is wall-follow's)"
+        );
+    }
     // Every tracer's result stays in memory until the ensemble is combined, and its
     // size grows with the lags (--lags-per-decade, --time): refused before the run
     // rather than swapping or killed by the OOM killer after it.
@@ -190,16 +196,18 @@ fn fmt_err(e: Option<f64>) -> String {
 
 fn print_table(o: &JsonOutput<'_>) -> Result<()> {
     let p = &o.params;
+    // Dmax is the wall-follow rule's; T0 only when the run had one.
+    let dmax = if p.rule == "wall-follow" { format!("  Dmax = {} pi/2", p.delta_max_frac) } else { String::new() };
+    let t0 = if p.equilibrate > 0.0 { format!("  T0 = {}", p.equilibrate) } else { String::new() };
     outln!(
-        "meander simulate: rule {}  n* = {}  R = {}  T = {}  box {}  tracers {}  seed {}  Dmax = {} pi/2",
+        "meander simulate: rule {}  n* = {}  R = {}  T = {}{t0}  box {}  tracers {}  seed {}{dmax}",
         p.rule,
         p.density,
         p.radius,
         p.time,
         p.geometry,
         p.tracers,
-        p.seed,
-        p.delta_max_frac
+        p.seed
     );
     outln!(
         "events {}  ({:.3e}/s over {:.2} s)  never collided {:.1}%  collisions/tracer {:.4e}  time on walls {:.1}%",

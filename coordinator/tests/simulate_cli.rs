@@ -165,6 +165,7 @@ fn impossible_input_is_refused_in_one_line() {
         ("--time", "-3", "time"),
         ("--delta-max-frac", "1.0", "delta-max-frac"),
         ("--box", "3", "box"),
+        ("--box", "inf", "give `infinite` for the plane"),
         ("--radius", "banana", "radius"),
         ("--radius", "4e-320", "radius"),
         ("--equilibrate", "1e300", "equilibrate"),

@@ -173,6 +173,8 @@ pub struct Params {
 /// of the plane, in pockets far below the localisation transition at n*_c = 0.359, and
 /// above it the start point search (at most 4 x 10^6 tries) could fail.
 pub const MAX_DENSITY: f64 = 2.0;
+/// Dmax as a fraction of pi/2 unless told otherwise.
+pub const DEFAULT_DELTA_MAX_FRAC: f64 = 0.9;
 /// The longest run (equilibration included).
 pub const MAX_TIME: f64 = 1e15;
 /// The smallest finite orbit radius.
@@ -190,7 +192,7 @@ impl Params {
             time,
             equilibrate: 0.0,
             geometry: Geometry::Plane,
-            delta_max_frac: 0.9,
+            delta_max_frac: DEFAULT_DELTA_MAX_FRAC,
             lags_per_decade: 10,
         }
     }
@@ -263,15 +265,18 @@ impl Params {
             return Err(ParamError::new("lags-per-decade", self.lags_per_decade, "must be between 1 and 1000"));
         }
         if let Geometry::Periodic { side } = self.geometry {
-            let orbit = match self.radius {
-                Radius::Finite(r) => 2.0 * r,
-                Radius::Infinite => 0.0,
+            let (orbit, what) = match self.radius {
+                Radius::Finite(r) => (2.0 * r, "the orbit diameter 2R plus a disc diameter"),
+                Radius::Infinite => (0.0, "a disc diameter"),
             };
+            if side.is_infinite() {
+                return Err(ParamError::number("box", side, "give `infinite` for the plane, or a side L"));
+            }
             if !side.is_finite() || side <= orbit + 2.0 {
                 return Err(ParamError::number(
                     "box",
                     side,
-                    format!("the box side must exceed the orbit diameter 2R plus a disc diameter ({})", orbit + 2.0),
+                    format!("the box side must exceed {what} ({})", orbit + 2.0),
                 ));
             }
             if side > 1e9 {

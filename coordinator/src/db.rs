@@ -98,7 +98,12 @@ async fn open_with(
         .busy_timeout(Duration::from_secs(10))
         .foreign_keys(true)
         .disable_statement_logging();
-    let mut conn = opts.connect().await.with_context(|| format!("cannot open {}", path.display()))?;
+    let mut conn = opts.connect().await.map_err(|e| cannot_open(path, &e))?;
+    if !create {
+        // Before migrating: migrations would turn an empty file (or another
+        // database) into an empty campaign that status then reports as one.
+        check_is_campaign(&mut conn, path).await?;
+    }
     let migrator = migrator();
     // sqlx takes no lock around SQLite migrations, so two writers opening a campaign
     // that lacks one (a `serve` starting while `meander slurm coordinator` records its
@@ -124,27 +129,82 @@ pub async fn open_ro(path: &Path) -> Result<SqliteConnection> {
     }
     let base =
         SqliteConnectOptions::new().filename(path).busy_timeout(Duration::from_secs(10)).disable_statement_logging();
-    let mut conn = match base.clone().read_only(true).connect().await {
-        Ok(c) => c,
-        // A WAL database whose -shm file is gone (no coordinator running) cannot be
-        // opened read-only; opening it read-write only recreates that file.
-        Err(_) => base.connect().await.with_context(|| format!("cannot open {}", path.display()))?,
-    };
-    // SQLite reads a file only at the first query: ask now, so that a file that is
-    // not a campaign is named as such instead of failing some query later.
+    // A WAL database whose -shm file is gone (no coordinator running) cannot be read
+    // read-only; opening it read-write only recreates that file. In a folder that
+    // cannot be written (a read-only mount of a finished campaign) no writer can be at
+    // work either, so the file is then read as immutable.
+    let attempts = [base.clone().read_only(true), base.clone(), base.read_only(true).immutable(true)];
+    let mut last = None;
+    for (i, opts) in attempts.into_iter().enumerate() {
+        let opened = match opts.connect().await {
+            Ok(mut conn) => check_is_campaign(&mut conn, path).await.map(|()| conn),
+            Err(e) => Err(cannot_open(path, &e)),
+        };
+        match opened {
+            Ok(conn) => return Ok(conn),
+            // A file that is not a campaign is that, however it is opened.
+            Err(e) if e.is::<NotACampaign>() => return Err(e),
+            Err(e) if i == 2 || (i == 1 && folder_is_writable(path)) => return Err(e),
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| anyhow::anyhow!("cannot open {}", path.display())))
+}
+
+/// Whether the folder holding `path` can be written (so SQLite could make its -shm).
+fn folder_is_writable(path: &Path) -> bool {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::ffi::CString::new(dir.as_os_str().as_encoded_bytes())
+        // SAFETY: access only reads the NUL-terminated path.
+        .is_ok_and(|c| unsafe { libc::access(c.as_ptr(), libc::W_OK) } == 0)
+}
+
+/// SQLite's reason, once (sqlx's error repeats it as its source).
+fn sqlite_reason(e: &sqlx::Error) -> String {
+    match e {
+        sqlx::Error::Database(d) => d.message().to_string(),
+        other => other.to_string(),
+    }
+}
+
+/// A campaign.db that cannot be used, with what to do about it.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct NotACampaign(String);
+
+fn not_a_campaign(path: &Path, why: &str) -> anyhow::Error {
+    let dir = path.parent().map(|p| p.display().to_string()).unwrap_or_default();
+    NotACampaign(format!(
+        "{} is not a usable campaign database ({why}): restore it from a backup if it was damaged, or move it \
+         aside and create the campaign again with `meander init SPEC --dir {dir}`",
+        path.display()
+    ))
+    .into()
+}
+
+fn cannot_open(path: &Path, e: &sqlx::Error) -> anyhow::Error {
+    let why = sqlite_reason(e);
+    if why.contains("malformed") || why.contains("not a database") {
+        not_a_campaign(path, &why)
+    } else {
+        anyhow::anyhow!("cannot open {}: {why}", path.display())
+    }
+}
+
+/// Refuses a database without a campaign's tables. SQLite reads a file only at the
+/// first query: asked at once, a file that is not a campaign is named as such instead
+/// of failing some query later.
+async fn check_is_campaign(conn: &mut SqliteConnection, path: &Path) -> Result<()> {
     let tables = sqlx::query_scalar::<_, i64>(
         "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name IN ('meta', 'points', 'tasks')",
     )
-    .fetch_one(&mut conn)
+    .fetch_one(&mut *conn)
     .await;
     match tables {
-        Ok(3) => Ok(conn),
-        Ok(_) => bail!(
-            "{} is not a meander campaign database (its tables are missing): `meander init` makes one",
-            path.display()
-        ),
-        // sqlx's error repeats SQLite's message as its source: say it once.
-        Err(e) => bail!("{} is not a readable campaign database ({e}): `meander init` makes one", path.display()),
+        Ok(3) => Ok(()),
+        Ok(0) => Err(not_a_campaign(path, "empty, or another SQLite database: it has none of a campaign's tables")),
+        Ok(_) => Err(not_a_campaign(path, "some of a campaign's tables are missing")),
+        Err(e) => Err(cannot_open(path, &e)),
     }
 }
 

@@ -78,6 +78,66 @@ fn two_inits_racing_on_a_new_folder_create_one_campaign() {
 }
 
 #[test]
+fn an_empty_or_damaged_database_is_refused_with_advice_and_left_alone() {
+    // Before, retry and serve migrated an empty campaign.db into an empty campaign
+    // (status then showed "0 tasks"), and a damaged one was met with advice to run
+    // `meander init`, which refused it.
+    let dir = scratch("baddb");
+    let good = init(&dir, SPEC);
+    let empty = dir.join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    write(&empty.join("campaign.db"), "");
+    let damaged = dir.join("damaged");
+    std::fs::create_dir(&damaged).unwrap();
+    let bytes = std::fs::read(good.join("campaign.db")).unwrap();
+    std::fs::write(damaged.join("campaign.db"), &bytes[..100]).unwrap();
+    for (camp, why) in [(&empty, "none of a campaign's tables"), (&damaged, "malformed")] {
+        let c = camp.to_str().unwrap();
+        for args in [vec!["status", "--dir", c], vec!["results", "--dir", c], vec!["retry", "--dir", c]] {
+            let (code, _, err) = meander(&args);
+            assert_ne!(code, 0, "{args:?} accepted it");
+            assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+            assert!(err.contains("not a usable campaign database") && err.contains(why), "{args:?}: {err}");
+            assert!(err.contains("backup") && err.contains("move it aside"), "{args:?}: {err}");
+            assert_eq!(err.matches(why).count(), 1, "the reason is said once: {err}");
+        }
+    }
+    // retry wrote no campaign into the empty file.
+    let (_, _, err) = meander(&["status", "--dir", empty.to_str().unwrap()]);
+    assert!(err.contains("none of a campaign's tables"), "{err}");
+}
+
+#[test]
+fn a_finished_campaign_on_a_read_only_mount_can_be_read() {
+    // No -shm file and a folder that cannot be written: SQLite cannot read the WAL
+    // database read-only or read-write; it is read as immutable. Needs root (mount).
+    let dir = scratch("romount");
+    let camp = init(&dir, SPEC);
+    for f in ["campaign.db-shm", "campaign.db-wal", "coordinator.lock"] {
+        let _ = std::fs::remove_file(camp.join(f));
+    }
+    let ro = dir.join("ro");
+    std::fs::create_dir(&ro).unwrap();
+    let mounted =
+        std::process::Command::new("mount").arg("--bind").arg(&camp).arg(&ro).status().is_ok_and(|s| s.success())
+            && std::process::Command::new("mount")
+                .args(["-o", "remount,bind,ro"])
+                .arg(&ro)
+                .status()
+                .is_ok_and(|s| s.success());
+    if !mounted {
+        let _ = std::process::Command::new("umount").arg(&ro).status();
+        assert!(unsafe { libc::geteuid() } != 0, "root could not make a read-only bind mount");
+        eprintln!("skipped: a read-only bind mount needs root");
+        return;
+    }
+    let (code, out, err) = meander(&["status", "--dir", ro.to_str().unwrap()]);
+    let _ = std::process::Command::new("umount").arg(&ro).status();
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("8 tasks") && out.contains("8 queued"), "{out}");
+}
+
+#[test]
 fn init_is_atomic_idempotent_and_only_extends() {
     let dir = scratch("init");
     let camp = dir.join("camp");

@@ -11,6 +11,17 @@
 //!
 //! Task states: `Queued -> Running(lease) -> Done`, `Running -> Queued` (release,
 //! expiry, failure with attempts left) and `Running -> Failed` (attempts used up).
+//!
+//! Replays: a worker whose answer was lost (a dropped connection after the commit,
+//! a coordinator killed between commit and answer) sends the same request again.
+//! The exact replay of a lease's last accepted report (same lease, task, seq,
+//! simulated time and `done`) is accepted again without being merged a second time
+//! (it renews the lease like a heartbeat), and so is the replay of the report that
+//! completed a task or of the release that ended a lease, for [`ENDED_MEMORY_MS`]
+//! after it (held in memory only: after a restart those two get a 409, which the
+//! worker takes as "someone else owns it", harmless for a finished or released
+//! task). A running lease's last seq is in the database, so its replay is
+//! recognised after a restart too. Heartbeats are idempotent anyway.
 
 use serde::{Deserialize, Serialize};
 use std::collections::hash_map::Entry;
@@ -78,6 +89,10 @@ pub struct ReportAccept {
     pub done: bool,
     /// The renewed expiry (unused when done).
     pub expires_ms: Ms,
+    /// The exact replay of the report accepted last: answered as accepted, but
+    /// nothing is merged again (a running lease's expiry is renewed, as by a
+    /// heartbeat; a completed task is left as it is).
+    pub replay: bool,
 }
 
 /// Where a task goes when its lease ends without completing.
@@ -95,6 +110,24 @@ pub struct ReleaseDecision {
     /// The release's checkpoint advances past the last report: keep it.
     pub keep_checkpoint: bool,
     pub seq: u64,
+    /// The replay of the release that ended this lease: answered ok, changes nothing.
+    pub replay: bool,
+}
+
+/// How long the core remembers the lease that completed or released a task, to
+/// answer a replay of that last request (its answer lost) as accepted: longer than
+/// a worker retries a call (`--unreachable-timeout`, 120 s by default).
+pub const ENDED_MEMORY_MS: Ms = 10 * 60 * 1000;
+
+/// The last lease of a task that ended by completion or release.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ended {
+    pub lease_id: String,
+    pub seq: u64,
+    /// `Some(simulated time)`: completed by a report; `None`: released.
+    pub completed_at: Option<f64>,
+    /// When it ended (forgotten [`ENDED_MEMORY_MS`] later).
+    pub at_ms: Ms,
 }
 
 /// Tasks by state: what the core holds now, the `tasks` object of the status
@@ -153,6 +186,8 @@ pub struct Core {
     tasks: Vec<TaskEntry>,
     queue: BTreeSet<(u32, u32, u64)>,
     leases: HashMap<String, u64>,
+    /// By task: its last lease that ended by completion or release, for a while.
+    ended: HashMap<u64, Ended>,
     max_attempts: u32,
     lease_timeout_ms: Ms,
     done: u64,
@@ -166,6 +201,7 @@ impl Core {
             tasks: Vec::new(),
             queue: BTreeSet::new(),
             leases: HashMap::new(),
+            ended: HashMap::new(),
             max_attempts: max_attempts.max(1),
             lease_timeout_ms,
             done: 0,
@@ -220,10 +256,14 @@ impl Core {
 
     /// Puts a task's whole entry back (undoing a batch); the indexes follow, as they
     /// are a function of the entries alone.
-    fn restore(&mut self, id: u64, entry: TaskEntry) {
+    fn restore(&mut self, id: u64, entry: TaskEntry, ended: Option<Ended>) {
         self.unindex(id);
         self.tasks[id as usize] = entry;
         self.index(id);
+        match ended {
+            Some(e) => self.ended.insert(id, e),
+            None => self.ended.remove(&id),
+        };
     }
 
     /// Opens a batch of changes, kept by [`Tentative::commit`] or undone when the
@@ -304,18 +344,51 @@ impl Core {
         simulated_time: f64,
         done: bool,
     ) -> Result<ReportAccept, Refusal> {
-        let (id, lease) = self.held(now, lease_id, Some(task_id))?;
+        let (id, lease) = match self.held(now, lease_id, Some(task_id)) {
+            Ok(held) => held,
+            Err(refusal @ Refusal::UnknownLease) => {
+                // The report that completed the task, sent again?
+                return match self.ended.get(&task_id) {
+                    Some(e)
+                        if e.lease_id == lease_id && e.seq == seq && done && e.completed_at == Some(simulated_time) =>
+                    {
+                        Ok(ReportAccept { task_id, seq, simulated_time, done, expires_ms: now, replay: true })
+                    }
+                    _ => Err(refusal),
+                };
+            }
+            Err(refusal) => return Err(refusal),
+        };
+        let last_time = self.tasks[id as usize].simulated_time;
         if let Some(last) = lease.seq
             && seq <= last
         {
+            // Only the last accepted report can be replayed exactly: its time is the
+            // task's, and a report that completed the task has ended the lease.
+            if seq == last && !done && simulated_time == last_time {
+                return Ok(ReportAccept {
+                    task_id: id,
+                    seq,
+                    simulated_time,
+                    done,
+                    expires_ms: now + self.lease_timeout_ms,
+                    replay: true,
+                });
+            }
             return Err(Refusal::StaleSeq { got: seq, last });
         }
-        let last_time = self.tasks[id as usize].simulated_time;
         // NaN is refused too.
         if simulated_time.is_nan() || simulated_time < last_time {
             return Err(Refusal::TimeBackwards { got: simulated_time, last: last_time });
         }
-        Ok(ReportAccept { task_id: id, seq, simulated_time, done, expires_ms: now + self.lease_timeout_ms })
+        Ok(ReportAccept {
+            task_id: id,
+            seq,
+            simulated_time,
+            done,
+            expires_ms: now + self.lease_timeout_ms,
+            replay: false,
+        })
     }
 
     /// The renewed expiry of a heartbeat.
@@ -332,9 +405,40 @@ impl Core {
         seq: u64,
         has_checkpoint: bool,
     ) -> Result<ReleaseDecision, Refusal> {
-        let (id, lease) = self.held(now, lease_id, Some(task_id))?;
+        let (id, lease) = match self.held(now, lease_id, Some(task_id)) {
+            Ok(held) => held,
+            Err(refusal @ Refusal::UnknownLease) => {
+                // The release that ended this lease, sent again? (The task may be
+                // leased to another worker by now: that changes nothing here.)
+                return match self.ended.get(&task_id) {
+                    Some(e) if e.lease_id == lease_id && e.seq == seq && e.completed_at.is_none() => {
+                        Ok(ReleaseDecision { task_id, keep_checkpoint: false, seq, replay: true })
+                    }
+                    _ => Err(refusal),
+                };
+            }
+            Err(refusal) => return Err(refusal),
+        };
         let advances = lease.seq.is_none_or(|last| seq > last);
-        Ok(ReleaseDecision { task_id: id, keep_checkpoint: has_checkpoint && advances, seq })
+        Ok(ReleaseDecision { task_id: id, keep_checkpoint: has_checkpoint && advances, seq, replay: false })
+    }
+
+    /// The tasks whose ended lease is remembered since more than
+    /// [`ENDED_MEMORY_MS`] before `now` (forgotten by [`Tentative::apply_forget`]).
+    pub fn decide_forget(&self, now: Ms) -> Vec<u64> {
+        let mut ids: Vec<u64> = self
+            .ended
+            .iter()
+            .filter(|(_, e)| now.saturating_sub(e.at_ms) > ENDED_MEMORY_MS)
+            .map(|(&id, _)| id)
+            .collect();
+        ids.sort_unstable();
+        ids
+    }
+
+    /// The ids of the running leases.
+    pub fn lease_ids(&self) -> impl Iterator<Item = &str> {
+        self.leases.keys().map(String::as_str)
     }
 
     fn after_crash(&self, id: u64, reason: String) -> Requeue {
@@ -372,10 +476,26 @@ impl Core {
         self.set_state(g.task_id, TaskState::Running(g.lease.clone()));
     }
 
-    fn apply_report(&mut self, r: &ReportAccept) {
+    fn apply_report(&mut self, r: &ReportAccept, now: Ms) {
         let id = r.task_id;
+        if r.replay {
+            // Merged already: a sign of life only.
+            if let TaskState::Running(l) = &mut self.tasks[id as usize].state {
+                l.expires_ms = r.expires_ms;
+            }
+            return;
+        }
         self.tasks[id as usize].simulated_time = r.simulated_time;
         if r.done {
+            if let TaskState::Running(l) = &self.tasks[id as usize].state {
+                let ended = Ended {
+                    lease_id: l.lease_id.clone(),
+                    seq: r.seq,
+                    completed_at: Some(r.simulated_time),
+                    at_ms: now,
+                };
+                self.ended.insert(id, ended);
+            }
             self.set_state(id, TaskState::Done);
         } else if let TaskState::Running(l) = &mut self.tasks[id as usize].state {
             l.seq = Some(r.seq);
@@ -389,8 +509,19 @@ impl Core {
         }
     }
 
-    fn apply_release(&mut self, r: &ReleaseDecision) {
+    fn apply_release(&mut self, r: &ReleaseDecision, now: Ms) {
+        if r.replay {
+            return;
+        }
+        if let TaskState::Running(l) = &self.tasks[r.task_id as usize].state {
+            let ended = Ended { lease_id: l.lease_id.clone(), seq: r.seq, completed_at: None, at_ms: now };
+            self.ended.insert(r.task_id, ended);
+        }
         self.set_state(r.task_id, TaskState::Queued);
+    }
+
+    fn apply_forget(&mut self, id: u64) {
+        self.ended.remove(&id);
     }
 
     fn apply_requeue(&mut self, r: &Requeue) {
@@ -409,8 +540,9 @@ impl Core {
 /// touched task's entry as it was: the core is then exactly as before the batch.
 pub struct Tentative<'c> {
     core: &'c mut Core,
-    /// Each touched task's entry as it was before the batch (its first touch).
-    before: HashMap<u64, TaskEntry>,
+    /// Each touched task's entry (and remembered ended lease) as it was before the
+    /// batch (its first touch).
+    before: HashMap<u64, (TaskEntry, Option<Ended>)>,
 }
 
 /// Decisions read the core as the batch has left it so far.
@@ -428,7 +560,7 @@ impl Tentative<'_> {
         if let Entry::Vacant(slot) = self.before.entry(id)
             && let Some(e) = self.core.tasks.get(id as usize)
         {
-            slot.insert(e.clone());
+            slot.insert((e.clone(), self.core.ended.get(&id).cloned()));
         }
         change(self.core);
     }
@@ -437,16 +569,21 @@ impl Tentative<'_> {
         self.change(g.task_id, |c| c.apply_lease(g));
     }
 
-    pub fn apply_report(&mut self, r: &ReportAccept) {
-        self.change(r.task_id, |c| c.apply_report(r));
+    /// `now`: the batch's time (when a completion is remembered).
+    pub fn apply_report(&mut self, r: &ReportAccept, now: Ms) {
+        self.change(r.task_id, |c| c.apply_report(r, now));
     }
 
     pub fn apply_heartbeat(&mut self, id: u64, expires_ms: Ms) {
         self.change(id, |c| c.apply_heartbeat(id, expires_ms));
     }
 
-    pub fn apply_release(&mut self, r: &ReleaseDecision) {
-        self.change(r.task_id, |c| c.apply_release(r));
+    pub fn apply_release(&mut self, r: &ReleaseDecision, now: Ms) {
+        self.change(r.task_id, |c| c.apply_release(r, now));
+    }
+
+    pub fn apply_forget(&mut self, id: u64) {
+        self.change(id, |c| c.apply_forget(id));
     }
 
     pub fn apply_requeue(&mut self, r: &Requeue) {
@@ -463,8 +600,8 @@ impl Drop for Tentative<'_> {
     /// Undoes an uncommitted batch: whatever ended it (a failed write, a failed
     /// commit, an early return), the core goes back to what the database holds.
     fn drop(&mut self) {
-        for (id, entry) in self.before.drain() {
-            self.core.restore(id, entry);
+        for (id, (entry, ended)) in self.before.drain() {
+            self.core.restore(id, entry, ended);
         }
     }
 }
@@ -494,7 +631,7 @@ mod tests {
 
     fn report(c: &mut Core, now: Ms, l: &str, task: u64, seq: u64, t: f64, done: bool) -> Result<(), Refusal> {
         let r = c.decide_report(now, l, task, seq, t, done)?;
-        c.apply_report(&r);
+        c.apply_report(&r, now);
         Ok(())
     }
 
@@ -519,7 +656,9 @@ mod tests {
         let mut c = core(2, 2);
         lease(&mut c, 0, "a");
         report(&mut c, 1, "a", 0, 1, 5.0, false).unwrap();
-        assert_eq!(report(&mut c, 2, "a", 0, 1, 5.0, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
+        // An exact replay is accepted (see below); the same seq with another time is not.
+        assert_eq!(report(&mut c, 2, "a", 0, 1, 5.0, false), Ok(()));
+        assert_eq!(report(&mut c, 2, "a", 0, 1, 5.5, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
         assert_eq!(report(&mut c, 2, "a", 0, 2, 4.0, false), Err(Refusal::TimeBackwards { got: 4.0, last: 5.0 }));
         assert!(matches!(report(&mut c, 2, "a", 0, 2, f64::NAN, false), Err(Refusal::TimeBackwards { .. })));
         assert_eq!(report(&mut c, 2, "a", 1, 2, 6.0, false), Err(Refusal::WrongTask(1)));
@@ -527,6 +666,81 @@ mod tests {
         // Nothing refused changed anything.
         assert_eq!(c.task(0).unwrap().simulated_time, 5.0);
         report(&mut c, 3, "a", 0, 7, 6.0, false).unwrap();
+    }
+
+    /// The worker sends a report again when its answer was lost (the coordinator
+    /// committed it, then the connection dropped or the coordinator was killed):
+    /// that exact replay is accepted (not refused as stale, which made the worker
+    /// drop a task it still held) and renews the lease, but merges nothing twice.
+    #[test]
+    fn an_exact_replay_of_the_last_report_is_accepted_without_merging_it_again() {
+        let mut c = core(2, 2);
+        lease(&mut c, 0, "a");
+        report(&mut c, 100, "a", 0, 1, 5.0, false).unwrap();
+        let before = c.clone();
+        let r = c.decide_report(600, "a", 0, 1, 5.0, false).unwrap();
+        assert!(r.replay, "{r:?}");
+        assert_eq!(r.expires_ms, 1600, "a replay renews the lease like a heartbeat");
+        c.apply_report(&r, 600);
+        match &c.task(0).unwrap().state {
+            TaskState::Running(l) => assert_eq!((l.seq, l.expires_ms), (Some(1), 1600)),
+            s => panic!("{s:?}"),
+        }
+        assert_eq!(c.task(0).unwrap().simulated_time, 5.0);
+        assert_eq!(c.counts(), before.counts());
+        // Not an exact replay: the same seq with another time or `done`, an older seq.
+        assert_eq!(report(&mut c, 700, "a", 0, 1, 6.0, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
+        assert_eq!(report(&mut c, 700, "a", 0, 1, 5.0, true), Err(Refusal::StaleSeq { got: 1, last: 1 }));
+        report(&mut c, 800, "a", 0, 2, 7.0, false).unwrap();
+        assert_eq!(report(&mut c, 900, "a", 0, 1, 5.0, false), Err(Refusal::StaleSeq { got: 1, last: 2 }));
+        // Only the holder of the lease: another lease's id is refused as before.
+        assert_eq!(report(&mut c, 900, "b", 0, 2, 7.0, false), Err(Refusal::UnknownLease));
+        // An expired lease's replay is refused too.
+        assert_eq!(report(&mut c, 1900, "a", 0, 2, 7.0, false), Err(Refusal::Expired));
+    }
+
+    #[test]
+    fn a_replay_of_the_completing_report_or_of_the_release_is_accepted_while_remembered() {
+        let mut c = core(3, 3);
+        lease(&mut c, 0, "a");
+        lease(&mut c, 0, "b");
+        report(&mut c, 10, "a", 0, 1, 5.0, false).unwrap();
+        report(&mut c, 20, "a", 0, 2, 9.0, true).unwrap();
+        let done = c.clone();
+        // The completing report again: accepted as done, nothing changes.
+        let r = c.decide_report(30, "a", 0, 2, 9.0, true).unwrap();
+        assert!(r.replay && r.done, "{r:?}");
+        c.apply_report(&r, 30);
+        assert_eq!(c, done);
+        assert_eq!(c.counts().done, 1);
+        // Not that report: refused.
+        assert_eq!(report(&mut c, 30, "a", 0, 3, 9.0, true), Err(Refusal::UnknownLease));
+        assert_eq!(report(&mut c, 30, "a", 0, 2, 8.0, true), Err(Refusal::UnknownLease));
+        assert_eq!(report(&mut c, 30, "a", 0, 2, 9.0, false), Err(Refusal::UnknownLease));
+        assert_eq!(report(&mut c, 30, "x", 0, 2, 9.0, true), Err(Refusal::UnknownLease));
+        // A release, then its replay, even once the task is leased again.
+        let rel = c.decide_release(40, "b", 1, 1, true).unwrap();
+        c.apply_release(&rel, 40);
+        assert_eq!(lease(&mut c, 50, "c").task_id, 1);
+        let again = c.decide_release(60, "b", 1, 1, true).unwrap();
+        assert!(again.replay && !again.keep_checkpoint, "{again:?}");
+        let before = c.clone();
+        c.apply_release(&again, 60);
+        assert_eq!(c, before, "the replay must not release the new lease");
+        assert!(matches!(&c.task(1).unwrap().state, TaskState::Running(l) if l.lease_id == "c"));
+        assert_eq!(c.decide_release(60, "b", 1, 2, true), Err(Refusal::UnknownLease), "another seq");
+        assert_eq!(c.decide_report(60, "b", 1, 1, 0.0, true), Err(Refusal::UnknownLease), "not a report's");
+        // Remembered for ENDED_MEMORY_MS, then forgotten.
+        assert!(c.decide_forget(20 + ENDED_MEMORY_MS).is_empty());
+        assert_eq!(c.decide_forget(21 + ENDED_MEMORY_MS), vec![0]);
+        assert_eq!(c.decide_forget(41 + ENDED_MEMORY_MS), vec![0, 1]);
+        let mut t = c.tentative();
+        for id in t.decide_forget(41 + ENDED_MEMORY_MS) {
+            t.apply_forget(id);
+        }
+        t.commit();
+        assert_eq!(report(&mut c, 50 + ENDED_MEMORY_MS, "a", 0, 2, 9.0, true), Err(Refusal::UnknownLease));
+        assert_eq!(c.decide_release(50 + ENDED_MEMORY_MS, "b", 1, 1, true), Err(Refusal::UnknownLease));
     }
 
     #[test]
@@ -563,7 +777,7 @@ mod tests {
         assert!(!r.keep_checkpoint, "a release checkpoint at the last seq adds nothing");
         let r2 = c.decide_release(2, "a", 0, 5, true).unwrap();
         assert!(r2.keep_checkpoint);
-        c.apply_release(&r);
+        c.apply_release(&r, 2);
         assert_eq!(c.task(0).unwrap().attempts, 0);
         assert_eq!(c.task(0).unwrap().simulated_time, 3.0);
         assert_eq!(lease(&mut c, 3, "b").task_id, 0);
@@ -631,12 +845,15 @@ mod tests {
         assert_eq!((a.task_id, b.task_id), (0, 1));
         let report = |t: &mut Tentative, l: &str, task, seq, time, done| -> Result<(), Refusal> {
             let r = t.decide_report(1, l, task, seq, time, done)?;
-            t.apply_report(&r);
+            t.apply_report(&r, 1);
             Ok(())
         };
         report(&mut t, "a", 0, 1, 1.0, false).unwrap();
-        // A replay of the seq just accepted in the same batch.
-        assert_eq!(report(&mut t, "a", 0, 1, 1.0, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
+        // A replay of the seq just accepted in the same batch: accepted, not merged.
+        let replay = t.decide_report(1, "a", 0, 1, 1.0, false).unwrap();
+        assert!(replay.replay);
+        t.apply_report(&replay, 1);
+        assert_eq!(report(&mut t, "a", 0, 1, 1.5, false), Err(Refusal::StaleSeq { got: 1, last: 1 }));
         // Reports of one lease racing: 3 arrives before 2.
         report(&mut t, "a", 0, 3, 3.0, false).unwrap();
         assert_eq!(report(&mut t, "a", 0, 2, 2.0, false), Err(Refusal::StaleSeq { got: 2, last: 3 }));
@@ -655,10 +872,11 @@ mod tests {
     /// be run through either.
     trait Apply: Deref<Target = Core> {
         fn lease(&mut self, g: &LeaseGrant);
-        fn report(&mut self, r: &ReportAccept);
+        fn report(&mut self, r: &ReportAccept, now: Ms);
         fn heartbeat(&mut self, id: u64, expires: Ms);
-        fn release(&mut self, r: &ReleaseDecision);
+        fn release(&mut self, r: &ReleaseDecision, now: Ms);
         fn requeue(&mut self, r: &Requeue);
+        fn forget(&mut self, id: u64);
     }
 
     /// A bare core, for comparison (the server never applies outside a batch).
@@ -675,17 +893,20 @@ mod tests {
         fn lease(&mut self, g: &LeaseGrant) {
             self.0.apply_lease(g)
         }
-        fn report(&mut self, r: &ReportAccept) {
-            self.0.apply_report(r)
+        fn report(&mut self, r: &ReportAccept, now: Ms) {
+            self.0.apply_report(r, now)
         }
         fn heartbeat(&mut self, id: u64, expires: Ms) {
             self.0.apply_heartbeat(id, expires)
         }
-        fn release(&mut self, r: &ReleaseDecision) {
-            self.0.apply_release(r)
+        fn release(&mut self, r: &ReleaseDecision, now: Ms) {
+            self.0.apply_release(r, now)
         }
         fn requeue(&mut self, r: &Requeue) {
             self.0.apply_requeue(r)
+        }
+        fn forget(&mut self, id: u64) {
+            self.0.apply_forget(id)
         }
     }
 
@@ -693,17 +914,20 @@ mod tests {
         fn lease(&mut self, g: &LeaseGrant) {
             self.apply_lease(g)
         }
-        fn report(&mut self, r: &ReportAccept) {
-            self.apply_report(r)
+        fn report(&mut self, r: &ReportAccept, now: Ms) {
+            self.apply_report(r, now)
         }
         fn heartbeat(&mut self, id: u64, expires: Ms) {
             self.apply_heartbeat(id, expires)
         }
-        fn release(&mut self, r: &ReleaseDecision) {
-            self.apply_release(r)
+        fn release(&mut self, r: &ReleaseDecision, now: Ms) {
+            self.apply_release(r, now)
         }
         fn requeue(&mut self, r: &Requeue) {
             self.apply_requeue(r)
+        }
+        fn forget(&mut self, id: u64) {
+            self.apply_forget(id)
         }
     }
 
@@ -725,11 +949,37 @@ mod tests {
                 })
                 .collect();
             let pick = if running.is_empty() { None } else { Some(&running[next(rng) as usize % running.len()]) };
+            // Now and then a long pause, so that remembered ended leases are forgotten.
+            if next(rng).is_multiple_of(50) {
+                now += ENDED_MEMORY_MS / 2;
+            }
+            let ended: Vec<(u64, Ended)> = {
+                let mut e: Vec<_> = a.ended.iter().map(|(&id, e)| (id, e.clone())).collect();
+                e.sort_by_key(|(id, _)| *id);
+                e
+            };
+            let replay = if ended.is_empty() { None } else { Some(&ended[next(rng) as usize % ended.len()]) };
+            if let (0, Some((id, e))) = (next(rng) % 5, replay) {
+                // The replay of a completion or a release (its answer lost).
+                match e.completed_at {
+                    Some(t) => {
+                        if let Ok(r) = a.decide_report(now, &e.lease_id, *id, e.seq, t, true) {
+                            a.report(&r, now);
+                        }
+                    }
+                    None => {
+                        if let Ok(r) = a.decide_release(now, &e.lease_id, *id, e.seq, true) {
+                            a.release(&r, now);
+                        }
+                    }
+                }
+                continue;
+            }
             match (next(rng) % 6, pick) {
                 (1, Some((id, l))) => {
                     let (seq, time, done) = (next(rng) % 6, (next(rng) % 10) as f64, next(rng).is_multiple_of(4));
                     if let Ok(r) = a.decide_report(now, l, *id, seq, time, done) {
-                        a.report(&r);
+                        a.report(&r, now);
                     }
                 }
                 (2, Some((_, l))) => {
@@ -739,7 +989,7 @@ mod tests {
                 }
                 (3, Some((id, l))) => {
                     if let Ok(r) = a.decide_release(now, l, *id, next(rng) % 6, next(rng).is_multiple_of(2)) {
-                        a.release(&r);
+                        a.release(&r, now);
                     }
                 }
                 (4, Some((id, l))) => {
@@ -750,6 +1000,9 @@ mod tests {
                 (5, _) => {
                     for r in a.decide_expire(now) {
                         a.requeue(&r);
+                    }
+                    for id in a.decide_forget(now) {
+                        a.forget(id);
                     }
                 }
                 _ => {

@@ -3,8 +3,9 @@
 //! a [`Job`] over a channel, once the HTTP handler has done every check that needs
 //! no shared state (token, body, checkpoint, snapshot). It takes all the jobs queued
 //! at that moment (at most [`MAX_BATCH`]) and, in arrival order, decides each against
-//! the core as the earlier ones left it (a [`Tentative`] batch: a replay of a seq
-//! accepted earlier in the batch is refused) and writes it, all in ONE SQLite
+//! the core as the earlier ones left it (a [`Tentative`] batch: a report of a seq
+//! accepted earlier in the batch is refused, or, if it is that report's exact
+//! replay, answered as accepted without being written again) and writes it, all in ONE SQLite
 //! transaction. Once that commits it keeps the core's changes and answers every job:
 //! acknowledged is durable, as no answer leaves before the commit. If a write or the
 //! commit fails, the transaction is rolled back, the core's changes are undone and
@@ -21,6 +22,7 @@ use crate::db::{self, ReportData};
 use crate::lease_core::{Core, Ms, Refusal, Tentative, Watchdog};
 use anyhow::{Context, Result};
 use sqlx::{Connection, SqliteConnection};
+use std::collections::HashSet;
 use std::thread::JoinHandle;
 use std::time::Instant;
 use tokio::sync::{mpsc, oneshot};
@@ -55,6 +57,10 @@ pub enum Request {
     Expire,
     /// A SLURM job `meander slurm` submitted (checked: it cannot fail a constraint).
     RecordSlurmJob(crate::slurm_cmd::SlurmJobRecord),
+    /// The coordinator is stopping once its workers have given their tasks back:
+    /// lease nothing from now on; answers how many leases granted since it started
+    /// are still running.
+    Drain,
 }
 
 impl Request {
@@ -67,6 +73,7 @@ impl Request {
             Request::Fail { .. } => "fail",
             Request::Expire => "expiry",
             Request::RecordSlurmJob(_) => "slurm job record",
+            Request::Drain => "drain",
         }
     }
 }
@@ -97,6 +104,10 @@ pub enum Answer {
     },
     Report {
         done: bool,
+    },
+    /// To [`Request::Drain`]: leases granted by this coordinator still running.
+    Draining {
+        running: u64,
     },
     Ok,
 }
@@ -173,11 +184,25 @@ pub struct Writer {
     watchdog: Watchdog,
     /// The origin of the monotonic clock the watchdog reads.
     started: Instant,
+    /// The leases that were running when this coordinator started (granted by an
+    /// earlier one): a drain does not wait for them.
+    inherited: HashSet<String>,
+    /// After [`Request::Drain`]: nothing is leased any more.
+    draining: bool,
 }
 
 impl Writer {
     pub fn new(core: Core, conn: SqliteConnection, allowed_gap_ms: Ms) -> Writer {
-        Writer { core, conn, stats: Stats::default(), watchdog: Watchdog::new(allowed_gap_ms), started: Instant::now() }
+        let inherited = core.lease_ids().map(str::to_string).collect();
+        Writer {
+            core,
+            conn,
+            stats: Stats::default(),
+            watchdog: Watchdog::new(allowed_gap_ms),
+            started: Instant::now(),
+            inherited,
+            draining: false,
+        }
     }
 
     /// Serves jobs until [`Job::Stop`] or until every sender is gone; returns the
@@ -208,7 +233,7 @@ impl Writer {
     /// its outcome if the transaction committed, with [`JobError::NotPersisted`] if
     /// not (and then the core is as before the batch).
     pub async fn run_batch(&mut self, batch: Vec<(Request, Option<Reply>)>) {
-        let Writer { core, conn, stats, watchdog, started } = self;
+        let Writer { core, conn, stats, watchdog, started, inherited, draining } = self;
         let now = db::now_ms();
         let mono = started.elapsed().as_millis() as Ms;
         if let Some(gap) = watchdog.before_batch(now, mono) {
@@ -229,7 +254,7 @@ impl Writer {
         let written: Result<()> = async {
             let mut tx = conn.begin().await?;
             for (k, (req, _)) in batch.iter().enumerate() {
-                let outcome = step(&mut t, &mut tx, req, now, &mut logs)
+                let outcome = step(&mut t, &mut tx, req, now, &mut logs, inherited, draining)
                     .await
                     .with_context(|| format!("request {} of {} ({})", k + 1, batch.len(), req.kind()))?;
                 outcomes.push(outcome);
@@ -282,6 +307,8 @@ async fn step(
     req: &Request,
     now: Ms,
     logs: &mut Vec<String>,
+    inherited: &HashSet<String>,
+    draining: &mut bool,
 ) -> Result<Result<Answer, Refusal>> {
     macro_rules! decided {
         ($d:expr) => {
@@ -292,6 +319,7 @@ async fn step(
         };
     }
     let answer = match req {
+        Request::Lease { .. } if *draining => Answer::Lease { leased: None, campaign_done: t.campaign_done() },
         Request::Lease { worker, lease_id } => match t.decide_lease(now, worker, lease_id) {
             None => Answer::Lease { leased: None, campaign_done: t.campaign_done() },
             Some(grant) => {
@@ -302,14 +330,21 @@ async fn step(
         },
         Request::Report(r) => {
             let accept = decided!(t.decide_report(now, &r.lease_id, r.task_id, r.seq, r.simulated_time, r.done));
-            let data = ReportData {
-                snapshot: &r.snapshot,
-                checkpoint: &r.checkpoint,
-                events: r.events,
-                d_estimate: r.d_estimate,
-            };
-            db::apply_report(conn, &accept, &data, now).await?;
-            t.apply_report(&accept);
+            if accept.replay {
+                // Its first copy was merged: only the lease's renewal is written.
+                if !accept.done {
+                    db::apply_heartbeat(conn, accept.task_id, accept.expires_ms).await?;
+                }
+            } else {
+                let data = ReportData {
+                    snapshot: &r.snapshot,
+                    checkpoint: &r.checkpoint,
+                    events: r.events,
+                    d_estimate: r.d_estimate,
+                };
+                db::apply_report(conn, &accept, &data, now).await?;
+            }
+            t.apply_report(&accept, now);
             Answer::Report { done: accept.done }
         }
         Request::Heartbeat { lease_id } => {
@@ -320,8 +355,10 @@ async fn step(
         }
         Request::Release { lease_id, task_id, seq, checkpoint } => {
             let d = decided!(t.decide_release(now, lease_id, *task_id, *seq, checkpoint.is_some()));
-            db::apply_release(conn, &d, checkpoint.as_deref(), now).await?;
-            t.apply_release(&d);
+            if !d.replay {
+                db::apply_release(conn, &d, checkpoint.as_deref(), now).await?;
+            }
+            t.apply_release(&d, now);
             Answer::Ok
         }
         Request::Fail { lease_id, task_id, reason } => {
@@ -346,11 +383,20 @@ async fn step(
                     None => format!("task {}: lease expired (attempt {}), re-queued", r.task_id, r.attempts),
                 });
             }
+            // Ended leases remembered for replays, long enough (memory only).
+            for id in t.decide_forget(now) {
+                t.apply_forget(id);
+            }
             Answer::Ok
         }
         Request::RecordSlurmJob(job) => {
             crate::slurm_cmd::record_job(conn, job, now).await?;
             Answer::Ok
+        }
+        Request::Drain => {
+            // Not undone with a failed batch: a stop is not the campaign's state.
+            *draining = true;
+            Answer::Draining { running: t.lease_ids().filter(|l| !inherited.contains(*l)).count() as u64 }
         }
     };
     Ok(Ok(answer))
@@ -359,6 +405,7 @@ async fn step(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::lease_core::TaskState;
     use schemas::CampaignSpec;
 
     /// A writer over a new 4-task campaign in a scratch folder.
@@ -435,7 +482,8 @@ mod tests {
             &mut w,
             vec![
                 report("a", 0, 1, 1.0, false, 0),
-                report("a", 0, 1, 1.0, false, 0), // a replay within the batch
+                report("a", 0, 1, 1.0, false, 0), // a replay within the batch: accepted, not written
+                report("a", 0, 1, 1.5, false, 0), // the same seq, not a replay
                 report("b", 1, 1, 2.0, false, 0),
                 report("a", 0, 3, 3.0, false, 0), // 3 overtakes 2
                 report("a", 0, 2, 2.0, false, 0),
@@ -452,6 +500,7 @@ mod tests {
             answers,
             vec![
                 ok(false),
+                ok(false),
                 stale(1, 1),
                 ok(false),
                 ok(false),
@@ -463,12 +512,50 @@ mod tests {
                 Ok(Answer::Ok),
             ]
         );
-        assert_eq!(w.stats, Stats { transactions: 2, jobs: 12, largest: 10, failed: 0 });
+        assert_eq!(w.stats, Stats { transactions: 2, jobs: 13, largest: 11, failed: 0 });
         assert_eq!(
             row(&mut w, 0).await,
             ("running".into(), Some(3), 3.0, Some("snapshot a 3 ".into()), Some("a".into()))
         );
         assert_eq!(row(&mut w, 1).await, ("done".into(), Some(2), 9.0, Some("snapshot b 2 ".into()), None));
+        assert_eq!(w.core.counts().done, 1);
+    }
+
+    /// A report or release sent again because its answer was lost: answered as the
+    /// first copy was, and nothing written again but the lease's renewal.
+    #[tokio::test]
+    async fn replays_whose_answer_was_lost_are_answered_and_written_once() {
+        let mut w = writer("replay").await;
+        assert_eq!(batch(&mut w, vec![lease("a"), lease("b")]).await, vec![leased(0), leased(1)]);
+        let ok = |done| Ok(Answer::Report { done });
+        assert_eq!(batch(&mut w, vec![report("a", 0, 1, 1.0, false, 0)]).await, vec![ok(false)]);
+        let expires = |w: &mut Writer| w.core.task(0).map(|t| t.state.clone());
+        let first = expires(&mut w);
+        let row_a = row(&mut w, 0).await;
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        // The replay's body differs here only to show that it is not stored again.
+        let mut replay = report("a", 0, 1, 1.0, false, 0);
+        if let Request::Report(r) = &mut replay {
+            r.snapshot = "not stored".into();
+        }
+        assert_eq!(batch(&mut w, vec![replay]).await, vec![ok(false)]);
+        assert_eq!(row(&mut w, 0).await, row_a);
+        assert_ne!(expires(&mut w), first, "the replay renews the lease");
+        let stored: i64 = sqlx::query_scalar("SELECT lease_expires_ms FROM tasks WHERE task_id = 0")
+            .fetch_one(&mut w.conn)
+            .await
+            .unwrap();
+        assert!(matches!(expires(&mut w), Some(TaskState::Running(l)) if l.expires_ms == stored as u64));
+        // Completion, release, and their replays.
+        let rel = || Request::Release { lease_id: "b".into(), task_id: 1, seq: 1, checkpoint: None };
+        assert_eq!(batch(&mut w, vec![report("a", 0, 2, 2.0, true, 0), rel()]).await, vec![ok(true), Ok(Answer::Ok)]);
+        let (done_row, released_row) = (row(&mut w, 0).await, row(&mut w, 1).await);
+        assert_eq!(batch(&mut w, vec![lease("c")]).await, vec![leased(1)]);
+        let leased_row = row(&mut w, 1).await;
+        assert_eq!(batch(&mut w, vec![report("a", 0, 2, 2.0, true, 0), rel()]).await, vec![ok(true), Ok(Answer::Ok)]);
+        assert_eq!(row(&mut w, 0).await, done_row);
+        assert_eq!(row(&mut w, 1).await, leased_row, "the replayed release left the new lease alone");
+        assert_ne!(released_row, leased_row);
         assert_eq!(w.core.counts().done, 1);
     }
 

@@ -177,8 +177,12 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     assert!(ack.accepted);
     let time_1 = r1.snapshot.simulated_time;
     assert!(time_1 > 0.0);
-    // Replayed: 409, and not counted twice.
+    // Replayed (its answer lost): accepted again, and not counted twice. The same
+    // seq with another time is refused.
     let r = server.post_json("/v1/report", &r1);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let other_time = report(&lease, 1, 12.0, false);
+    let r = server.post_json("/v1/report", &other_time);
     assert_eq!(r.status, 409, "{}", r.body);
     assert!(r.body.contains("does not advance"), "{}", r.body);
     let total = |s: &serde_json::Value| -> f64 {
@@ -238,7 +242,10 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     // Release: the next lease gets the same task and its checkpoint verbatim.
     let rel = ReleaseRequest { lease_id: lease.lease_id.clone(), task_id: 0, checkpoint: None, seq: 2 };
     assert_eq!(server.post_json("/v1/release", &rel).status, 200);
-    assert_eq!(server.post_json("/v1/release", &rel).status, 409);
+    // Its replay is answered as the first copy was; another seq is refused.
+    assert_eq!(server.post_json("/v1/release", &rel).status, 200);
+    let rel3 = ReleaseRequest { seq: 3, ..rel.clone() };
+    assert_eq!(server.post_json("/v1/release", &rel3).status, 409);
     let again = server.lease();
     assert_eq!(again.task.task_id, 0);
     assert_eq!(again.checkpoint.as_deref(), Some(r2.checkpoint.as_str()));
@@ -265,7 +272,10 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let fin = report(&again, 1, 1e9, true);
     let r = server.post_json("/v1/report", &fin);
     assert_eq!(r.status, 200, "{}", r.body);
-    assert_eq!(server.post_json("/v1/report", &fin).status, 409);
+    assert_eq!(server.post_json("/v1/report", &fin).status, 200, "the replay of the completion");
+    let mut fin2 = fin.clone();
+    fin2.seq = 2;
+    assert_eq!(server.post_json("/v1/report", &fin2).status, 409);
     let s = status_json(&camp);
     assert_eq!(s["tasks"]["done"], 1);
     assert_eq!(total(&s), fin.snapshot.simulated_time);
@@ -333,7 +343,8 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     let ra2 = report(&a, 2, 30.0, false);
     let r = server.post_json("/v1/report", &ra2);
     assert_eq!(r.status, 200, "{}", r.body);
-    // The replay of the acknowledged report is still refused.
+    // An older report of the lease is refused; so is, after the restart, the replay
+    // of the completion (remembered in memory only: the worker moves on).
     assert_eq!(server.post_json("/v1/report", &ra).status, 409);
     assert_eq!(server.post_json("/v1/report", &rb).status, 409);
     let s = status_json(&camp);
@@ -360,8 +371,9 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
 
 /// Reports hitting the coordinator at once, so that its writer decides many in one
 /// transaction: every report sent three times, the four reports of each lease racing
-/// each other. Each (lease, seq) is accepted at most once, the last report of every
-/// lease exactly once, and the database holds exactly that report, whatever the
+/// each other. A report is merged at most once (a copy of the lease's last accepted
+/// one is answered as accepted, a replay, and not merged again), the last report of
+/// every lease always, and the database holds exactly that report, whatever the
 /// batches were.
 #[test]
 fn concurrent_reports_replays_and_races_count_once() {
@@ -419,10 +431,12 @@ fn concurrent_reports_replays_and_races_count_once() {
             *accepted.entry((*i, *seq)).or_default() += 1;
         }
     }
-    assert!(accepted.values().all(|&n| n == 1), "a report accepted twice: {accepted:?}");
+    // A copy of the lease's last accepted report is answered as accepted too (its
+    // replay), but merged only once: the database holds exactly one report of each.
     for (i, l) in leases.iter().enumerate() {
-        // Seq 4 advances past every other seq: its first copy is always accepted.
-        assert_eq!(accepted.get(&(i, 4)), Some(&1), "lease {i}");
+        // Seq 4 advances past every other seq: its first copy is always accepted, and
+        // the two others are replays of the last accepted report.
+        assert_eq!(accepted.get(&(i, 4)), Some(&3), "lease {i}");
         let last = &reports[&(i, 4)];
         let (state, seq, time, snapshot, checkpoint) = task_row(&camp, l.task.task_id);
         assert_eq!(state, if i % 2 == 0 { "done" } else { "running" }, "lease {i}");
@@ -680,4 +694,66 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("meander.status/1") && started.elapsed() >= Duration::from_secs(9), "{out}");
     drop(squatter);
+}
+
+/// A worker sends a call again when its answer was lost (the connection dropped
+/// after the coordinator committed, or the coordinator was SIGKILLed between its
+/// commit and its answer). The exact replay of the lease's last accepted report is
+/// answered 200 again, before and after a restart (the lease and its seq are in the
+/// database), and so are the replays of the report that completed a task and of a
+/// release; none is merged twice. (They got a 409, and the worker dropped a task it
+/// still held, whose lease then expired and cost an attempt.)
+#[test]
+fn a_call_whose_answer_was_lost_is_answered_again_and_counted_once() {
+    let dir = scratch("replay");
+    let camp = init(&dir, SPEC);
+    let mut server = Server::start(&camp, &["--lease-timeout", "5s", "--heartbeat", "1s"]);
+    let (a, b, c) = (server.lease(), server.lease(), server.lease());
+    let total = |camp: &std::path::Path| -> f64 {
+        status_json(camp)["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
+    };
+    let ra = report(&a, 1, 10.0, false);
+    assert_eq!(server.post_json("/v1/report", &ra).status, 200);
+    let row = task_row(&camp, a.task.task_id);
+    let r = server.post_json("/v1/report", &ra);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let ack: ReportResponse = serde_json::from_str(&r.body).unwrap();
+    assert!(ack.accepted && ack.lease_expires_ms > 0, "{}", r.body);
+    assert_eq!(task_row(&camp, a.task.task_id), row, "a replay is not stored again");
+    // A completion and a release, each sent twice.
+    let rb = report(&b, 1, 1e9, true);
+    assert_eq!(server.post_json("/v1/report", &rb).status, 200);
+    let r = server.post_json("/v1/report", &rb);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let ack: ReportResponse = serde_json::from_str(&r.body).unwrap();
+    assert!(ack.accepted && ack.lease_expires_ms == 0, "answered as done: {}", r.body);
+    let rc = report(&c, 1, 5.0, false);
+    assert_eq!(server.post_json("/v1/report", &rc).status, 200);
+    let rel = ReleaseRequest { lease_id: c.lease_id.clone(), task_id: c.task.task_id, checkpoint: None, seq: 2 };
+    assert_eq!(server.post_json("/v1/release", &rel).status, 200);
+    let again = server.lease();
+    assert_eq!(again.task.task_id, c.task.task_id, "the released task is first in the queue");
+    let r = server.post_json("/v1/release", &rel);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let s = status_json(&camp);
+    assert_eq!((s["tasks"]["done"].as_u64(), s["tasks"]["running"].as_u64()), (Some(1), Some(2)), "{s}");
+    let want = ra.snapshot.simulated_time + rb.snapshot.simulated_time + rc.snapshot.simulated_time;
+    assert_eq!(total(&camp), want, "a replay was merged twice");
+
+    // SIGKILLed after its commit: the restarted coordinator recognises the replay of
+    // the running lease's last report from the database.
+    server.kill9();
+    let server = Server::start(&camp, &["--lease-timeout", "5s", "--heartbeat", "1s"]);
+    let r = server.post_json("/v1/report", &ra);
+    assert_eq!(r.status, 200, "{}", r.body);
+    assert_eq!(task_row(&camp, a.task.task_id), row);
+    let ra2 = report(&a, 2, 20.0, false);
+    assert_eq!(server.post_json("/v1/report", &ra2).status, 200);
+    assert_eq!(server.post_json("/v1/report", &ra).status, 409, "an older seq is still refused");
+    // The re-leased task's new lease was not released by the old lease's replay.
+    let rn = report(&again, 1, 6.0, false);
+    assert_eq!(server.post_json("/v1/report", &rn).status, 200);
+    assert_eq!(common::attempts(&camp), vec![0; 8]);
+    assert_eq!(integrity(&camp), "ok");
+    server.stop();
 }

@@ -8,14 +8,24 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 /// The coordinator stayed unreachable for longer than the limit.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "the coordinator has been unreachable for {:.0} s (limit --unreachable-timeout {:.0} s) while trying to {what}; last error: {last}",
-    .waited.as_secs_f64(), .limit.as_secs_f64()
+    "the coordinator has been unreachable for {:.0} s (limit {}) while trying to {what}; last error: {last}",
+    .waited.as_secs_f64(), limit_text(.limit, .capped_by)
 )]
 pub struct Unreachable {
     pub what: String,
     pub waited: Duration,
     pub limit: Duration,
     pub last: String,
+    /// Where `limit` came from, if not `--unreachable-timeout` (e.g. the cap on
+    /// the calls of a stop): said in the message.
+    pub capped_by: Option<&'static str>,
+}
+
+fn limit_text(limit: &Duration, capped_by: &Option<&'static str>) -> String {
+    match capped_by {
+        None => format!("--unreachable-timeout {:.0} s", limit.as_secs_f64()),
+        Some(why) => format!("{:.0} s, {why}", limit.as_secs_f64()),
+    }
 }
 
 /// Backoff delays: `base * 2^k`, capped, with up to 50% random jitter.
@@ -109,7 +119,9 @@ pub fn retry<T>(
                 let since = *first_failure.get_or_insert(attempt);
                 let waited = since.elapsed();
                 if waited >= limit {
-                    return Err(Unreachable { what: what.to_string(), waited, limit, last: msg }.into());
+                    return Err(
+                        Unreachable { what: what.to_string(), waited, limit, last: msg, capped_by: None }.into()
+                    );
                 }
                 let delay = backoff.next_delay().min(limit - waited);
                 crate::log(&format!("cannot {what}: {msg}; retrying in {:.1} s", delay.as_secs_f64()));

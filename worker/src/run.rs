@@ -146,6 +146,10 @@ pub fn run(api: Arc<dyn Api>, cfg: &Config, ctl: &Control, pool: &rayon::ThreadP
     }
 }
 
+/// The longest a stopping worker waits for the coordinator, per call (its report
+/// and its release), when `--unreachable-timeout` is longer: the job is ending.
+pub const STOP_CAP: Duration = Duration::from_secs(20);
+
 enum LeaseEnd {
     Finished,
     /// The coordinator gave the task to someone else (409).
@@ -277,9 +281,20 @@ fn run_lease(
         };
         let report = ReportRequest { lease_id: lease_id.clone(), task_id, seq, snapshot, checkpoint, done };
         // On a stop, do not wait the whole unreachable timeout: the job is ending.
-        let limit =
-            if stop.is_some() { cfg.unreachable_timeout.min(Duration::from_secs(20)) } else { cfg.unreachable_timeout };
-        let ack = match retry("report progress", limit, None, |wait| api.report(&report, wait)) {
+        let capped = stop.is_some() && cfg.unreachable_timeout > STOP_CAP;
+        let limit = if capped { STOP_CAP } else { cfg.unreachable_timeout };
+        let cap = |mut u: crate::retry::Unreachable| {
+            if capped {
+                u.capped_by = Some("the cap on a stopping worker's calls");
+            }
+            u
+        };
+        let mut sent = 0u32;
+        let answered = retry("report progress", limit, None, |wait| {
+            sent += 1;
+            api.report(&report, wait)
+        });
+        let ack = match answered {
             Ok(a) => a,
             Err(RetryError::Api(ApiError::Refused { status, body })) => {
                 // The coordinator will not take this report: give the task back.
@@ -287,14 +302,25 @@ fn run_lease(
                 return fail(api, cfg, lease, reason, stats);
             }
             Err(RetryError::Api(e)) => return Err(e.into()),
-            Err(RetryError::Unreachable(u)) => return Err(u.into()),
+            Err(RetryError::Unreachable(u)) => return Err(cap(u).into()),
             Err(RetryError::Stopped) => unreachable!("report retries ignore stop"),
         };
         stats.reports += 1;
         if ack == Ack::Stale {
-            crate::log(&format!(
-                "task {task_id}: report {seq} refused as stale (409): someone else owns the task now; dropping it"
-            ));
+            // The coordinator answers the exact replay of an accepted report as
+            // accepted; a report sent again after a lost answer can still get a 409 if
+            // it completed the task and the coordinator restarted since (it remembers
+            // completions in memory only), or if the lease expired meanwhile.
+            let why = if sent > 1 && done {
+                "after an earlier copy's answer was lost: it was probably accepted (the coordinator restarted and \
+                 no longer knows this lease), else the lease expired meanwhile; moving on"
+            } else if sent > 1 {
+                "after an earlier copy's answer was lost: the lease expired or was given to another worker meanwhile; \
+                 dropping the task"
+            } else {
+                "someone else owns the task now; dropping it"
+            };
+            crate::log(&format!("task {task_id}: report {seq} refused as stale (409) {why}"));
             stats.tasks_dropped += 1;
             return Ok(LeaseEnd::Lost);
         }
@@ -328,6 +354,10 @@ fn run_lease(
                     ));
                 }
                 // Not fatal: the report was acknowledged, the lease will expire.
+                Err(RetryError::Unreachable(u)) => crate::log(&format!(
+                    "task {task_id}: could not release ({}); its lease will expire and it resumes from the reported checkpoint",
+                    cap(u)
+                )),
                 Err(e) => crate::log(&format!(
                     "task {task_id}: could not release ({e}); its lease will expire and it resumes from the reported checkpoint"
                 )),

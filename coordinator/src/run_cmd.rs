@@ -106,24 +106,29 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// Makes a child get SIGTERM when `meander run` dies, even by SIGKILL, so that no
-/// coordinator or worker is left running on its own (SIGTERM: workers checkpoint
-/// and release, the coordinator stops cleanly). Linux sends it when the thread that
-/// spawned the child exits: every child is spawned from the main thread, which
-/// lives as long as the run.
-fn dies_with_parent(cmd: &mut Command) -> &mut Command {
+/// Makes a child get `signal` when `meander run` dies, even by SIGKILL, so that no
+/// coordinator or worker is left running on its own. The workers get SIGTERM
+/// (finish the slice, report, release, exit); the coordinator SIGUSR2, on which it
+/// leases nothing more and keeps serving until the leases it granted have ended or
+/// [`crate::server::DRAIN_LIMIT`] has passed, so that the workers' last report and
+/// release reach it (at the same SIGTERM it stopped at once, their calls were
+/// refused, and each lease later expired and cost an attempt). Linux sends it when
+/// the thread that spawned the child exits: every child is spawned from the main
+/// thread, which lives as long as the run.
+fn dies_with_parent(cmd: &mut Command, signal: libc::c_int) -> &mut Command {
     use std::os::unix::process::CommandExt;
     let parent = std::process::id() as libc::pid_t;
     // SAFETY: the closure runs in the child between fork and exec and only makes
     // async-signal-safe calls (prctl, getppid, raise).
     unsafe {
         cmd.pre_exec(move || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, signal) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
-            // The parent died before the prctl: nobody will send the signal.
+            // The parent died before the prctl: nobody will send the signal. (Raised
+            // before the exec, SIGUSR2 ends the coordinator, which has served nothing.)
             if libc::getppid() != parent {
-                libc::raise(libc::SIGTERM);
+                libc::raise(signal);
             }
             Ok(())
         })
@@ -198,6 +203,17 @@ fn shut_down(children: &mut [Option<Child>], coordinator: &mut Child, terminate_
     }
 }
 
+/// Without a terminal, a progress line this often.
+const STATUS_LINE_EVERY: Duration = Duration::from_secs(10);
+
+/// A child's error output for a message of this process: trimmed, without the
+/// child's own leading `error: ` (which `main` puts before this one's).
+fn child_error(stderr: &[u8]) -> String {
+    let text = String::from_utf8_lossy(stderr);
+    let text = text.trim();
+    text.strip_prefix("error: ").unwrap_or(text).to_string()
+}
+
 /// The most workers `meander run` starts on one machine.
 const MAX_WORKERS: usize = 1024;
 
@@ -228,10 +244,10 @@ pub fn run(a: RunArgs) -> Result<()> {
         bail!("--workers {workers}: at most {MAX_WORKERS} (one per core, with --threads-per-worker 1, is fastest)");
     }
     schemas::check_threads("--threads-per-worker", a.threads_per_worker).map_err(anyhow::Error::msg)?;
-    if let Some(t) = &a.lease_timeout {
-        // Checked here too, so that a typo fails before the campaign is created.
-        schemas::parse_duration_ms(t).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
-    }
+    // Checked as `meander serve` will, so that a bad value fails before the campaign
+    // is created.
+    let lease_timeout = a.lease_timeout.as_deref().unwrap_or("30s");
+    let lease_timeout_ms = crate::server::check_timeouts(lease_timeout, None)?.0;
     let meander = std::env::current_exe().context("cannot find the meander executable")?;
     let worker_bin = sibling_binary("meander-worker")?;
 
@@ -240,32 +256,57 @@ pub fn run(a: RunArgs) -> Result<()> {
         signal_hook::flag::register(sig, stop.clone())?;
     }
 
-    // 1. init, or check that an existing folder has the same spec (resume).
+    // 1. init, or check that an existing folder has the same spec (resume). In its
+    // own process group, so that a Ctrl-C (which the terminal sends to the whole
+    // foreground group) does not cut it short: it finishes (it leaves a whole
+    // campaign or nothing), and then the run stops.
     let init = Command::new(&meander)
         .arg("init")
         .arg(&a.spec)
         .arg("--dir")
         .arg(&dir)
         .stdin(Stdio::null())
+        .process_group(0)
         .output()
         .context("cannot run meander init")?;
     if !init.status.success() {
-        bail!("meander init failed: {}", String::from_utf8_lossy(&init.stderr).trim());
+        use std::os::unix::process::ExitStatusExt;
+        let why = child_error(&init.stderr);
+        match init.status.signal() {
+            Some(sig) => bail!(
+                "meander init was killed by signal {sig}{}",
+                if why.is_empty() { String::new() } else { format!(": {why}") }
+            ),
+            None if why.is_empty() => bail!("meander init failed ({}) without saying why", init.status),
+            None => bail!("meander init failed: {why}"),
+        }
     }
     let said = String::from_utf8_lossy(&init.stdout);
     if !said.trim().is_empty() {
         eprintln!("{}", said.trim());
     }
+    if stop.load(Ordering::Relaxed) {
+        eprintln!(
+            "stopped before the coordinator started (meander init was let finish: the campaign folder is \
+             complete). Run the same command again to start it."
+        );
+        return Ok(());
+    }
 
-    // 2. the coordinator, on a free loopback port.
+    // 2. the coordinator, on a free loopback port. A URL file left by a coordinator
+    // that no longer runs is removed (so that the one started now is waited for, not
+    // the old address); one that another coordinator, still serving, wrote is kept,
+    // and the one started here says that the folder is taken.
     let url_file = dir.join("coordinator.url");
-    let _ = std::fs::remove_file(&url_file);
+    if !crate::folder::lock_is_held(&dir) {
+        let _ = std::fs::remove_file(&url_file);
+    }
     let mut serve = Command::new(&meander);
     serve.arg("serve").arg("--dir").arg(&dir).args(["--bind", "127.0.0.1:0"]);
     if let Some(t) = &a.lease_timeout {
         serve.args(["--lease-timeout", t]);
     }
-    let mut coordinator = dies_with_parent(&mut serve)
+    let mut coordinator = dies_with_parent(&mut serve, libc::SIGUSR2)
         .stdin(Stdio::null())
         .stdout(log_file(&dir, "coordinator.log")?)
         .stderr(log_file(&dir, "coordinator.log")?)
@@ -284,9 +325,16 @@ pub fn run(a: RunArgs) -> Result<()> {
             let log = dir.join("logs/coordinator.log");
             let text = std::fs::read_to_string(&log).unwrap_or_default();
             let last = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("(nothing logged)");
-            bail!("meander serve exited ({st}) before it was ready: {} (log: {})", last.trim(), log.display());
+            bail!(
+                "meander serve exited ({st}) before it was ready: {} (log: {})",
+                child_error(last.as_bytes()),
+                log.display()
+            );
         }
-        if let Ok(u) = std::fs::read_to_string(&url_file)
+        // Only once the URL file is our coordinator's: it writes its pid first.
+        let ours = crate::folder::recorded_pid(&dir) == Some(coordinator.id() as i32);
+        if ours
+            && let Ok(u) = std::fs::read_to_string(&url_file)
             && !u.trim().is_empty()
         {
             let h = CoordinatorClient::new(&u, &token);
@@ -294,7 +342,15 @@ pub fn run(a: RunArgs) -> Result<()> {
                 break h;
             }
         }
-        if started.elapsed() > limit || stop.load(Ordering::Relaxed) {
+        if stop.load(Ordering::Relaxed) {
+            terminate(&coordinator);
+            wait_or_kill(&mut coordinator, Duration::from_secs(15));
+            eprintln!(
+                "stopped before the coordinator was ready (it is stopped again). Run the same command again to resume."
+            );
+            return Ok(());
+        }
+        if started.elapsed() > limit {
             terminate(&coordinator);
             wait_or_kill(&mut coordinator, Duration::from_secs(5));
             bail!("the coordinator did not start within {} s: see its log in {}/logs", limit.as_secs(), dir.display());
@@ -313,7 +369,7 @@ pub fn run(a: RunArgs) -> Result<()> {
 
     // 3. the workers.
     let spawn_worker = |i: usize| -> Result<Child> {
-        dies_with_parent(&mut Command::new(&worker_bin))
+        dies_with_parent(&mut Command::new(&worker_bin), libc::SIGTERM)
             .arg("--server-file")
             .arg(&url_file)
             .arg("--token-file")
@@ -361,11 +417,22 @@ pub fn run(a: RunArgs) -> Result<()> {
     } else {
         ProgressBar::hidden()
     };
+    // Lines that must be seen with or without a terminal: a hidden bar prints nothing.
+    let say = |line: String| if tty { bar.println(line) } else { eprintln!("{line}") };
     let mut last_line = Instant::now();
     let mut rate: Option<(Instant, f64, Option<f64>)> = None;
     let (mut sim_rate, mut ev_rate) = (0.0f64, None::<f64>);
     let mut final_counts = Counts::default();
     let mut failures = 0usize;
+    // The task counts are asked for at every look (one small query); the whole
+    // status document (a pass over every task) only as often as it is shown: for
+    // the bar every 2 s, without a terminal at each 10 s line, and never more than
+    // a twentieth of the time (a campaign so large that building it takes long).
+    let full_every = if tty { Duration::from_secs(2) } else { STATUS_LINE_EVERY };
+    let mut next_full = Instant::now();
+    let mut sim = 0.0f64;
+    let mut has_events = false;
+    let mut status_failing = false;
     let outcome = loop {
         if stop.load(Ordering::Relaxed) {
             break Outcome::Interrupted;
@@ -379,7 +446,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             {
                 if !st.success() {
                     failures += 1;
-                    bar.println(format!(
+                    say(format!(
                         "worker {i} exited ({st}): see {}",
                         dir.join(format!("logs/worker-{i}.log")).display()
                     ));
@@ -387,52 +454,87 @@ pub fn run(a: RunArgs) -> Result<()> {
                 *slot = None;
             }
         }
-        match http.get_json::<Status>("/v1/status") {
-            Ok(s) => {
-                let sim: f64 = s.points.iter().map(|p| p.simulated_time).sum();
+        let live = children.iter().flatten().count() as u64;
+        let looked = if Instant::now() >= next_full {
+            let asked = Instant::now();
+            let got = http.get_json::<Status>("/v1/status");
+            next_full = Instant::now() + full_every.max(asked.elapsed() * 20);
+            got.map(|s| {
+                sim = s.points.iter().map(|p| p.simulated_time).sum();
+                has_events = s.events.is_some();
                 let now = Instant::now();
-                if let Some((t0, sim0, ev0)) = rate {
-                    let dt = now.duration_since(t0).as_secs_f64();
-                    if dt >= 2.0 {
-                        let r = (sim - sim0) / dt;
-                        sim_rate = if sim_rate == 0.0 { r } else { 0.7 * sim_rate + 0.3 * r };
-                        ev_rate = match (s.events, ev0) {
-                            (Some(e), Some(e0)) => Some((e - e0) / dt),
-                            _ => None,
-                        };
-                        rate = Some((now, sim, s.events));
+                match rate {
+                    Some((t0, sim0, ev0)) => {
+                        let dt = now.duration_since(t0).as_secs_f64();
+                        if dt >= 2.0 {
+                            let r = (sim - sim0) / dt;
+                            sim_rate = if sim_rate == 0.0 { r } else { 0.7 * sim_rate + 0.3 * r };
+                            ev_rate = match (s.events, ev0) {
+                                (Some(e), Some(e0)) => Some((e - e0) / dt),
+                                _ => None,
+                            };
+                            rate = Some((now, sim, s.events));
+                        }
                     }
-                } else {
-                    rate = Some((now, sim, s.events));
+                    None => rate = Some((now, sim, s.events)),
                 }
-                let total = s.tasks.total();
+                s.tasks
+            })
+        } else {
+            http.get_json::<Counts>("/v1/task-counts")
+        };
+        match looked {
+            Ok(counts) => {
+                status_failing = false;
+                let total = counts.total();
                 let goal = per_task_time * total as f64;
                 let eta = if sim_rate > 0.0 { fmt_duration((goal - sim).max(0.0) / sim_rate) } else { "?".into() };
+                // Leases no local worker holds: another machine's workers, or those
+                // of workers that died (a killed run's): they come back to the queue
+                // when they expire, and until then the local workers may wait idle.
+                let elsewhere = counts.running.saturating_sub(live);
                 let msg = format!(
-                    "sim time {:.3e}/{:.3e} ({:.1}%)  {}  running {}  failed {}  ETA {eta}",
+                    "sim time {:.3e}/{:.3e} ({:.1}%)  {}  running {}{}  failed {}  ETA {eta}",
                     sim,
                     goal,
                     100.0 * sim / goal.max(1e-300),
                     match ev_rate {
                         Some(e) => format!("{e:.3e} events/s"),
+                        // Until a second look gives a rate, in the unit that follows.
+                        None if has_events => "? events/s".to_string(),
                         None => format!("{sim_rate:.3e} sim-time/s"),
                     },
-                    s.tasks.running,
-                    s.tasks.failed,
+                    counts.running,
+                    if elsewhere > 0 {
+                        format!(
+                            " ({elsewhere} not by a local worker: elsewhere, or a dead worker's, re-queued \
+                             once it expires, within {})",
+                            fmt_duration(lease_timeout_ms as f64 / 1000.0)
+                        )
+                    } else {
+                        String::new()
+                    },
+                    counts.failed,
                 );
                 bar.set_length(total);
-                bar.set_position(s.tasks.done + s.tasks.failed);
+                bar.set_position(counts.done + counts.failed);
                 bar.set_message(msg.clone());
-                if !tty && last_line.elapsed() >= Duration::from_secs(10) {
-                    eprintln!("{}/{} tasks  {msg}", s.tasks.done + s.tasks.failed, total);
+                if !tty && last_line.elapsed() >= STATUS_LINE_EVERY {
+                    eprintln!("{}/{} tasks  {msg}", counts.done + counts.failed, total);
                     last_line = Instant::now();
                 }
-                final_counts = s.tasks;
-                if s.tasks.finished() {
+                final_counts = counts;
+                if counts.finished() {
                     break Outcome::Done;
                 }
             }
-            Err(e) => bar.println(format!("cannot read the coordinator's status: {e:#}")),
+            Err(e) => {
+                // Once per outage, not at every look.
+                if !status_failing {
+                    say(format!("cannot read the coordinator's status: {e:#}"));
+                }
+                status_failing = true;
+            }
         }
         if children.iter().all(Option::is_none) {
             break Outcome::WorkersGone;

@@ -409,6 +409,53 @@ async fn shutdown_signal() {
     }
 }
 
+/// The longest a draining coordinator (SIGUSR2) waits for the leases it granted.
+/// A stopping worker gives each of its last calls (report, release) at most 20 s.
+pub const DRAIN_LIMIT: Duration = Duration::from_secs(30);
+
+/// On SIGUSR2 (`meander run` makes it its coordinator's parent-death signal, while
+/// its workers get SIGTERM at the same moment): leases nothing more, and serves
+/// reports and releases until every lease this coordinator granted has ended
+/// (released, done, failed or expired) or [`DRAIN_LIMIT`] has passed. Without it
+/// the workers' last report and release found the coordinator gone, and each of
+/// their leases later expired and cost its task an attempt.
+async fn drain(jobs: mpsc::Sender<Job>) {
+    let started = tokio::time::Instant::now();
+    let mut said = false;
+    loop {
+        let (reply, answer) = oneshot::channel();
+        if jobs.send(Job::Do(Request::Drain, Some(reply))).await.is_err() {
+            return;
+        }
+        let running = match answer.await {
+            Ok(Ok(Answer::Draining { running })) => running,
+            _ => return,
+        };
+        if running == 0 {
+            if said {
+                note(format_args!("every lease granted since the start has ended: stopping"));
+            }
+            return;
+        }
+        if !said {
+            note(format_args!(
+                "SIGUSR2: leasing nothing more; waiting (at most {} s) for the {running} task(s) leased since the \
+                 start to be reported and released",
+                DRAIN_LIMIT.as_secs()
+            ));
+            said = true;
+        }
+        if started.elapsed() >= DRAIN_LIMIT {
+            note(format_args!(
+                "{running} lease(s) still running after {} s: stopping anyway (they expire later)",
+                DRAIN_LIMIT.as_secs()
+            ));
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
 /// A line on stdout that never panics (the reader, e.g. `meander run`, may be gone).
 fn say(line: std::fmt::Arguments) {
     use std::io::Write;
@@ -443,10 +490,12 @@ fn hostname() -> String {
     String::from_utf8_lossy(&buf[..end]).into_owned()
 }
 
-pub fn run(a: ServeArgs) -> Result<()> {
+/// Checks `--lease-timeout` and `--heartbeat` (also for `meander run`, before it
+/// creates anything); returns them in ms.
+pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u64, u64)> {
     let lease_timeout_ms =
-        schemas::parse_duration_ms(&a.lease_timeout).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
-    let heartbeat_ms = match &a.heartbeat {
+        schemas::parse_duration_ms(lease_timeout).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
+    let heartbeat_ms = match heartbeat {
         Some(h) => schemas::parse_duration_ms(h).map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?,
         None => (lease_timeout_ms / 3).min(5000),
     };
@@ -457,8 +506,13 @@ pub fn run(a: ServeArgs) -> Result<()> {
         anyhow::bail!("--heartbeat: must be longer than 0");
     }
     if heartbeat_ms >= lease_timeout_ms {
-        anyhow::bail!("--heartbeat: must be shorter than --lease-timeout ({})", a.lease_timeout);
+        anyhow::bail!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout})");
     }
+    Ok((lease_timeout_ms, heartbeat_ms))
+}
+
+pub fn run(a: ServeArgs) -> Result<()> {
+    let (lease_timeout_ms, heartbeat_ms) = check_timeouts(&a.lease_timeout, a.heartbeat.as_deref())?;
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(serve(a, lease_timeout_ms, heartbeat_ms))
 }
@@ -474,6 +528,10 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
             dir.display()
         );
     }
+    // Registered first, so that `meander run`'s death during the start-up is a
+    // drain (of nothing yet) and not the signal's default action.
+    let mut usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())
+        .context("cannot handle SIGUSR2")?;
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
     let mut conn = db::open_serving(&db_path, a.sync == SyncMode::Full).await?;
@@ -531,10 +589,18 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     ));
     let tick = tokio::spawn(expiry_tick(jobs.clone()));
     let writer_gone = jobs.clone();
+    let drain_jobs = jobs.clone();
     let served = axum::serve(listener, router(shared))
         .with_graceful_shutdown(async move {
+            let stop_now = shutdown_signal();
+            tokio::pin!(stop_now);
             tokio::select! {
-                _ = shutdown_signal() => {},
+                _ = &mut stop_now => {},
+                _ = usr2.recv() => tokio::select! {
+                    _ = drain(drain_jobs) => {},
+                    // SIGTERM or SIGINT meanwhile: at once.
+                    _ = &mut stop_now => {},
+                },
                 // Without its writer the coordinator can only answer 503: stop.
                 _ = writer_gone.closed() => note(format_args!("the writer stopped")),
             }

@@ -376,3 +376,162 @@ fn meander_run_killed_leaves_nothing_running_and_resumes() {
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
 }
+
+/// The task states and attempts of a campaign no coordinator serves (read from its
+/// database), as `(state, attempts)` by task.
+fn task_states(dir: &Path) -> Vec<(String, i64)> {
+    let out = run_ok(Command::new("python3").arg("-c").arg(
+        "import sqlite3,sys\nfor r in sqlite3.connect(sys.argv[1]).execute('SELECT state, attempts FROM tasks ORDER BY task_id'): print(r[0], r[1])",
+    ).arg(dir.join("campaign.db")));
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let (s, a) = l.split_once(' ').unwrap();
+            (s.to_string(), a.parse().unwrap())
+        })
+        .collect()
+}
+
+/// `meander run` SIGKILLed mid-task: its workers get SIGTERM and its coordinator
+/// SIGUSR2 at the same moment, and the coordinator keeps serving until the workers
+/// have reported and released their tasks. (It used to stop at once on SIGTERM: the
+/// workers' last report and release were refused, they gave up after 20 s with
+/// exit 1, and their leases stayed `running`, to expire in the next run at the cost
+/// of an attempt each.)
+#[test]
+fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
+    let root = scratch("sigkill-run-release");
+    let dir = root.join("campaign");
+    let mut procs = Procs::default();
+    procs.0.push(start_run(&root, &dir, 2));
+    let logs = dir.join("logs");
+    let start = Instant::now();
+    let worker_log = |i: u32| std::fs::read_to_string(logs.join(format!("worker-{i}.log"))).unwrap_or_default();
+    while !(common::shows_progress_below_half(&worker_log(0)) && common::shows_progress_below_half(&worker_log(1))) {
+        assert!(start.elapsed() < LIMIT, "the workers of meander run never both reported progress below 50 %");
+        assert!(procs.0[0].try_wait().unwrap().is_none(), "meander run exited early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    signal(&procs.0[0], 9);
+    wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(5));
+    let start = Instant::now();
+    while !processes_of(&dir).is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(40), "left running: {:?}", processes_of(&dir));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let coordinator = std::fs::read_to_string(logs.join("coordinator.log")).unwrap();
+    for i in 0..2 {
+        let log = worker_log(i);
+        assert!(log.contains("released") && !log.contains("unreachable"), "worker {i}:\n{log}\n{coordinator}");
+    }
+    assert!(coordinator.contains("SIGUSR2"), "{coordinator}");
+    let states = task_states(&dir);
+    assert!(states.iter().all(|(s, a)| s != "running" && *a == 0), "leases left or attempts spent: {states:?}");
+    // And the next run finishes it.
+    procs.0.push(start_run(&root, &dir, 2));
+    let st = wait_exit(&mut procs.0[1], "the resumed meander run", LIMIT);
+    assert!(st.success(), "{}", std::fs::read_to_string(root.join("run.log")).unwrap());
+    assert_eq!(task_states(&dir), vec![("done".to_string(), 0); 4]);
+    assert_same_points(&results(&dir), reference());
+}
+
+/// Without a terminal (stderr to a file), `meander run` still says when a worker
+/// dies (its progress bar is hidden there, and a hidden bar's lines went nowhere).
+#[test]
+fn meander_run_without_a_terminal_says_when_a_worker_dies() {
+    let root = scratch("run-no-tty");
+    let dir = root.join("campaign");
+    let mut procs = Procs::default();
+    procs.0.push(start_run(&root, &dir, 2));
+    let start = Instant::now();
+    let local0 = loop {
+        let found = processes_of(&dir).into_iter().find(|pid| {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            String::from_utf8_lossy(&cmdline).split('\0').any(|a| a == "local-0")
+        });
+        if let Some(pid) = found {
+            break pid;
+        }
+        assert!(start.elapsed() < LIMIT, "worker local-0 never started");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(Command::new("kill").args(["-9", &local0.to_string()]).status().unwrap().success());
+    let start = Instant::now();
+    let log = loop {
+        let log = std::fs::read_to_string(root.join("run.log")).unwrap();
+        if log.contains("worker 0 exited") {
+            break log;
+        }
+        assert!(start.elapsed() < Duration::from_secs(10), "meander run never said worker 0 died:\n{log}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(log.contains("logs/worker-0.log"), "{log}");
+    signal(&procs.0[0], 2);
+    let st = wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(60));
+    assert!(st.success(), "{}", std::fs::read_to_string(root.join("run.log")).unwrap());
+}
+
+/// Ctrl-C during `meander run`'s init (the terminal signals the whole foreground
+/// process group) lets init finish, so no half-made campaign or scratch folder is
+/// left, and stops before the coordinator starts. A lease timeout `meander serve`
+/// would refuse is refused before anything is created.
+#[test]
+fn meander_run_interrupted_during_init_leaves_a_whole_campaign_or_nothing() {
+    use std::os::unix::process::CommandExt;
+    let root = scratch("run-init-int");
+    let dir = root.join("campaign");
+    let out = Command::new(meander())
+        .arg("run")
+        .arg(root.join("spec.toml"))
+        .args(["--lease-timeout", "0s", "--dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--lease-timeout: at least 1s"), "{err}");
+    assert!(!dir.exists(), "a refused run created the campaign");
+    assert!(!err.contains("error: error"), "{err}");
+    // A campaign whose init takes a few seconds.
+    let big = SPEC
+        .replace("density = [0.1, 0.3]", "density = { from = 0.01, to = 0.4, steps = 1000 }")
+        .replace("radius = [2.0]", "radius = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, \"inf\"]")
+        .replace("seeds = 2", "seeds = 100");
+    std::fs::write(root.join("big.toml"), big).unwrap();
+    let mut run = Command::new(meander())
+        .arg("run")
+        .arg(root.join("big.toml"))
+        .args(["--workers", "1", "--dir"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(root.join("run.log")).unwrap())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    let pgid = run.id();
+    // Wait until init is at work (its scratch folder exists), then Ctrl-C the group.
+    let start = Instant::now();
+    let scratch_of_init = || {
+        std::fs::read_dir(&root)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(".campaign.init-"))
+            .collect::<Vec<_>>()
+    };
+    while scratch_of_init().is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(30), "init never started");
+        assert!(run.try_wait().unwrap().is_none(), "meander run exited before init was at work");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) of the process group of the child this test started (not
+    // `kill -INT -PGID`, which procps-ng 4.0.2 may take for every process).
+    assert_eq!(unsafe { libc::kill(-(pgid as libc::pid_t), libc::SIGINT) }, 0);
+    let st = wait_exit(&mut run, "meander run", Duration::from_secs(60));
+    let log = std::fs::read_to_string(root.join("run.log")).unwrap();
+    assert!(st.success(), "{st}: {log}");
+    assert!(log.contains("stopped before the coordinator started"), "{log}");
+    assert!(scratch_of_init().is_empty(), "init's scratch folder was left: {:?}", scratch_of_init());
+    assert!(!dir.join("logs/coordinator.log").exists(), "a coordinator was started:\n{log}");
+    let (_, total) = status_done(&dir);
+    assert_eq!(total, 1000 * 10 * 100);
+}

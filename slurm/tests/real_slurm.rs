@@ -133,7 +133,14 @@ fn array_of_worker_scripts_runs_to_completion() {
         let lines: Vec<&str> = args.lines().collect();
         assert_eq!(
             lines[..6],
-            ["--server", "http://127.0.0.1:9", "--token-file", &*dir.join("token").to_string_lossy(), "--threads", "1"]
+            [
+                "--server-file",
+                &*dir.join("coordinator.url").to_string_lossy(),
+                "--token-file",
+                &*dir.join("token").to_string_lossy(),
+                "--threads",
+                "1"
+            ]
         );
         // The job end hint is the time limit after the start (give or take a minute).
         let end: i64 = lines[6].trim_start_matches("end=").parse().unwrap_or(0);

@@ -23,7 +23,7 @@ use sim_core::{
     CellCache, Geometry, Observer, Obstacle, ObstacleSource, Params, Radius, Rule, RunLimit, RunStatus, Tracer,
     simulation_seeds,
 };
-use std::collections::HashSet;
+use std::collections::{BTreeSet, HashSet};
 use std::f64::consts::TAU;
 use std::path::PathBuf;
 
@@ -257,19 +257,28 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
         );
     }
 
-    // Extent and the cells (side 2) the path passes through.
+    // Extent, from points within 0.05 of the path (a straight piece gives two).
     let (mut lo, mut hi) = (Vec2::new(f64::MAX, f64::MAX), Vec2::new(f64::MIN, f64::MIN));
-    let mut cells: HashSet<(i64, i64)> = HashSet::new();
     for p in &rec.pieces {
-        sample_piece(p, kappa, 0.05, Some(1.0), |x| {
+        sample_piece(p, kappa, 0.05, None, |x| {
             lo = Vec2::new(lo.x.min(x.x), lo.y.min(x.y));
             hi = Vec2::new(hi.x.max(x.x), hi.y.max(x.y));
-            cells.insert(((x.x / 2.0).floor() as i64, (x.y / 2.0).floor() as i64));
         });
     }
     let half = (0.5 * (hi.x - lo.x).max(hi.y - lo.y) + 2.0).max(4.0);
     let view = (0.5 * (lo.x + hi.x), 0.5 * (lo.y + hi.y), half);
 
+    // The cells (side 2) the path passes through, looked at every unit of path or every
+    // pixel, whichever is longer (a disc is then at most a pixel), and the discs of
+    // their neighbourhoods: work bounded by the picture, not by the path's length or
+    // the view's area (a straight line of T = 1e9 took minutes and gigabytes).
+    let step = (2.0 * half / f64::from(args.size)).max(1.0);
+    let mut cells: BTreeSet<(i64, i64)> = BTreeSet::new();
+    for p in &rec.pieces {
+        sample_piece(p, kappa, 0.05, Some(step), |x| {
+            cells.insert(((x.x / 2.0).floor() as i64, (x.y / 2.0).floor() as i64));
+        });
+    }
     let mut discs: Vec<Vec2> = Vec::new();
     let mut seen: HashSet<(u64, u64)> = HashSet::new();
     let key = |c: Vec2| (c.x.to_bits(), c.y.to_bits());
@@ -278,20 +287,32 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
             discs.push(o.centre);
         }
     }
-    let region = Aabb { lo: Vec2::new(view.0 - half, view.1 - half), hi: Vec2::new(view.0 + half, view.1 + half) };
     let mut dropped = 0usize;
-    cache.visit(region, None, |o| {
-        let (i, j) = ((o.centre.x / 2.0).floor() as i64, (o.centre.y / 2.0).floor() as i64);
-        let near = (-1..=1).any(|a| (-1..=1).any(|b| cells.contains(&(i + a, j + b))));
-        if near && !seen.contains(&key(o.centre)) {
+    // Discs reaching into the view: centres within a radius of it.
+    let (v_lo, v_hi) =
+        (Vec2::new(view.0 - half - 1.0, view.1 - half - 1.0), Vec2::new(view.0 + half + 1.0, view.1 + half + 1.0));
+    for &(i, j) in &cells {
+        // The cell's neighbourhood, as far as it reaches into the view.
+        let near = Aabb {
+            lo: Vec2::new((2.0 * (i - 1) as f64).max(v_lo.x), (2.0 * (j - 1) as f64).max(v_lo.y)),
+            hi: Vec2::new((2.0 * (i + 2) as f64).min(v_hi.x), (2.0 * (j + 2) as f64).min(v_hi.y)),
+        };
+        cache.visit(near, None, |o| {
+            // `visit` also gives discs that only reach into the box: by centre, as the
+            // cells are. Neighbourhoods overlap: each disc is taken (or counted as
+            // dropped) once.
+            let c = o.centre;
+            let inside = c.x >= near.lo.x && c.x < near.hi.x && c.y >= near.lo.y && c.y < near.hi.y;
+            if !inside || !seen.insert(key(c)) {
+                return;
+            }
             if discs.len() < args.max_discs {
-                seen.insert(key(o.centre));
                 discs.push(o.centre);
             } else {
                 dropped += 1;
             }
-        }
-    });
+        });
+    }
 
     let mut tol = half / f64::from(args.size);
     let mut path = decimate(&rec.pieces, kappa, tol);

@@ -30,6 +30,26 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
         &[&sim[..], &["--time", "1e15", "--tracers", "1000000", "--lags-per-decade", "1000"]].concat(),
         "GB of results",
     );
+    // One straight segment of 1e12 is drawn as what the picture needs: before, the
+    // discs near it were looked for every unit along it (5e11 cells, terabytes).
+    let line = format!("{d}/line.svg");
+    let (code, out, err) = meander(&[
+        "trajectory",
+        "--rule",
+        "wall-follow",
+        "--density",
+        "0",
+        "--radius",
+        "inf",
+        "--seed",
+        "3",
+        "--time",
+        "1e12",
+        "--out",
+        &line,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("1 segments") || err.contains("1 segments"), "{out}{err}");
     // A trajectory's segments are kept for drawing: about 5e6 of them here.
     let out = format!("{d}/long.svg");
     let long = ["trajectory", "--rule", "wall-follow", "--density", "0.25", "--radius", "1", "--seed", "3"];

@@ -132,10 +132,23 @@ pub async fn open_ro(path: &Path) -> Result<SqliteConnection> {
     // A WAL database whose -shm file is gone (no coordinator running) cannot be read
     // read-only; opening it read-write only recreates that file. In a folder that
     // cannot be written (a read-only mount of a finished campaign) no writer can be at
-    // work either, so the file is then read as immutable.
+    // work either, so the file is then read as immutable, which ignores the WAL: only
+    // when that holds nothing (else the last commits would be silently missing).
+    let wal = path.with_file_name(format!("{}-wal", DB_FILE));
+    let wal_has_commits = std::fs::metadata(&wal).is_ok_and(|m| m.len() > 0);
     let attempts = [base.clone().read_only(true), base.clone(), base.read_only(true).immutable(true)];
     let mut last = None;
     for (i, opts) in attempts.into_iter().enumerate() {
+        if i == 2 && wal_has_commits {
+            bail!(
+                "{} cannot be read here: its folder cannot be written, and {} holds commits that were never \
+                 checkpointed, which SQLite reads only with a {}-shm file it must create; copy the folder somewhere \
+                 writable and read it there",
+                path.display(),
+                wal.display(),
+                DB_FILE
+            );
+        }
         let opened = match opts.connect().await {
             Ok(mut conn) => check_is_campaign(&mut conn, path).await.map(|()| conn),
             Err(e) => Err(cannot_open(path, &e)),

@@ -196,6 +196,18 @@ fn holder(dir: &Path) -> String {
     }
 }
 
+/// This host's name (`localhost` if it cannot be read).
+pub fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most buf.len() bytes into buf.
+    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if rc != 0 {
+        return "localhost".into();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
 /// Whether process `pid` exists on this host (another user's counts).
 pub fn process_alive(pid: i32) -> bool {
     // SAFETY: signal 0 only asks whether the process exists.

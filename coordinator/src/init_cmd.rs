@@ -49,9 +49,12 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
         format!("cannot create {} (the folder that is to hold {})", parent.display(), dir.display())
     })?;
     let base = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "campaign".into());
+    // Named after this host and process, so that only this host's abandoned builds
+    // are removed (on a shared file system another node's init may be at work).
+    let host = folder::hostname();
     let scratch_prefix = format!(".{base}.init-");
-    remove_abandoned_builds(&parent, &scratch_prefix);
-    let tmp = parent.join(format!("{scratch_prefix}{}", std::process::id()));
+    remove_abandoned_builds(&parent, &scratch_prefix, &host);
+    let tmp = parent.join(format!("{scratch_prefix}{}@{host}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let built = build(spec, &tmp).await;
     let tasks = match built {
@@ -107,13 +110,16 @@ fn move_into_place(tmp: &Path, dir: &Path) -> Result<Placed> {
     Ok(Placed::Created)
 }
 
-/// Removes the scratch folders of earlier `init`s of this folder whose process is
-/// gone (killed by Ctrl-C or SIGKILL while building): they are named after its pid.
-fn remove_abandoned_builds(parent: &Path, prefix: &str) {
+/// Removes the scratch folders of earlier `init`s of this folder on this host whose
+/// process is gone (killed by Ctrl-C or SIGKILL while building): they are named
+/// `PREFIX PID@HOST` (`PREFIX PID` before 2026-12-18, taken as this host's).
+fn remove_abandoned_builds(parent: &Path, prefix: &str, host: &str) {
     let Ok(entries) = std::fs::read_dir(parent) else { return };
     for entry in entries.flatten() {
         let name = entry.file_name();
-        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix(prefix)).and_then(|p| p.parse::<i32>().ok()) else {
+        let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(prefix)) else { continue };
+        let (pid, on) = rest.split_once('@').unwrap_or((rest, host));
+        let Some(pid) = pid.parse::<i32>().ok().filter(|_| on == host) else {
             continue;
         };
         if !folder::process_alive(pid) && std::fs::remove_dir_all(entry.path()).is_ok() {

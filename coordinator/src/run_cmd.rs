@@ -246,7 +246,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     schemas::check_threads("--threads-per-worker", a.threads_per_worker).map_err(anyhow::Error::msg)?;
     // Checked as `meander serve` will, so that a bad value fails before the campaign
     // is created.
-    let lease_timeout = a.lease_timeout.as_deref().unwrap_or("30s");
+    let lease_timeout = a.lease_timeout.as_deref().unwrap_or(crate::server::DEFAULT_LEASE_TIMEOUT);
     let lease_timeout_ms = crate::server::check_timeouts(lease_timeout, None)?.0;
     let meander = std::env::current_exe().context("cannot find the meander executable")?;
     let worker_bin = sibling_binary("meander-worker")?;

@@ -45,7 +45,7 @@ pub struct ServeArgs {
     #[arg(long)]
     pub bind: Option<String>,
     /// A lease ends this long after its last report or heartbeat.
-    #[arg(long, default_value = "30s")]
+    #[arg(long, default_value = DEFAULT_LEASE_TIMEOUT)]
     pub lease_timeout: String,
     /// When a commit reaches the disk: `normal` (every acknowledged report survives
     /// a crash or SIGKILL of the coordinator; a power loss may roll back the last
@@ -479,16 +479,8 @@ fn previous_address(dir: &Path) -> Option<String> {
     addr.parse::<SocketAddr>().ok().map(|a| a.to_string())
 }
 
-fn hostname() -> String {
-    let mut buf = [0u8; 256];
-    // SAFETY: gethostname writes at most buf.len() bytes into buf.
-    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
-    if rc != 0 {
-        return "localhost".into();
-    }
-    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
-    String::from_utf8_lossy(&buf[..end]).into_owned()
-}
+/// `--lease-timeout` unless told otherwise (also `meander run`'s).
+pub const DEFAULT_LEASE_TIMEOUT: &str = "30s";
 
 /// Checks `--lease-timeout` and `--heartbeat` (also for `meander run`, before it
 /// creates anything); returns them in ms.
@@ -561,7 +553,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     };
     let local = listener.local_addr()?;
     let url = if local.ip().is_unspecified() {
-        format!("http://{}:{}", hostname(), local.port())
+        format!("http://{}:{}", crate::folder::hostname(), local.port())
     } else {
         format!("http://{local}")
     };

@@ -105,7 +105,6 @@ struct JsonOutput<'a> {
 /// The most tracers of one `meander simulate`.
 const MAX_TRACERS: u64 = 1_000_000;
 
-/// Builds the rayon pool `--threads` asks for.
 /// Half of this machine's memory (MemTotal of /proc/meminfo), or 8 GB where that
 /// cannot be read.
 fn memory_budget() -> f64 {
@@ -115,6 +114,7 @@ fn memory_budget() -> f64 {
     total_kb.map_or(8e9, |kb| 0.5 * kb * 1024.0)
 }
 
+/// Builds the rayon pool `--threads` asks for.
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = threads {

@@ -107,6 +107,22 @@ fn an_empty_or_damaged_database_is_refused_with_advice_and_left_alone() {
     assert!(err.contains("none of a campaign's tables"), "{err}");
 }
 
+/// `source` bind-mounted read-only at `target`; false (after cleaning up) if the
+/// mount cannot be made, which only a non-root user may accept.
+fn read_only_mount(source: &Path, target: &Path) -> bool {
+    let run =
+        |args: &[&std::ffi::OsStr]| std::process::Command::new("mount").args(args).status().is_ok_and(|s| s.success());
+    std::fs::create_dir(target).unwrap();
+    let mounted = run(&["--bind".as_ref(), source.as_os_str(), target.as_os_str()])
+        && run(&["-o".as_ref(), "remount,bind,ro".as_ref(), target.as_os_str()]);
+    if !mounted {
+        let _ = std::process::Command::new("umount").arg(target).status();
+        assert!(unsafe { libc::geteuid() } != 0, "root could not make a read-only bind mount");
+        eprintln!("skipped: a read-only bind mount needs root");
+    }
+    mounted
+}
+
 #[test]
 fn a_finished_campaign_on_a_read_only_mount_can_be_read() {
     // No -shm file and a folder that cannot be written: SQLite cannot read the WAL
@@ -116,25 +132,37 @@ fn a_finished_campaign_on_a_read_only_mount_can_be_read() {
     for f in ["campaign.db-shm", "campaign.db-wal", "coordinator.lock"] {
         let _ = std::fs::remove_file(camp.join(f));
     }
-    let ro = dir.join("ro");
-    std::fs::create_dir(&ro).unwrap();
-    let mounted =
-        std::process::Command::new("mount").arg("--bind").arg(&camp).arg(&ro).status().is_ok_and(|s| s.success())
-            && std::process::Command::new("mount")
-                .args(["-o", "remount,bind,ro"])
-                .arg(&ro)
-                .status()
-                .is_ok_and(|s| s.success());
-    if !mounted {
-        let _ = std::process::Command::new("umount").arg(&ro).status();
-        assert!(unsafe { libc::geteuid() } != 0, "root could not make a read-only bind mount");
-        eprintln!("skipped: a read-only bind mount needs root");
+    // A copy of a campaign whose coordinator was SIGKILLed after a lease: its WAL
+    // holds that commit, which an immutable read would silently leave out.
+    let killed = dir.join("killed");
+    std::fs::create_dir(&killed).unwrap();
+    {
+        let mut server = Server::start(&camp, &[]);
+        server.lease();
+        server.kill9();
+    }
+    for f in ["campaign.db", "campaign.db-wal", "token"] {
+        std::fs::copy(camp.join(f), killed.join(f)).unwrap();
+    }
+    for f in ["campaign.db-shm", "campaign.db-wal", "coordinator.lock", "coordinator.url", "coordinator.pid"] {
+        let _ = std::fs::remove_file(camp.join(f));
+    }
+    assert!(std::fs::metadata(killed.join("campaign.db-wal")).unwrap().len() > 0, "the WAL should hold the lease");
+    let (ro, ro_killed) = (dir.join("ro"), dir.join("ro-killed"));
+    if !read_only_mount(&camp, &ro) {
         return;
     }
     let (code, out, err) = meander(&["status", "--dir", ro.to_str().unwrap()]);
     let _ = std::process::Command::new("umount").arg(&ro).status();
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("8 tasks") && out.contains("8 queued"), "{out}");
+    assert!(out.contains("8 tasks"), "{out}");
+    if !read_only_mount(&killed, &ro_killed) {
+        return;
+    }
+    let (code, _, err) = meander(&["status", "--dir", ro_killed.to_str().unwrap()]);
+    let _ = std::process::Command::new("umount").arg(&ro_killed).status();
+    assert_ne!(code, 0, "the WAL's commits would be missing from what was read");
+    assert!(err.contains("never checkpointed") && err.contains("copy the folder somewhere writable"), "{err}");
 }
 
 #[test]

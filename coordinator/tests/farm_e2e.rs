@@ -382,7 +382,10 @@ struct Group(Child);
 
 impl Drop for Group {
     fn drop(&mut self) {
-        let _ = Command::new("kill").args(["-KILL", "--", &format!("-{}", self.0.id())]).stderr(Stdio::null()).status();
+        // Not procps' `kill -- -PGID`, which as root on this kind of machine may take
+        // the argument for every process.
+        // SAFETY: signals the group this test started (its leader's pid is the group id).
+        unsafe { libc::kill(-(self.0.id() as libc::pid_t), libc::SIGKILL) };
         let _ = self.0.wait();
     }
 }

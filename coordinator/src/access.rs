@@ -232,7 +232,7 @@ impl CampaignAccess {
     /// coordinator can then open until this value is dropped: so drop it as soon as
     /// the campaign's state is read or recorded (before calling SLURM or printing).
     pub fn for_folder(dir: &Path) -> Result<CampaignAccess> {
-        folder::require_campaign(dir)?;
+        db::require_campaign(dir)?;
         let started = std::time::Instant::now();
         let limit = folder::READERS_WAIT + LOCK_HOLDER_WAIT;
         let mut told = false;

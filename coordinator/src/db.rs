@@ -118,15 +118,18 @@ async fn open_with(
     Ok(conn)
 }
 
+/// Refuses a folder that holds no campaign (missing, not a folder, or without its
+/// database), before anything is created in it.
+pub fn require_campaign(dir: &Path) -> Result<()> {
+    if !dir.join(DB_FILE).is_file() {
+        bail!("no campaign in {}: create it with `meander init SPEC --dir {}`", dir.display(), dir.display());
+    }
+    Ok(())
+}
+
 /// Opens the database for reading only (works beside a running coordinator).
 pub async fn open_ro(path: &Path) -> Result<SqliteConnection> {
-    if !path.exists() {
-        bail!(
-            "{} does not exist: create the campaign with `meander init SPEC --dir {}`",
-            path.display(),
-            path.parent().map(|p| p.display().to_string()).unwrap_or_default()
-        );
-    }
+    require_campaign(path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")))?;
     let base =
         SqliteConnectOptions::new().filename(path).busy_timeout(Duration::from_secs(10)).disable_statement_logging();
     // A WAL database whose -shm file is gone (no coordinator running) cannot be read

@@ -67,15 +67,6 @@ pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
 /// reader that could not lock (see [`lock_shared`]) and holds nothing.
 pub struct FolderLock(#[allow(dead_code)] Option<File>);
 
-/// Refuses a folder that holds no campaign (missing, not a folder, or without its
-/// database), before anything is created in it.
-pub fn require_campaign(dir: &Path) -> Result<()> {
-    if !dir.join(crate::db::DB_FILE).is_file() {
-        bail!("no campaign in {}: create it with `meander init SPEC --dir {}`", dir.display(), dir.display());
-    }
-    Ok(())
-}
-
 /// The folder's lock is held exclusively by another process: the one refusal that
 /// stopping that process cures ([`lock_advising`] adds how).
 #[derive(Debug, thiserror::Error)]

@@ -348,14 +348,10 @@ impl Core {
             Ok(held) => held,
             Err(refusal @ Refusal::UnknownLease) => {
                 // The report that completed the task, sent again?
-                return match self.ended.get(&task_id) {
-                    Some(e)
-                        if e.lease_id == lease_id && e.seq == seq && done && e.completed_at == Some(simulated_time) =>
-                    {
-                        Ok(ReportAccept { task_id, seq, simulated_time, done, expires_ms: now, replay: true })
-                    }
-                    _ => Err(refusal),
-                };
+                if done && self.ended_by(task_id, lease_id, seq, Some(simulated_time)) {
+                    return Ok(ReportAccept { task_id, seq, simulated_time, done, expires_ms: now, replay: true });
+                }
+                return Err(refusal);
             }
             Err(refusal) => return Err(refusal),
         };
@@ -410,17 +406,23 @@ impl Core {
             Err(refusal @ Refusal::UnknownLease) => {
                 // The release that ended this lease, sent again? (The task may be
                 // leased to another worker by now: that changes nothing here.)
-                return match self.ended.get(&task_id) {
-                    Some(e) if e.lease_id == lease_id && e.seq == seq && e.completed_at.is_none() => {
-                        Ok(ReleaseDecision { task_id, keep_checkpoint: false, seq, replay: true })
-                    }
-                    _ => Err(refusal),
-                };
+                if self.ended_by(task_id, lease_id, seq, None) {
+                    return Ok(ReleaseDecision { task_id, keep_checkpoint: false, seq, replay: true });
+                }
+                return Err(refusal);
             }
             Err(refusal) => return Err(refusal),
         };
         let advances = lease.seq.is_none_or(|last| seq > last);
         Ok(ReleaseDecision { task_id: id, keep_checkpoint: has_checkpoint && advances, seq, replay: false })
+    }
+
+    /// Whether `task_id`'s remembered ended lease is `lease_id` at `seq`, ended by
+    /// a report completing it at `completed_at` (`None`: by a release).
+    fn ended_by(&self, task_id: u64, lease_id: &str, seq: u64, completed_at: Option<f64>) -> bool {
+        self.ended
+            .get(&task_id)
+            .is_some_and(|e| e.lease_id == lease_id && e.seq == seq && e.completed_at == completed_at)
     }
 
     /// The tasks whose ended lease is remembered since more than

@@ -154,7 +154,7 @@ pub fn run(a: SlurmArgs) -> Result<()> {
 
 /// The campaign folder as an absolute path (compute nodes do not share our cwd).
 fn campaign_dir(dir: &Path) -> Result<PathBuf> {
-    crate::folder::require_campaign(dir)?;
+    db::require_campaign(dir)?;
     dir.canonicalize().with_context(|| format!("cannot resolve {}", dir.display()))
 }
 

@@ -234,6 +234,8 @@ pub struct CampaignData {
     pub results: ResultsDoc,
     pub curves: Vec<TaskCurveRow>,
     pub never_collided: NeverCollided,
+    /// The progress per grid point (its tasks in all states), from the same read.
+    pub status: StatusDoc,
 }
 
 pub async fn task_curves(conn: &mut SqliteConnection) -> Result<(Vec<TaskCurveRow>, NeverCollided)> {
@@ -268,14 +270,14 @@ pub async fn task_curves(conn: &mut SqliteConnection) -> Result<(Vec<TaskCurveRo
 /// coordinator if there is one (on its host: README), else holding the folder's lock
 /// shared so that none starts on the database meanwhile.
 pub fn campaign_results(dir: &std::path::Path) -> Result<CampaignData> {
+    db::require_campaign(dir)?;
     let db_file = dir.join(db::DB_FILE);
-    // (Not a campaign folder: left to the database's own error, without a lock file
-    // made in it.)
-    let _no_coordinator_meanwhile = if db_file.exists() { crate::folder::lock_shared(dir)? } else { None };
+    let _no_coordinator_meanwhile = crate::folder::lock_shared(dir)?;
     crate::access::read_database(&db_file, async |conn| {
         let doc = results_doc(conn).await?;
         let (curves, never_collided) = task_curves(conn).await?;
-        Ok(CampaignData { results: doc, curves, never_collided })
+        let status = status_doc(conn).await?;
+        Ok(CampaignData { results: doc, curves, never_collided, status })
     })
 }
 

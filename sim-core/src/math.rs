@@ -302,15 +302,16 @@ impl Time {
     /// time: at t ~ 1e10 an f64 elapsed time resolves ~2e-6, which would put the
     /// phase, and so the displacement at a lag of 0.01, off by ~1e-4 relative; reduced
     /// here in double-double arithmetic with 2 pi to ~1e-32, the phase keeps ~1e-16 of
-    /// a turn whatever the elapsed time (up to 1e15 at R = 1e-6, ~1e20 turns).
+    /// a turn up to ~1e16 turns, and ~1e-12 at the most a run allows (T = 1e15 at
+    /// R = 1e-6, ~1e20 turns).
     #[inline]
     pub fn minus_turns(self, b: Time, curvature: f64) -> f64 {
         /// 2 pi - TAU, to f64 precision.
         const TAU_LO: f64 = 2.449_293_598_294_706_4e-16;
-        let (s, e) = two_sum(self.hi, -b.hi);
         let c = curvature.abs();
+        let (s, e) = two_sum(self.hi, -b.hi);
         if s * c <= TAU {
-            return s + (e + (self.lo - b.lo));
+            return self.minus(b);
         }
         let (hi, lo) = quick_two_sum(s, e + (self.lo - b.lo));
         // One turn, 2 pi / c, as a pair: the residual of the division is exact (fma).
@@ -529,16 +530,30 @@ mod tests {
             // Within the first turn: the same bits as `minus`.
             let short = b.add_f64(0.5 * turn * (1.0 + u()) * 0.999);
             assert_eq!(short.minus_turns(b, curvature).to_bits(), short.minus(b).to_bits());
-            // k whole turns later: the same phase, to ~1e-15 of a turn, where `minus`
-            // alone keeps only what an f64 near k turns resolves.
-            let k = (1e9 * (1.0 + u())).floor();
-            let turns = Time::product(k, turn)
-                .plus(Time::product(k, ((-turn).mul_add(curvature, TAU) + 2.449_293_598_294_706_4e-16) / curvature));
-            let long = short.plus(turns);
-            let reduced = long.minus_turns(b, curvature);
-            let phase_error = (reduced - short.minus(b)).abs() / turn;
-            let phase_error = phase_error.min((phase_error - 1.0).abs());
-            assert!(phase_error < 1e-14, "curvature {curvature}, {k} turns: phase off by {phase_error:e} of a turn");
+        }
+        // Past it: the same phase, to ~1e-15 of a turn, where `minus` alone rounds the
+        // elapsed time to an f64 (an elapsed time of 1e14 resolves only ~0.016). The
+        // reference needs no 2 pi: for a curvature that is a power of two, `curvature`
+        // times each half of the elapsed pair is exact, the sine's and cosine's own
+        // argument reduction is exact, and the small low part is added by rotation.
+        for _ in 0..100_000 {
+            let curvature = pow10(6.0 * u()).log2().round().exp2();
+            let hi = (1e14 * (1.0 + u())).max(TAU / curvature * 1.01);
+            let lo = 0.49 * u() * (hi.next_up() - hi);
+            let elapsed = Time { hi, lo };
+            let reduced = elapsed.minus_turns(Time::ZERO, curvature);
+            let (a, small) = (curvature * hi, curvature * lo);
+            let want = Vec2::new(a.cos(), a.sin()).rotate_by(small);
+            let got = Vec2::from_angle(curvature * reduced);
+            let phase_error = (want - got).norm() / TAU;
+            // A turn is known to ~2^-106 of itself (2 pi as a pair, and the rounding of
+            // its low part's division): that error grows with the turns taken away.
+            let turns = hi / (TAU / curvature);
+            let bound = 1e-15 + 8.0 * 2f64.powi(-106) * turns;
+            assert!(
+                phase_error < bound,
+                "curvature {curvature}, elapsed {hi:e} + {lo:e}: phase off by {phase_error:e} of a turn (bound {bound:e})"
+            );
         }
     }
 

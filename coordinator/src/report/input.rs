@@ -142,15 +142,6 @@ pub fn load_task_curves_file(path: &Path) -> Result<TaskCurvesDoc> {
 pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
     let data = crate::status_cmd::campaign_results(dir)
         .with_context(|| format!("cannot read the campaign in {} (is it a `meander init` folder?)", dir.display()))?;
-    // The tasks of a grid point are fixed at `meander init`: a second read, after the
-    // first, counts the same ones (as `meander status` does: all states).
-    let status = {
-        let _no_coordinator_meanwhile = crate::folder::lock_shared(dir)?;
-        crate::access::read_database(&dir.join(crate::db::DB_FILE), async |conn| {
-            crate::status_cmd::status_doc(conn).await
-        })
-        .with_context(|| format!("cannot count the tasks of the campaign in {}", dir.display()))?
-    };
     let mut input = ReportInput::new(data.results);
     input.tasks = data
         .curves
@@ -162,7 +153,8 @@ pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
         .into_iter()
         .map(|(density, radius, never_collided_fraction)| PointExtra { density, radius, never_collided_fraction })
         .collect();
-    input.totals = status
+    input.totals = data
+        .status
         .points
         .iter()
         .map(|p| PointTasks { density: p.density, radius: p.radius, tasks: p.queued + p.running + p.done + p.failed })

@@ -2,7 +2,7 @@
 //! enumeration, and the writes that persist the lease core's decisions. Runtime
 //! queries only (no build-time DATABASE_URL).
 
-use crate::lease_core::{Core, Lease, LeaseGrant, ReleaseDecision, ReportAccept, Requeue, TaskEntry, TaskState};
+use crate::lease_core::{Core, Ended, Lease, LeaseGrant, ReleaseDecision, ReportAccept, Requeue, TaskEntry, TaskState};
 use anyhow::{Context, Result, bail};
 use schemas::{CampaignSpec, GridPoint, TaskKey};
 use sim_core::Radius;
@@ -34,6 +34,13 @@ fn migrator() -> Migrator {
             Cow::Borrowed("tasks_by_state"),
             MigrationType::Simple,
             SqlStr::from_static(include_str!("../migrations/0002_tasks_by_state.sql")),
+            false,
+        ),
+        Migration::new(
+            3,
+            Cow::Borrowed("ended_leases"),
+            MigrationType::Simple,
+            SqlStr::from_static(include_str!("../migrations/0003_ended_leases.sql")),
             false,
         ),
         Migration::new(
@@ -405,7 +412,47 @@ pub async fn load_core(conn: &mut SqliteConnection, max_attempts: u32, lease_tim
             point: point as u32,
         });
     }
-    Ok(Core::new(entries, max_attempts, lease_timeout_ms))
+    let mut core = Core::new(entries, max_attempts, lease_timeout_ms);
+    // Every row, however old: those past the memory are forgotten (and deleted) at
+    // the first expiry tick, by the rule that forgets them in a running coordinator.
+    let ended = sqlx::query_as::<_, (i64, String, i64, Option<f64>, i64)>(
+        "SELECT task_id, lease_id, seq, completed_at, ended_ms FROM ended_leases ORDER BY task_id",
+    )
+    .fetch_all(&mut *conn)
+    .await?;
+    for (id, lease_id, seq, completed_at, ended_ms) in ended {
+        let e = Ended { lease_id, seq: seq as u64, completed_at, at_ms: ended_ms as u64 };
+        if !core.remember(id as u64, e) {
+            bail!("campaign.db is inconsistent: an ended lease of task {id}, which does not exist");
+        }
+    }
+    Ok(core)
+}
+
+/// Persists a task's ended lease (its completion or release), in the caller's
+/// transaction, replacing the one before.
+pub async fn put_ended(conn: &mut SqliteConnection, task_id: u64, e: &Ended) -> Result<()> {
+    sqlx::query(
+        "INSERT INTO ended_leases (task_id, lease_id, seq, completed_at, ended_ms) VALUES (?, ?, ?, ?, ?)
+         ON CONFLICT (task_id) DO UPDATE SET lease_id = excluded.lease_id, seq = excluded.seq,
+           completed_at = excluded.completed_at, ended_ms = excluded.ended_ms",
+    )
+    .bind(task_id as i64)
+    .bind(&e.lease_id)
+    .bind(e.seq as i64)
+    .bind(e.completed_at)
+    .bind(e.at_ms as i64)
+    .execute(&mut *conn)
+    .await?;
+    Ok(())
+}
+
+/// Deletes the ended leases of `task_ids` (forgotten), in the caller's transaction.
+pub async fn forget_ended(conn: &mut SqliteConnection, task_ids: &[u64]) -> Result<()> {
+    for &id in task_ids {
+        sqlx::query("DELETE FROM ended_leases WHERE task_id = ?").bind(id as i64).execute(&mut *conn).await?;
+    }
+    Ok(())
 }
 
 /// Persists a lease; returns the task's latest checkpoint.
@@ -577,6 +624,7 @@ mod tests {
     const RELEASED: &[(i64, &str)] = &[
         (1, "c8961390002628b0a73b854be1b576e127be140ca77c10e8c4f64109a06068f92ada1b63a6ad3d243de82dd4b0487f54"),
         (2, "227994d9b2b3fb9a2b87ad2ef70281160a86412cf0d964da454c4ee65541634503008f507024132f0cc933e1754d69fc"),
+        (3, "2375a5d94df973d2278a584e8143b2c17d78e60b6b100d980f5e04fbc0151ccd565a17cb564a8837081b445267b33b73"),
         (100, "e1509e6db492eaacd22962577a40292eeb9de545c02b6efc39ba62dc0fce83783dc37f5b42ba28ab4aaddeffdf6ba16f"),
     ];
 
@@ -597,5 +645,64 @@ mod tests {
             );
         }
         assert_eq!(migrator.iter().count(), RELEASED.len(), "a new migration: add its checksum to RELEASED");
+    }
+
+    /// A campaign made before `ended_leases` (migrations 1, 2 and 100 applied, one
+    /// task done and one running) opens with it added and nothing else changed.
+    #[tokio::test]
+    async fn a_campaign_made_before_the_ended_leases_table_migrates_cleanly() {
+        use sqlx::ConnectOptions;
+        let dir = std::env::temp_dir().join(format!("meander-db-migrate-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(super::DB_FILE);
+        let spec = schemas::CampaignSpec::from_toml(
+            "name = 'm'\nrule = 'wall-follow'\ntime = 10\n[grid]\ndensity = [0.1, 0.2]\nradius = [1.0]\nseeds = 2\n",
+        )
+        .unwrap();
+        {
+            let old = sqlx::migrate::Migrator::with_migrations(
+                super::migrator().iter().filter(|m| m.version != 3).cloned().collect(),
+            );
+            let mut conn = sqlx::sqlite::SqliteConnectOptions::new()
+                .filename(&path)
+                .create_if_missing(true)
+                .journal_mode(sqlx::sqlite::SqliteJournalMode::Wal)
+                .connect()
+                .await
+                .unwrap();
+            old.run_direct(None, &mut conn, false).await.unwrap();
+            super::create_campaign(&mut conn, &spec).await.unwrap();
+            // As the coordinator before this change left a completed and a running task.
+            sqlx::query(
+                "UPDATE tasks SET state = 'done', seq = 3, simulated_time = 20, lease_id = NULL WHERE task_id = 0",
+            )
+            .execute(&mut conn)
+            .await
+            .unwrap();
+            sqlx::query(
+                "UPDATE tasks SET state = 'running', lease_id = 'r', seq = 1, lease_expires_ms = 5 WHERE task_id = 1",
+            )
+            .execute(&mut conn)
+            .await
+            .unwrap();
+            sqlx::Connection::close(conn).await.unwrap();
+        }
+        let mut conn = super::open_rw(&path, false, false).await.unwrap();
+        let versions: Vec<i64> = sqlx::query_scalar("SELECT version FROM _sqlx_migrations ORDER BY version")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap();
+        assert_eq!(versions, vec![1, 2, 3, 100]);
+        let rows: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM ended_leases").fetch_one(&mut conn).await.unwrap();
+        assert_eq!(rows, 0);
+        let core = super::load_core(&mut conn, 3, 1000).await.unwrap();
+        assert_eq!(core.counts(), crate::lease_core::TaskCounts { queued: 2, running: 1, done: 1, failed: 0 });
+        assert_eq!(core.ended(0), None, "nothing recorded the old completion's lease");
+        assert!(matches!(&core.task(1).unwrap().state, super::TaskState::Running(l) if l.lease_id == "r"));
+        // Opened again: nothing left to apply.
+        sqlx::Connection::close(conn).await.unwrap();
+        super::open_rw(&path, false, false).await.unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -18,10 +18,10 @@
 //! simulated time and `done`) is accepted again without being merged a second time
 //! (it renews the lease like a heartbeat), and so is the replay of the report that
 //! completed a task or of the release that ended a lease, for [`ENDED_MEMORY_MS`]
-//! after it (held in memory only: after a restart those two get a 409, which the
-//! worker takes as "someone else owns it", harmless for a finished or released
-//! task). A running lease's last seq is in the database, so its replay is
-//! recognised after a restart too. Heartbeats are idempotent anyway.
+//! after it. Both survive a restart: a running lease's last seq is in the `tasks`
+//! table, and each ended lease ([`Ended`]) is written to the `ended_leases` table
+//! in the same transaction as the end itself, and given back to a new core with
+//! [`Core::remember`]. Heartbeats are idempotent anyway.
 
 use serde::{Deserialize, Serialize};
 use std::collections::hash_map::Entry;
@@ -116,7 +116,10 @@ pub struct ReleaseDecision {
 
 /// How long the core remembers the lease that completed or released a task, to
 /// answer a replay of that last request (its answer lost) as accepted: longer than
-/// a worker retries a call (`--unreachable-timeout`, 120 s by default).
+/// a worker retries a call (`--unreachable-timeout`, 120 s by default). Counted on
+/// the wall clock from the end, across restarts: a worker's retries of a call start
+/// when its answer is lost, right after the end, so a coordinator that was down
+/// meanwhile needs no extra time to recognise the replay.
 pub const ENDED_MEMORY_MS: Ms = 10 * 60 * 1000;
 
 /// The last lease of a task that ended by completion or release.
@@ -264,6 +267,22 @@ impl Core {
             Some(e) => self.ended.insert(id, e),
             None => self.ended.remove(&id),
         };
+    }
+
+    /// Gives a new core a task's ended lease, as persisted by an earlier one (it is
+    /// forgotten as if this core had seen it end, [`Core::decide_forget`]). False if
+    /// there is no such task.
+    pub fn remember(&mut self, task_id: u64, ended: Ended) -> bool {
+        if task_id as usize >= self.tasks.len() {
+            return false;
+        }
+        self.ended.insert(task_id, ended);
+        true
+    }
+
+    /// The task's remembered ended lease, if any (for the writer to persist it).
+    pub fn ended(&self, task_id: u64) -> Option<&Ended> {
+        self.ended.get(&task_id)
     }
 
     /// Opens a batch of changes, kept by [`Tentative::commit`] or undone when the
@@ -743,6 +762,23 @@ mod tests {
         t.commit();
         assert_eq!(report(&mut c, 50 + ENDED_MEMORY_MS, "a", 0, 2, 9.0, true), Err(Refusal::UnknownLease));
         assert_eq!(c.decide_release(50 + ENDED_MEMORY_MS, "b", 1, 1, true), Err(Refusal::UnknownLease));
+    }
+
+    /// A new core given the ended leases an earlier one persisted (a restart)
+    /// answers their replays as the earlier one would, and forgets them as it would.
+    #[test]
+    fn ended_leases_given_to_a_new_core_are_recognised_and_forgotten_as_before() {
+        let mut c = core(3, 3);
+        let completed = Ended { lease_id: "a".into(), seq: 2, completed_at: Some(9.0), at_ms: 20 };
+        assert!(c.remember(0, completed.clone()));
+        assert!(c.remember(1, Ended { lease_id: "b".into(), seq: 1, completed_at: None, at_ms: 40 }));
+        assert!(!c.remember(3, completed.clone()), "no task 3");
+        assert_eq!(c.ended(0), Some(&completed));
+        let r = c.decide_report(30, "a", 0, 2, 9.0, true).unwrap();
+        assert!(r.replay && r.done, "{r:?}");
+        assert!(c.decide_release(30, "b", 1, 1, false).unwrap().replay);
+        assert_eq!(c.decide_report(30, "a", 0, 2, 9.5, true), Err(Refusal::UnknownLease));
+        assert_eq!(c.decide_forget(21 + ENDED_MEMORY_MS), vec![0]);
     }
 
     #[test]

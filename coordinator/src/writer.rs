@@ -345,6 +345,9 @@ async fn step(
                 db::apply_report(conn, &accept, &data, now).await?;
             }
             t.apply_report(&accept, now);
+            if accept.done && !accept.replay {
+                persist_ended(t, conn, accept.task_id).await?;
+            }
             Answer::Report { done: accept.done }
         }
         Request::Heartbeat { lease_id } => {
@@ -359,6 +362,9 @@ async fn step(
                 db::apply_release(conn, &d, checkpoint.as_deref(), now).await?;
             }
             t.apply_release(&d, now);
+            if !d.replay {
+                persist_ended(t, conn, d.task_id).await?;
+            }
             Answer::Ok
         }
         Request::Fail { lease_id, task_id, reason } => {
@@ -383,8 +389,12 @@ async fn step(
                     None => format!("task {}: lease expired (attempt {}), re-queued", r.task_id, r.attempts),
                 });
             }
-            // Ended leases remembered for replays, long enough (memory only).
-            for id in t.decide_forget(now) {
+            // Ended leases remembered for replays, long enough.
+            let forgotten = t.decide_forget(now);
+            if !forgotten.is_empty() {
+                db::forget_ended(conn, &forgotten).await?;
+            }
+            for id in forgotten {
                 t.apply_forget(id);
             }
             Answer::Ok
@@ -400,6 +410,14 @@ async fn step(
         }
     };
     Ok(Ok(answer))
+}
+
+/// Writes the ended lease the core has just remembered for `task_id` (a completion
+/// or a release, applied to `t`), so that a restarted coordinator recognises its
+/// replay too: the table then holds exactly what the core remembers.
+async fn persist_ended(t: &Tentative<'_>, conn: &mut SqliteConnection, task_id: u64) -> Result<()> {
+    let ended = t.ended(task_id).with_context(|| format!("task {task_id} ended, but its lease is not remembered"))?;
+    db::put_ended(conn, task_id, ended).await
 }
 
 #[cfg(test)]
@@ -557,6 +575,82 @@ mod tests {
         assert_eq!(row(&mut w, 1).await, leased_row, "the replayed release left the new lease alone");
         assert_ne!(released_row, leased_row);
         assert_eq!(w.core.counts().done, 1);
+    }
+
+    /// (task_id, lease_id, seq, completed_at) of every persisted ended lease.
+    async fn ended_rows(w: &mut Writer) -> Vec<(i64, String, i64, Option<f64>)> {
+        sqlx::query_as("SELECT task_id, lease_id, seq, completed_at FROM ended_leases ORDER BY task_id")
+            .fetch_all(&mut w.conn)
+            .await
+            .unwrap()
+    }
+
+    /// A new writer over the same database, as after a restart (the core reloaded).
+    async fn restarted(w: Writer) -> Writer {
+        let Writer { mut conn, .. } = w;
+        let core = db::load_core(&mut conn, 3, 60_000).await.unwrap();
+        Writer::new(core, conn, 5_000)
+    }
+
+    /// The lease that completed a task and the one that released another are written
+    /// with their ends, so a restarted coordinator answers their replays as the first
+    /// copies were (they got a 409), changing nothing; once forgotten, the rows go.
+    #[tokio::test]
+    async fn ended_leases_are_persisted_recognised_after_a_restart_and_deleted_when_forgotten() {
+        let mut w = writer("ended").await;
+        assert_eq!(batch(&mut w, vec![lease("a"), lease("b")]).await, vec![leased(0), leased(1)]);
+        let rel = |seq| Request::Release { lease_id: "b".into(), task_id: 1, seq, checkpoint: None };
+        let ok = |done| Ok(Answer::Report { done });
+        assert_eq!(batch(&mut w, vec![report("a", 0, 2, 9.0, true, 0), rel(1)]).await, vec![ok(true), Ok(Answer::Ok)]);
+        assert_eq!(ended_rows(&mut w).await, vec![(0, "a".into(), 2, Some(9.0)), (1, "b".into(), 1, None)]);
+        // Replays write nothing, not even the ended leases again.
+        assert_eq!(batch(&mut w, vec![report("a", 0, 2, 9.0, true, 0), rel(1)]).await, vec![ok(true), Ok(Answer::Ok)]);
+        let rows = (row(&mut w, 0).await, row(&mut w, 1).await);
+
+        let mut w = restarted(w).await;
+        let core = w.core.clone();
+        let unknown = Err(JobError::Refused(Refusal::UnknownLease));
+        let answers = batch(
+            &mut w,
+            vec![
+                report("a", 0, 2, 9.0, true, 0),
+                rel(1),
+                report("a", 0, 3, 9.0, true, 0),
+                report("a", 0, 2, 8.0, true, 0),
+                report("a", 0, 2, 9.0, false, 0),
+                report("b", 0, 2, 9.0, true, 0),
+                rel(2),
+            ],
+        )
+        .await;
+        assert_eq!(
+            answers,
+            vec![
+                ok(true),
+                Ok(Answer::Ok),
+                unknown.clone(),
+                unknown.clone(),
+                unknown.clone(),
+                unknown.clone(),
+                unknown.clone()
+            ]
+        );
+        assert!(w.core == core, "a replay changed the core");
+        assert_eq!((row(&mut w, 0).await, row(&mut w, 1).await), rows);
+        assert_eq!(w.core.counts().done, 1);
+
+        // An end older than the memory (as if the coordinator had been down that long):
+        // forgotten at the first expiry tick, in the database too.
+        let old = db::now_ms() - crate::lease_core::ENDED_MEMORY_MS - 1_000;
+        sqlx::query("UPDATE ended_leases SET ended_ms = ? WHERE task_id = 0")
+            .bind(old as i64)
+            .execute(&mut w.conn)
+            .await
+            .unwrap();
+        let mut w = restarted(w).await;
+        assert_eq!(batch(&mut w, vec![Request::Expire]).await, vec![Ok(Answer::Ok)]);
+        assert_eq!(ended_rows(&mut w).await, vec![(1, "b".into(), 1, None)]);
+        assert_eq!(batch(&mut w, vec![report("a", 0, 2, 9.0, true, 0), rel(1)]).await, vec![unknown, Ok(Answer::Ok)]);
     }
 
     #[tokio::test]

@@ -501,10 +501,10 @@ fn coordinator_sigkill_loses_nothing_acknowledged() {
     let ra2 = report(&a, 2, 30.0, false);
     let r = server.post_json("/v1/report", &ra2);
     assert_eq!(r.status, 200, "{}", r.body);
-    // An older report of the lease is refused; so is, after the restart, the replay
-    // of the completion (remembered in memory only: the worker moves on).
+    // An older report of the lease is refused; the replay of the completion is
+    // answered as accepted after the restart too (the_replay_of_a_completing_report_...).
     assert_eq!(server.post_json("/v1/report", &ra).status, 409);
-    assert_eq!(server.post_json("/v1/report", &rb).status, 409);
+    assert_eq!(server.post_json("/v1/report", &rb).status, 200);
     let s = status_json(&camp);
     assert_eq!(s["tasks"]["done"], 1);
     // Through the serving coordinator now (GET /v1/results), with lags that have no
@@ -911,6 +911,85 @@ fn a_call_whose_answer_was_lost_is_answered_again_and_counted_once() {
     // The re-leased task's new lease was not released by the old lease's replay.
     let rn = report(&again, 1, 6.0, false);
     assert_eq!(server.post_json("/v1/report", &rn).status, 200);
+    assert_eq!(common::attempts(&camp), vec![0; 8]);
+    assert_eq!(integrity(&camp), "ok");
+    server.stop();
+}
+
+/// The coordinator SIGKILLed after it acknowledged the report that completed a task
+/// (and the release that ended another lease), then restarted: a worker whose answer
+/// was lost sends that call again, and the restarted coordinator answers it as the
+/// first copy was (200, the report as done), merging nothing again. It remembered
+/// those ended leases in memory only, so the replays got a 409, and the worker logged
+/// its completed task as dropped. Anything but the exact replay is still refused.
+#[test]
+fn the_replay_of_a_completing_report_is_answered_again_after_a_sigkill_and_restart() {
+    let dir = scratch("replay-restart");
+    let camp = init(&dir, SPEC);
+    let args = ["--lease-timeout", "5s", "--heartbeat", "1s"];
+    let mut server = Server::start(&camp, &args);
+    let (a, b) = (server.lease(), server.lease());
+    let total = |camp: &Path| -> f64 {
+        status_json(camp)["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
+    };
+    let ra = report(&a, 1, 1e9, true);
+    let r = server.post_json("/v1/report", &ra);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let rb = report(&b, 1, 5.0, false);
+    assert_eq!(server.post_json("/v1/report", &rb).status, 200);
+    let rel = ReleaseRequest { lease_id: b.lease_id.clone(), task_id: b.task.task_id, checkpoint: None, seq: 2 };
+    assert_eq!(server.post_json("/v1/release", &rel).status, 200);
+    let done_row = task_row(&camp, a.task.task_id);
+    assert_eq!(done_row.0, "done");
+    let (before, want) = (total(&camp), ra.snapshot.simulated_time + rb.snapshot.simulated_time);
+    assert_eq!(before, want);
+    server.kill9();
+
+    let server = Server::start(&camp, &args);
+    let r = server.post_json("/v1/report", &ra);
+    assert_eq!(r.status, 200, "the replay of the completing report after a restart: {}", r.body);
+    let ack: ReportResponse = serde_json::from_str(&r.body).unwrap();
+    assert!(ack.accepted && ack.lease_expires_ms == 0, "answered as done: {}", r.body);
+    let r = server.post_json("/v1/release", &rel);
+    assert_eq!(r.status, 200, "the replay of the release after a restart: {}", r.body);
+    // The released task is leased again; the old lease's release replayed once more
+    // leaves the new lease alone.
+    let again = server.lease();
+    assert_eq!(again.task.task_id, b.task.task_id);
+    assert_eq!(server.post_json("/v1/release", &rel).status, 200);
+    let ok = server.post_json("/v1/heartbeat", &HeartbeatRequest { lease_id: again.lease_id.clone() });
+    assert_eq!(ok.status, 200, "the new lease was ended by the old one's replay: {}", ok.body);
+
+    // Not that report: another seq, not `done`, another lease, another task's lease.
+    let mut other_seq = ra.clone();
+    other_seq.seq = 2;
+    let mut not_done = ra.clone();
+    not_done.done = false;
+    let mut other_lease = ra.clone();
+    other_lease.lease_id = "0123456789abcdef0123456789abcdef".into();
+    let mut releasing_lease = ra.clone();
+    releasing_lease.lease_id = b.lease_id.clone();
+    for (what, body) in [
+        ("another seq", &other_seq),
+        ("not done", &not_done),
+        ("an unknown lease", &other_lease),
+        ("b's lease", &releasing_lease),
+    ] {
+        let r = server.post_json("/v1/report", body);
+        assert_eq!(r.status, 409, "{what}: {}", r.body);
+    }
+    let mut rel_other_seq = rel.clone();
+    rel_other_seq.seq = 3;
+    assert_eq!(server.post_json("/v1/release", &rel_other_seq).status, 409, "a release with another seq");
+    let rel_of_completing =
+        ReleaseRequest { lease_id: a.lease_id.clone(), task_id: a.task.task_id, checkpoint: None, seq: 1 };
+    assert_eq!(server.post_json("/v1/release", &rel_of_completing).status, 409, "a release is no report's replay");
+
+    // Counted once: the done task's row, the totals, the attempts.
+    assert_eq!(task_row(&camp, a.task.task_id), done_row);
+    assert_eq!(total(&camp), before, "a replay was merged again");
+    let s = status_json(&camp);
+    assert_eq!((s["tasks"]["done"].as_u64(), s["tasks"]["running"].as_u64()), (Some(1), Some(1)), "{s}");
     assert_eq!(common::attempts(&camp), vec![0; 8]);
     assert_eq!(integrity(&camp), "ok");
     server.stop();

@@ -308,12 +308,14 @@ fn run_lease(
         stats.reports += 1;
         if ack == Ack::Stale {
             // The coordinator answers the exact replay of an accepted report as
-            // accepted; a report sent again after a lost answer can still get a 409 if
-            // it completed the task and the coordinator restarted since (it remembers
-            // completions in memory only), or if the lease expired meanwhile.
+            // accepted, also once restarted; a report sent again after a lost answer
+            // still gets a 409 if no copy was taken before the lease expired, or if
+            // it completed the task longer ago than the coordinator remembers ended
+            // leases (10 min, more than the default --unreachable-timeout).
             let why = if sent > 1 && done {
-                "after an earlier copy's answer was lost: it was probably accepted (the coordinator restarted and \
-                 no longer knows this lease), else the lease expired meanwhile; moving on"
+                "after an earlier copy's answer was lost: the lease expired before any copy was taken (the task \
+                 is redone from its last checkpoint), unless the coordinator took it over 10 min ago and has \
+                 forgotten the lease since; moving on"
             } else if sent > 1 {
                 "after an earlier copy's answer was lost: the lease expired or was given to another worker meanwhile; \
                  dropping the task"

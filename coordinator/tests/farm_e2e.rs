@@ -2,9 +2,10 @@
 //! `meander-worker`) and real SQLite files in temporary folders: a worker SIGKILLed
 //! mid-task, the coordinator SIGKILLed and restarted, the coordinator SIGSTOPped for
 //! longer than the lease timeout, a worker SIGTERMed mid-task, `meander run` itself
-//! SIGKILLed (and rerun).
-//! Each ends with the same `meander results --format json`, byte for byte, as an
-//! uninterrupted `meander run` of the same spec.
+//! SIGKILLed (and rerun), the coordinator SIGKILLed between acknowledging a
+//! completing report and its worker receiving the answer.
+//! Each run of the shared SPEC ends with the same `meander results --format json`,
+//! byte for byte, as an uninterrupted `meander run` of it.
 
 mod common;
 
@@ -111,9 +112,14 @@ fn serve(dir: &Path, log: &str) -> Child {
 }
 
 fn worker(dir: &Path, name: &str) -> Child {
+    worker_via(dir, name, &dir.join("coordinator.url"))
+}
+
+/// A worker that reads its coordinator's URL from `server_file`.
+fn worker_via(dir: &Path, name: &str, server_file: &Path) -> Child {
     Command::new(worker_bin())
         .arg("--server-file")
-        .arg(dir.join("coordinator.url"))
+        .arg(server_file)
         .arg("--token-file")
         .arg(dir.join("token"))
         .args(["--threads", "1", "--max-idle", "never", "--name", name])
@@ -614,4 +620,156 @@ fn meander_run_interrupted_during_init_leaves_a_whole_campaign_or_nothing() {
     assert!(!dir.join("logs/coordinator.log").exists(), "a coordinator was started:\n{log}");
     let (_, total) = status_done(&dir);
     assert_eq!(total, 1000 * 10 * 100);
+}
+
+/// A loopback proxy between a worker and its coordinator: it forwards each call on a
+/// connection of its own (`Connection: close` both ways) to `upstream`, and once
+/// holds back the 200 answer of the report that completes a task: it hands the test
+/// a sender through `lost`, waits until the test signals on it (having SIGKILLed the
+/// coordinator meanwhile), then closes the worker's connection unanswered, as a
+/// coordinator killed between its commit and its answer leaves it.
+struct LossyProxy {
+    addr: String,
+    upstream: std::sync::Arc<std::sync::Mutex<String>>,
+    /// Completing reports seen (the first and its replays).
+    completing: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl LossyProxy {
+    fn start(upstream: String) -> (LossyProxy, std::sync::mpsc::Receiver<std::sync::mpsc::Sender<()>>) {
+        use std::sync::atomic::{AtomicBool, AtomicUsize};
+        use std::sync::{Arc, Mutex, mpsc};
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap().to_string();
+        let upstream = Arc::new(Mutex::new(upstream));
+        let completing = Arc::new(AtomicUsize::new(0));
+        let lost_once = Arc::new(AtomicBool::new(false));
+        let (lost_tx, lost_rx) = mpsc::channel();
+        let proxy = LossyProxy { addr, upstream: upstream.clone(), completing: completing.clone() };
+        std::thread::spawn(move || {
+            for client in listener.incoming().flatten() {
+                let (upstream, completing, lost_once, lost_tx) =
+                    (upstream.clone(), completing.clone(), lost_once.clone(), lost_tx.clone());
+                std::thread::spawn(move || {
+                    let _ = forward(client, &upstream, &completing, &lost_once, &lost_tx);
+                });
+            }
+        });
+        (proxy, lost_rx)
+    }
+
+    fn completing_reports(&self) -> usize {
+        self.completing.load(std::sync::atomic::Ordering::SeqCst)
+    }
+}
+
+/// One call through [`LossyProxy`]. An error (the coordinator down, the worker gone)
+/// drops the worker's connection: to the worker, a network error.
+fn forward(
+    client: std::net::TcpStream,
+    upstream: &std::sync::Mutex<String>,
+    completing: &std::sync::atomic::AtomicUsize,
+    lost_once: &std::sync::atomic::AtomicBool,
+    lost: &std::sync::mpsc::Sender<std::sync::mpsc::Sender<()>>,
+) -> std::io::Result<()> {
+    use std::io::{BufRead, BufReader, Read, Write};
+    use std::sync::atomic::Ordering;
+    client.set_read_timeout(Some(Duration::from_secs(30)))?;
+    let mut reader = BufReader::new(client.try_clone()?);
+    let mut head = Vec::new();
+    let mut length = 0usize;
+    let mut request_line = String::new();
+    loop {
+        let mut line = String::new();
+        if reader.read_line(&mut line)? == 0 {
+            return Ok(());
+        }
+        if line == "\r\n" {
+            break;
+        }
+        let lower = line.to_ascii_lowercase();
+        if request_line.is_empty() {
+            request_line = line.clone();
+        } else if let Some(v) = lower.strip_prefix("content-length:") {
+            length = v.trim().parse().expect("a content length");
+        } else if lower.starts_with("transfer-encoding:") {
+            panic!("the proxy reads bodies by content length only: {line}");
+        } else if lower.starts_with("connection:") {
+            continue;
+        }
+        head.extend_from_slice(line.as_bytes());
+    }
+    let mut body = vec![0; length];
+    reader.read_exact(&mut body)?;
+    let target = upstream.lock().unwrap().clone();
+    let mut up = std::net::TcpStream::connect(&target)?;
+    up.set_read_timeout(Some(Duration::from_secs(30)))?;
+    up.write_all(&head)?;
+    up.write_all(b"Connection: close\r\n\r\n")?;
+    up.write_all(&body)?;
+    let mut answer = Vec::new();
+    up.read_to_end(&mut answer)?;
+    let completes = request_line.starts_with("POST /v1/report ")
+        && serde_json::from_slice::<serde_json::Value>(&body).is_ok_and(|v| v["done"] == true);
+    if completes {
+        completing.fetch_add(1, Ordering::SeqCst);
+        if answer.starts_with(b"HTTP/1.1 200") && !lost_once.swap(true, Ordering::SeqCst) {
+            let (go_tx, go_rx) = std::sync::mpsc::channel();
+            lost.send(go_tx).unwrap();
+            let _ = go_rx.recv();
+            return Ok(());
+        }
+    }
+    let mut client = client;
+    client.write_all(&answer)
+}
+
+/// A worker's report that completes its task is committed and acknowledged by the
+/// coordinator, whose answer is then lost: the coordinator is SIGKILLed before the
+/// worker has it. The worker sends the report again until a coordinator, restarted
+/// on a new port, answers: as accepted, counted once. (The restarted coordinator no
+/// longer knew the lease, answered 409, and the worker logged its finished task as
+/// refused as stale and dropped.)
+#[test]
+fn a_completing_report_whose_answer_a_coordinator_sigkill_lost_is_counted_once_as_done() {
+    let root = scratch("lost-completion");
+    std::fs::write(
+        root.join("spec.toml"),
+        SPEC.replace("density = [0.1, 0.3]", "density = [0.1]")
+            .replace("seeds = 2", "seeds = 1")
+            .replace("time = 1.2e7", "time = 1e6"),
+    )
+    .unwrap();
+    let dir = init(&root);
+    let mut procs = Procs::default();
+    procs.0.push(serve(&dir, "coordinator-1.log"));
+    let url = |dir: &Path| std::fs::read_to_string(dir.join("coordinator.url")).unwrap().trim().to_string();
+    let first = url(&dir);
+    let (proxy, lost) = LossyProxy::start(first.trim_start_matches("http://").to_string());
+    std::fs::write(dir.join("proxy.url"), format!("http://{}\n", proxy.addr)).unwrap();
+    procs.0.push(worker_via(&dir, "a", &dir.join("proxy.url")));
+
+    let go = lost.recv_timeout(LIMIT).unwrap_or_else(|_| panic!("no completing report came:\n{}", log_of(&dir, "a")));
+    // SAFETY: SIGKILL to the coordinator this test started (not yet reaped).
+    assert_eq!(unsafe { libc::kill(procs.0[0].id() as libc::pid_t, libc::SIGKILL) }, 0);
+    wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
+    go.send(()).unwrap();
+    // The worker retries while no coordinator listens, then reaches a new one.
+    std::thread::sleep(Duration::from_millis(1500));
+    procs.0.push(serve(&dir, "coordinator-2.log"));
+    let second = url(&dir);
+    assert_ne!(second, first, "the restarted coordinator is on the same port");
+    *proxy.upstream.lock().unwrap() = second.trim_start_matches("http://").to_string();
+
+    let st = wait_exit(&mut procs.0[1], "worker a", LIMIT);
+    let log = log_of(&dir, "a");
+    assert!(st.success(), "worker a failed ({st}):\n{log}");
+    assert!(log.contains("the coordinator answers again"), "the worker never saw the outage:\n{log}");
+    assert!(proxy.completing_reports() >= 2, "the completing report was not sent again:\n{log}");
+    assert!(!log.contains("409"), "the replay was refused:\n{log}");
+    assert!(log.contains("1 task(s) done, 0 released, 0 dropped, 0 failed"), "{log}");
+    assert_eq!(status_done(&dir), (1, 1));
+    assert_eq!(common::attempts(&dir), vec![0]);
+    let results: serde_json::Value = serde_json::from_str(&results(&dir)).unwrap();
+    assert_eq!(results["points"][0]["tasks_done"], 1, "{results}");
 }

@@ -192,7 +192,12 @@ fn status_done(dir: &Path) -> (u64, u64) {
 
 /// `meander run` of `root`'s spec in `dir`, logging to `root/run.log`.
 fn start_run(root: &Path, dir: &Path, workers: u32) -> Child {
-    Command::new(meander())
+    start_run_of(&meander(), root, dir, workers)
+}
+
+/// [`start_run`] with the `meander` binary at `bin`.
+fn start_run_of(bin: &Path, root: &Path, dir: &Path, workers: u32) -> Child {
+    Command::new(bin)
         .arg("run")
         .arg(root.join("spec.toml"))
         .args(["--workers", &workers.to_string(), "--dir"])
@@ -772,4 +777,178 @@ fn a_completing_report_whose_answer_a_coordinator_sigkill_lost_is_counted_once_a
     assert_eq!(common::attempts(&dir), vec![0]);
     let results: serde_json::Value = serde_json::from_str(&results(&dir)).unwrap();
     assert_eq!(results["points"][0]["tasks_done"], 1, "{results}");
+}
+
+/// A stand-in for `meander-worker` that speaks the coordinator's API without
+/// simulating anything, so that a test decides when tasks end. `local-0` leases one
+/// task and holds it (heartbeats) until nothing else is queued or running and
+/// `HOLD` seconds have passed since it started, writes what it saw to `D/held.json`,
+/// then fails it; `local-1` waits for that lease, then leases and fails every other
+/// task. Both exit 0 once nothing is queued or running, as a real worker does.
+const STAND_IN_WORKER: &str = r#"#!/usr/bin/env python3
+import json, os, sys, time, urllib.request
+
+HOLD = 11.5
+args = dict(zip(sys.argv[1::2], sys.argv[2::2]))
+name, url_file = args["--name"], args["--server-file"]
+token = open(args["--token-file"]).read().strip()
+camp = os.path.dirname(url_file)
+started = time.time()
+
+def call(path, body=None):
+    base = open(url_file).read().strip()
+    req = urllib.request.Request(base + path, method="GET" if body is None else "POST",
+        data=None if body is None else json.dumps(body).encode(),
+        headers={"Authorization": "Bearer " + token, "Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=30) as r:
+        data = r.read()
+        return r.status, json.loads(data) if data else None
+
+def counts():
+    return call("/v1/task-counts")[1]
+
+def wait_until(ok):
+    while not ok(counts()):
+        time.sleep(0.1)
+
+def fail(lease):
+    call("/v1/fail", {"lease_id": lease["lease_id"], "task_id": lease["task"]["task_id"], "reason": "stand-in"})
+
+if name == "local-0":
+    status, lease = call("/v1/lease", {"worker": name, "threads": 1})
+    assert status == 200, status
+    seen = None
+    while seen is None or time.time() - started < HOLD:
+        call("/v1/heartbeat", {"lease_id": lease["lease_id"]})
+        c = counts()
+        if c["queued"] == 0 and c["running"] == 1:
+            seen = seen or c
+        time.sleep(0.2)
+    with open(os.path.join(camp, "held.json.part"), "w") as f:
+        json.dump({"seen": seen, "last": counts(), "ended_at": time.time()}, f)
+    os.rename(os.path.join(camp, "held.json.part"), os.path.join(camp, "held.json"))
+    fail(lease)
+else:
+    wait_until(lambda c: c["running"] >= 1)
+    while True:
+        status, lease = call("/v1/lease", {"worker": name, "threads": 1})
+        if status == 204:
+            break
+        fail(lease)
+wait_until(lambda c: c["queued"] == 0 and c["running"] == 0)
+"#;
+
+/// A copy of `meander` in `root/bin` whose `meander-worker` beside it (the program
+/// `meander run` starts) is [`STAND_IN_WORKER`].
+fn meander_with_stand_in_workers(root: &Path) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let bin = root.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let copy = bin.join("meander");
+    if std::fs::hard_link(meander(), &copy).is_err() {
+        std::fs::copy(meander(), &copy).unwrap();
+    }
+    let worker = bin.join("meander-worker");
+    std::fs::write(&worker, STAND_IN_WORKER).unwrap();
+    std::fs::set_permissions(&worker, std::fs::Permissions::from_mode(0o755)).unwrap();
+    copy
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64()
+}
+
+/// `meander run` decides from its polling of `GET /v1/task-counts` when the campaign
+/// is over: not while a task still runs with nothing queued (held here for over
+/// 10 s, long enough for the line it prints every 10 s without a terminal), and
+/// within a few polls (500 ms apart) once the last task has failed for good (its
+/// full status is read only every 10 s without a terminal); then it exits 0 and
+/// says what it promises (README, "Laptop runs"). With the counts' route misspelt
+/// in run_cmd.rs this fails (the workers exit once the campaign is over, and run
+/// says every worker exited before it was done); with `finished` ignoring running
+/// tasks, run exits while the task is held.
+#[test]
+fn meander_run_waits_for_a_running_task_and_ends_soon_after_the_last_one_fails() {
+    let root = scratch("run-polling");
+    std::fs::write(root.join("spec.toml"), SPEC.replace("[run]", "[run]\nmax_attempts = 1")).unwrap();
+    let dir = root.join("campaign");
+    let bin = meander_with_stand_in_workers(&root);
+    let mut procs = Procs::default();
+    procs.0.push(start_run_of(&bin, &root, &dir, 2));
+    let run_log = || std::fs::read_to_string(root.join("run.log")).unwrap_or_default();
+    let logs = || {
+        let worker = |i| std::fs::read_to_string(dir.join(format!("logs/worker-{i}.log"))).unwrap_or_default();
+        format!("{}\nworker 0:\n{}\nworker 1:\n{}", run_log(), worker(0), worker(1))
+    };
+    let held = dir.join("held.json");
+    let start = Instant::now();
+    while !held.exists() {
+        if let Some(st) = procs.0[0].try_wait().unwrap() {
+            panic!("meander run exited ({st}) while a task was still running:\n{}", logs());
+        }
+        assert!(start.elapsed() < LIMIT, "the held task never ended:\n{}", logs());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let held: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&held).unwrap()).unwrap();
+    let one_running = serde_json::json!({"queued": 0, "running": 1, "done": 0, "failed": 3});
+    assert_eq!(held["seen"], one_running, "the case under test did not happen:\n{}", logs());
+    assert_eq!(held["last"], one_running);
+    let st = wait_exit(&mut procs.0[0], "meander run", LIMIT);
+    let after = unix_now() - held["ended_at"].as_f64().unwrap();
+    let log = run_log();
+    assert!(st.success(), "meander run failed ({st}):\n{}", logs());
+    // About 0.3 s on this machine; a run that read the counts only at its status
+    // look (every 10 s without a terminal) would take ~8 s here.
+    eprintln!("meander run exited {after:.2} s after the last task ended");
+    assert!(after < 3.0, "meander run exited {after:.1} s after the last task ended:\n{log}");
+    assert!(
+        log.lines().any(|l| l.starts_with("3/4 tasks  ") && l.contains("running 1") && l.contains("failed 3")),
+        "no progress line while the task was held:\n{log}"
+    );
+    let d = dir.display();
+    for line in [
+        "campaign e2e complete: 0 task(s) done, 4 failed, in ".to_string(),
+        format!("results are in {d} (campaign.db); print them with:"),
+        format!("  meander results --dir {d} --format csv"),
+        format!("4 task(s) failed: see meander status --dir {d}; meander retry --dir {d} queues them again"),
+    ] {
+        assert!(log.lines().any(|l| l.starts_with(&line)), "no line {line:?}:\n{log}");
+    }
+    assert_eq!(task_states(&dir), vec![("failed".to_string(), 1); 4]);
+    assert!(processes_of(&dir).is_empty(), "left running: {:?}", processes_of(&dir));
+}
+
+/// `meander run` with real workers: it exits 0 once every task is done, and prints
+/// where the results are and the command that prints them, which works.
+#[test]
+fn meander_run_ends_when_every_task_is_done_and_says_how_to_get_the_results() {
+    let root = scratch("run-done");
+    std::fs::write(root.join("spec.toml"), SPEC.replace("time = 1.2e7", "time = 1e6")).unwrap();
+    let dir = root.join("campaign");
+    let mut procs = Procs::default();
+    procs.0.push(start_run(&root, &dir, 2));
+    let st = wait_exit(&mut procs.0[0], "meander run", LIMIT);
+    let log = std::fs::read_to_string(root.join("run.log")).unwrap();
+    assert!(st.success(), "meander run failed ({st}):\n{log}");
+    assert_eq!(status_done(&dir), (4, 4));
+    let d = dir.display();
+    let command = format!("  meander results --dir {d} --format csv");
+    for line in [
+        "campaign e2e complete: 4 task(s) done, 0 failed, in ".to_string(),
+        format!("results are in {d} (campaign.db); print them with:"),
+        command.clone(),
+    ] {
+        assert!(log.lines().any(|l| l.starts_with(&line)), "no line {line:?}:\n{log}");
+    }
+    assert!(!log.contains("failed: see"), "{log}");
+    // The command it printed, as printed (the folder has no spaces).
+    let args: Vec<&str> = command.split_whitespace().skip(1).collect();
+    let out = run_ok(Command::new(meander()).args(&args));
+    let csv = String::from_utf8(out.stdout).unwrap();
+    assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
+    // Two points, each with EA and TA rows.
+    for point in ["0.1,2,", "0.3,2,"] {
+        assert!(csv.lines().any(|l| l.starts_with(point)), "no rows of {point}:\n{csv}");
+    }
+    assert!(processes_of(&dir).is_empty(), "left running: {:?}", processes_of(&dir));
 }

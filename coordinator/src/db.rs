@@ -90,20 +90,20 @@ async fn open_with(
     journal: SqliteJournalMode,
     sync: SqliteSynchronous,
 ) -> Result<SqliteConnection> {
-    let opts = SqliteConnectOptions::new()
-        .filename(path)
-        .create_if_missing(create)
-        .journal_mode(journal)
-        .synchronous(sync)
-        .busy_timeout(Duration::from_secs(10))
-        .foreign_keys(true)
-        .disable_statement_logging();
-    let mut conn = opts.connect().await.map_err(|e| cannot_open(path, &e))?;
+    let base =
+        SqliteConnectOptions::new().filename(path).busy_timeout(Duration::from_secs(10)).disable_statement_logging();
     if !create {
-        // Before migrating: migrations would turn an empty file (or another
-        // database) into an empty campaign that status then reports as one.
-        check_is_campaign(&mut conn, path).await?;
+        // Looked at first on a connection that sets no journal mode: the one below
+        // switches the file to WAL as it connects (rewriting another program's
+        // database's header, or making an empty file a database), and its
+        // migrations would turn an empty file into an empty campaign.
+        let mut probe = base.clone().connect().await.map_err(|e| cannot_open(path, &e))?;
+        let checked = check_is_campaign(&mut probe, path).await;
+        let _ = probe.close().await;
+        checked?;
     }
+    let opts = base.create_if_missing(create).journal_mode(journal).synchronous(sync).foreign_keys(true);
+    let mut conn = opts.connect().await.map_err(|e| cannot_open(path, &e))?;
     let migrator = migrator();
     // sqlx takes no lock around SQLite migrations, so two writers opening a campaign
     // that lacks one (a `serve` starting while `meander slurm coordinator` records its
@@ -187,6 +187,11 @@ fn sqlite_reason(e: &sqlx::Error) -> String {
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 struct NotACampaign(String);
+
+/// Whether `e` is (or was caused by) a campaign.db that cannot be used at all.
+pub fn is_not_a_campaign(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.is::<NotACampaign>())
+}
 
 fn not_a_campaign(path: &Path, why: &str) -> anyhow::Error {
     let dir = path.parent().map(|p| p.display().to_string()).unwrap_or_default();

@@ -444,8 +444,14 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
             bail!(msg);
         }
     }
-    if !a.dry_run {
-        check_work_and_coordinator(&dir, slurm)?;
+    match check_work_and_coordinator(&dir, slurm) {
+        Ok(()) => {}
+        // A dry run shows the script a submission would queue, and what would stop
+        // it; a database that cannot be read stops it too.
+        Err(e) if a.dry_run && !db::is_not_a_campaign(&e) => {
+            eprintln!("meander slurm: warning: {e:#} (the script follows all the same: this is a dry run)")
+        }
+        Err(e) => return Err(e),
     }
     let spec = worker_spec(&a.job, &dir, worker, a.jobs);
     let max = max_array_size(slurm, a.dry_run)?;
@@ -520,15 +526,20 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
     spec.resources = job_resources(&name, a.time, &a.where_, a.cpus_per_task, a.signal_lead, &a.extra);
     spec.port = a.port;
     let script = render_coordinator_script(&spec)?;
+    // Reached before sbatch (and in a dry run, which a database that cannot be read
+    // stops as it would a submission): when no coordinator serves the folder, this
+    // holds its lock shared until the job is recorded, so the job, if it starts at
+    // once, waits for that instead of the recording waiting for it.
+    let access = CampaignAccess::for_folder(&dir)?;
+    // Read once before sbatch, so that a job is never queued for a database that
+    // cannot be read (nor then recorded in it).
+    access.task_counts()?;
     if a.dry_run {
+        drop(access);
         out.write_all(script.as_bytes())?;
         return Ok(None);
     }
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
-    // Reached before sbatch: when no coordinator serves the folder, this holds its
-    // lock shared until the job is recorded, so the job, if it starts at once, waits
-    // for that instead of the recording waiting for it.
-    let access = CampaignAccess::for_folder(&dir)?;
     let job = slurm.submit(&script).context("sbatch failed")?;
     access
         .record_job(&SlurmJobRecord::new(&job, "coordinator", 1, "coordinator", a.time, &script))
@@ -1193,6 +1204,12 @@ mod tests {
         *fake.fail_submit.borrow_mut() = true;
         let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("sbatch fails"));
         assert!(e.contains("sbatch failed") && e.contains("QOSMaxSubmitJobPerUserLimit"), "{e}");
+
+        // A dry run says what a submission would refuse, and prints the script.
+        let dry = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: true };
+        let mut out = Vec::new();
+        assert_eq!(submit(&dry, &fake, &mut out).expect("dry run"), Vec::<u64>::new());
+        assert!(String::from_utf8_lossy(&out).starts_with("#!"), "{}", String::from_utf8_lossy(&out));
 
         let mut bad = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: true };
         bad.job.signal_lead = 600;

@@ -78,12 +78,17 @@ fn two_inits_racing_on_a_new_folder_create_one_campaign() {
 }
 
 #[test]
-fn an_empty_or_damaged_database_is_refused_with_advice_and_left_alone() {
+fn an_empty_damaged_or_foreign_database_is_refused_with_advice_and_left_alone() {
     // Before, retry and serve migrated an empty campaign.db into an empty campaign
     // (status then showed "0 tasks"), and a damaged one was met with advice to run
-    // `meander init`, which refused it.
+    // `meander init`, which refused it. Later, serve, init, retry and run refused
+    // them but had already switched the file to WAL as they connected: another
+    // program's database got a rewritten header and -wal/-shm files, an empty file
+    // became a 4 kB database.
     let dir = scratch("baddb");
     let good = init(&dir, SPEC);
+    let spec = dir.join("spec.toml");
+    let spec = spec.to_str().unwrap();
     let empty = dir.join("empty");
     std::fs::create_dir(&empty).unwrap();
     write(&empty.join("campaign.db"), "");
@@ -91,20 +96,68 @@ fn an_empty_or_damaged_database_is_refused_with_advice_and_left_alone() {
     std::fs::create_dir(&damaged).unwrap();
     let bytes = std::fs::read(good.join("campaign.db")).unwrap();
     std::fs::write(damaged.join("campaign.db"), &bytes[..100]).unwrap();
-    for (camp, why) in [(&empty, "none of a campaign's tables"), (&damaged, "malformed")] {
+    let foreign = dir.join("foreign");
+    std::fs::create_dir(&foreign).unwrap();
+    foreign_sqlite_database(&foreign.join("campaign.db"));
+    // Campaign folders whose database was replaced: their token is still there.
+    for camp in [&empty, &damaged, &foreign] {
+        std::fs::copy(good.join("token"), camp.join("token")).unwrap();
+    }
+    for (camp, why) in
+        [(&empty, "none of a campaign's tables"), (&damaged, "malformed"), (&foreign, "none of a campaign's tables")]
+    {
         let c = camp.to_str().unwrap();
-        for args in [vec!["status", "--dir", c], vec!["results", "--dir", c], vec!["retry", "--dir", c]] {
+        let before = std::fs::read(camp.join("campaign.db")).unwrap();
+        for args in [
+            vec!["status", "--dir", c],
+            vec!["results", "--dir", c],
+            vec!["retry", "--dir", c],
+            vec!["serve", "--dir", c],
+            vec!["init", spec, "--dir", c],
+            vec!["run", spec, "--dir", c, "--workers", "1"],
+            vec!["slurm", "submit", "--dir", c, "--jobs", "1", "--time", "10", "--cpus-per-task", "1", "--dry-run"],
+            vec!["slurm", "coordinator", "--dir", c, "--time", "10", "--dry-run"],
+        ] {
             let (code, _, err) = meander(&args);
             assert_ne!(code, 0, "{args:?} accepted it");
-            assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
             assert!(err.contains("not a usable campaign database") && err.contains(why), "{args:?}: {err}");
             assert!(err.contains("backup") && err.contains("move it aside"), "{args:?}: {err}");
             assert_eq!(err.matches(why).count(), 1, "the reason is said once: {err}");
+            assert_eq!(std::fs::read(camp.join("campaign.db")).unwrap(), before, "{args:?} changed the file");
+            // (The damaged file is a WAL database's first page: SQLite itself makes
+            // its -wal and -shm files to read it.)
+            if camp != &damaged {
+                let mut left: Vec<_> = std::fs::read_dir(camp)
+                    .unwrap()
+                    .flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect();
+                left.retain(|n| n.starts_with("campaign.db"));
+                assert_eq!(left, ["campaign.db"], "{args:?} left files beside it");
+            }
         }
     }
-    // retry wrote no campaign into the empty file.
+    // A plain command's refusal is its one line.
     let (_, _, err) = meander(&["status", "--dir", empty.to_str().unwrap()]);
-    assert!(err.contains("none of a campaign's tables"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+/// Another program's SQLite database (rollback journal, one table of its own).
+fn foreign_sqlite_database(path: &Path) {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        use sqlx::{ConnectOptions, Connection};
+        let mut c = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(path)
+            .create_if_missing(true)
+            .journal_mode(sqlx::sqlite::SqliteJournalMode::Delete)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query("CREATE TABLE readings (t REAL, v REAL)").execute(&mut c).await.unwrap();
+        sqlx::query("INSERT INTO readings VALUES (1.0, 2.0)").execute(&mut c).await.unwrap();
+        c.close().await.unwrap();
+    });
 }
 
 /// `source` bind-mounted read-only at `target`; false (after cleaning up) if the

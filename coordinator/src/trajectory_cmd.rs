@@ -11,7 +11,7 @@
 //! (centre within about 4 of a point of the path, at most `--max-discs`, the discs the
 //! swimmer touched first).
 
-use crate::report::plot::{Drawing, err, render_to};
+use crate::report::plot::{Drawing, Page, err, render_to, thick_line_pieces};
 use anyhow::{Result, bail};
 use clap::Args;
 use plotters::coord::Shift;
@@ -176,7 +176,7 @@ struct TrajectoryDrawing {
 }
 
 impl Drawing for TrajectoryDrawing {
-    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, page: Page) -> Result<()> {
         area.fill(&WHITE).map_err(err)?;
         let (cx, cy, half) = self.view;
         let mut chart = ChartBuilder::on(area)
@@ -203,7 +203,8 @@ impl Drawing for TrajectoryDrawing {
         let wall = ShapeStyle::from(&RGBColor(215, 30, 30)).stroke_width(3);
         for (is_wall, line) in &self.path.lines {
             let s = if *is_wall { wall } else { free };
-            chart.draw_series(std::iter::once(PathElement::new(line.clone(), s))).map_err(err)?;
+            let pieces = thick_line_pieces(line, page, |p| chart.backend_coord(&p));
+            chart.draw_series(pieces.into_iter().map(|p| PathElement::new(p.to_vec(), s))).map_err(err)?;
         }
         let first = self.path.lines.first().and_then(|(_, l)| l.first());
         let last = self.path.lines.last().and_then(|(_, l)| l.last());

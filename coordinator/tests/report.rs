@@ -210,15 +210,7 @@ fn map_n_c_line(path: &Path) -> f64 {
                 && n.attribute("stroke") == Some("#000000")
         })
         .expect("the map has no n*c line");
-    let pts: Vec<(f64, f64)> = line
-        .attribute("points")
-        .unwrap()
-        .split_whitespace()
-        .map(|p| {
-            let (x, y) = p.split_once(',').unwrap();
-            (x.parse().unwrap(), y.parse().unwrap())
-        })
-        .collect();
+    let pts = polyline_points(line);
     let bottom = pts.iter().map(|p| p.1).fold(f64::MIN, f64::max);
     let ticks: Vec<(f64, f64)> = svg_texts(path)
         .into_iter()
@@ -547,6 +539,91 @@ fn trajectory_draws_a_bounded_file_for_a_long_path() {
     );
     assert!(kept_points(&String::from_utf8_lossy(&out.stderr)) >= 2);
     assert!(std::fs::metadata(&f).unwrap().len() < 500_000);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The points of an SVG `<polyline>`.
+fn polyline_points(line: roxmltree::Node) -> Vec<(f64, f64)> {
+    line.attribute("points")
+        .unwrap()
+        .split_whitespace()
+        .map(|p| {
+            let (x, y) = p.split_once(',').unwrap();
+            (x.parse().unwrap(), y.parse().unwrap())
+        })
+        .collect()
+}
+
+/// The RGB pixels of a PNG, with its width.
+fn png_pixels(path: &Path) -> (Vec<[u8; 3]>, usize) {
+    let decoder = png::Decoder::new(std::io::Cursor::new(std::fs::read(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb, "{}", path.display());
+    (buf.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(), info.width as usize)
+}
+
+#[test]
+fn a_png_trajectory_draws_its_thick_wall_lines_where_the_svg_does() {
+    // plotters' bitmap backend fills a thick line as one polygon with uncapped
+    // inner corners, so a wall episode that reverses at a corner was drawn with a
+    // spike reaching far into empty space (tens of pixels), absent from the SVG.
+    // Both files are drawn from one description at one size, in the same pixels:
+    // every wall-coloured pixel of the PNG must lie within a few pixels of a wall
+    // line of the SVG (half the width, 1.5, times sqrt(2) at a 90 degree corner,
+    // plus rounding).
+    let dir = tmp_dir("trajectory-png");
+    let draw = |name: &str| {
+        let f = dir.join(name);
+        run_ok(
+            meander()
+                .args(["trajectory", "--rule", "wall-follow", "--density", "0.25", "--radius", "1"])
+                .args(["--time", "20000", "--seed", "3", "--out"])
+                .arg(&f),
+        );
+        f
+    };
+    let (svg, png) = (draw("path.svg"), draw("path.png"));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    let (pixels, width) = png_pixels(&png);
+    let height = pixels.len() / width;
+    const NEAR: i64 = 3;
+    let mut near_wall = vec![false; pixels.len()];
+    let mut segments = 0;
+    for line in doc.descendants().filter(|n| n.has_tag_name("polyline") && n.attribute("stroke-width") == Some("3")) {
+        let points = polyline_points(line);
+        for w in points.windows(2) {
+            segments += 1;
+            let ((ax, ay), (bx, by)) = (w[0], w[1]);
+            let (lo_x, hi_x) = (ax.min(bx) as i64 - NEAR, ax.max(bx) as i64 + NEAR);
+            let (lo_y, hi_y) = (ay.min(by) as i64 - NEAR, ay.max(by) as i64 + NEAR);
+            for y in lo_y.max(0)..=hi_y.min(height as i64 - 1) {
+                for x in lo_x.max(0)..=hi_x.min(width as i64 - 1) {
+                    let (px, py) = (x as f64, y as f64);
+                    let (dx, dy) = (bx - ax, by - ay);
+                    let len2 = dx * dx + dy * dy;
+                    let t = if len2 > 0.0 { (((px - ax) * dx + (py - ay) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+                    if (px - ax - t * dx).hypot(py - ay - t * dy) <= NEAR as f64 {
+                        near_wall[y as usize * width + x as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+    assert!(segments > 1000, "{segments} wall segments in the SVG");
+    const WALL: [u8; 3] = [215, 30, 30];
+    let wall_pixels = pixels.iter().filter(|&&p| p == WALL).count();
+    let stray: Vec<(usize, usize)> =
+        (0..pixels.len()).filter(|&i| pixels[i] == WALL && !near_wall[i]).map(|i| (i % width, i / width)).collect();
+    assert!(wall_pixels > 10_000, "{wall_pixels} wall pixels in the PNG");
+    assert!(
+        stray.is_empty(),
+        "{} of {wall_pixels} wall pixels of the PNG lie more than {NEAR} px from every wall line of the SVG, e.g. {:?}",
+        stray.len(),
+        &stray[..stray.len().min(10)]
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

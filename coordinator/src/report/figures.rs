@@ -3,7 +3,7 @@
 
 use super::analyse::{Exponents, GAMMA_MAGNETO, N_C, PointReport, points_of, radii, radius_value};
 use super::plot::{
-    Drawing, FigureFiles, Plot, Series, category_color, curve_color, err, padded_range, render, viridis,
+    Drawing, FigureFiles, Page, Plot, Series, category_color, curve_color, err, padded_range, render, viridis,
 };
 use anyhow::Result;
 use plotters::coord::Shift;
@@ -303,7 +303,7 @@ fn state_grey(s: MotionState) -> RGBColor {
 }
 
 impl Drawing for MapDrawing {
-    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, _page: Page) -> Result<()> {
         area.fill(&WHITE).map_err(err)?;
         let (w, _) = area.dim_in_pixel();
         let (main, bar) = area.split_horizontally(w.saturating_sub(130));
@@ -489,10 +489,10 @@ struct Rectification {
 }
 
 impl Drawing for Rectification {
-    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, page: Page) -> Result<()> {
         let panels = area.split_evenly((1, 2));
-        super::plot::draw_plot(&panels[0], &self.left)?;
-        super::plot::draw_plot(&panels[1], &self.right)
+        super::plot::draw_plot(&panels[0], &self.left, page)?;
+        super::plot::draw_plot(&panels[1], &self.right, page)
     }
 }
 

@@ -342,7 +342,7 @@ fn vline_label_anchor(tx: f64, x0: f64, x1: f64) -> (f64, HPos) {
 }
 
 /// Draws `plot` on `area`.
-pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot) -> Result<()> {
+pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot, page: Page) -> Result<()> {
     area.fill(&WHITE).map_err(err)?;
     let pts: Vec<Vec<(f64, f64, f64, f64)>> = plot.series.iter().map(|s| plot.transformed(s)).collect();
     let guide_x = plot.vlines.iter().filter_map(|(x, _)| axis(*x, plot.x_log));
@@ -423,7 +423,9 @@ pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot)
             let marker = if s.partial { ShapeStyle::from(&s.color).stroke_width(1) } else { s.color.filled() };
             chart.draw_series(p.iter().map(|q| Circle::new((q.0, q.1), 3, marker))).map_err(err)?;
         }
-        let series = chart.draw_series(LineSeries::new(p.iter().map(|q| (q.0, q.1)), line)).map_err(err)?;
+        let curve: Vec<(f64, f64)> = p.iter().map(|q| (q.0, q.1)).collect();
+        let pieces = thick_line_pieces(&curve, page, |q| chart.backend_coord(&q));
+        let series = chart.draw_series(pieces.into_iter().map(|c| PathElement::new(c.to_vec(), line))).map_err(err)?;
         if !s.label.is_empty() {
             any_label = true;
             series
@@ -453,13 +455,59 @@ pub struct FigureFiles {
 
 /// Something that can draw itself on any plotters backend.
 pub trait Drawing {
-    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()>;
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, page: Page) -> Result<()>;
 }
 
 impl Drawing for Plot {
-    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
-        draw_plot(area, self)
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, page: Page) -> Result<()> {
+        draw_plot(area, self, page)
     }
+}
+
+/// What a drawing is rendered to: the two backends draw thick lines differently.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Page {
+    Svg,
+    Bitmap,
+}
+
+/// The pieces in which to draw the thick polyline `points` on `page`, sharing their
+/// end points; `to_px` maps a point to the page's pixels. An SVG viewer joins a
+/// line's segments itself (with a miter limit): one piece. plotters' bitmap backend
+/// fills a thick line as one polygon whose inner corners are never capped, so where
+/// the line doubles back on itself the polygon reaches far past the line, a spike
+/// that is not in the data (a wall-following path reverses at many corners; a noisy
+/// curve zigzags). There the line is split at every vertex where it turns by more
+/// than 90 degrees on the page, which keeps every corner of the polygon within
+/// sqrt(2) half-widths of its vertex.
+pub fn thick_line_pieces<T: Copy>(points: &[T], page: Page, to_px: impl Fn(T) -> (i32, i32)) -> Vec<&[T]> {
+    if page == Page::Svg || points.len() < 3 {
+        return vec![points];
+    }
+    let px: Vec<(i64, i64)> = points.iter().map(|&p| to_px(p)).map(|(x, y)| (i64::from(x), i64::from(y))).collect();
+    let mut pieces = Vec::new();
+    let (mut start, mut vertex, mut before) = (0, 0, None);
+    for i in 1..points.len() {
+        // Points on the same pixel make no segment (plotters skips them too).
+        if px[i] == px[vertex] {
+            continue;
+        }
+        if let Some(b) = before {
+            let (d1, d2) = (sub(px[vertex], px[b]), sub(px[i], px[vertex]));
+            if d1.0 * d2.0 + d1.1 * d2.1 < 0 {
+                pieces.push(&points[start..=vertex]);
+                start = vertex;
+            }
+        }
+        before = Some(vertex);
+        vertex = i;
+    }
+    pieces.push(&points[start..]);
+    pieces
+}
+
+fn sub(a: (i64, i64), b: (i64, i64)) -> (i64, i64) {
+    (a.0 - b.0, a.1 - b.1)
 }
 
 /// Renders `d` to `dir/name.svg` and `dir/name.png`.
@@ -483,11 +531,11 @@ pub fn render_to<D: Drawing>(path: &Path, size: (u32, u32), d: &D) -> Result<()>
     std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     if ext == Some("svg") {
         let area = SVGBackend::new(path, size).into_drawing_area();
-        d.draw(&area)?;
+        d.draw(&area, Page::Svg)?;
         area.present().map_err(err)?;
     } else {
         let area = BitMapBackend::new(path, size).into_drawing_area();
-        d.draw(&area)?;
+        d.draw(&area, Page::Bitmap)?;
         area.present().map_err(err)?;
     }
     Ok(())
@@ -496,6 +544,24 @@ pub fn render_to<D: Drawing>(path: &Path, size: (u32, u32), d: &D) -> Result<()>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thick_lines_are_split_only_where_they_turn_by_more_than_a_right_angle_on_a_bitmap() {
+        let px = |p: (i32, i32)| p;
+        // Out, back (a reversal at (10, 0)), a right angle at (2, 0) kept.
+        let line = [(0, 0), (10, 0), (2, 0), (2, 0), (2, 10)];
+        let pieces = thick_line_pieces(&line, Page::Bitmap, px);
+        assert_eq!(pieces, [&line[..2], &line[1..]]);
+        // A turn of exactly 90 degrees, a straight run and repeated pixels: one piece.
+        let gentle = [(0, 0), (5, 0), (5, 0), (10, 0), (10, 5), (15, 10)];
+        assert_eq!(thick_line_pieces(&gentle, Page::Bitmap, px), [&gentle[..]]);
+        // Every piece shares its end points with the next; an SVG is never split.
+        let zigzag = [(0, 0), (4, 0), (0, 1), (4, 2), (0, 3)];
+        let pieces = thick_line_pieces(&zigzag, Page::Bitmap, px);
+        assert_eq!(pieces.len(), 4);
+        assert!(pieces.windows(2).all(|w| w[0].last() == w[1].first()));
+        assert_eq!(thick_line_pieces(&zigzag, Page::Svg, px), [&zigzag[..]]);
+    }
 
     /// The value a log-axis label names: `10ᵏ` or `m×10ᵏ`.
     fn label_value(l: &str) -> f64 {

@@ -46,7 +46,8 @@ enum Command {
     Init(init_cmd::InitArgs),
     /// Serve a campaign's tasks to workers over HTTP (the coordinator).
     Serve(server::ServeArgs),
-    /// Show a campaign's progress per grid point (reads the database directly).
+    /// Show a campaign's progress per grid point (through the coordinator's API while one serves the
+    /// folder, else from its database, read-only).
     Status(status_cmd::StatusArgs),
     /// Print a campaign's merged MSD per grid point as CSV or JSON.
     Results(status_cmd::ResultsArgs),

@@ -30,7 +30,8 @@ pub const REPORT_SCHEMA: &str = "meander.report/1";
 
 #[derive(Args, Debug, Clone)]
 pub struct ReportArgs {
-    /// Campaign folder (runs `meander results --dir D --format json`).
+    /// Campaign folder: its results and per-task curves, read from its database
+    /// read-only (also beside a running coordinator: run it on that host).
     #[arg(long, conflicts_with = "results", required_unless_present = "results")]
     pub dir: Option<PathBuf>,
     /// A `meander.results/1` JSON file instead of a campaign folder.

@@ -3,6 +3,7 @@
 //! over cores. A measurement, not a test: it asserts nothing.
 
 use crate::output::outln;
+use crate::refusal::{refuse, refused};
 use anyhow::Result;
 use clap::Args;
 use serde::Serialize;
@@ -87,13 +88,16 @@ fn shown(x: f64, f: impl Fn(f64) -> String) -> String {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
-    anyhow::ensure!(args.tracers >= 1, "--tracers: at least 1");
-    anyhow::ensure!(
-        args.events >= args.tracers,
-        "--events {}: at least one per tracer (--tracers {}); a rate needs events to time",
-        args.events,
-        args.tracers
-    );
+    if args.tracers == 0 {
+        refuse!("--tracers: at least 1");
+    }
+    if args.events < args.tracers {
+        refuse!(
+            "--events {}: at least one per tracer (--tracers {}); a rate needs events to time",
+            args.events,
+            args.tracers
+        );
+    }
     let configs = [
         (Rule::WallFollow, 0.3, Radius::Finite(1.0)),
         (Rule::WallFollow, 0.16, Radius::Finite(0.5)),
@@ -104,7 +108,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let mut rows = Vec::new();
     for (rule, density, radius) in configs {
         let params = Params::new(rule, density, radius, args.time);
-        params.validate()?;
+        params.validate().map_err(refused)?;
         let single = measure(&params, args.events, args.tracers);
         // The same work on every core at once; its rate is all events over the
         // slowest core's event-loop time (the loops run side by side).

@@ -13,6 +13,7 @@
 use crate::folder;
 use crate::init_cmd;
 use crate::output::outln;
+use crate::refusal::refuse;
 use anyhow::{Context, Result, bail};
 use http_body_util::{BodyExt, Full};
 use hyper::body::Bytes;
@@ -180,9 +181,13 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     for (flag, value) in
         [("--workers", u64::from(a.workers)), ("--tasks", u64::from(a.tasks)), ("--max-seconds", a.max_seconds)]
     {
-        anyhow::ensure!(value >= 1, "{flag}: at least 1");
+        if value == 0 {
+            refuse!("{flag}: at least 1");
+        }
     }
-    anyhow::ensure!(a.reports_per_task >= 1, "--reports-per-task: at least 1 (the last one completes the task)");
+    if a.reports_per_task == 0 {
+        refuse!("--reports-per-task: at least 1 (the last one completes the task)");
+    }
     raise_fd_limit();
     let scratch = a.dir.is_none();
     let dir = a

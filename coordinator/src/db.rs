@@ -129,7 +129,11 @@ async fn open_with(
 /// database), before anything is created in it.
 pub fn require_campaign(dir: &Path) -> Result<()> {
     if !dir.join(DB_FILE).is_file() {
-        bail!("no campaign in {}: create it with `meander init SPEC --dir {}`", dir.display(), dir.display());
+        crate::refusal::refuse!(
+            "no campaign in {}: create it with `meander init SPEC --dir {}`",
+            dir.display(),
+            dir.display()
+        );
     }
     Ok(())
 }

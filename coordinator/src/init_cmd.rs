@@ -5,7 +5,8 @@
 use crate::db;
 use crate::folder;
 use crate::output::outln;
-use anyhow::{Context, Result, bail};
+use crate::refusal::{refuse, refused};
+use anyhow::{Context, Result};
 use schemas::CampaignSpec;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -24,7 +25,7 @@ pub struct InitArgs {
 
 pub fn read_spec(path: &Path) -> Result<CampaignSpec> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    CampaignSpec::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    CampaignSpec::from_toml(&text).map_err(|e| refused(format!("{}: {e}", path.display())))
 }
 
 pub fn run(a: InitArgs) -> Result<()> {
@@ -158,14 +159,14 @@ async fn reinit(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String>
     }
     let listing = diffs.iter().map(|d| format!("  {d}")).collect::<Vec<_>>().join("\n");
     if !extend {
-        bail!(
+        refuse!(
             "{} holds campaign {:?} with another spec:\n{listing}\nrun with --extend to add seeds or grid points (nothing else can change in an existing campaign)",
             dir.display(),
             old.name
         );
     }
     if let Err(why) = old.check_extension(spec) {
-        bail!("cannot extend campaign {:?}: {why}", old.name);
+        refuse!("cannot extend campaign {:?}: {why}", old.name);
     }
     let (points, tasks) = db::extend_campaign(&mut conn, spec).await?;
     use sqlx::Connection;

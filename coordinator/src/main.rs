@@ -11,6 +11,7 @@ mod init_cmd;
 mod lease_core;
 mod output;
 mod percolation_cmd;
+mod refusal;
 mod report;
 mod report_body;
 mod retry_cmd;
@@ -115,7 +116,7 @@ fn main() -> ExitCode {
         use std::io::Write;
         let _ = std::io::stderr().write_all(b"meander: ");
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
-        return ExitCode::from(2);
+        return ExitCode::from(refusal::FAILED);
     }
     let cli = match command_line().try_get_matches().and_then(|m| Cli::from_arg_matches(&m)) {
         Ok(cli) => cli,
@@ -134,7 +135,7 @@ fn main() -> ExitCode {
             let text = e.render().to_string();
             use std::io::Write;
             let _ = writeln!(std::io::stderr(), "{} ({})", one_line(&text), help_hint());
-            return ExitCode::from(2);
+            return ExitCode::from(refusal::USAGE);
         }
     };
     let result = match cli.command {
@@ -158,7 +159,7 @@ fn main() -> ExitCode {
         Err(e) => {
             use std::io::Write;
             let _ = writeln!(std::io::stderr(), "error: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(refusal::exit_status(&e))
         }
     }
 }

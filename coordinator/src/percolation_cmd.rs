@@ -11,7 +11,8 @@
 //!    "wall_seconds" }`.
 
 use crate::output::outln;
-use anyhow::{Result, bail};
+use crate::refusal::{refuse, refused};
+use anyhow::Result;
 use clap::Args;
 use serde::Serialize;
 use sim_core::percolation::{self, N_C_REFERENCE, PercolationConfig, SizeEstimate, Wrapping};
@@ -75,7 +76,7 @@ pub fn run(args: PercolationArgs) -> Result<()> {
     let defaults = PercolationConfig::default();
     for &r in &args.radii {
         if !(r.is_finite() && r > 0.0) {
-            bail!("--radii: {r} is not a finite positive radius");
+            refuse!("--radii: {r} is not a finite positive radius");
         }
     }
     let cfg = PercolationConfig {
@@ -85,10 +86,17 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         wrapping: if args.wrapping == "either" { Wrapping::Either } else { Wrapping::Horizontal },
     };
     if let Some(n) = args.threads {
-        schemas::check_threads("--threads", n).map_err(anyhow::Error::msg)?;
+        schemas::check_threads("--threads", n).map_err(refused)?;
     }
     let started = Instant::now();
-    let res = percolation::estimate_threshold_with_threads(&cfg, args.threads.unwrap_or(0))?;
+    let res = percolation::estimate_threshold_with_threads(&cfg, args.threads.unwrap_or(0)).map_err(|e| {
+        use percolation::PercolationError as E;
+        match e {
+            E::InvalidSize(_) | E::DuplicateSize(_) | E::TooFewSizes { .. } => refused(format!("--sizes: {e}")),
+            E::TooFewSamples { .. } => refused(format!("--samples: {e}")),
+            other => other.into(),
+        }
+    })?;
     let wall = started.elapsed().as_secs_f64();
     let line = percolation::meandering_line(res.n_c, res.n_c_err, &args.radii);
     let out = PercolationJson {

@@ -8,7 +8,8 @@
 use crate::db;
 use crate::folder;
 use crate::output::outln;
-use anyhow::{Result, bail};
+use crate::refusal::refuse;
+use anyhow::Result;
 use sqlx::Connection;
 use std::path::PathBuf;
 
@@ -22,7 +23,7 @@ pub struct RetryArgs {
 pub fn run(a: RetryArgs) -> Result<()> {
     let db_path = a.dir.join(db::DB_FILE);
     if !db_path.exists() {
-        bail!("{} is not a campaign folder (no {})", a.dir.display(), db::DB_FILE);
+        refuse!("{} is not a campaign folder (no {})", a.dir.display(), db::DB_FILE);
     }
     let _lock =
         folder::lock_advising(&a.dir, "stop it first (SIGTERM; its workers keep their checkpoints), then retry")?;

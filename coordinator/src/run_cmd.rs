@@ -8,6 +8,7 @@
 //! reaches this process only and the shutdown happens in order.
 
 use crate::access::CoordinatorClient;
+use crate::refusal::{refuse, refused};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -228,7 +229,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             let mut parts = Path::new(&spec.name).components();
             let single = matches!((parts.next(), parts.next()), (Some(std::path::Component::Normal(_)), None));
             if !single || spec.name.contains('/') {
-                bail!(
+                refuse!(
                     "the campaign name {:?} is not a plain folder name, so it cannot go under ./runs: give --dir",
                     spec.name
                 );
@@ -238,12 +239,12 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     let workers = a.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if workers == 0 {
-        bail!("--workers must be at least 1");
+        refuse!("--workers must be at least 1");
     }
     if workers > MAX_WORKERS {
-        bail!("--workers {workers}: at most {MAX_WORKERS} (one per core, with --threads-per-worker 1, is fastest)");
+        refuse!("--workers {workers}: at most {MAX_WORKERS} (one per core, with --threads-per-worker 1, is fastest)");
     }
-    schemas::check_threads("--threads-per-worker", a.threads_per_worker).map_err(anyhow::Error::msg)?;
+    schemas::check_threads("--threads-per-worker", a.threads_per_worker).map_err(refused)?;
     // Checked as `meander serve` will, so that a bad value fails before the campaign
     // is created.
     let lease_timeout = a.lease_timeout.as_deref().unwrap_or(crate::server::DEFAULT_LEASE_TIMEOUT);
@@ -278,6 +279,10 @@ pub fn run(a: RunArgs) -> Result<()> {
                 if why.is_empty() { String::new() } else { format!(": {why}") }
             ),
             None if why.is_empty() => bail!("meander init failed ({}) without saying why", init.status),
+            // init refused the spec or the folder as given: so does this run.
+            None if init.status.code() == Some(i32::from(crate::refusal::USAGE)) => {
+                refuse!("meander init refused: {why}")
+            }
             None => bail!("meander init failed: {why}"),
         }
     }

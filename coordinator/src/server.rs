@@ -9,6 +9,7 @@
 use crate::db;
 use crate::folder;
 use crate::lease_core::Refusal;
+use crate::refusal::{refuse, refused};
 use crate::report_body;
 use crate::status_cmd::{long_time_d, status_doc};
 use crate::writer::{self, Answer, Job, JobError, PreparedReport, Request};
@@ -486,19 +487,19 @@ pub const DEFAULT_LEASE_TIMEOUT: &str = "30s";
 /// creates anything); returns them in ms.
 pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u64, u64)> {
     let lease_timeout_ms =
-        schemas::parse_duration_ms(lease_timeout).map_err(|e| anyhow::anyhow!("--lease-timeout: {e}"))?;
+        schemas::parse_duration_ms(lease_timeout).map_err(|e| refused(format!("--lease-timeout: {e}")))?;
     let heartbeat_ms = match heartbeat {
-        Some(h) => schemas::parse_duration_ms(h).map_err(|e| anyhow::anyhow!("--heartbeat: {e}"))?,
+        Some(h) => schemas::parse_duration_ms(h).map_err(|e| refused(format!("--heartbeat: {e}")))?,
         None => (lease_timeout_ms / 3).min(5000),
     };
     if lease_timeout_ms < 1000 {
-        anyhow::bail!("--lease-timeout: at least 1s");
+        refuse!("--lease-timeout: at least 1s");
     }
     if heartbeat_ms == 0 {
-        anyhow::bail!("--heartbeat: must be longer than 0");
+        refuse!("--heartbeat: must be longer than 0");
     }
     if heartbeat_ms >= lease_timeout_ms {
-        anyhow::bail!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout})");
+        refuse!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout})");
     }
     Ok((lease_timeout_ms, heartbeat_ms))
 }
@@ -513,7 +514,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let dir = a.dir;
     let db_path = dir.join(db::DB_FILE);
     if !db_path.exists() {
-        anyhow::bail!(
+        refuse!(
             "{} is not a campaign folder (no {}): run `meander init SPEC --dir {}` first",
             dir.display(),
             db::DB_FILE,

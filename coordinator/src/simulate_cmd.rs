@@ -2,6 +2,7 @@
 //! rayon pool and prints the DESIGN.md contract (`--format json`) or a table.
 
 use crate::output::outln;
+use crate::refusal::{refuse, refused};
 use anyhow::{Context, Result};
 use clap::Args;
 use serde::Serialize;
@@ -118,7 +119,7 @@ fn memory_budget() -> f64 {
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = threads {
-        schemas::check_threads("--threads", n).map_err(anyhow::Error::msg)?;
+        schemas::check_threads("--threads", n).map_err(refused)?;
         b = b.num_threads(n);
     }
     b.build().context("could not start the worker threads")
@@ -126,16 +127,16 @@ pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 
 pub fn run(args: SimulateArgs) -> Result<()> {
     if args.tracers == 0 {
-        anyhow::bail!("--tracers must be at least 1");
+        refuse!("--tracers must be at least 1");
     }
     if args.tracers > MAX_TRACERS {
-        anyhow::bail!(
+        refuse!(
             "--tracers {}: at most {MAX_TRACERS} in one process; run more as a campaign (meander run)",
             args.tracers
         );
     }
     let params = args.params();
-    params.validate()?;
+    params.validate().map_err(refused)?;
     if params.rule == Rule::Specular && args.delta_max_frac != DEFAULT_DELTA_MAX_FRAC {
         eprintln!(
             "meander simulate: warning: --delta-max-frac has no effect with --rule specular (it is wall-follow's)"
@@ -148,7 +149,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     let needed = per_tracer * args.tracers as f64;
     let budget = memory_budget();
     if needed > budget {
-        anyhow::bail!(
+        refuse!(
             "--tracers {} would keep {:.1} GB of results in memory ({:.0} kB per tracer at these lags), more than \
              half of this machine's {:.1} GB: use fewer tracers or --lags-per-decade, or run a campaign (meander run)",
             args.tracers,
@@ -159,7 +160,8 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     }
     let pool = thread_pool(args.threads)?;
     let started = Instant::now();
-    let result = pool.install(|| sim_core::simulate(&params, args.tracers, args.seed))?;
+    // Valid parameters leave one refusal: no void to start in (lower the density).
+    let result = pool.install(|| sim_core::simulate(&params, args.tracers, args.seed)).map_err(refused)?;
     let wall = started.elapsed().as_secs_f64();
     let out = JsonOutput {
         schema: "meander.simulate/1",

@@ -7,6 +7,7 @@
 //! machine ([`Autoscaler`]) fed with observations.
 
 use crate::access::CampaignAccess;
+use crate::refusal::{refuse, refused};
 use crate::{db, folder};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -423,10 +424,10 @@ const MAX_JOBS: u64 = 100_000;
 /// `meander slurm submit`: returns the job ids submitted (none for a dry run).
 pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) -> Result<Vec<u64>> {
     if a.jobs == 0 {
-        bail!("--jobs: at least 1");
+        refuse!("--jobs: at least 1");
     }
     if a.jobs > MAX_JOBS {
-        bail!("--jobs {}: at most {MAX_JOBS} per submission (each job runs tasks until none is left)", a.jobs);
+        refuse!("--jobs {}: at most {MAX_JOBS} per submission (each job runs tasks until none is left)", a.jobs);
     }
     let dir = campaign_dir(&a.job.dir)?;
     let worker = match &a.job.worker {
@@ -456,8 +457,10 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
     let spec = worker_spec(&a.job, &dir, worker, a.jobs);
     let max = max_array_size(slurm, a.dry_run)?;
     let ranges = split_array(a.jobs, max)?;
-    let scripts: Vec<(u64, String)> =
-        ranges.iter().map(|&r| Ok((r.1 - r.0 + 1, render_worker_script(&spec, r)?))).collect::<Result<_>>()?;
+    let scripts: Vec<(u64, String)> = ranges
+        .iter()
+        .map(|&r| Ok((r.1 - r.0 + 1, render_worker_script(&spec, r).map_err(refused)?)))
+        .collect::<Result<_>>()?;
     if a.dry_run {
         for (i, (n, script)) in scripts.iter().enumerate() {
             if scripts.len() > 1 {
@@ -525,7 +528,7 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
     let name = spec.resources.job_name.clone();
     spec.resources = job_resources(&name, a.time, &a.where_, a.cpus_per_task, a.signal_lead, &a.extra);
     spec.port = a.port;
-    let script = render_coordinator_script(&spec)?;
+    let script = render_coordinator_script(&spec).map_err(refused)?;
     // Reached before sbatch (and in a dry run, which a database that cannot be read
     // stops as it would a submission): when no coordinator serves the folder, this
     // holds its lock shared until the job is recorded, so the job, if it starts at
@@ -853,13 +856,13 @@ pub fn autoscale_step(
 
 fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
     if a.max_jobs == 0 {
-        bail!("--max-jobs: at least 1");
+        refuse!("--max-jobs: at least 1");
     }
     if a.max_submit_rate == 0 {
-        bail!("--max-submit-rate: at least 1");
+        refuse!("--max-submit-rate: at least 1");
     }
-    let interval = schemas::parse_duration_ms(&a.interval).map_err(|e| anyhow::anyhow!("--interval: {e}"))?;
-    let max_backoff = schemas::parse_duration_ms(&a.max_backoff).map_err(|e| anyhow::anyhow!("--max-backoff: {e}"))?;
+    let interval = schemas::parse_duration_ms(&a.interval).map_err(|e| refused(format!("--interval: {e}")))?;
+    let max_backoff = schemas::parse_duration_ms(&a.max_backoff).map_err(|e| refused(format!("--max-backoff: {e}")))?;
     let dir = campaign_dir(&a.job.dir)?;
     let worker = match &a.job.worker {
         Some(w) => absolute(w)?,
@@ -869,7 +872,7 @@ fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
         bail!("{} does not exist: build it or give --worker PATH", worker.display());
     }
     let spec = worker_spec(&a.job, &dir, worker, 1);
-    render_worker_script(&spec, (0, 0))?; // refuse bad options before looping
+    render_worker_script(&spec, (0, 0)).map_err(refused)?; // refuse bad options before looping
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
     let max = max_array_size(slurm, false)?;
     let mut scaler = Autoscaler::new(AutoscalePolicy {

@@ -11,8 +11,9 @@
 //! (centre within about 4 of a point of the path, at most `--max-discs`, the discs the
 //! swimmer touched first).
 
+use crate::refusal::{refuse, refused};
 use crate::report::plot::{Drawing, Page, err, render_to, thick_line_pieces};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -219,10 +220,14 @@ impl Drawing for TrajectoryDrawing {
 
 pub fn run(args: TrajectoryArgs) -> Result<()> {
     if args.max_points < 2 {
-        bail!("--max-points must be at least 2");
+        refuse!("--max-points {}: must be at least 2", args.max_points);
     }
     if !(64..=8192).contains(&args.size) {
-        bail!("--size must be between 64 and 8192 pixels");
+        refuse!("--size {}: must be between 64 and 8192 pixels", args.size);
+    }
+    // Checked before the path is simulated, not once it is to be drawn.
+    if !matches!(args.out.extension().and_then(|e| e.to_str()), Some("svg" | "png")) {
+        refuse!("--out {}: the file name must end in .svg or .png", args.out.display());
     }
     let params = Params {
         rule: args.rule,
@@ -234,10 +239,11 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
         delta_max_frac: args.delta_max_frac,
         lags_per_decade: 10,
     };
-    params.validate()?;
+    params.validate().map_err(refused)?;
     let seeds = simulation_seeds(args.seed, args.tracer);
     let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
-    let mut tracer = Tracer::new(params, seeds, &mut cache)?;
+    // Valid parameters leave one refusal: no void to start in (lower the density).
+    let mut tracer = Tracer::new(params, seeds, &mut cache).map_err(refused)?;
     let kappa = args.radius.curvature();
     let free_radius = match args.radius {
         Radius::Finite(r) => r,
@@ -251,7 +257,7 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
     // bookkeeping included).
     let status = tracer.run(&mut cache, RunLimit { until: None, max_events: Some(MAX_SEGMENTS) }, &mut rec);
     if status == RunStatus::Paused {
-        bail!(
+        refuse!(
             "the path has more than {MAX_SEGMENTS} segments by t = {:.4e}: draw a shorter --time (at most about that; \
              a path of that many segments is no longer readable anyway)",
             tracer.time()

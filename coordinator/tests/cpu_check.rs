@@ -1,7 +1,7 @@
 //! The binaries on CPUs older and newer than the build targets, run for real under
 //! QEMU's user-mode emulator (`qemu-x86_64 -cpu MODEL`): on one without the
 //! extensions the build uses they refuse with the one line that says how to rebuild
-//! (exit 2), instead of dying of SIGILL; on one with them they run. Skipped without
+//! (exit 1: the command line is not at fault, this CPU is), instead of dying of SIGILL; on one with them they run. Skipped without
 //! `qemu-x86_64` unless `MEANDER_REQUIRE_QEMU=1` (`.ci/test` installs it as root).
 #![cfg(target_arch = "x86_64")]
 
@@ -61,7 +61,7 @@ fn on_a_cpu_without_the_builds_extensions_the_binaries_refuse_in_one_line() {
         let (code, stderr) = version_on(qemu, cpu, &binary);
         let refusals: Vec<&str> = stderr.lines().filter(|l| l.starts_with(name)).collect();
         if kind == "x86-64-v3" {
-            assert_eq!(code, 2, "{name} on {cpu}: exit {code} (a negative one is the signal), stderr:\n{stderr}");
+            assert_eq!(code, 1, "{name} on {cpu}: exit {code} (a negative one is the signal), stderr:\n{stderr}");
             assert_eq!(refusals.len(), 1, "{name} on {cpu}: not one refusal line:\n{stderr}");
             for needed in ["x86-64-v3", "RUSTFLAGS=\"-C target-cpu=x86-64\" cargo build --release --workspace"] {
                 assert!(refusals[0].contains(needed), "{name}'s refusal does not say {needed}: {}", refusals[0]);

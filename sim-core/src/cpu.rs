@@ -36,7 +36,7 @@ pub fn build_level() -> &'static str {
     }
 }
 
-/// What a binary prints after its name, and exits with status 2, when
+/// What a binary prints after its name, and exits with status 1, when
 /// [`lacks_build_features`] is true.
 pub const REFUSAL: &str = "this build uses CPU instruction-set extensions that this CPU lacks (the workspace \
      builds for x86-64-v3: AVX2, FMA, BMI1/2, set in .cargo/config.toml, unless RUSTFLAGS chose others); \

@@ -52,6 +52,18 @@ struct Args {
     slice: Duration,
 }
 
+/// A refusal of the command line as given (a flag's value, or the URL found in
+/// `--server-file`): exit status 2, as clap's own usage errors; any other error is
+/// status 1 (README, "Exit status").
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Refused(String);
+
+/// Exit status 2: the command line or its input was refused.
+const USAGE: u8 = 2;
+/// Exit status 1: the worker failed once started (or cannot run on this CPU).
+const FAILED: u8 = 1;
+
 fn read_token(path: &PathBuf) -> Result<String> {
     use std::os::unix::fs::PermissionsExt;
     let meta = std::fs::metadata(path).with_context(|| format!("cannot read the token file {}", path.display()))?;
@@ -106,20 +118,20 @@ fn main() -> ExitCode {
         use std::io::Write;
         let _ = std::io::stderr().write_all(b"meander-worker: ");
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
-        return ExitCode::from(2);
+        return ExitCode::from(FAILED);
     }
     let args = match Args::try_parse() {
         Ok(a) => a,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+            return if e.use_stderr() { ExitCode::from(USAGE) } else { ExitCode::SUCCESS };
         }
     };
     match real_main(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             log(&format!("error: {e:#}"));
-            ExitCode::FAILURE
+            ExitCode::from(if e.is::<Refused>() { USAGE } else { FAILED })
         }
     }
 }
@@ -140,11 +152,11 @@ fn real_main(args: Args) -> Result<()> {
         (None, None) => bail!("give --server URL or --server-file FILE"),
     };
     // A URL that can never work is refused now, not retried for --unreachable-timeout.
-    server.check().map_err(anyhow::Error::msg)?;
+    server.check().map_err(Refused)?;
     let env = slurm::SlurmEnv::from_env();
     let threads = match args.threads {
         Some(n) => {
-            schemas::check_threads("--threads", n).map_err(anyhow::Error::msg)?;
+            schemas::check_threads("--threads", n).map_err(Refused)?;
             n
         }
         None => env
@@ -155,7 +167,7 @@ fn real_main(args: Args) -> Result<()> {
     };
     let max_idle = match args.max_idle.trim() {
         "never" | "none" | "inf" => None,
-        s => Some(parse_duration(s).map_err(|e| anyhow::anyhow!("--max-idle: {e}"))?),
+        s => Some(parse_duration(s).map_err(|e| Refused(format!("--max-idle: {e}")))?),
     };
     let job_end_unix = job_end();
     let cfg = Config {

@@ -54,7 +54,8 @@ fn finish(mut child: Child, started: Instant, deadline: Duration) -> (Option<i32
     (code, err, elapsed)
 }
 
-/// Each URL is refused at once (exit 1, one line naming it and what is expected),
+/// Each URL is refused at once (exit 2, a refusal of the command line as given, in
+/// one line naming it and what is expected),
 /// with the default --unreachable-timeout of 120 s. Before the check these were
 /// retried for the whole 120 s.
 #[test]
@@ -66,7 +67,7 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
     let children: Vec<Child> = urls.iter().map(|u| worker(&dir, &["--server", u])).collect();
     for (url, child) in urls.iter().zip(children) {
         let (code, err, elapsed) = finish(child, started, Duration::from_secs(20));
-        assert_eq!(code, Some(1), "--server {url}: still running or wrong exit after {elapsed:?}; stderr:\n{err}");
+        assert_eq!(code, Some(2), "--server {url}: still running or wrong exit after {elapsed:?}; stderr:\n{err}");
         let lines: Vec<&str> = err.lines().collect();
         assert_eq!(lines.len(), 1, "--server {url}: one line expected:\n{err}");
         assert!(
@@ -91,7 +92,8 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
     let waiting = worker(&dir, &["--server-file", missing.to_str().unwrap(), "--unreachable-timeout", "2s"]);
 
     let (code, err, elapsed) = finish(refused, started, Duration::from_secs(20));
-    assert_eq!(code, Some(1), "still running or wrong exit after {elapsed:?}; stderr:\n{err}");
+    // Its input is wrong (2); the coordinator that never shows up is a failure (1).
+    assert_eq!(code, Some(2), "still running or wrong exit after {elapsed:?}; stderr:\n{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
         err.contains(&format!(

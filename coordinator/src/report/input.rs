@@ -2,7 +2,8 @@
 //! DESIGN.md), optionally per-task MSD curves and per-point never-collided fractions
 //! (`meander.task-curves/1`, documented here because only the report uses it).
 
-use anyhow::{Context, Result, bail};
+use crate::refusal::{refuse, refused};
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use sim_core::{MsdRow, Radius};
 use std::path::Path;
@@ -91,7 +92,7 @@ impl ReportInput {
     /// Adds a `meander.task-curves/1` document.
     pub fn with_task_curves(mut self, doc: TaskCurvesDoc) -> Result<Self> {
         if doc.schema != TASK_CURVES_SCHEMA {
-            bail!("task curves: schema is {:?}, expected {TASK_CURVES_SCHEMA:?}", doc.schema);
+            refuse!("task curves: schema is {:?}, expected {TASK_CURVES_SCHEMA:?}", doc.schema);
         }
         self.tasks.extend(doc.tasks);
         self.extras.extend(doc.points);
@@ -112,13 +113,14 @@ pub fn same_point(d1: f64, r1: Radius, d2: f64, r2: Radius) -> bool {
 
 /// Parses and checks a `meander.results/1` document.
 pub fn parse_results(text: &str) -> Result<ResultsDoc> {
-    let doc: ResultsDoc = serde_json::from_str(text).context("not a meander.results/1 document")?;
+    let doc: ResultsDoc =
+        serde_json::from_str(text).map_err(|e| refused(format!("not a meander.results/1 document: {e}")))?;
     if doc.schema != RESULTS_SCHEMA {
-        bail!("schema is {:?}, expected {RESULTS_SCHEMA:?}", doc.schema);
+        refuse!("schema is {:?}, expected {RESULTS_SCHEMA:?}", doc.schema);
     }
     for p in &doc.points {
         if !(p.density.is_finite() && p.density >= 0.0) {
-            bail!("a point has density {}: must be finite and >= 0", p.density);
+            refuse!("a point has density {}: must be finite and >= 0", p.density);
         }
     }
     Ok(doc)
@@ -133,7 +135,7 @@ pub fn load_results_file(path: &Path) -> Result<ResultsDoc> {
 /// Reads a `meander.task-curves/1` file (`meander report --tasks FILE`).
 pub fn load_task_curves_file(path: &Path) -> Result<TaskCurvesDoc> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not a task-curves document", path.display()))
+    serde_json::from_str(&text).map_err(|e| refused(format!("{} is not a task-curves document: {e}", path.display())))
 }
 
 /// The merged results, per-task curves and never-collided fractions of a campaign

@@ -307,11 +307,13 @@ pub fn tasks_csv(points: &[PointReport]) -> String {
 
 /// `meander report`.
 pub fn run(args: ReportArgs) -> Result<()> {
-    anyhow::ensure!(args.mu.is_finite() && args.mu > 0.0, "--mu must be finite and positive");
+    if !(args.mu.is_finite() && args.mu > 0.0) {
+        crate::refusal::refuse!("--mu {}: must be finite and positive", args.mu);
+    }
     let mut input = match (&args.dir, &args.results) {
         (_, Some(f)) => ReportInput::new(input::load_results_file(f)?),
         (Some(d), None) => load_campaign_results(d)?,
-        (None, None) => anyhow::bail!("give --dir D or --results FILE"),
+        (None, None) => crate::refusal::refuse!("give --dir D or --results FILE"),
     };
     if let Some(t) = &args.tasks {
         input = input.with_task_curves(input::load_task_curves_file(t)?)?;

@@ -82,6 +82,63 @@ fn command_line() -> clap::Command {
     negative_numbers_everywhere(Cli::command())
 }
 
+/// Whether a word that starts with `-` is a number rather than an option: what Rust
+/// reads as one (`-inf`, `-infinity`, `-nan`, `-1e-5`, `-.5`, none of which clap's
+/// negative-number test knows), or a `-` and a digit (`-5s`, `-1,2`). No option of
+/// meander starts so.
+fn is_hyphen_number(word: &str) -> bool {
+    word.strip_prefix('-')
+        .is_some_and(|rest| word.parse::<f64>().is_ok() || rest.starts_with(|c: char| c.is_ascii_digit() || c == '.'))
+}
+
+/// `args` with each number that starts with `-` and follows a long flag that takes a
+/// value joined to it (`--radius -inf` becomes `--radius=-inf`), so that clap gives
+/// it to the flag, whose own check then refuses it, instead of reading it as short
+/// options (`unexpected argument '-i'`). Only such numbers are joined: a flag whose
+/// value is missing (`--radius --time 10`) is still said to lack one. Words after
+/// `--` (`meander slurm submit ... -- --qos=long`) are left as they are. `cmd` is
+/// the built command line ([`clap::Command::build`]), which says what takes a value.
+fn join_hyphen_numbers(cmd: &clap::Command, args: Vec<std::ffi::OsString>) -> Vec<std::ffi::OsString> {
+    let mut out = Vec::with_capacity(args.len());
+    let mut words = args.into_iter();
+    out.extend(words.next());
+    let mut cmd = cmd;
+    let mut words = words.peekable();
+    while let Some(word) = words.next() {
+        let Some(text) = word.to_str() else {
+            out.push(word);
+            continue;
+        };
+        if text == "--" {
+            out.push(word);
+            out.extend(words);
+            break;
+        }
+        if let Some(sub) = cmd.find_subcommand(text) {
+            cmd = sub;
+            out.push(word);
+            continue;
+        }
+        let takes_value = text.strip_prefix("--").filter(|name| !name.contains('=')).is_some_and(|name| {
+            cmd.get_arguments().any(|a| a.get_long() == Some(name) && a.get_action().takes_values())
+        });
+        let next = words.peek().and_then(|w| w.to_str());
+        match next {
+            Some(value) if takes_value && is_hyphen_number(value) => {
+                out.push(format!("{text}={value}").into());
+                words.next();
+            }
+            // The flag's value, whatever it reads like (a subcommand's name, say).
+            Some(value) if takes_value && !value.starts_with('-') => {
+                out.push(word);
+                out.extend(words.next());
+            }
+            _ => out.push(word),
+        }
+    }
+    out
+}
+
 /// Where a usage error's reader finds help: the subcommand's own `--help` when the
 /// line names one.
 fn help_hint() -> String {
@@ -118,7 +175,10 @@ fn main() -> ExitCode {
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
         return ExitCode::from(refusal::FAILED);
     }
-    let cli = match command_line().try_get_matches().and_then(|m| Cli::from_arg_matches(&m)) {
+    let mut cmd = command_line();
+    cmd.build();
+    let args = join_hyphen_numbers(&cmd, std::env::args_os().collect());
+    let cli = match cmd.try_get_matches_from_mut(args).and_then(|m| Cli::from_arg_matches(&m)) {
         Ok(cli) => cli,
         Err(e) => {
             use clap::error::ErrorKind;
@@ -161,5 +221,39 @@ fn main() -> ExitCode {
             let _ = writeln!(std::io::stderr(), "error: {e:#}");
             ExitCode::from(refusal::exit_status(&e))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn joined(line: &str) -> Vec<String> {
+        let mut cmd = command_line();
+        cmd.build();
+        let args = std::iter::once("meander").chain(line.split(' ')).map(Into::into).collect();
+        join_hyphen_numbers(&cmd, args).into_iter().map(|a| a.into_string().unwrap_or_default()).collect()
+    }
+
+    #[test]
+    fn numbers_that_start_with_a_minus_are_joined_to_their_flag_only() {
+        assert_eq!(
+            joined("simulate --radius -inf --time -1e-5"),
+            ["meander", "simulate", "--radius=-inf", "--time=-1e-5"]
+        );
+        // A flag without a value, a flag that takes none, and a word after `--` stay.
+        assert_eq!(joined("simulate --radius --time 10"), ["meander", "simulate", "--radius", "--time", "10"]);
+        assert_eq!(joined("status --json -1"), ["meander", "status", "--json", "-1"]);
+        assert_eq!(
+            joined("slurm submit --jobs -2 -- --comment -inf"),
+            ["meander", "slurm", "submit", "--jobs=-2", "--", "--comment", "-inf"]
+        );
+        // A value that reads like a subcommand is a value.
+        assert_eq!(
+            joined("run spec.toml --dir run --workers -1"),
+            ["meander", "run", "spec.toml", "--dir", "run", "--workers=-1"]
+        );
+        assert!(is_hyphen_number("-NaN") && is_hyphen_number("-5s") && is_hyphen_number("-.5"));
+        assert!(!is_hyphen_number("-h") && !is_hyphen_number("--inf") && !is_hyphen_number("inf"));
     }
 }

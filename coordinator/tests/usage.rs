@@ -1,9 +1,66 @@
-//! The command line as scripts see it, across subcommands: the exit status tells a
-//! refusal of the command as given (2) from a failure (1).
+//! The command line as scripts see it, across subcommands: a value that starts with
+//! `-` is its flag's to refuse, and the exit status tells a refusal of the command as
+//! given (2) from a failure (1).
 
 mod common;
 
 use common::{meander, scratch, write};
+
+/// `meander simulate` with `flag value` in place of (or added to) a valid line.
+fn simulate_with(flag: &str, value: &str) -> (i32, String, String) {
+    let line = "simulate --rule wall-follow --seed 1 --density 0.1 --radius 1 --time 10 --tracers 1";
+    let mut args: Vec<&str> = line.split(' ').collect();
+    match args.iter().position(|a| *a == flag) {
+        Some(i) => args[i + 1] = value,
+        None => args.extend([flag, value]),
+    }
+    meander(&args)
+}
+
+#[test]
+fn a_value_that_starts_with_a_minus_is_refused_by_its_own_flag() {
+    // clap took these for short options (`unexpected argument '-i'`): its test for a
+    // negative number knows neither inf nor nan, nor an exponent's sign.
+    for (flag, value, said) in [
+        ("--radius", "-inf", "invalid radius = -inf"),
+        ("--radius", "-infinity", "invalid radius = -inf"),
+        ("--density", "-nan", "invalid density = NaN"),
+        ("--density", "-inf", "invalid density = -inf"),
+        ("--time", "-1e-5", "invalid time = -0.00001"),
+        ("--density", "-.5", "invalid density = -0.5"),
+        ("--equilibrate", "-1E+3", "invalid equilibrate = -1000"),
+    ] {
+        let (code, out, err) = simulate_with(flag, value);
+        assert_eq!(code, 2, "{flag} {value}: {err}");
+        assert!(out.is_empty(), "{flag} {value} ran: {out}");
+        assert_eq!(err.trim().lines().count(), 1, "{flag} {value}: {err}");
+        assert!(err.contains(said), "{flag} {value}: {said:?} not said: {err}");
+        assert!(!err.contains("unexpected argument"), "{flag} {value}: {err}");
+    }
+    // A flag whose value is missing does not swallow the next flag.
+    let (code, _, err) =
+        meander(&["simulate", "--rule", "wall-follow", "--seed", "1", "--density", "0.1", "--radius", "--time", "10"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("a value is required for '--radius <RADIUS>'"), "{err}");
+    // Other subcommands likewise, lists included.
+    let (code, _, err) = meander(&["percolation", "--radii", "-inf"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--radii: -inf is not a finite positive radius"), "{err}");
+    let (code, _, err) = meander(&["percolation", "--sizes", "-1e3,16,32"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--sizes: box side -1e3 is invalid"), "{err}");
+    let dir = scratch("usage-trajectory");
+    let svg = dir.join("path.svg");
+    let line = format!(
+        "trajectory --rule specular --density 0.1 --radius -infinity --time 10 --seed 1 --out {}",
+        svg.display()
+    );
+    let (code, _, err) = meander(&line.split(' ').collect::<Vec<_>>());
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("invalid radius = -inf"), "{err}");
+    assert!(!svg.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
 
 #[test]
 fn the_exit_status_tells_a_refusal_from_a_failure() {

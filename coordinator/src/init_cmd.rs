@@ -23,9 +23,14 @@ pub struct InitArgs {
     pub extend: bool,
 }
 
+/// Reads and checks a spec file; a refusal is said as `spec.toml:LINE:COLUMN:
+/// campaign spec: `field`: reason` (where the text places it), exit status 2.
 pub fn read_spec(path: &Path) -> Result<CampaignSpec> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    CampaignSpec::from_toml(&text).map_err(|e| refused(format!("{}: {e}", path.display())))
+    CampaignSpec::from_toml(&text).map_err(|e| {
+        let at = e.location.map_or(String::new(), |l| format!(":{l}"));
+        refused(format!("{}{at}: {e}", path.display()))
+    })
 }
 
 pub fn run(a: InitArgs) -> Result<()> {

@@ -38,34 +38,6 @@ pub struct RunArgs {
     pub lease_timeout: Option<String>,
 }
 
-/// The parts of the campaign spec `meander run` itself uses.
-#[derive(Deserialize, Debug)]
-struct SpecSummary {
-    name: String,
-    time: f64,
-    #[serde(default)]
-    equilibrate: f64,
-    #[serde(default)]
-    run: RunSummary,
-}
-
-#[derive(Deserialize, Debug)]
-struct RunSummary {
-    #[serde(default = "four")]
-    tracers_per_task: u32,
-}
-
-impl Default for RunSummary {
-    fn default() -> Self {
-        RunSummary { tracers_per_task: four() }
-    }
-}
-
-/// The spec's default (schemas::RunSpec).
-fn four() -> u32 {
-    4
-}
-
 /// The parts of `meander.status/1` the progress bar shows.
 #[derive(Deserialize, Debug, Default)]
 struct Status {
@@ -219,9 +191,9 @@ fn child_error(stderr: &[u8]) -> String {
 const MAX_WORKERS: usize = 1024;
 
 pub fn run(a: RunArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&a.spec).with_context(|| format!("cannot read {}", a.spec.display()))?;
-    // Only what the progress bar needs; `meander init` validates the whole spec.
-    let spec: SpecSummary = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", a.spec.display()))?;
+    // Read and checked as `meander init` will, so that a bad spec is refused in
+    // init's words (with its line and column) before anything is created.
+    let spec = crate::init_cmd::read_spec(&a.spec)?;
     let dir = match &a.dir {
         Some(d) => d.clone(),
         None => {

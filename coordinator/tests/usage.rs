@@ -1,10 +1,11 @@
 //! The command line as scripts see it, across subcommands: a value that starts with
-//! `-` is its flag's to refuse, and the exit status tells a refusal of the command as
-//! given (2) from a failure (1).
+//! `-` is its flag's to refuse, the exit status tells a refusal of the command as
+//! given (2) from a failure (1), and a refused spec says where it is wrong
+//! (`spec.toml:LINE:COLUMN: ...`).
 
 mod common;
 
-use common::{meander, scratch, write};
+use common::{SPEC, meander, scratch, write};
 
 /// `meander simulate` with `flag value` in place of (or added to) a valid line.
 fn simulate_with(flag: &str, value: &str) -> (i32, String, String) {
@@ -103,5 +104,26 @@ fn the_exit_status_tells_a_refusal_from_a_failure() {
     let (code, _, err) = meander(&["report", "--results", &format!("{d}/missing.json"), "--out", &format!("{d}/out")]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("cannot read"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_refused_spec_says_its_file_line_and_column() {
+    let dir = scratch("usage-spec");
+    // SPEC starts with an empty line: `seeds   = 2` is line 9, its value at column 11.
+    let bad = write(&dir.join("bad.toml"), &SPEC.replace("seeds   = 2", "seeds   = \"two\""));
+    let camp = dir.join("camp");
+    let want = format!("error: {bad}:9:11: campaign spec: `grid.seeds`: invalid type: string \"two\", expected u32");
+    for command in ["init", "run"] {
+        let (code, _, err) = meander(&[command, &bad, "--dir", camp.to_str().unwrap()]);
+        assert_eq!(code, 2, "{command}: {err}");
+        assert_eq!(err.trim(), want, "{command}");
+        assert!(!camp.exists(), "{command} created the campaign folder");
+    }
+    // A value that parses but is refused is placed at its value too (`time`, line 4).
+    let neg = write(&dir.join("neg.toml"), &SPEC.replace("time = 50", "time = -50"));
+    let (code, _, err) = meander(&["init", &neg, "--dir", camp.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert_eq!(err.trim(), format!("error: {neg}:4:8: campaign spec: `time`: must be a positive number"));
     let _ = std::fs::remove_dir_all(&dir);
 }

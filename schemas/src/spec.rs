@@ -7,18 +7,72 @@ use sim_core::seeds::{derive, stream};
 use sim_core::{Geometry, Params, Radius, Rule, Seeds, math};
 use std::fmt;
 
-/// A refused spec: which field and why.
+/// A refused spec: which field and why, and where in the text when that is known
+/// (what a binary puts before the message: `spec.toml:LINE:COLUMN: ...`).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("campaign spec: `{field}`: {reason}")]
 pub struct SpecError {
     pub field: String,
     pub reason: String,
+    pub location: Option<SpecLocation>,
 }
 
 impl SpecError {
     pub fn new(field: impl Into<String>, reason: impl Into<String>) -> SpecError {
-        SpecError { field: field.into(), reason: reason.into() }
+        SpecError { field: field.into(), reason: reason.into(), location: None }
     }
+}
+
+/// A place in a spec's text: line and column, both counted from 1, the column in
+/// characters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SpecLocation {
+    pub line: usize,
+    pub column: usize,
+}
+
+impl SpecLocation {
+    /// The place of byte `offset` of `text` (of the character it falls in).
+    pub fn of(text: &str, offset: usize) -> SpecLocation {
+        let mut at = offset.min(text.len());
+        while !text.is_char_boundary(at) {
+            at -= 1;
+        }
+        let before = &text[..at];
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        SpecLocation { line: before.matches('\n').count() + 1, column: before[line_start..].chars().count() + 1 }
+    }
+}
+
+impl fmt::Display for SpecLocation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}", self.line, self.column)
+    }
+}
+
+/// Where `field` (a dotted key path, as [`SpecError::field`] names it) is written in
+/// `text`: at its value, or for a table at its name; the deepest part of the path
+/// that is written when the rest is not (a default, say). None when not even the
+/// first part is.
+fn field_location(text: &str, field: &str) -> Option<SpecLocation> {
+    use toml::de::{DeTable, DeValue};
+    let doc = DeTable::parse(text).ok()?;
+    let mut table = doc.get_ref();
+    let mut found = None;
+    for key in field.split('.') {
+        let Some((k, v)) = table.iter().find(|(k, _)| k.get_ref().as_ref() == key) else { break };
+        match v.get_ref() {
+            DeValue::Table(t) => {
+                found = Some(k.span().start);
+                table = t;
+            }
+            _ => {
+                found = Some(v.span().start);
+                break;
+            }
+        }
+    }
+    found.map(|at| SpecLocation::of(text, at))
 }
 
 /// The largest campaign `meander init` accepts.
@@ -183,15 +237,22 @@ impl CampaignSpec {
         let spec: CampaignSpec = toml::from_str(text).map_err(|e| {
             let msg = e.message().to_string();
             let start = e.span().map(|s| s.start);
-            let field = match start {
-                // A missing field's span is its whole table: name the table, not the
-                // line the table starts on (the first line of the file, for the top).
-                Some(at) if msg.starts_with("missing field") => match text[at..].trim_start().strip_prefix('[') {
-                    Some(rest) => rest.split(']').next().unwrap_or("spec").trim().to_string(),
-                    None => "spec (top level)".into(),
-                },
-                Some(at) => locate(text, at),
-                None => "spec".into(),
+            let (field, location) = match start {
+                // A missing field's span is its whole table: name the table, and place
+                // it at the table's header; not at the line the table starts on (the
+                // first line of the file, for the top, which is not placed).
+                Some(at) if msg.starts_with("missing field") => {
+                    let header = text[at..].trim_start();
+                    match header.strip_prefix('[') {
+                        Some(rest) => (
+                            rest.split(']').next().unwrap_or("spec").trim().to_string(),
+                            Some(SpecLocation::of(text, text.len() - header.len())),
+                        ),
+                        None => ("spec (top level)".into(), None),
+                    }
+                }
+                Some(at) => (locate(text, at), Some(SpecLocation::of(text, at))),
+                None => ("spec".into(), None),
             };
             // serde's words for an untagged enum that matched no form say nothing useful.
             let msg = if msg.contains("untagged enum DensityAxis") {
@@ -203,9 +264,9 @@ impl CampaignSpec {
             } else {
                 msg
             };
-            SpecError::new(field, msg)
+            SpecError { location, ..SpecError::new(field, msg) }
         })?;
-        spec.validate()?;
+        spec.validate().map_err(|e| SpecError { location: field_location(text, &e.field), ..e })?;
         Ok(spec)
     }
 
@@ -324,10 +385,11 @@ impl CampaignSpec {
         }
         for p in self.points() {
             self.params(p).validate().map_err(|e| {
+                // The spec's key: the flag's name with `_` (delta_max_frac).
                 let field = match e.name {
-                    "density" => "grid.density",
-                    "radius" => "grid.radius",
-                    other => other,
+                    "density" => "grid.density".to_string(),
+                    "radius" => "grid.radius".to_string(),
+                    other => other.replace('-', "_"),
                 };
                 SpecError::new(field, format!("{p}: {} ({})", e.reason, e.value))
             })?;
@@ -645,6 +707,26 @@ checkpoint_every = "500ms"
         let twin = format!("[{}, {}]", many.join(", "), 0.01 + 12_345.0 * 1e-5);
         let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", &twin));
         assert!(e.reason.contains("twice"), "{e}");
+    }
+
+    #[test]
+    fn refusals_say_where_they_are_written() {
+        let at = |text: &str| err(text).location.map(|l| (l.line, l.column));
+        // FIG3 starts with an empty line: `time` is on line 4, `seeds` on line 9.
+        assert_eq!(at(&FIG3.replace("seeds   = 4", "seeds   = \"four\"")), Some((9, 11)));
+        assert_eq!(at(&FIG3.replace("time = 1e3", "time = -1")), Some((4, 8)));
+        assert_eq!(at(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.02, -0.04]")), Some((7, 11)));
+        assert_eq!(at(&FIG3.replace("\"500ms\"", "\"5 parsecs\"")), Some((12, 20)));
+        assert_eq!(at(&FIG3.replace("[run]", "[run]\nlease_timeout = \"30s\"")), Some((11, 1)));
+        let e = err(&FIG3.replace("box = \"infinite\"", "delta_max_frac = 1.0"));
+        assert_eq!((e.field.as_str(), e.location.map(|l| l.to_string())), ("delta_max_frac", Some("5:18".into())));
+        // A missing field is placed at its table's header; one of the top level nowhere.
+        assert_eq!(at(&FIG3.replace("seeds   = 4\n", "")), Some((6, 1)));
+        assert_eq!(at(&FIG3.replace("rule = \"wall-follow\"\n", "")), None);
+        // Columns count characters, not bytes.
+        assert_eq!(SpecLocation::of("\u{e9}=1\nxy", 3), SpecLocation { line: 1, column: 3 });
+        assert_eq!(SpecLocation::of("\u{e9}=1\nxy", 1), SpecLocation { line: 1, column: 1 });
+        assert_eq!(SpecLocation::of("\u{e9}=1\nxy", 6), SpecLocation { line: 2, column: 2 });
     }
 
     #[test]

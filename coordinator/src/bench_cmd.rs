@@ -30,7 +30,8 @@ pub struct BenchArgs {
 struct Row {
     rule: &'static str,
     density: f64,
-    radius: String,
+    /// A number, or "inf" (as `meander simulate`'s params).
+    radius: Radius,
     events: u64,
     simulated_time: f64,
     seconds: f64,
@@ -122,7 +123,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         rows.push(Row {
             rule: rule.name(),
             density,
-            radius: radius.to_string(),
+            radius,
             events: single.events,
             simulated_time: single.simulated,
             seconds: single.seconds,
@@ -167,7 +168,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "{:<12} {:>6} {:>4} {:>9} {:>10.3e} {:>7.2} {:>10.3e} {:>7} {:>9} {:>9} {:>9} {:>8} ({} cores)",
             r.rule,
             r.density,
-            r.radius,
+            r.radius.to_string(),
             r.events,
             r.simulated_time,
             r.seconds,

@@ -207,19 +207,19 @@ fn bench_measures_the_four_configurations_and_names_the_build() {
     let (code, out, err) = meander(&["bench", "--events", "40000", "--tracers", "4", "--time", "1e5", "--json"]);
     assert_eq!(code, 0, "{err}");
     let rows: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
-    let configs: Vec<(String, f64, String)> = rows
+    // The radius as `meander simulate`'s params give it: a number, or "inf" (it was
+    // a string, "1", for every radius).
+    let configs: Vec<(String, f64, serde_json::Value)> = rows
         .iter()
-        .map(|r| {
-            (r["rule"].as_str().unwrap().into(), r["density"].as_f64().unwrap(), r["radius"].as_str().unwrap().into())
-        })
+        .map(|r| (r["rule"].as_str().unwrap().into(), r["density"].as_f64().unwrap(), r["radius"].clone()))
         .collect();
     let want = [
-        ("wall-follow", 0.3, "1"),
-        ("wall-follow", 0.16, "0.5"),
-        ("wall-follow", 0.05, "2"),
-        ("specular", 0.005, "inf"),
+        ("wall-follow", 0.3, serde_json::json!(1.0)),
+        ("wall-follow", 0.16, serde_json::json!(0.5)),
+        ("wall-follow", 0.05, serde_json::json!(2.0)),
+        ("specular", 0.005, serde_json::json!("inf")),
     ];
-    assert_eq!(configs, want.map(|(a, b, c)| (a.to_string(), b, c.to_string())));
+    assert_eq!(configs, want.map(|(a, b, c)| (a.to_string(), b, c)));
     let build = if cfg!(all(target_feature = "avx2", not(target_feature = "avx512f"))) {
         "x86-64-v3"
     } else if cfg!(all(target_arch = "x86_64", not(target_feature = "sse4.2"))) {

@@ -178,8 +178,20 @@ fn main() -> ExitCode {
     let mut cmd = command_line();
     cmd.build();
     let args = join_hyphen_numbers(&cmd, std::env::args_os().collect());
-    let cli = match cmd.try_get_matches_from_mut(args).and_then(|m| Cli::from_arg_matches(&m)) {
-        Ok(cli) => cli,
+    let matches = cmd.try_get_matches_from_mut(args);
+    let cli = match matches.and_then(|m| Ok((Cli::from_arg_matches(&m)?, m))) {
+        Ok((mut cli, m)) => {
+            // Whether --delta-max-frac was written out (its default is a value too).
+            let given = |id| {
+                m.subcommand().is_some_and(|(_, s)| s.value_source(id) == Some(clap::parser::ValueSource::CommandLine))
+            };
+            match &mut cli.command {
+                Command::Simulate(a) => a.delta_max_frac_given = given("delta_max_frac"),
+                Command::Trajectory(a) => a.delta_max_frac_given = given("delta_max_frac"),
+                _ => {}
+            }
+            cli
+        }
         Err(e) => {
             use clap::error::ErrorKind;
             if matches!(

@@ -37,6 +37,9 @@ pub struct SimulateArgs {
     /// Exit-angle range Dmax as a fraction of pi/2 (must be < 1).
     #[arg(long, default_value_t = DEFAULT_DELTA_MAX_FRAC, allow_negative_numbers = true)]
     pub delta_max_frac: f64,
+    /// Whether `--delta-max-frac` was given on the command line (set by `main`).
+    #[arg(skip)]
+    pub delta_max_frac_given: bool,
     /// MSD lags per decade.
     #[arg(long, default_value_t = 10)]
     pub lags_per_decade: u32,
@@ -115,6 +118,16 @@ fn memory_budget() -> f64 {
     total_kb.map_or(8e9, |kb| 0.5 * kb * 1024.0)
 }
 
+/// Says that `--delta-max-frac`, when given, has no effect with the specular rule
+/// (whatever its value: the default written out too).
+pub fn warn_if_ignored(command: &str, rule: Rule, delta_max_frac_given: bool) {
+    if rule == Rule::Specular && delta_max_frac_given {
+        eprintln!(
+            "meander {command}: warning: --delta-max-frac has no effect with --rule specular (it is wall-follow's)"
+        );
+    }
+}
+
 /// Builds the rayon pool `--threads` asks for.
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
@@ -137,11 +150,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     }
     let params = args.params();
     params.validate().map_err(refused)?;
-    if params.rule == Rule::Specular && args.delta_max_frac != DEFAULT_DELTA_MAX_FRAC {
-        eprintln!(
-            "meander simulate: warning: --delta-max-frac has no effect with --rule specular (it is wall-follow's)"
-        );
-    }
+    warn_if_ignored("simulate", params.rule, args.delta_max_frac_given);
     // Every tracer's result stays in memory until the ensemble is combined, and its
     // size grows with the lags (--lags-per-decade, --time): refused before the run
     // rather than swapping or killed by the OOM killer after it.

@@ -51,9 +51,12 @@ pub struct TrajectoryArgs {
     /// "infinite" or the side L of a periodic box (the path is drawn unwrapped).
     #[arg(long = "box", default_value = "infinite", value_parser = |s: &str| Geometry::parse(s).map_err(|e| e.reason))]
     pub geometry: Geometry,
-    /// Exit-angle range Dmax as a fraction of pi/2.
-    #[arg(long, default_value_t = 0.9)]
+    /// Exit-angle range Dmax as a fraction of pi/2 (must be < 1).
+    #[arg(long, default_value_t = sim_core::params::DEFAULT_DELTA_MAX_FRAC)]
     pub delta_max_frac: f64,
+    /// Whether `--delta-max-frac` was given on the command line (set by `main`).
+    #[arg(skip)]
+    pub delta_max_frac_given: bool,
     /// Most points of the drawn path.
     #[arg(long, default_value_t = 20_000)]
     pub max_points: usize,
@@ -240,6 +243,7 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
         lags_per_decade: 10,
     };
     params.validate().map_err(refused)?;
+    crate::simulate_cmd::warn_if_ignored("trajectory", params.rule, args.delta_max_frac_given);
     let seeds = simulation_seeds(args.seed, args.tracer);
     let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
     // Valid parameters leave one refusal: no void to start in (lower the density).

@@ -157,6 +157,41 @@ fn a_negative_value_is_refused_by_its_own_flag() {
 }
 
 #[test]
+fn delta_max_frac_given_with_the_specular_rule_is_warned_about() {
+    // Given explicitly, even at its default value (the warning compared the value
+    // with 0.9, so `--delta-max-frac 0.9` was silent); not when left out, nor with
+    // wall-follow, whose flag it is.
+    let warning = "warning: --delta-max-frac has no effect with --rule specular";
+    let line = |rule: &str, extra: &[&str]| {
+        let mut args = vec!["simulate", "--rule", rule, "--density", "0.1", "--radius", "2", "--time", "50"];
+        args.extend(["--tracers", "1", "--seed", "3"]);
+        args.extend(extra);
+        meander(&args)
+    };
+    for value in ["0.9", "0.5"] {
+        let (code, _, err) = line("specular", &["--delta-max-frac", value]);
+        assert_eq!(code, 0, "{err}");
+        assert_eq!(err.matches(warning).count(), 1, "--delta-max-frac {value}: {err}");
+        let (code, _, err) = line("specular", &[&format!("--delta-max-frac={value}")]);
+        assert_eq!((code, err.matches(warning).count()), (0, 1), "--delta-max-frac={value}: {err}");
+    }
+    let (code, _, err) = line("specular", &[]);
+    assert_eq!((code, err.as_str()), (0, ""));
+    let (code, _, err) = line("wall-follow", &["--delta-max-frac", "0.9"]);
+    assert_eq!((code, err.as_str()), (0, ""));
+    // `meander trajectory` takes the flag too, and says the same.
+    let svg = std::env::temp_dir().join(format!("meander-specular-warning-{}.svg", std::process::id()));
+    let line = format!(
+        "trajectory --rule specular --density 0.1 --radius 2 --time 50 --seed 3 --delta-max-frac 0.9 --out {}",
+        svg.display()
+    );
+    let (code, _, err) = meander(&line.split(' ').collect::<Vec<_>>());
+    let _ = std::fs::remove_file(&svg);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("meander trajectory: warning: --delta-max-frac has no effect"), "{err}");
+}
+
+#[test]
 fn impossible_input_is_refused_in_one_line() {
     let cases: &[(&str, &str, &str)] = &[
         ("--density", "-0.1", "density"),

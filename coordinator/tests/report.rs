@@ -398,6 +398,13 @@ fn report_of_an_unfinished_campaign_says_so_and_marks_partial_data() {
     let csv = std::fs::read_to_string(out.join("points.csv")).unwrap();
     assert!(csv.contains("\"no results yet (0 tasks done)\""), "{csv}");
     assert!(!csv.contains("need at least"), "{csv}");
+    // tasks.csv says, in its last column, whether each row's point is complete: not
+    // the partial one; not known for the other (a results file does not say how many
+    // tasks a point has).
+    let tasks_csv = std::fs::read_to_string(out.join("tasks.csv")).unwrap();
+    let complete: Vec<(&str, &str)> =
+        tasks_csv.lines().map(|l| (l.split(',').next().unwrap(), l.rsplit(',').next().unwrap())).collect();
+    assert_eq!(complete, [("density", "point_complete"), ("0.2", ""), ("0.2", ""), ("0.3", "false")], "{tasks_csv}");
     // The partial curve is drawn, and labelled so.
     let msd = svg_texts(&out.join("fig5_msd_R1.svg"));
     assert!(msd.iter().any(|t| t.3 == "n* = 0.3 (partial)"), "{msd:?}");
@@ -450,6 +457,39 @@ fn report_of_a_campaign_folder_counts_its_tasks() {
     let csv = std::fs::read_to_string(out.join("points.csv")).unwrap();
     assert!(csv.lines().nth(1).unwrap().starts_with("0.2,1,1.2279"), "{csv}");
     assert!(csv.contains(",0,3,false,0,"), "tasks_done, tasks_total, partial, tracers: {csv}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tasks_csv_says_whether_each_rows_grid_point_is_complete() {
+    // A finished campaign, then extended by a second seed: each point has its first
+    // task done and its second queued, so its rows (the finished tasks') are final
+    // but the point is not complete. No task is partial, so nothing else says so.
+    let dir = tmp_dir("report-tasks-complete");
+    let spec = |seeds: u32| {
+        format!(
+            "name = 'complete'\nrule = 'wall-follow'\ntime = 200\nbox = 'infinite'\n[grid]\ndensity = [0.2, 0.3]\n\
+             radius = [1.0]\nseeds = {seeds}\n[run]\ntracers_per_task = 1\ncheckpoint_every = '1s'\n"
+        )
+    };
+    let (one, two) = (dir.join("one.toml"), dir.join("two.toml"));
+    std::fs::write(&one, spec(1)).unwrap();
+    std::fs::write(&two, spec(2)).unwrap();
+    let camp = dir.join("camp");
+    run_ok(meander().arg("run").arg(&one).args(["--workers", "1", "--dir"]).arg(&camp));
+    let last_column = |out: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(out.join("tasks.csv")).unwrap();
+        text.lines().map(|l| l.rsplit(',').next().unwrap().to_string()).collect()
+    };
+    let out = dir.join("finished");
+    run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
+    assert_eq!(last_column(&out), ["point_complete", "true", "true"]);
+    run_ok(meander().args(["init"]).arg(&two).arg("--dir").arg(&camp).arg("--extend"));
+    let out = dir.join("extended");
+    run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
+    assert_eq!(last_column(&out), ["point_complete", "false", "false"]);
+    let points = std::fs::read_to_string(out.join("points.csv")).unwrap();
+    assert_eq!(points.matches(",1,2,false,").count(), 2, "tasks_done, tasks_total, partial: {points}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -138,6 +138,16 @@ impl PointReport {
     pub fn no_data(&self) -> bool {
         self.msd.is_empty()
     }
+    /// Whether every task of the point is done: None when that is not known (from a
+    /// results file, which does not say how many tasks a point has, for a point whose
+    /// data are all from finished tasks).
+    pub fn complete(&self) -> Option<bool> {
+        match self.tasks_total {
+            Some(n) => Some(self.tasks_done >= n && !self.partial),
+            None if self.partial => Some(false),
+            None => None,
+        }
+    }
     /// "k of n tasks done" (or "k tasks done" when the total is not known).
     pub fn tasks_text(&self) -> String {
         match self.tasks_total {

@@ -273,11 +273,14 @@ pub fn curves_csv(points: &[PointReport]) -> String {
     s
 }
 
-/// The per-task classification.
+/// The per-task classification; `point_complete` (the last column) says whether
+/// every task of the row's grid point is done (`false`: the point's rows may change,
+/// and more may come; empty when not known).
 pub fn tasks_csv(points: &[PointReport]) -> String {
-    let mut s = String::from("density,radius,task_id,mobility,final_growth,final_growth_err,note\n");
+    let mut s = String::from("density,radius,task_id,mobility,final_growth,final_growth_err,note,point_complete\n");
     for p in points {
         let Some(sub) = &p.subsets else { continue };
+        let complete = p.complete().map_or(String::new(), |c| c.to_string());
         for t in &sub.tasks {
             let (m, g, e, note) = match &t.class {
                 analyse::Outcome::Ok(c) => (
@@ -294,7 +297,7 @@ pub fn tasks_csv(points: &[PointReport]) -> String {
             };
             let _ = writeln!(
                 s,
-                "{},{},{},{m},{g},{e},{}",
+                "{},{},{},{m},{g},{e},{},{complete}",
                 p.density,
                 figures::radius_label(p.radius),
                 t.task_id,

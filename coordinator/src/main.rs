@@ -64,7 +64,14 @@ enum Command {
     Report(report::ReportArgs),
     /// Draw the obstacles and the path of one swimmer (as the paper's Fig. 2).
     Trajectory(trajectory_cmd::TrajectoryArgs),
-    /// Static percolation of the discs: n*_c and the meandering line n*_m(R).
+    /// Static percolation of the discs: the threshold n*_c and the meandering line n*_m(R).
+    ///
+    /// n*_c is the density of the obstacle discs (radius 1, centres uniform: discs per
+    /// unit area) above which the void between them no longer percolates; in two
+    /// dimensions that is where the discs themselves start to. It is extrapolated from
+    /// the wrapping of disc clusters in periodic boxes of several sides L. The halo
+    /// argument turns it into the meandering line n*_m(R) = n*_c / (1 + R)^2: below it
+    /// a swimmer on circles of radius R only orbits finite clusters of discs.
     Percolation(percolation_cmd::PercolationArgs),
 }
 

@@ -20,22 +20,27 @@ use std::time::Instant;
 
 #[derive(Args, Debug, Clone)]
 pub struct PercolationArgs {
-    /// Box sides L (at least 3; default 16,32,64,128).
+    /// Sides L of the periodic square boxes, in disc radii, comma-separated: at least
+    /// 3 different ones, each from 6 to 1e4 (memory grows as L^2) [default:
+    /// 16,32,64,128].
     #[arg(long, value_delimiter = ',')]
     pub sizes: Option<Vec<f64>>,
-    /// Samples per size (default 4000).
+    /// Samples (independent disc configurations) per box side, at least 2 [default:
+    /// 4000].
     #[arg(long)]
     pub samples: Option<usize>,
-    /// Master seed.
+    /// Master seed: sample k of side L has its own seed, derived from (seed, L, k).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Orbit radii for the meandering line n*_m(R).
+    /// Orbit radii R, in disc radii, comma-separated, at which to give the meandering
+    /// line n*_m(R) = n*_c / (1 + R)^2.
     #[arg(long, value_delimiter = ',', default_value = "0.5,2")]
     pub radii: Vec<f64>,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Wrapping criterion: horizontal (default) or either.
+    /// What makes a sample critical, as discs are added: its first cluster that wraps
+    /// around the box along x (horizontal), or along x or y (either).
     #[arg(long, default_value = "horizontal", value_parser = ["horizontal", "either"])]
     pub wrapping: String,
     /// Output format.
@@ -123,31 +128,106 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         outln!("{}", serde_json::to_string(&out)?);
         return Ok(());
     }
+    print_table(&cfg, &res, &line, wall)
+}
+
+/// Decimal places that give `err` two significant digits (after rounding, so 0.0996
+/// gives 2: 0.10); 4 for an error that is zero or not finite.
+fn decimals(err: f64) -> usize {
+    if !(err.is_finite() && err > 0.0) {
+        return 4;
+    }
+    let sci = format!("{err:.1e}");
+    let exponent: i64 = sci.split_once('e').and_then(|(_, e)| e.parse().ok()).unwrap_or(0);
+    usize::try_from(1 - exponent).unwrap_or(0)
+}
+
+/// `x ± err`, the error to two significant digits and the value to the same place.
+fn pm(x: f64, err: f64) -> String {
+    let d = decimals(err);
+    format!("{x:.d$} ± {err:.d$}")
+}
+
+/// The table: per box side, the threshold estimates and the spread of the samples'
+/// critical densities; the extrapolated n*_c, its fit, and the meandering line. Every
+/// value is given to the place of its error's second significant digit.
+fn print_table(
+    cfg: &PercolationConfig,
+    res: &percolation::PercolationResult,
+    line: &[percolation::MeanderPoint],
+    wall: f64,
+) -> Result<()> {
+    let (criterion, axes) = match res.wrapping {
+        Wrapping::Horizontal => ("horizontal", "along x"),
+        Wrapping::Either => ("either", "along x or y"),
+    };
     outln!(
-        "meander percolation: {} samples per size, seed {}, wrapping {:?}, {:.1} s",
+        "meander percolation: overlapping discs of radius 1 in periodic square boxes of side L (in disc radii); \
+         {} samples per side, seed {}; {wall:.1} s",
         cfg.samples,
-        cfg.seed,
-        res.wrapping,
-        wall
+        cfg.seed
     );
-    outln!("{:>8}  {:>10} {:>9}  {:>10}  {:>8}", "L", "n_L", "± err", "median", "width");
+    outln!(
+        "a sample's critical density: discs per unit area when its first cluster wraps around the box {axes} \
+         (--wrapping {criterion})"
+    );
+    outln!();
+    outln!("{:>8}  {:>21}  {:>9}  {:>8}", "L", "n*_L", "median", "width");
     for s in &res.sizes {
-        outln!("{:>8}  {:>10.6} {:>9.6}  {:>10.6}  {:>8.5}", s.l, s.n_l, s.n_l_err, s.n_median, s.width);
+        let d = decimals(s.n_l_err);
+        outln!(
+            "{:>8}  {:>21}  {:>9.d$}  {:>8.w$}",
+            s.l,
+            pm(s.n_l, s.n_l_err),
+            s.n_median,
+            s.width,
+            w = decimals(s.width)
+        );
     }
     outln!(
-        "n*_c = {:.6} ± {:.6}  (eta_c = {:.6} ± {:.6}; reference {N_C_REFERENCE})  fit n_L = n_c + a L^(-1/nu), nu = {:.4}: a = {:.4} ± {:.4}, chi2 = {:.2} / {}",
-        res.n_c,
-        res.n_c_err,
-        res.eta_c,
-        res.eta_c_err,
-        res.nu,
-        res.amplitude,
-        res.amplitude_err,
+        "n*_L: where the probability R_L(n*) that the discs wrap is {:.4}, its universal value at n*_c on a square \
+         torus (Newman & Ziff), with its standard error; median: where half the samples have wrapped; width: the \
+         standard deviation of the samples' critical densities",
+        res.wrapping.universal_value()
+    );
+    outln!();
+    let birge = (res.chi2 / res.dof as f64).sqrt();
+    let scaled = if birge > 1.0 { format!(" (errors scaled by sqrt(chi2/dof) = {birge:.2})") } else { String::new() };
+    outln!(
+        "n*_c = {} discs per unit area (eta_c = pi n*_c = {}): fit n*_L = n*_c + a L^(-1/nu) with nu = 4/3 (2D \
+         percolation), a = {}, chi2 = {:.2} for {} dof{scaled}",
+        pm(res.n_c, res.n_c_err),
+        pm(res.eta_c, res.eta_c_err),
+        pm(res.amplitude, res.amplitude_err),
         res.chi2,
         res.dof
     );
-    for m in &line {
-        outln!("n*_m(R = {}) = {:.6} ± {:.6}", m.r, m.n_m, m.n_m_err);
+    if res.n_c_err > 0.0 {
+        outln!(
+            "reference n*_c = {N_C_REFERENCE} (Mertens & Moore 2012): {:+.1} standard errors away",
+            (res.n_c - N_C_REFERENCE) / res.n_c_err
+        );
+    }
+    outln!("meandering line n*_m(R) = n*_c / (1 + R)^2, R in disc radii:");
+    for m in line {
+        outln!("  R = {}: n*_m = {}", m.r, pm(m.n_m, m.n_m_err));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_are_given_to_their_errors_second_significant_digit() {
+        assert_eq!(pm(0.355381, 0.004853), "0.3554 ± 0.0049");
+        assert_eq!(pm(1.116463, 0.015246), "1.116 ± 0.015");
+        assert_eq!(pm(0.0394868, 0.000539), "0.03949 ± 0.00054");
+        // Rounding that carries into a new digit keeps two.
+        assert_eq!(pm(0.36, 0.0996), "0.36 ± 0.10");
+        assert_eq!(pm(123.4, 5.6), "123.4 ± 5.6");
+        assert_eq!(pm(1234.0, 56.0), "1234 ± 56");
+        assert_eq!(pm(0.3, 0.0), "0.3000 ± 0.0000");
+    }
 }

@@ -697,6 +697,45 @@ fn percolation_small_run_is_sane_and_has_the_schema() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("at least 3"));
 }
 
+#[test]
+fn percolation_table_gives_units_and_each_value_to_its_errors_digits() {
+    let out = run_ok(meander().args(["percolation", "--sizes", "8,12,16", "--samples", "300", "--seed", "5"]));
+    let table = String::from_utf8_lossy(&out.stdout);
+    let json = percolation_json(&["--sizes", "8,12,16", "--samples", "300", "--seed", "5"]);
+    // The criterion in the flag's words (it was Rust's `Horizontal`), the units.
+    assert!(table.contains("(--wrapping horizontal)") && !table.contains("Horizontal"), "{table}");
+    assert!(table.contains("side L (in disc radii)") && table.contains("discs per unit area"), "{table}");
+    // `x ± e`: e with two significant digits, x to the same place, and the same
+    // numbers as the JSON's, rounded.
+    let pairs: Vec<(String, String)> = table
+        .split(" ± ")
+        .collect::<Vec<_>>()
+        .windows(2)
+        .map(|w| {
+            let x = w[0].rsplit([' ', '(']).next().unwrap().to_string();
+            let e = w[1].split([' ', ')', ',', '\n']).next().unwrap().to_string();
+            (x, e)
+        })
+        .collect();
+    assert!(pairs.len() >= 3 + 3 + 2, "a value ± error per size, n*_c, eta_c, a, and each n*_m: {pairs:?}");
+    for (x, e) in &pairs {
+        let places = |s: &str| s.split_once('.').map_or(0, |(_, f)| f.len());
+        assert_eq!(places(x), places(e), "{x} ± {e}: not to the same place");
+        let digits = e.replace('.', "").trim_start_matches('0').len();
+        assert_eq!(digits, 2, "{e}: not two significant digits");
+    }
+    let n_c = format!("n*_c = {}", pairs.iter().map(|(x, e)| format!("{x} ± {e}")).nth(3).unwrap());
+    let (x, e) = (json["n_c"].as_f64().unwrap(), json["n_c_err"].as_f64().unwrap());
+    let d = pairs[3].1.split_once('.').map_or(0, |(_, f)| f.len());
+    assert_eq!(n_c, format!("n*_c = {x:.d$} ± {e:.d$}"), "{table}");
+    // The help says what the numbers are, and in which units.
+    let help = run_ok(meander().args(["percolation", "--help"]));
+    let help = String::from_utf8_lossy(&help.stdout);
+    for said in ["in disc radii", "discs per", "unit area", "(horizontal)", "wraps around the box"] {
+        assert!(help.contains(said), "--help does not say {said:?}:\n{help}");
+    }
+}
+
 /// The acceptance check: the defaults give n*_c within 1% of 0.359081 (on 2
 /// cores in release mode this takes about 10-15 s, so it is not ignored).
 #[test]

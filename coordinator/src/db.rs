@@ -199,11 +199,6 @@ fn sqlite_reason(e: &sqlx::Error) -> String {
 #[error("{0}")]
 struct NotACampaign(String);
 
-/// Whether `e` is (or was caused by) a campaign.db that cannot be used at all.
-pub fn is_not_a_campaign(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| c.is::<NotACampaign>())
-}
-
 fn not_a_campaign(path: &Path, why: &str) -> anyhow::Error {
     let dir = path.parent().map(|p| p.display().to_string()).unwrap_or_default();
     NotACampaign(format!(

@@ -267,11 +267,19 @@ mod tests {
             joined("slurm submit --jobs -2 -- --comment -inf"),
             ["meander", "slurm", "submit", "--jobs=-2", "--", "--comment", "-inf"]
         );
-        // A value that reads like a subcommand is a value.
-        assert_eq!(
-            joined("run spec.toml --dir run --workers -1"),
-            ["meander", "run", "spec.toml", "--dir", "run", "--workers=-1"]
+        // A value that reads like a subcommand is a value. No command of meander has
+        // both subcommands and a flag with a value, so a made-up one shows it: read
+        // as the subcommand, `run` would leave `--n -inf` unjoined (run has no --n).
+        let mut made_up = clap::Command::new("m").subcommand(
+            clap::Command::new("outer")
+                .arg(clap::Arg::new("dir").long("dir"))
+                .arg(clap::Arg::new("n").long("n"))
+                .subcommand(clap::Command::new("run")),
         );
+        made_up.build();
+        let args = "m outer --dir run --n -inf".split(' ').map(Into::into).collect();
+        let out: Vec<_> = join_hyphen_numbers(&made_up, args).into_iter().map(|a| a.into_string().unwrap()).collect();
+        assert_eq!(out, ["m", "outer", "--dir", "run", "--n=-inf"]);
         assert!(is_hyphen_number("-NaN") && is_hyphen_number("-5s") && is_hyphen_number("-.5"));
         assert!(!is_hyphen_number("-h") && !is_hyphen_number("--inf") && !is_hyphen_number("inf"));
     }

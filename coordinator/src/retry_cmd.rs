@@ -8,7 +8,6 @@
 use crate::db;
 use crate::folder;
 use crate::output::outln;
-use crate::refusal::refuse;
 use anyhow::Result;
 use sqlx::Connection;
 use std::path::PathBuf;
@@ -21,10 +20,8 @@ pub struct RetryArgs {
 }
 
 pub fn run(a: RetryArgs) -> Result<()> {
+    db::require_campaign(&a.dir)?;
     let db_path = a.dir.join(db::DB_FILE);
-    if !db_path.exists() {
-        refuse!("{} is not a campaign folder (no {})", a.dir.display(), db::DB_FILE);
-    }
     let _lock =
         folder::lock_advising(&a.dir, "stop it first (SIGTERM; its workers keep their checkpoints), then retry")?;
     let rt = crate::access::runtime()?;

@@ -539,8 +539,10 @@ pub fn run(a: RunArgs) -> Result<()> {
             );
             eprintln!("results are in {} (campaign.db); print them with:", dir.display());
             eprintln!("  {results}");
+            // A campaign whose tasks failed for good is not done: exit status 1, so
+            // that a script running it can tell (README, "Exit status").
             if final_counts.failed > 0 {
-                eprintln!(
+                bail!(
                     "{} task(s) failed: see meander status --dir {}; meander retry --dir {} queues them again",
                     final_counts.failed,
                     dir.display(),

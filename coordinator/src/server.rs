@@ -512,15 +512,8 @@ pub fn run(a: ServeArgs) -> Result<()> {
 
 async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result<()> {
     let dir = a.dir;
+    db::require_campaign(&dir)?;
     let db_path = dir.join(db::DB_FILE);
-    if !db_path.exists() {
-        refuse!(
-            "{} is not a campaign folder (no {}): run `meander init SPEC --dir {}` first",
-            dir.display(),
-            db::DB_FILE,
-            dir.display()
-        );
-    }
     // Registered first, so that `meander run`'s death during the start-up is a
     // drain (of nothing yet) and not the signal's default action.
     let mut usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())

@@ -371,9 +371,16 @@ fn coordinator_for_workers(
     })
 }
 
+/// Why `slurm submit` would queue no worker jobs although the campaign could be read:
+/// what a dry run warns of instead of refusing.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct WouldRefuse(String);
+
 /// Before `slurm submit` queues worker jobs: refuses when they would have nothing to
 /// do (no task queued or running) or no coordinator to work for (they would retry a
-/// URL nobody answers and fail, their allocations spent), saying what to run.
+/// URL nobody answers and fail, their allocations spent), saying what to run
+/// ([`WouldRefuse`]); any other error is the campaign's that could not be read.
 fn check_work_and_coordinator(dir: &Path, slurm: &dyn SlurmCommands) -> Result<()> {
     let access = CampaignAccess::for_folder(dir)?;
     let serving = matches!(access, CampaignAccess::Coordinator(_));
@@ -385,12 +392,12 @@ fn check_work_and_coordinator(dir: &Path, slurm: &dyn SlurmCommands) -> Result<(
         } else {
             String::new()
         };
-        bail!(
+        return Err(WouldRefuse(format!(
             "no task of this campaign is queued or running ({} done, {} failed): worker jobs would have nothing to \
              do, so none was submitted{retry}",
-            tasks.done,
-            tasks.failed
-        );
+            tasks.done, tasks.failed
+        ))
+        .into());
     }
     let why = match coordinator_for_workers(dir, serving, &recorded, slurm) {
         Ok(None) => return Ok(()),
@@ -408,12 +415,13 @@ fn check_work_and_coordinator(dir: &Path, slurm: &dyn SlurmCommands) -> Result<(
         }
         Err(why) => why,
     };
-    bail!(
+    Err(WouldRefuse(format!(
         "{why}: worker jobs would find no coordinator and fail. Start one first, `meander slurm coordinator --dir \
          {d} --time ...` (workers submitted while it is queued wait for it) or `meander serve --dir {d} --bind \
          0.0.0.0:PORT` where daemons may run, then submit; nothing was submitted",
         d = dir.display()
-    )
+    ))
+    .into())
 }
 
 /// The most worker jobs one `meander slurm submit` asks for (autoscale never asks
@@ -445,22 +453,23 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
             bail!(msg);
         }
     }
-    match check_work_and_coordinator(&dir, slurm) {
-        Ok(()) => {}
-        // A dry run shows the script a submission would queue, and what would stop
-        // it; a database that cannot be read stops it too.
-        Err(e) if a.dry_run && !db::is_not_a_campaign(&e) => {
-            eprintln!("meander slurm: warning: {e:#} (the script follows all the same: this is a dry run)")
-        }
-        Err(e) => return Err(e),
-    }
     let spec = worker_spec(&a.job, &dir, worker, a.jobs);
     let max = max_array_size(slurm, a.dry_run)?;
     let ranges = split_array(a.jobs, max)?;
+    // Rendered first: a bad option is refused as given before the campaign is asked.
     let scripts: Vec<(u64, String)> = ranges
         .iter()
         .map(|&r| Ok((r.1 - r.0 + 1, render_worker_script(&spec, r).map_err(refused)?)))
         .collect::<Result<_>>()?;
+    match check_work_and_coordinator(&dir, slurm) {
+        Ok(()) => {}
+        // A dry run shows the script a submission would queue, and what would stop
+        // it; a campaign that cannot be read stops it as it would a submission.
+        Err(e) if a.dry_run && e.is::<WouldRefuse>() => {
+            eprintln!("meander slurm: warning: {e:#} (the script follows all the same: this is a dry run)")
+        }
+        Err(e) => return Err(e),
+    }
     if a.dry_run {
         for (i, (n, script)) in scripts.iter().enumerate() {
             if scripts.len() > 1 {
@@ -1190,6 +1199,14 @@ mod tests {
         assert!(e.contains("no campaign in") && e.contains("meander init"), "{e}");
 
         let dir = campaign("errors");
+        // An option that cannot go into a script is refused as given (status 2)
+        // before the campaign is asked whether workers would find a coordinator.
+        let mut bad_option = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: false };
+        bad_option.job.signal_lead = 600;
+        let e = submit(&bad_option, &fake, &mut Vec::new()).expect_err("bad option");
+        assert!(format!("{e:#}").contains("not shorter than the time limit"), "{e:#}");
+        assert_eq!(crate::refusal::exit_status(&e), crate::refusal::USAGE);
+
         let args = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: false };
         let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("no url"));
         assert!(e.contains("coordinator.url is missing") && e.contains("meander serve --dir"), "{e}");

@@ -12,7 +12,7 @@
 //! swimmer touched first).
 
 use crate::refusal::{refuse, refused};
-use crate::report::plot::{Drawing, Page, err, render_to, thick_line_pieces};
+use crate::report::plot::{Drawing, Page, check_figure_path, err, render_to, thick_line_pieces};
 use anyhow::Result;
 use clap::Args;
 use plotters::coord::Shift;
@@ -229,9 +229,7 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
         refuse!("--size {}: must be between 64 and 8192 pixels", args.size);
     }
     // Checked before the path is simulated, not once it is to be drawn.
-    if !matches!(args.out.extension().and_then(|e| e.to_str()), Some("svg" | "png")) {
-        refuse!("--out {}: the file name must end in .svg or .png", args.out.display());
-    }
+    check_figure_path(Some("--out"), &args.out)?;
     let params = Params {
         rule: args.rule,
         density: args.density,

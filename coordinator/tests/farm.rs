@@ -119,7 +119,7 @@ fn an_empty_damaged_or_foreign_database_is_refused_with_advice_and_left_alone() 
             vec!["slurm", "coordinator", "--dir", c, "--time", "10", "--dry-run"],
         ] {
             let (code, _, err) = meander(&args);
-            assert_ne!(code, 0, "{args:?} accepted it");
+            assert_eq!(code, 1, "{args:?} accepted it, or called it a usage error: {err}");
             assert!(err.contains("not a usable campaign database") && err.contains(why), "{args:?}: {err}");
             assert!(err.contains("backup") && err.contains("move it aside"), "{args:?}: {err}");
             assert_eq!(err.matches(why).count(), 1, "the reason is said once: {err}");

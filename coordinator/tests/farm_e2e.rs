@@ -862,8 +862,8 @@ fn unix_now() -> f64 {
 /// is over: not while a task still runs with nothing queued (held here for over
 /// 10 s, long enough for the line it prints every 10 s without a terminal), and
 /// within a few polls (500 ms apart) once the last task has failed for good (its
-/// full status is read only every 10 s without a terminal); then it exits 0 and
-/// says what it promises (README, "Laptop runs"). With the counts' route misspelt
+/// full status is read only every 10 s without a terminal); then it says what it
+/// promises (README, "Laptop runs") and exits 1, tasks having failed. With the counts' route misspelt
 /// in run_cmd.rs this fails (the workers exit once the campaign is over, and run
 /// says every worker exited before it was done); with `finished` ignoring running
 /// tasks, run exits while the task is held.
@@ -896,7 +896,7 @@ fn meander_run_waits_for_a_running_task_and_ends_soon_after_the_last_one_fails()
     let st = wait_exit(&mut procs.0[0], "meander run", LIMIT);
     let after = unix_now() - held["ended_at"].as_f64().unwrap();
     let log = run_log();
-    assert!(st.success(), "meander run failed ({st}):\n{}", logs());
+    assert_eq!(st.code(), Some(1), "tasks failed for good, so meander run fails ({st}):\n{}", logs());
     // About 0.3 s on this machine; a run that read the counts only at its status
     // look (every 10 s without a terminal) would take ~8 s here.
     eprintln!("meander run exited {after:.2} s after the last task ended");
@@ -910,7 +910,7 @@ fn meander_run_waits_for_a_running_task_and_ends_soon_after_the_last_one_fails()
         "campaign e2e complete: 0 task(s) done, 4 failed, in ".to_string(),
         format!("results are in {d} (campaign.db); print them with:"),
         format!("  meander results --dir {d} --format csv"),
-        format!("4 task(s) failed: see meander status --dir {d}; meander retry --dir {d} queues them again"),
+        format!("error: 4 task(s) failed: see meander status --dir {d}; meander retry --dir {d} queues them again"),
     ] {
         assert!(log.lines().any(|l| l.starts_with(&line)), "no line {line:?}:\n{log}");
     }

@@ -131,7 +131,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             log(&format!("error: {e:#}"));
-            ExitCode::from(if e.is::<Refused>() { USAGE } else { FAILED })
+            ExitCode::from(if e.chain().any(|c| c.is::<Refused>()) { USAGE } else { FAILED })
         }
     }
 }

@@ -520,13 +520,22 @@ pub fn render<D: Drawing>(dir: &Path, name: &str, size: (u32, u32), d: &D) -> Re
     Ok(FigureFiles { svg, png })
 }
 
+/// Refuses a figure file name that names neither SVG nor PNG (a refusal of the
+/// command as given: checked before anything is drawn or simulated), naming the
+/// flag it came from if any.
+pub fn check_figure_path(flag: Option<&str>, path: &Path) -> Result<()> {
+    if !matches!(path.extension().and_then(|e| e.to_str()), Some("svg" | "png")) {
+        let flag = flag.map(|f| format!("{f} ")).unwrap_or_default();
+        crate::refusal::refuse!("{flag}{}: the file name must end in .svg or .png", path.display());
+    }
+    Ok(())
+}
+
 /// Renders `d` to one file, SVG or PNG by its extension.
 pub fn render_to<D: Drawing>(path: &Path, size: (u32, u32), d: &D) -> Result<()> {
     register_font();
+    check_figure_path(None, path)?;
     let ext = path.extension().and_then(|e| e.to_str());
-    if !matches!(ext, Some("svg" | "png")) {
-        anyhow::bail!("{}: the file name must end in .svg or .png", path.display());
-    }
     // The backends report a file they cannot write only as a debug dump, at the end.
     std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     if ext == Some("svg") {

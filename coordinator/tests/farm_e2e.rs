@@ -195,6 +195,30 @@ fn start_run(root: &Path, dir: &Path, workers: u32) -> Child {
     start_run_of(&meander(), root, dir, workers)
 }
 
+/// `meander run` of `root/spec.toml` with 2 workers, once each worker of `workers`
+/// has reported progress below 50 % (mid-task: a kill then interrupts real work).
+fn run_until_mid_task(root: &Path, dir: &Path, workers: &[u32]) -> Procs {
+    let mut procs = Procs::default();
+    procs.0.push(start_run(root, dir, 2));
+    let worker_log = |i: u32| std::fs::read_to_string(dir.join(format!("logs/worker-{i}.log"))).unwrap_or_default();
+    let start = Instant::now();
+    while !workers.iter().all(|&i| common::shows_progress_below_half(&worker_log(i))) {
+        assert!(start.elapsed() < LIMIT, "workers {workers:?} of meander run never reported progress below 50 %");
+        assert!(procs.0[0].try_wait().unwrap().is_none(), "meander run exited early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    procs
+}
+
+/// Waits (at most `limit`) until no process works on the campaign in `dir`.
+fn wait_until_none_left(dir: &Path, limit: Duration) {
+    let start = Instant::now();
+    while !processes_of(dir).is_empty() {
+        assert!(start.elapsed() < limit, "left running: {:?}", processes_of(dir));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// [`start_run`] with the `meander` binary at `bin`.
 fn start_run_of(bin: &Path, root: &Path, dir: &Path, workers: u32) -> Child {
     Command::new(bin)
@@ -359,27 +383,11 @@ fn processes_of(dir: &Path) -> Vec<u32> {
 fn meander_run_killed_leaves_nothing_running_and_resumes() {
     let root = scratch("sigkill-run");
     let dir = root.join("campaign");
-    let mut procs = Procs::default();
-    procs.0.push(start_run(&root, &dir, 2));
-    let logs = dir.join("logs");
-    let start = Instant::now();
-    while !common::shows_progress_below_half(&std::fs::read_to_string(logs.join("worker-0.log")).unwrap_or_default()) {
-        assert!(start.elapsed() < LIMIT, "worker 0 of meander run never reported progress below 50 %");
-        assert!(procs.0[0].try_wait().unwrap().is_none(), "meander run exited early");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let mut procs = run_until_mid_task(&root, &dir, &[0]);
     assert!(processes_of(&dir).len() >= 3, "expected a coordinator and two workers: {:?}", processes_of(&dir));
     signal(&procs.0[0], 9);
     wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(5));
-    let start = Instant::now();
-    while !processes_of(&dir).is_empty() {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "left running after meander run died: {:?}",
-            processes_of(&dir)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_until_none_left(&dir, Duration::from_secs(60));
     procs.0.push(start_run(&root, &dir, 2));
     let st = wait_exit(&mut procs.0[1], "the resumed meander run", LIMIT);
     let log = std::fs::read_to_string(root.join("run.log")).unwrap();
@@ -493,23 +501,12 @@ fn task_states(dir: &Path) -> Vec<(String, i64)> {
 fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
     let root = scratch("sigkill-run-release");
     let dir = root.join("campaign");
-    let mut procs = Procs::default();
-    procs.0.push(start_run(&root, &dir, 2));
+    let mut procs = run_until_mid_task(&root, &dir, &[0, 1]);
     let logs = dir.join("logs");
-    let start = Instant::now();
     let worker_log = |i: u32| std::fs::read_to_string(logs.join(format!("worker-{i}.log"))).unwrap_or_default();
-    while !(common::shows_progress_below_half(&worker_log(0)) && common::shows_progress_below_half(&worker_log(1))) {
-        assert!(start.elapsed() < LIMIT, "the workers of meander run never both reported progress below 50 %");
-        assert!(procs.0[0].try_wait().unwrap().is_none(), "meander run exited early");
-        std::thread::sleep(Duration::from_millis(20));
-    }
     signal(&procs.0[0], 9);
     wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(5));
-    let start = Instant::now();
-    while !processes_of(&dir).is_empty() {
-        assert!(start.elapsed() < Duration::from_secs(40), "left running: {:?}", processes_of(&dir));
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_until_none_left(&dir, Duration::from_secs(40));
     let coordinator = std::fs::read_to_string(logs.join("coordinator.log")).unwrap();
     for i in 0..2 {
         let log = worker_log(i);

@@ -69,20 +69,10 @@ fn split_partial(
     [full, part]
 }
 
+/// Draws `plot`, or records why it was skipped: "no results yet" when none of the
+/// points `pts` (those of one radius; none for a figure across radii) has any, else
+/// `empty_reason`.
 fn draw_or_skip(
-    dir: &Path,
-    id: String,
-    paper: &str,
-    caption: String,
-    plot: Plot,
-    empty_reason: &str,
-) -> Result<Figure> {
-    draw_or_skip_at(dir, id, paper, caption, plot, empty_reason, &[])
-}
-
-/// [`draw_or_skip`] for the points `pts`: skipped as "no results yet" when none of
-/// them has any.
-fn draw_or_skip_at(
     dir: &Path,
     id: String,
     paper: &str,
@@ -127,7 +117,7 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
         let rl = radius_label(r);
         let mut p = Plot::new(&format!("MSD, R = {rl}"), "t [σ/v]", "δr²(t) [σ²]", true, true);
         p.series = per_density(&pts, |q| q.msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect());
-        out.push(draw_or_skip_at(
+        out.push(draw_or_skip(
             dir,
             format!("fig5_msd_R{rl}"),
             "Fig. 5a,b",
@@ -139,7 +129,7 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
 
         let mut p = Plot::new(&format!("D(t), R = {rl}"), "t [σ/v]", "D(t) = ¼ dδr²/dt [σv]", true, true);
         p.series = per_density(&pts, |q| q.diffusivity.iter().map(|d| (d.t, d.d, d.d_err)).collect());
-        out.push(draw_or_skip_at(
+        out.push(draw_or_skip(
             dir,
             format!("fig5_dt_R{rl}"),
             "Fig. 5c,d",
@@ -153,7 +143,7 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
             Plot::new(&format!("local exponent γ(t), R = {rl}"), "t [σ/v]", "γ(t) = d log δr² / d log t", true, false);
         p.series = per_density(&pts, |q| q.gamma.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect());
         p.hlines.push((GAMMA_MAGNETO, "2/z = 0.581 (magnetotransport)".into()));
-        out.push(draw_or_skip_at(
+        out.push(draw_or_skip(
             dir,
             format!("fig6a_gamma_R{rl}"),
             "Fig. 6a",
@@ -177,6 +167,7 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
                 format!("TA MSD averaged over the mobile tasks only (the infinite-cluster average) at R = {rl}; error from the spread across tasks."),
                 p,
                 "no mobile task at this radius",
+                &[],
             )?);
             let mut p = Plot::new(&format!("γ∞(t) of mobile tasks, R = {rl}"), "t [σ/v]", "γ∞(t)", true, false);
             p.series = per_density(&pts, |q| {
@@ -192,6 +183,7 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
                 format!("Local exponent γ∞(t) of the mobile-task MSD at R = {rl}."),
                 p,
                 "no mobile task at this radius",
+                &[],
             )?);
         }
     }
@@ -219,6 +211,7 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
         format!("Long-time D (fit MSD = 4Dt + c over the automatic window) of the diffusive points, one curve per radius; the vertical line is n*c.{hollow}"),
         p,
         "no grid point is diffusive",
+        &[],
     )?);
 
     out.push(map_figure(dir, points)?);

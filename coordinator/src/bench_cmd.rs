@@ -83,6 +83,9 @@ fn measure(params: &Params, events: u64, tracers: u64) -> Measured {
     m
 }
 
+/// Below this much timed work on one core a rate, and the scaling, are noise.
+const TRUSTED_SECONDS: f64 = 0.5;
+
 /// A rate as the table shows it: "-" when there was nothing to time.
 fn shown(x: f64, f: impl Fn(f64) -> String) -> String {
     if x.is_finite() { f(x) } else { "-".into() }
@@ -145,8 +148,27 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&rows)?);
-        return Ok(());
+    } else {
+        print_table(&rows)?;
     }
+    let short: Vec<String> = rows
+        .iter()
+        .filter(|r| r.events > 0 && r.seconds < TRUSTED_SECONDS)
+        .map(|r| format!("{} n*={} R={} ({:.3} s)", r.rule, r.density, r.radius, r.seconds))
+        .collect();
+    if !short.is_empty() {
+        // Timer resolution, cold caches and the other core's load weigh on a short
+        // loop (its scaling can even come out above 100 %).
+        eprintln!(
+            "meander bench: warning: timed for less than {TRUSTED_SECONDS} s on one core, too short to trust: {}; \
+             give more --events",
+            short.join(", ")
+        );
+    }
+    Ok(())
+}
+
+fn print_table(rows: &[Row]) -> Result<()> {
     outln!("built for {}", sim_core::cpu::build_level());
     outln!(
         "{:<12} {:>6} {:>4} {:>9} {:>10} {:>7} {:>10} {:>7} {:>9} {:>9} {:>9} {:>8}",
@@ -163,7 +185,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "ckpt B",
         "scaling"
     );
-    for r in &rows {
+    for r in rows {
         outln!(
             "{:<12} {:>6} {:>4} {:>9} {:>10.3e} {:>7.2} {:>10.3e} {:>7} {:>9} {:>9} {:>9} {:>8} ({} cores)",
             r.rule,

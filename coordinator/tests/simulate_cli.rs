@@ -273,8 +273,17 @@ fn bench_measures_the_four_configurations_and_names_the_build() {
     }
     // At (0.3, 1) no tracer settles on an orbit: every event asked for is run.
     assert_eq!(rows[0]["events"], 40_000);
-    let (code, table, _) = meander(&["bench", "--events", "4000", "--tracers", "2", "--time", "1e4"]);
+    // A few milliseconds of timing are noise (the scaling can exceed 100 %): said
+    // on stderr, naming each configuration, after the table.
+    let (code, table, err) = meander(&["bench", "--events", "4000", "--tracers", "2", "--time", "1e4"]);
     assert_eq!(code, 0);
+    let warning = err.lines().find(|l| l.starts_with("meander bench: warning: timed for less than 0.5 s"));
+    assert!(
+        warning.is_some_and(|w| w.contains("wall-follow n*=0.3 R=1 (")
+            && w.contains("specular n*=0.005 R=inf (")
+            && w.ends_with("give more --events")),
+        "{err}"
+    );
     assert!(
         table.lines().next().is_some_and(|l| l.starts_with("built for x86")) || !cfg!(target_arch = "x86_64"),
         "{table}"

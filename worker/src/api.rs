@@ -68,7 +68,8 @@ const URL_EXPECTED: &str = "expected e.g. http://host:port";
 /// Checks and normalises a coordinator URL: `http://host[:port][/prefix]`, or a bare
 /// `host:port` (http:// is then assumed). Anything else can never work (another
 /// scheme, https, which this build cannot speak, no host, port 0, a malformed
-/// authority); the error says what is wrong, for a message that names `raw`.
+/// authority, a user name or password, which the coordinator never checks: it
+/// checks the token); the error says what is wrong, for a message that names `raw`.
 pub fn parse_server_url(raw: &str) -> Result<String, String> {
     let url = raw.trim();
     if url.is_empty() {
@@ -91,9 +92,15 @@ pub fn parse_server_url(raw: &str) -> Result<String, String> {
     if host.is_empty() || host == "[]" {
         return Err(format!("no host in the URL ({URL_EXPECTED})"));
     }
+    if authority.contains('@') {
+        return Err(format!(
+            "a user name or password in the URL is never checked: the coordinator checks the \
+             campaign's token (--token-file); leave them out ({URL_EXPECTED})"
+        ));
+    }
     // The port: after the authority's last colon, unless that one is in an IPv6
-    // address or the userinfo.
-    let port = authority.rsplit_once(':').map(|(_, p)| p).filter(|p| !p.contains([']', '@']));
+    // address.
+    let port = authority.rsplit_once(':').map(|(_, p)| p).filter(|p| !p.contains(']'));
     if let Some(p) = port
         && !matches!(p.parse::<u16>(), Ok(1..))
     {
@@ -303,6 +310,8 @@ mod tests {
             ("http://h:1/?a=1", "query or fragment"),
             ("http://h:1/#a", "query or fragment"),
             ("", "empty"),
+            ("http://user@127.0.0.1:8787", "user name or password"),
+            ("http://user:pw@h:1", "user name or password"),
         ] {
             let e = parse_server_url(raw).expect_err(raw);
             assert!(e.contains(why) && e.ends_with("(expected e.g. http://host:port)"), "{raw:?}: {e}");

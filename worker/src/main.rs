@@ -111,6 +111,39 @@ fn job_end() -> Option<i64> {
     Some(now + left as i64)
 }
 
+/// `args` with a value that starts with `-` and a digit (`--threads -1`,
+/// `--walltime-margin -5s`) joined to its flag (`--threads=-1`), so that the flag's
+/// own check refuses it, saying what is allowed, instead of clap reading it as short
+/// options (`unexpected argument '-1'`). Every flag of the worker but `--help` and
+/// `--version` takes a value and none has a short form, so a flag whose value is
+/// missing (`--threads --name w1`) is still said to lack one. (`meander`'s own
+/// rewrite also knows subcommands, flags without values and `-inf`.)
+fn join_hyphen_numbers(args: impl IntoIterator<Item = std::ffi::OsString>) -> Vec<std::ffi::OsString> {
+    let mut out: Vec<std::ffi::OsString> = Vec::new();
+    let mut words = args.into_iter().peekable();
+    while let Some(word) = words.next() {
+        let flag = word
+            .to_str()
+            .filter(|w| w.starts_with("--") && !w.contains('=') && !matches!(*w, "--" | "--help" | "--version"));
+        let number = words.peek().and_then(|w| w.to_str()).filter(|v| {
+            v.strip_prefix('-').is_some_and(|rest| rest.starts_with(|c: char| c.is_ascii_digit() || c == '.'))
+        });
+        match (flag, number) {
+            (Some(f), Some(v)) => {
+                out.push(format!("{f}={v}").into());
+                words.next();
+            }
+            _ if word == "--" => {
+                out.push(word);
+                out.extend(words);
+                break;
+            }
+            _ => out.push(word),
+        }
+    }
+    out
+}
+
 fn main() -> ExitCode {
     if sim_core::cpu::lacks_build_features() {
         // Plain writes of constant text: this CPU cannot run the formatting code
@@ -120,7 +153,7 @@ fn main() -> ExitCode {
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
         return ExitCode::from(FAILED);
     }
-    let args = match Args::try_parse() {
+    let args = match Args::try_parse_from(join_hyphen_numbers(std::env::args_os())) {
         Ok(a) => a,
         Err(e) => {
             let _ = e.print();

@@ -61,7 +61,14 @@ fn finish(mut child: Child, started: Instant, deadline: Duration) -> (Option<i32
 #[test]
 fn a_server_url_that_can_never_work_is_refused_at_start() {
     let dir = scratch("bad-url");
-    let urls = ["ftp://127.0.0.1:1", "http://[::1", "notaurl", "https://127.0.0.1:1", "http://127.0.0.1:0"];
+    let urls = [
+        "ftp://127.0.0.1:1",
+        "http://[::1",
+        "notaurl",
+        "https://127.0.0.1:1",
+        "http://127.0.0.1:0",
+        "http://user:secret@127.0.0.1:1",
+    ];
     let started = Instant::now();
     // All at once, so a worker that retries costs the deadline once, not per URL.
     let children: Vec<Child> = urls.iter().map(|u| worker(&dir, &["--server", u])).collect();
@@ -75,6 +82,35 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
                 && lines[0].contains("expected e.g. http://host:port"),
             "--server {url}: {err}"
         );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A negative number given to a flag reaches that flag's own check, which names the
+/// flag and the value, instead of clap reading it as short options (`unexpected
+/// argument '-1'`, as before); a flag left without its value is still said to lack
+/// one. All exit 2 at once, without trying the coordinator.
+#[test]
+fn a_negative_value_is_refused_by_its_flag() {
+    let dir = scratch("negative");
+    let token = dir.join("token");
+    for (args, want) in [
+        (&["--threads", "-1"][..], "invalid value '-1' for '--threads <THREADS>'"),
+        (&["--walltime-margin", "-5s"], "invalid value '-5s' for '--walltime-margin <WALLTIME_MARGIN>'"),
+        (&["--unreachable-timeout", "-.5"], "invalid value '-.5' for '--unreachable-timeout <UNREACHABLE_TIMEOUT>'"),
+        (&["--max-idle", "-3s"], "--max-idle: \"-3s\" is not a non-negative duration"),
+        (&["--walltime-margin", "--threads", "2"], "a value is required for '--walltime-margin"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_meander-worker"))
+            .args(["--server", "http://127.0.0.1:1", "--token-file"])
+            .arg(&token)
+            .args(args)
+            .env_remove("SLURM_JOB_ID")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want) && !err.contains("unexpected argument"), "{args:?}: {err}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

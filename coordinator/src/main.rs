@@ -50,7 +50,8 @@ enum Command {
     /// Show a campaign's progress per grid point (through the coordinator's API while one serves the
     /// folder, else from its database, read-only).
     Status(status_cmd::StatusArgs),
-    /// Print a campaign's merged MSD per grid point as CSV or JSON.
+    /// Print a campaign's merged MSD per grid point as CSV or JSON, or each task's TA MSD
+    /// for `meander report --tasks`.
     Results(status_cmd::ResultsArgs),
     /// Load-test a coordinator with many simulated workers (loopback only).
     BenchFarm(bench_farm::BenchFarmArgs),

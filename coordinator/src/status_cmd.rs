@@ -26,8 +26,13 @@ pub struct StatusArgs {
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultsFormat {
+    /// Merged EA and TA MSD per grid point, one row per lag.
     Csv,
+    /// The `meander.results/1` document.
     Json,
+    /// Each task's TA MSD and each point's never-collided fraction, as the
+    /// `meander.task-curves/1` document `meander report --tasks` reads.
+    TaskCurves,
 }
 
 #[derive(clap::Args, Debug)]
@@ -349,10 +354,19 @@ pub fn run_status(a: StatusArgs) -> Result<()> {
 }
 
 pub fn run_results(a: ResultsArgs) -> Result<()> {
-    let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-    match a.format {
-        ResultsFormat::Json => outln!("{}", serde_json::to_string(&doc)?),
+    let points = match a.format {
+        ResultsFormat::TaskCurves => {
+            let input = crate::report::load_campaign_results(&a.dir)?;
+            outln!("{}", serde_json::to_string(&crate::report::input::TaskCurvesDoc::of(&input))?);
+            input.results.points.len()
+        }
+        ResultsFormat::Json => {
+            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
+            outln!("{}", serde_json::to_string(&doc)?);
+            doc.points.len()
+        }
         ResultsFormat::Csv => {
+            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
             let f = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
             outln!("density,radius,kind,t,count,msd,msd_err,alpha2,tasks_done,tracers");
             for p in &doc.points {
@@ -373,9 +387,10 @@ pub fn run_results(a: ResultsArgs) -> Result<()> {
                     }
                 }
             }
+            doc.points.len()
         }
-    }
-    if doc.points.is_empty() {
+    };
+    if points == 0 {
         bail!("the campaign has no grid points");
     }
     Ok(())

@@ -494,6 +494,52 @@ fn tasks_csv_says_whether_each_rows_grid_point_is_complete() {
 }
 
 #[test]
+fn a_report_from_exported_files_draws_what_the_campaign_folder_draws() {
+    // `meander results --format json` and `--format task-curves` carry what the
+    // report needs from a campaign (the per-task curves were in no file a command
+    // wrote): the mobile-task figures and the per-task table come out the same.
+    let dir = tmp_dir("report-exported");
+    let spec = dir.join("spec.toml");
+    std::fs::write(
+        &spec,
+        "name = 'exported'\nrule = 'wall-follow'\ntime = 300\nbox = 'infinite'\n[grid]\ndensity = [0.2, 0.3]\n\
+         radius = [1.0]\nseeds = 2\n[run]\ntracers_per_task = 2\ncheckpoint_every = '1s'\n",
+    )
+    .unwrap();
+    let camp = dir.join("camp");
+    run_ok(meander().arg("run").arg(&spec).args(["--workers", "1", "--dir"]).arg(&camp));
+    let export = |format: &str, file: &Path| {
+        let out = run_ok(meander().args(["results", "--format", format, "--dir"]).arg(&camp));
+        std::fs::write(file, &out.stdout).unwrap();
+        serde_json::from_slice::<Value>(&out.stdout).unwrap()
+    };
+    let (rfile, tfile) = (dir.join("results.json"), dir.join("tasks.json"));
+    export("json", &rfile);
+    let tasks = export("task-curves", &tfile);
+    assert_eq!(tasks["schema"], "meander.task-curves/1");
+    assert_eq!(tasks["tasks"].as_array().map(Vec::len), Some(4), "{tasks}");
+    assert_eq!(tasks["points"].as_array().map(Vec::len), Some(2), "{tasks}");
+    let from_dir = dir.join("from-dir");
+    run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&from_dir));
+    let from_files = dir.join("from-files");
+    run_ok(
+        meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&from_files),
+    );
+    let read = |out: &Path, name: &str| std::fs::read_to_string(out.join(name)).unwrap();
+    for figure in ["fig6b_msd_mobile_R1.svg", "fig6b_gamma_inf_R1.svg"] {
+        assert_eq!(read(&from_dir, figure), read(&from_files, figure), "{figure}");
+    }
+    // Each row but its last column: whether the point is complete, which only the
+    // folder knows (empty from files).
+    let rows = |out: &Path| -> Vec<String> {
+        read(out, "tasks.csv").lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+    };
+    assert_eq!(rows(&from_dir), rows(&from_files));
+    assert_eq!(rows(&from_dir).len(), 5);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn report_skips_the_map_for_a_single_radius() {
     let dir = tmp_dir("report-single");
     let (results, _) = synthetic_campaign(&[1.0]);

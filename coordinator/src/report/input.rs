@@ -1,6 +1,7 @@
 //! What `meander report` reads: the farm's merged results (`meander.results/1`,
 //! DESIGN.md), optionally per-task MSD curves and per-point never-collided fractions
-//! (`meander.task-curves/1`, documented here because only the report uses it).
+//! (`meander.task-curves/1`, documented here because only the report uses it;
+//! `meander results --format task-curves` writes it from a campaign folder).
 
 use crate::refusal::{refuse, refused};
 use anyhow::{Context, Result};
@@ -63,6 +64,15 @@ pub struct TaskCurvesDoc {
     pub tasks: Vec<TaskCurve>,
     #[serde(default)]
     pub points: Vec<PointExtra>,
+}
+
+impl TaskCurvesDoc {
+    /// The per-task part of `input`, as `meander results --format task-curves`
+    /// writes it, so that `meander report --results R --tasks T` draws what
+    /// `--dir` draws.
+    pub fn of(input: &ReportInput) -> TaskCurvesDoc {
+        TaskCurvesDoc { schema: TASK_CURVES_SCHEMA.into(), tasks: input.tasks.clone(), points: input.extras.clone() }
+    }
 }
 
 /// How many tasks a grid point has in all (known when the report reads a campaign

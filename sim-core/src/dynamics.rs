@@ -217,6 +217,57 @@ pub struct Arrival {
     pub via: u32,
 }
 
+/// Pseudo-angle `pa` measured counter-clockwise from pseudo-angle `pa_from`, in `[0, 4)`.
+#[inline]
+fn relative_pa(pa: f64, pa_from: f64) -> f64 {
+    let d = pa - pa_from;
+    d + if d < 0.0 { 4.0 } else { 0.0 }
+}
+
+/// Whether a slide on `disc` from polar direction `from` that ends after `duration`
+/// at `end` is one [`find_slide_end`] gives for some arrival and either
+/// `allow_immediate`, so that it passes no corner (never enters another disc): a
+/// corner end is a corner of the disc, reached after the angle to it with no corner
+/// before it, or at once if it lies a roundoff behind `from`; an exit comes after
+/// the angle to it, before every corner. A corner a roundoff behind `from` never
+/// counts as before (it may lead back to the disc the slide came from). For checking
+/// a resumed slide; `Err` says what is wrong.
+pub fn check_slide_end<S: ObstacleSource>(
+    source: &mut S,
+    disc: &Obstacle,
+    from: Vec2,
+    duration: f64,
+    end: &SlideEnd,
+) -> Result<(), &'static str> {
+    let pa_from = pseudo_angle(from);
+    let relative = |pa: f64| relative_pa(pa, pa_from);
+    let behind = |pa: f64| pa > 4.0 - BEHIND_TOLERANCE;
+    let corners = source.corners(disc);
+    let (reach, angle) = match *end {
+        SlideEnd::Exit { at } => (relative(pseudo_angle(at)), ccw_angle(from, at)),
+        SlideEnd::Corner { next, from: continue_from, .. } => {
+            let Some(c) = corners.iter().find(|c| c.next == next && c.continue_from == continue_from) else {
+                return Err("ends at a corner that the disc does not have");
+            };
+            let pa = relative(c.entry_pa);
+            if duration == 0.0 && behind(pa) {
+                return Ok(());
+            }
+            (pa, ccw_angle(from, c.entry))
+        }
+    };
+    if duration.to_bits() != angle.to_bits() {
+        return Err("lasts another angle than the one to its end");
+    }
+    // An exit comes strictly before every corner, a corner no later than any other.
+    let exit = matches!(end, SlideEnd::Exit { .. });
+    let passed = |pa: f64| !behind(pa) && if exit { pa <= reach } else { pa < reach };
+    if corners.iter().any(|c| passed(relative(c.entry_pa))) {
+        return Err("passes a corner before its end");
+    }
+    Ok(())
+}
+
 /// Where the counter-clockwise slide on `disc`, from polar direction `from`,
 /// aiming at polar direction `target`, ends, and after which angle (= time).
 /// `arrival` is the corner the slide starts at, if it starts at one: the disc it
@@ -240,10 +291,7 @@ pub fn find_slide_end<S: ObstacleSource>(
     // so the search selects without branching; exact ties and roundoff contacts
     // behind the start are rare.
     let pa_from = pseudo_angle(from);
-    let relative = |pa: f64| {
-        let d = pa - pa_from;
-        d + if d < 0.0 { 4.0 } else { 0.0 }
-    };
+    let relative = |pa: f64| relative_pa(pa, pa_from);
     let pa_target = relative(pseudo_angle(target));
     let arrived_from = arrival.map(|a| a.disc.id);
     // The memo is only valid for the slides it was made for: from this corner, with
@@ -347,10 +395,7 @@ mod tests {
         allow_immediate: bool,
     ) -> (f64, Option<(Obstacle, Vec2)>) {
         let pa_from = pseudo_angle(from);
-        let relative = |pa: f64| {
-            let d = pa - pa_from;
-            d + if d < 0.0 { 4.0 } else { 0.0 }
-        };
+        let relative = |pa: f64| relative_pa(pa, pa_from);
         let first = corners
             .iter()
             .map(|c| {

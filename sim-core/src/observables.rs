@@ -20,6 +20,7 @@
 
 use crate::math::{CompensatedSum, Time, Vec2, pow10};
 use crate::params::{Params, Radius, SHORTEST_LAG};
+use crate::tracer::StateError;
 use serde::{Deserialize, Serialize};
 use std::cmp::{Ordering, Reverse};
 use std::collections::BinaryHeap;
@@ -332,22 +333,49 @@ impl Sampler {
         self.origin.plus(Time::product(j as f64, self.burst))
     }
 
-    /// The time of stream `id`'s pending sample, if it is within the run.
-    fn stream_time(&self, id: u32) -> Option<Time> {
-        let t = match id {
-            EA_STREAM => self.origin.add_f64(*self.taus.get(self.ea_next)?),
-            ORIGIN_STREAM => self.burst_time(self.origins_next),
+    /// Stream `id`'s index: of its pending sample, and how many it has taken.
+    #[inline]
+    fn index(&self, id: u32) -> u64 {
+        match id {
+            EA_STREAM => self.ea_next as u64,
+            ORIGIN_STREAM => self.origins_next,
             _ => {
                 let s = (id - FIRST_SHORT) as usize;
-                if s < self.short_next.len() {
-                    self.burst_time(self.short_next[s]).add_f64(self.taus[s])
-                } else {
-                    let l = &self.long[s - self.short_next.len()];
-                    self.origin.plus(Time::product(l.next as f64, l.spacing))
+                match self.short_next.get(s) {
+                    Some(&j) => j,
+                    None => self.long[s - self.short_next.len()].next,
                 }
             }
-        };
-        t.le(self.end).then_some(t)
+        }
+    }
+
+    /// The time of stream `id`'s sample `j` (`None`: the EA stream has no lag `j`).
+    #[inline]
+    fn sample_time(&self, id: u32, j: u64) -> Option<Time> {
+        Some(match id {
+            EA_STREAM => self.origin.add_f64(*self.taus.get(usize::try_from(j).ok()?)?),
+            ORIGIN_STREAM => self.burst_time(j),
+            _ => self.pair_time(id, j),
+        })
+    }
+
+    /// The time of pair stream `id`'s sample `j` (a short lag's end sample after
+    /// burst `j`, or a long lag's sample `j`).
+    #[inline]
+    fn pair_time(&self, id: u32, j: u64) -> Time {
+        let s = (id - FIRST_SHORT) as usize;
+        if s < self.short_next.len() {
+            self.burst_time(j).add_f64(self.taus[s])
+        } else {
+            let l = &self.long[s - self.short_next.len()];
+            self.origin.plus(Time::product(j as f64, l.spacing))
+        }
+    }
+
+    /// The time of stream `id`'s pending sample, if it is within the run.
+    #[inline]
+    fn stream_time(&self, id: u32) -> Option<Time> {
+        self.sample_time(id, self.index(id)).filter(|t| t.le(self.end))
     }
 
     fn schedule(&mut self, id: u32) {
@@ -455,21 +483,17 @@ impl Sampler {
 
     /// Counts the remaining pairs of stream `id` (all on the orbit) up to the end.
     fn count_orbit_pairs(&mut self, id: u32) {
+        let (lag, pairs) = self.remaining_pairs(id);
+        self.ta.lags[lag].orbit_pairs += pairs;
+    }
+
+    /// The TA lag of pair stream `id` and how many of its pairs lie between its
+    /// pending one and the end of the run.
+    fn remaining_pairs(&self, id: u32) -> (usize, u64) {
         let s = (id - FIRST_SHORT) as usize;
-        let (first, lag) = if s < self.short_next.len() {
-            (self.short_next[s], s)
-        } else {
-            let l = &self.long[s - self.short_next.len()];
-            (l.next, l.lag)
-        };
-        let time_of = |j: u64| -> Time {
-            if s < self.short_next.len() {
-                self.burst_time(j).add_f64(self.taus[s])
-            } else {
-                let l = &self.long[s - self.short_next.len()];
-                self.origin.plus(Time::product(j as f64, l.spacing))
-            }
-        };
+        let first = self.index(id);
+        let lag = if s < self.short_next.len() { s } else { self.long[s - self.short_next.len()].lag };
+        let time_of = |j: u64| self.pair_time(id, j);
         // The last index within the run: estimate, then settle it with the exact
         // comparisons the sampling itself uses.
         let (offset, spacing) = if s < self.short_next.len() {
@@ -485,14 +509,141 @@ impl Sampler {
         while last > 0 && !time_of(last).le(self.end) {
             last -= 1;
         }
-        if time_of(last).le(self.end) && last >= first {
-            self.ta.lags[lag].orbit_pairs += last - first + 1;
-        }
+        if time_of(last).le(self.end) && last >= first { (lag, last - first + 1) } else { (lag, 0) }
     }
 
     /// True when every sample of the run has been taken or counted.
     pub fn is_finished(&self) -> bool {
         self.finished || self.queue.is_empty()
+    }
+
+    /// Checks a deserialised sampler (a checkpoint's) of a tracer at time `now` whose
+    /// positions lie within `max_coordinate` of the origin on each axis: its fixed
+    /// parts (run window, burst spacing, lag grid, stream and ring sizes) are those
+    /// of the sampler `params` make; every stream's index lies within the run and its
+    /// samples taken are exactly those before its pending ones, all at or before
+    /// `now` and those pending at or after it; the queue holds exactly the streams'
+    /// pending samples; the pair counts are the streams' own (and the orbit pairs
+    /// those left at the end of an eternal orbit); the sums are finite and within
+    /// what pairs of such positions give. So resuming it indexes nothing out of
+    /// range, samples nothing in the past, and merging its sums cannot overflow.
+    /// O(lags).
+    pub(crate) fn check(&self, params: &Params, now: Time, max_coordinate: f64) -> Result<(), StateError> {
+        let fresh = Sampler::new(params, Time::from_f64(params.equilibrate));
+        let fixed = |field: &str, same: bool| {
+            if same { Ok(()) } else { Err(StateError::new(field, "is not what the tracer's parameters give")) }
+        };
+        fixed("sampler.origin", self.origin == fresh.origin)?;
+        fixed("sampler.end", self.end == fresh.end)?;
+        fixed("sampler.burst", self.burst.to_bits() == fresh.burst.to_bits())?;
+        fixed("sampler.taus", self.taus == fresh.taus)?;
+        fixed("sampler.origins", self.origins.len() == fresh.origins.len())?;
+        fixed("sampler.short_next", self.short_next.len() == fresh.short_next.len())?;
+        fixed("sampler.long", self.long.len() == fresh.long.len())?;
+        for (i, (l, f)) in self.long.iter().zip(&fresh.long).enumerate() {
+            let same = l.lag == f.lag && l.spacing.to_bits() == f.spacing.to_bits() && l.ring.len() == f.ring.len();
+            fixed(&format!("sampler.long[{i}]"), same)?;
+        }
+        for (name, sums, f) in [("sampler.ea", &self.ea, &fresh.ea), ("sampler.ta", &self.ta, &fresh.ta)] {
+            if !(sums.taus == f.taus && sums.orbit_r2 == f.orbit_r2 && sums.lags.len() == f.lags.len()) {
+                return Err(StateError::new(name, "sums over another lag grid than the tracer's parameters give"));
+            }
+        }
+        // The sizes are right: every index below is in range.
+        let streams = FIRST_SHORT + (self.short_next.len() + self.long.len()) as u32;
+        let mut taken_last: Option<QueueKey> = None;
+        let mut pending = Vec::new();
+        for id in 0..streams {
+            let j = self.index(id);
+            let field = || match id {
+                EA_STREAM => "sampler.ea_next".to_string(),
+                ORIGIN_STREAM => "sampler.origins_next".to_string(),
+                _ if ((id - FIRST_SHORT) as usize) < self.short_next.len() => {
+                    format!("sampler.short_next[{}]", id - FIRST_SHORT)
+                }
+                _ => format!("sampler.long[{}].next", (id - FIRST_SHORT) as usize - self.short_next.len()),
+            };
+            if j > 0 {
+                match self.sample_time(id, j - 1) {
+                    Some(t) if t.le(self.end) && t.le(now) => {
+                        let key = QueueKey(t, id);
+                        taken_last = Some(taken_last.map_or(key, |k| k.max(key)));
+                    }
+                    _ => return Err(StateError::new(field(), format!("= {j} counts samples after the tracer's time"))),
+                }
+            }
+            // A sampler finished on an eternal orbit counted the rest instead.
+            if let Some(t) = self.stream_time(id).filter(|_| !self.finished) {
+                if t.lt(now) {
+                    return Err(StateError::new(field(), format!("= {j} leaves a sample before the tracer's time")));
+                }
+                pending.push(QueueKey(t, id));
+            }
+        }
+        pending.sort();
+        let queued: Vec<QueueKey> =
+            self.queue.clone().into_sorted_vec().into_iter().map(|Reverse(k)| k).rev().collect();
+        if self.finished {
+            if !queued.is_empty() {
+                return Err(StateError::new("sampler.queue", "is not empty although the sampler has finished"));
+            }
+        } else {
+            if queued != pending {
+                return Err(StateError::new("sampler.queue", "is not the streams' pending samples"));
+            }
+            if let (Some(last), Some(first)) = (taken_last, pending.first())
+                && last >= *first
+            {
+                return Err(StateError::new("sampler", "has taken a sample after one it has not taken yet"));
+            }
+        }
+        self.check_sums(max_coordinate)?;
+        let positions =
+            [("sampler.ea_origin", std::slice::from_ref(&self.ea_origin)), ("sampler.origins", &self.origins)]
+                .into_iter()
+                .chain(self.long.iter().map(|l| ("sampler.long.ring", &l.ring[..])));
+        for (field, xs) in positions {
+            if !xs.iter().all(|x| x.x.abs() <= max_coordinate && x.y.abs() <= max_coordinate) {
+                return Err(StateError::new(field, "holds a position the tracer cannot have reached"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The pair counts and sums of [`Sampler::check`] (its sizes already checked).
+    fn check_sums(&self, max_coordinate: f64) -> Result<(), StateError> {
+        let n_short = self.short_next.len();
+        for (k, l) in self.ea.lags.iter().enumerate() {
+            let field = || format!("sampler.ea.lags[{k}]");
+            if l.count != u64::from(k < self.ea_next) || l.orbit_pairs != 0 {
+                return Err(StateError::new(field(), "counts other pairs than the EA stream took"));
+            }
+        }
+        let mut expected = vec![(0u64, 0u64); self.ta.lags.len()];
+        for id in FIRST_SHORT..FIRST_SHORT + (n_short + self.long.len()) as u32 {
+            let s = (id - FIRST_SHORT) as usize;
+            let (lag, left) = self.remaining_pairs(id);
+            let taken = if s < n_short { self.index(id) } else { self.index(id).saturating_sub(ORIGINS_PER_LAG) };
+            expected[lag] = (taken, if self.finished { left } else { 0 });
+        }
+        // r^2 of a pair of positions within `max_coordinate` on each axis.
+        let r2_max = 8.0 * max_coordinate * max_coordinate;
+        for (name, sums) in [("ea", &self.ea), ("ta", &self.ta)] {
+            for (k, l) in sums.lags.iter().enumerate() {
+                let field = || format!("sampler.{name}.lags[{k}]");
+                if name == "ta" && (l.count, l.orbit_pairs) != expected[k] {
+                    return Err(StateError::new(field(), "counts other pairs than its stream took"));
+                }
+                let n = l.count as f64;
+                for (sum, most) in [(&l.sum_r2, n * r2_max), (&l.sum_r4, n * r2_max * r2_max)] {
+                    let within = |x: f64| x.abs() <= most;
+                    if !(sum.sum >= 0.0 && within(sum.sum) && within(sum.compensation)) {
+                        return Err(StateError::new(field(), "holds a sum that its pairs cannot give"));
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 }
 

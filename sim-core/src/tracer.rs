@@ -7,7 +7,7 @@
 //! The obstacles are not part of the state: they are regenerated from the seed.
 
 use crate::disorder::{Aabb, Disorder, Obstacle, ObstacleId, ObstacleSource};
-use crate::dynamics::{Arrival, FreeEnd, SlideEnd, find_free_end, find_slide_end};
+use crate::dynamics::{Arrival, FreeEnd, SlideEnd, check_slide_end, find_free_end, find_slide_end};
 use crate::geometry::Orbit;
 use crate::math::{TAU, Time, Vec2};
 use crate::observables::Sampler;
@@ -124,6 +124,32 @@ pub enum SimError {
     NoVoid { tries: u32, density: f64 },
 }
 
+/// What is wrong in a deserialised tracer (a damaged or forged checkpoint): the
+/// field and why it cannot be resumed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("`{field}` {problem}")]
+pub struct StateError {
+    pub field: String,
+    pub problem: String,
+}
+
+impl StateError {
+    pub fn new(field: impl Into<String>, problem: impl Into<String>) -> StateError {
+        StateError { field: field.into(), problem: problem.into() }
+    }
+}
+
+/// The side of the largest square a start point is searched in, in the plane.
+const LARGEST_START_SQUARE: f64 = 1024.0;
+
+/// Most events a resumed tracer may have counted: 2^53, decades of a core's time, so
+/// that sums over tracers and tasks stay exact and never overflow.
+pub const MAX_EVENTS: u64 = 1 << 53;
+
+/// How far inside a disc a resumed position may lie: far above the roundoff of the
+/// dynamics (~1e-11), so that no state a run produces is refused.
+const RESUME_TOLERANCE: f64 = 1e-6;
+
 /// Consecutive zero-length events after which roundoff contacts are no longer taken
 /// immediately (a guard against cycling at an exact multiple-disc corner).
 const ZERO_CHAIN_LIMIT: u32 = 64;
@@ -156,7 +182,7 @@ impl Tracer {
         // may hold no void at all (at n* = 2 it holds ~0.5 of void area). The first is
         // the only one searched before, so start points found there are unchanged.
         let squares: &[f64] = match params.geometry {
-            Geometry::Plane => &[16.0, 64.0, 256.0, 1024.0],
+            Geometry::Plane => &[16.0, 64.0, 256.0, LARGEST_START_SQUARE],
             Geometry::Periodic { side } => &[side],
         };
         const TRIES: u32 = 1_000_000;
@@ -384,6 +410,122 @@ impl Tracer {
         if duration == 0.0 { self.zero_chain += 1 } else { self.zero_chain = 0 }
     }
 
+    /// Checks a deserialised tracer (a checkpoint's) before it is resumed or its sums
+    /// are merged, against `source`, the obstacles of its own disorder: its
+    /// parameters are valid; its times are ordered (`0 <= segment start <= time <=
+    /// its event`, within the run) and its positions within reach of a start at unit
+    /// speed; its counters possible; its sampler consistent with the parameters and
+    /// with itself ([`Sampler`]'s check); and, unless it has finished, its segment
+    /// is one the dynamics gives from where it starts: a flight's end is the first
+    /// contact found again from its start, direction and departed disc, and a slide
+    /// is on an existing disc, starts outside the others and passes no corner. So a
+    /// tracer that passes resumes without panicking or running away, and never goes
+    /// inside a disc. Cheap: O(lags) and one event search, outside the event loop.
+    pub fn validate<S: ObstacleSource>(&self, source: &mut S) -> Result<(), StateError> {
+        self.params.validate().map_err(|e| StateError::new("params", e.to_string()))?;
+        if *source.disorder() != Tracer::disorder_for(&self.params, &self.seeds) {
+            return Err(StateError::new("seeds", "are not those of the obstacles it is checked against"));
+        }
+        let end = self.sampler.end();
+        let in_run = |t: Time| valid_time(t) && Time::ZERO.le(t) && t.le(end);
+        if !in_run(self.time) {
+            return Err(StateError::new("time", "is not a time within the run"));
+        }
+        // Unit speed from a start in [0, L]^2: each coordinate within L + t.
+        let reach = |t: Time| {
+            let start = match self.params.geometry {
+                Geometry::Plane => LARGEST_START_SQUARE,
+                Geometry::Periodic { side } => side,
+            };
+            (start + t.to_f64()) * (1.0 + 1e-9) + 2.0
+        };
+        self.sampler.check(&self.params, self.time, reach(self.time))?;
+        let c = &self.counters;
+        let window = (self.time.to_f64() - self.params.equilibrate).max(0.0);
+        if c.events > MAX_EVENTS || c.collisions.saturating_add(c.corners) > c.events {
+            return Err(StateError::new("counters", "count more collisions and corners than events, or over 2^53"));
+        }
+        if !(c.wall_time >= 0.0 && c.wall_time <= 2.0 * window + 1.0) {
+            return Err(StateError::new("counters.wall_time", "exceeds the time measured"));
+        }
+        if u64::from(self.zero_chain) > c.events + 1 {
+            return Err(StateError::new("zero_chain", "counts more zero-length events than there were events"));
+        }
+        if self.finished {
+            if !(self.time == end && self.sampler.is_finished()) {
+                return Err(StateError::new("finished", "is set before the end of the run"));
+            }
+            // Never run again: its segment no longer matters.
+            return Ok(());
+        }
+        // (Its sampler may have taken its last sample: bursts B apart need not end at T.)
+        if c.orbiting {
+            return Err(StateError::new("finished", "is not set although the tracer orbits for ever"));
+        }
+        let t0 = self.segment.start_time();
+        if !(in_run(t0) && t0.le(self.time)) {
+            return Err(StateError::new("segment.t0", "is not a time of the run before the tracer's"));
+        }
+        if let Some(e) = self.segment.end_time()
+            && !(valid_time(e) && (end.lt(e) || self.time.le(e)))
+        {
+            return Err(StateError::new("segment", "ends before the tracer's time"));
+        }
+        let within = |field: &str, p: Vec2, most: f64| {
+            if p.x.abs() <= most && p.y.abs() <= most {
+                Ok(())
+            } else {
+                Err(StateError::new(field, "is a position the tracer cannot have reached"))
+            }
+        };
+        let unit = |field: &str, v: Vec2| {
+            if (v.norm2() - 1.0).abs() <= 1e-9 { Ok(()) } else { Err(StateError::new(field, "is not a unit vector")) }
+        };
+        match self.segment {
+            Segment::Free { start, velocity, t0, departed, end: free_end } => {
+                within("segment.start", start, reach(t0))?;
+                unit("segment.velocity", velocity)?;
+                outside_discs(source, start, None).map_err(|d| StateError::new("segment.start", d))?;
+                if free_end == FreeEnd::Orbiting {
+                    return Err(StateError::new("segment.end", "is an eternal orbit, but the tracer has not finished"));
+                }
+                let orbit = Orbit::new(start, velocity, self.curvature());
+                let horizon = end.minus(t0);
+                // Immediate contacts were allowed or not, as the zero-length chain
+                // before this flight (not kept) was.
+                if ![true, false]
+                    .iter()
+                    .any(|&allow| find_free_end(source, &orbit, departed, horizon, allow) == free_end)
+                {
+                    return Err(StateError::new("segment.end", "is not where this flight first meets a disc"));
+                }
+            }
+            Segment::Slide { disc, from, theta, t0, duration, end: slide_end } => {
+                if self.params.rule != Rule::WallFollow {
+                    return Err(StateError::new("segment", "is a slide, but the rule is specular"));
+                }
+                within("segment.disc.centre", disc.centre, reach(t0) + 1.0)?;
+                let mut exists = false;
+                source.visit(Aabb::around(disc.centre, 1e-9), None, |o: &Obstacle| exists |= *o == disc);
+                if !exists {
+                    return Err(StateError::new("segment.disc", "is not a disc of the tracer's disorder"));
+                }
+                unit("segment.from", from)?;
+                unit("segment.theta", theta)?;
+                let on_wall = disc.centre + from;
+                outside_discs(source, on_wall, Some(disc.id)).map_err(|d| StateError::new("segment.from", d))?;
+                check_slide_end(source, &disc, from, duration, &slide_end)
+                    .map_err(|why| StateError::new("segment.end", why))?;
+                if let SlideEnd::Exit { at } = slide_end
+                    && at.dot(theta) < crate::math::sin_cos(self.params.delta_max()).1 - 1e-9
+                {
+                    return Err(StateError::new("segment.end", "exits further than Dmax from the impact direction"));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The position now (at [`Tracer::time`]).
     pub fn position(&self) -> Vec2 {
         self.segment.position_at(self.time, self.curvature())
@@ -395,6 +537,20 @@ impl Tracer {
             + self.sampler.stored_positions() * std::mem::size_of::<Vec2>()
             + self.sampler.ea.taus.len() * 2 * 64
     }
+}
+
+/// A finite double-double time in normal form (its low part below half an ulp of the high).
+fn valid_time(t: Time) -> bool {
+    t.hi.is_finite() && t.lo.is_finite() && t.hi + t.lo == t.hi
+}
+
+/// `Ok` if `p` lies outside every disc but `except`, up to [`RESUME_TOLERANCE`].
+fn outside_discs<S: ObstacleSource>(source: &mut S, p: Vec2, except: Option<ObstacleId>) -> Result<(), &'static str> {
+    let mut inside = false;
+    source.visit(Aabb::around(p, 1.5), None, |o: &Obstacle| {
+        inside |= Some(o.id) != except && (o.centre - p).norm() - 1.0 < -RESUME_TOLERANCE;
+    });
+    if inside { Err("lies inside a disc") } else { Ok(()) }
 }
 
 /// The minimum over nearby discs of (distance to centre - 1) at `p`: negative means

@@ -1,0 +1,74 @@
+//! The check of a resumed tracer (`Tracer::validate`) refuses no state that a run
+//! produces: every pause of many runs of random parameters, mid-flight and
+//! mid-slide, at the end, on an eternal orbit, passes, before and after a JSON round
+//! trip. (What it refuses: `schemas/tests/damaged_checkpoints.rs`.)
+
+use sim_core::seeds::SplitMix64;
+use sim_core::tracer::Segment;
+use sim_core::{CellCache, Geometry, NoObserver, Params, Radius, Rule, RunLimit, RunStatus, Tracer, simulation_seeds};
+
+#[test]
+fn every_state_of_a_run_passes_the_resume_check() {
+    let mut rng = SplitMix64::new(31);
+    let (mut checked, mut mid_slide, mut orbiting, mut events) = (0u64, 0u64, 0u64, 0u64);
+    for case in 0..120u64 {
+        let rule = if case % 3 == 2 { Rule::Specular } else { Rule::WallFollow };
+        let density = if case % 7 == 6 { 0.01 * rng.next_f64() } else { 0.02 + 0.7 * rng.next_f64() };
+        let radius = match case % 4 {
+            0 => Radius::Finite(0.05 + 0.5 * rng.next_f64()),
+            1 => Radius::Finite(0.5 + 3.0 * rng.next_f64()),
+            2 => Radius::Finite(3.0 + 100.0 * rng.next_f64()),
+            _ => Radius::Infinite,
+        };
+        let mut params = Params::new(rule, density, radius, 2e3 + 2e4 * rng.next_f64());
+        if case % 5 == 4 {
+            params.geometry = Geometry::Periodic { side: 40.0 + 200.0 * rng.next_f64() };
+        }
+        if case % 6 == 5 {
+            params.equilibrate = 300.0 * rng.next_f64();
+        }
+        params.lags_per_decade = [10, 3, 17][case as usize % 3];
+        // A long run, whose bursts are further apart than T/1024 (the last sample
+        // may then come well before the end), checked over its last stretch only.
+        let long = case % 8 == 7;
+        if long {
+            (params.time, params.density) = (3e5 + 2e5 * rng.next_f64(), 0.5 + 0.2 * rng.next_f64());
+        }
+        if params.validate().is_err() {
+            continue;
+        }
+        let seeds = simulation_seeds(99, case);
+        let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
+        let mut lookup = CellCache::new(Tracer::disorder_for(&params, &seeds));
+        let mut tracer = Tracer::new(params, seeds, &mut cache).expect("a start");
+        if long {
+            let until = Some(params.equilibrate + params.time - 600.0 * rng.next_f64());
+            tracer.run(&mut cache, RunLimit { until, max_events: None }, &mut NoObserver);
+        }
+        loop {
+            let what = format!("case {case} {params:?} at t = {} ({} events)", tracer.time(), tracer.counters().events);
+            let json = serde_json::to_string(&tracer).expect("serialises");
+            let back: Tracer = serde_json::from_str(&json).expect("parses");
+            for t in [&tracer, &back] {
+                t.validate(&mut lookup).unwrap_or_else(|e| panic!("{what}: refused: {e}"));
+            }
+            checked += 1;
+            mid_slide += u64::from(matches!(tracer.segment(), Segment::Slide { .. }));
+            if tracer.is_finished() {
+                orbiting += u64::from(tracer.counters().orbiting);
+                break;
+            }
+            let limit = if rng.next_f64() < 0.3 {
+                RunLimit { until: Some(tracer.time() + rng.next_f64() * 0.02 * tracer.total_time()), max_events: None }
+            } else {
+                RunLimit { until: None, max_events: Some((rng.next_f64() * 40.0) as u64) }
+            };
+            if tracer.run(&mut cache, limit, &mut NoObserver) == RunStatus::Finished {
+                tracer.validate(&mut lookup).unwrap_or_else(|e| panic!("{what}, finished: refused: {e}"));
+            }
+        }
+        events += tracer.counters().events;
+    }
+    println!("{checked} states of {events} events checked: {mid_slide} mid-slide, {orbiting} runs ended on an orbit");
+    assert!(checked > 12_000 && mid_slide > 5_000 && orbiting > 3, "{checked} {mid_slide} {orbiting}");
+}

@@ -20,12 +20,13 @@
 //!   oldest first; `POST /v1/slurm-jobs` records one that `meander slurm` submitted
 //!   (200 [`OkResponse`], 400 for an unknown kind).
 //! - Errors: [`ErrorResponse`] with 400 (bad JSON, schema mismatch, a checkpoint
-//!   that is not this task's), 401 (token), 404, 409, 413 (body over [`MAX_BODY_BYTES`]).
+//!   that is not this task's or is damaged), 401 (token), 404, 409, 413 (body over
+//!   [`MAX_BODY_BYTES`]).
 
 use crate::{CheckpointSchema, SnapshotSchema, task_tracer_seeds};
 use serde::{Deserialize, Serialize};
-use sim_core::observables::lag_grid;
-use sim_core::{CellCache, MsdAccumulator, Params, Radius, SimError, Tracer};
+use sim_core::tracer::StateError;
+use sim_core::{CellCache, MsdAccumulator, ObstacleSource, Params, Radius, SimError, Tracer};
 
 /// The response header telling a worker whether the campaign is over.
 pub const CAMPAIGN_HEADER: &str = "x-meander-campaign";
@@ -73,8 +74,12 @@ pub enum CheckpointError {
     TracerCount { expected: u32, found: usize },
     #[error("checkpoint tracer {0} has other parameters or seeds than the task")]
     WrongTracer(usize),
-    #[error("checkpoint tracer {0} has MSD sums over another lag grid than the task's")]
-    WrongLagGrid(usize),
+    #[error(
+        "checkpoint tracer {tracer} is damaged ({error}), so it cannot be resumed: the worker that made it, or \
+         this copy, is faulty; the task runs again from its last accepted checkpoint (after `meander retry --dir \
+         D` once it has failed)"
+    )]
+    Damaged { tracer: usize, error: StateError },
 }
 
 /// A task's full state: every tracer, resumable bit for bit. Stored by the
@@ -110,9 +115,10 @@ impl TaskCheckpoint {
         Ok(c)
     }
 
-    /// The lag grid is checked because merging the tracers' MSD sums
-    /// ([`TaskSnapshot::of`]) and reading them out index them by lag: a checkpoint
-    /// that passes cannot make those panic.
+    /// Every tracer is validated against its obstacles ([`Tracer::validate`]):
+    /// merging the tracers' MSD sums ([`TaskSnapshot::of`]), reading them out and
+    /// resuming the tracers cannot panic, overflow or run away for a checkpoint that
+    /// passes, whatever its numbers.
     pub fn check(&self, task: &TaskSpec) -> Result<(), CheckpointError> {
         if self.task_id != task.task_id {
             return Err(CheckpointError::WrongTask { expected: task.task_id, found: self.task_id });
@@ -120,18 +126,18 @@ impl TaskCheckpoint {
         if self.tracers.len() != task.tracers as usize {
             return Err(CheckpointError::TracerCount { expected: task.tracers, found: self.tracers.len() });
         }
-        // What `Sampler::new` gives every tracer of this task.
-        let grid = MsdAccumulator::new(lag_grid(task.params.lags_per_decade, task.params.time), task.params.radius);
+        // The tracers of a task share its disorder, and so one obstacle cache.
+        let mut cache: Option<CellCache> = None;
         for (j, t) in self.tracers.iter().enumerate() {
             if *t.params() != task.params || *t.seeds() != task_tracer_seeds(task.disorder_seed, j as u32) {
                 return Err(CheckpointError::WrongTracer(j));
             }
-            let s = t.sampler();
-            for sums in [&s.ea, &s.ta] {
-                if sums.taus != grid.taus || sums.orbit_r2 != grid.orbit_r2 || sums.lags.len() != grid.taus.len() {
-                    return Err(CheckpointError::WrongLagGrid(j));
-                }
-            }
+            let disorder = Tracer::disorder_for(t.params(), t.seeds());
+            let cache = match cache.take() {
+                Some(c) if *c.disorder() == disorder => cache.insert(c),
+                _ => cache.insert(CellCache::new(disorder)),
+            };
+            t.validate(cache).map_err(|error| CheckpointError::Damaged { tracer: j, error })?;
         }
         Ok(())
     }
@@ -397,7 +403,11 @@ mod tests {
         let comma = good[at..].find(',').unwrap();
         let mut short_grid = good.clone();
         short_grid.replace_range(at..at + comma + 1, "");
-        assert_eq!(TaskCheckpoint::from_json_for(&short_grid, &task), Err(CheckpointError::WrongLagGrid(2)));
+        let refusal = TaskCheckpoint::from_json_for(&short_grid, &task).unwrap_err();
+        assert!(
+            matches!(&refusal, CheckpointError::Damaged { tracer: 2, error } if error.field == "sampler.ta"),
+            "{refusal}"
+        );
         let v9 = good.replace("meander.checkpoint/1", "meander.checkpoint/9");
         let e = TaskCheckpoint::from_json(&v9).unwrap_err().to_string();
         assert!(e.contains("unsupported schema version \"meander.checkpoint/9\""), "{e}");

@@ -546,13 +546,22 @@ pub async fn apply_release(
 
 /// Puts every failed task back in the queue with no attempts spent (`meander
 /// retry`); returns how many. Their checkpoints are kept.
-pub async fn requeue_failed(conn: &mut SqliteConnection, now: u64) -> Result<u64> {
+pub async fn requeue_failed(conn: &mut SqliteConnection, now: u64, from_scratch: bool) -> Result<u64> {
+    // From scratch, the task's latest accepted snapshot goes with its checkpoint: the
+    // merged results count each task's latest snapshot, and it would stand for work
+    // that is to be done again.
     let done = sqlx::query(
         "UPDATE tasks SET state = 'queued', reason = NULL, attempts = 0,
-           lease_id = NULL, worker = NULL, lease_expires_ms = NULL, seq = NULL, updated_ms = ?
+           lease_id = NULL, worker = NULL, lease_expires_ms = NULL, seq = NULL, updated_ms = ?1,
+           checkpoint = CASE WHEN ?2 THEN NULL ELSE checkpoint END,
+           snapshot = CASE WHEN ?2 THEN NULL ELSE snapshot END,
+           simulated_time = CASE WHEN ?2 THEN 0 ELSE simulated_time END,
+           events = CASE WHEN ?2 THEN 0 ELSE events END,
+           d_estimate = CASE WHEN ?2 THEN NULL ELSE d_estimate END
          WHERE state = 'failed'",
     )
     .bind(now as i64)
+    .bind(from_scratch)
     .execute(&mut *conn)
     .await?;
     Ok(done.rows_affected())

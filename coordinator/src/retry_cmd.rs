@@ -1,8 +1,9 @@
 //! `meander retry --dir D`: puts a campaign's failed tasks (out of attempts: their
 //! workers crashed or their leases expired `max_attempts` times) back in the queue
 //! with their attempts reset, so that the next `meander serve` or `meander run`
-//! runs them again, from their last accepted checkpoint. Done and running tasks are
-//! not touched. It writes the database directly, so a serving coordinator (which
+//! runs them again, from their last accepted checkpoint (or, `--from-scratch`, from
+//! the start, their checkpoints and partial results forgotten). Done and running
+//! tasks are not touched. It writes the database directly, so a serving coordinator (which
 //! holds the tasks in memory) must be stopped first.
 
 use crate::db;
@@ -17,6 +18,11 @@ pub struct RetryArgs {
     /// The campaign folder.
     #[arg(long)]
     pub dir: PathBuf,
+    /// Also forget the failed tasks' checkpoints and partial results, so that they
+    /// run again from t = 0: for a task whose stored checkpoint cannot be resumed
+    /// (its reason says "is damaged"). The same seeds give the same bits.
+    #[arg(long)]
+    pub from_scratch: bool,
 }
 
 pub fn run(a: RetryArgs) -> Result<()> {
@@ -27,7 +33,7 @@ pub fn run(a: RetryArgs) -> Result<()> {
     let rt = crate::access::runtime()?;
     let retried = rt.block_on(async {
         let mut conn = db::open_rw(&db_path, false, true).await?;
-        let n = db::requeue_failed(&mut conn, db::now_ms()).await?;
+        let n = db::requeue_failed(&mut conn, db::now_ms(), a.from_scratch).await?;
         conn.close().await?;
         Ok::<u64, anyhow::Error>(n)
     })?;
@@ -35,8 +41,9 @@ pub fn run(a: RetryArgs) -> Result<()> {
         outln!("no failed task in {}", a.dir.display());
     } else {
         outln!(
-            "{retried} failed task(s) of {} queued again, from their last checkpoints; run `meander serve --dir {}` or `meander run` to run them",
+            "{retried} failed task(s) of {} queued again, {}; run `meander serve --dir {}` or `meander run` to run them",
             a.dir.display(),
+            if a.from_scratch { "from the start" } else { "from their last checkpoints" },
             a.dir.display()
         );
     }

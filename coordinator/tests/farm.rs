@@ -703,7 +703,7 @@ fn retry_queues_failed_tasks_again_from_their_checkpoints() {
     let (code, out, _) = meander(&["retry", "--dir", c]);
     assert_eq!((code, out.trim()), (0, format!("no failed task in {c}").as_str()));
     let server = Server::start(&camp, &[]);
-    let fail = |lease: &LeaseResponse| {
+    let fail = |server: &Server, lease: &LeaseResponse| {
         let body = format!(r#"{{"lease_id":"{}","task_id":{},"reason":"boom"}}"#, lease.lease_id, lease.task.task_id);
         assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
     };
@@ -713,10 +713,10 @@ fn retry_queues_failed_tasks_again_from_their_checkpoints() {
     let (checkpoint, snapshot) = progress(&first.task, 5.0);
     let req = ReportRequest { lease_id: first.lease_id.clone(), task_id: 0, seq: 1, snapshot, checkpoint, done: false };
     assert_eq!(server.post_json("/v1/report", &req).status, 200);
-    fail(&first);
+    fail(&server, &first);
     let second = server.lease();
     assert_eq!(second.task.task_id, 0);
-    fail(&second);
+    fail(&server, &second);
     assert_eq!(status_json(&camp)["tasks"]["failed"], 1);
     let (code, _, err) = meander(&["retry", "--dir", c]);
     assert_ne!(code, 0);
@@ -733,6 +733,25 @@ fn retry_queues_failed_tasks_again_from_their_checkpoints() {
     let resumed: schemas::TaskCheckpoint =
         serde_json::from_str(again.checkpoint.as_deref().expect("its checkpoint was kept")).unwrap();
     assert_eq!(resumed.task_id, 0);
+    // Out of attempts again (a checkpoint that cannot be resumed fails every
+    // attempt): `--from-scratch` forgets the checkpoint and the partial result too,
+    // so the task starts again from t = 0 and counts nothing meanwhile.
+    fail(&server, &again);
+    fail(&server, &server.lease());
+    server.stop();
+    let point_time = |camp: &Path| status_json(camp)["points"][0]["simulated_time"].as_f64().unwrap();
+    assert!(point_time(&camp) > 0.0);
+    let (code, out, err) = meander(&["retry", "--dir", c, "--from-scratch"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("1 failed task(s)") && out.contains("queued again, from the start"), "{out}");
+    assert_eq!(point_time(&camp), 0.0);
+    let results = meander(&["results", "--dir", c, "--format", "json"]).1;
+    let results: serde_json::Value = serde_json::from_str(&results).unwrap();
+    assert_eq!(results["points"][0]["tasks_done"], 0);
+    assert!(results["points"][0]["ta"].as_array().unwrap().iter().all(|r| r["count"] == 0), "{results}");
+    let server = Server::start(&camp, &[]);
+    let fresh = server.lease();
+    assert_eq!((fresh.task.task_id, fresh.checkpoint.is_none()), (0, true));
     server.stop();
 }
 

@@ -76,8 +76,8 @@ pub enum CheckpointError {
     WrongTracer(usize),
     #[error(
         "checkpoint tracer {tracer} is damaged ({error}), so it cannot be resumed: the worker that made it, or \
-         this copy, is faulty; the task runs again from its last accepted checkpoint (after `meander retry --dir \
-         D` once it has failed)"
+         this copy, is faulty; the task runs again from its last accepted checkpoint, and if that is the damaged \
+         one and the task fails for good, `meander retry --dir D --from-scratch` runs it again from the start"
     )]
     Damaged { tracer: usize, error: StateError },
 }

@@ -15,12 +15,12 @@ use crate::status_cmd::{long_time_d, status_doc};
 use crate::writer::{self, Answer, Job, JobError, PreparedReport, Request};
 use anyhow::{Context, Result};
 use axum::Router;
-use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, State};
+use axum::body::Body;
+use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use http_body_util::BodyExt;
 use schemas::{
     CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
     LeaseRequest, LeaseResponse, MAX_BODY_BYTES, OkResponse, ReleaseRequest, ReportResponse, TaskCheckpoint,
@@ -138,25 +138,48 @@ fn ok<T: Serialize>(body: &T) -> Response {
 }
 
 /// Checks the bearer token and parses the body as `T`.
-fn parse<T: DeserializeOwned>(
-    s: &Shared,
-    headers: &HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> Result<T, ApiError> {
+async fn parse<T: DeserializeOwned>(s: &Shared, headers: &HeaderMap, body: Body) -> Result<T, ApiError> {
     authorise(s, headers)?;
-    let body = read_body(body)?;
+    let body = read_body(headers, body, BODY_STALL).await?;
     serde_json::from_slice(&body).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
 }
 
-fn read_body(body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
-    body.map_err(|e| {
-        let status = e.status();
-        if status == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError(status, format!("request body larger than {MAX_BODY_BYTES} bytes"))
-        } else {
-            ApiError(StatusCode::BAD_REQUEST, format!("cannot read the request body: {e}"))
+/// How long a request's body may stop arriving (no byte for that long) before it is
+/// refused (408) and its connection closed: a worker gives up on a body that stops
+/// moving after as long. A body that keeps arriving is read however long it takes.
+pub const BODY_STALL: Duration = Duration::from_secs(60);
+
+/// The request's whole body: 413 when it is, or says in its `Content-Length` that it
+/// will be, larger than [`MAX_BODY_BYTES`] (said before any of it is read); 408 when
+/// it stops arriving for `stall` ([`BODY_STALL`]); 400 when the connection breaks off
+/// in it.
+async fn read_body(headers: &HeaderMap, mut body: Body, stall: Duration) -> Result<Vec<u8>, ApiError> {
+    let too_large =
+        || ApiError(StatusCode::PAYLOAD_TOO_LARGE, format!("request body larger than {MAX_BODY_BYTES} bytes"));
+    let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > MAX_BODY_BYTES as u64) {
+        return Err(too_large());
+    }
+    let mut out = Vec::new();
+    loop {
+        let frame = match tokio::time::timeout(stall, body.frame()).await {
+            Ok(Some(Ok(frame))) => frame,
+            Ok(None) => return Ok(out),
+            Ok(Some(Err(e))) => return Err(ApiError::bad(format!("cannot read the request body: {e}"))),
+            Err(_) => {
+                return Err(ApiError(
+                    StatusCode::REQUEST_TIMEOUT,
+                    format!("the request body stopped arriving for {stall:?}; send it again"),
+                ));
+            }
+        };
+        if let Ok(data) = frame.into_data() {
+            if out.len() + data.len() > MAX_BODY_BYTES {
+                return Err(too_large());
+            }
+            out.extend_from_slice(&data);
         }
-    })
+    }
 }
 
 fn authorise(s: &Shared, headers: &HeaderMap) -> Result<(), ApiError> {
@@ -187,8 +210,8 @@ async fn health() -> Response {
     ok(&OkResponse { ok: true })
 }
 
-async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
-    let req: LeaseRequest = parse(&s, &headers, body)?;
+async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let req: LeaseRequest = parse(&s, &headers, body).await?;
     let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
     let (leased, done) = match s.submit(Request::Lease { worker: req.worker, lease_id: lease_id.clone() }).await? {
         Answer::Lease { leased, campaign_done } => (leased, campaign_done),
@@ -272,9 +295,9 @@ async fn prepare_report(s: &Shared, body: &[u8]) -> Result<PreparedReport, ApiEr
     })
 }
 
-async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
+async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
     authorise(&s, &headers)?;
-    let body = read_body(body)?;
+    let body = read_body(&headers, body, BODY_STALL).await?;
     let prepared = prepare_report(&s, &body).await?;
     // Not held while the report waits for its batch.
     drop(body);
@@ -286,16 +309,16 @@ async fn report(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<B
     }
 }
 
-async fn heartbeat(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
-    let req: HeartbeatRequest = parse(&s, &headers, body)?;
+async fn heartbeat(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let req: HeartbeatRequest = parse(&s, &headers, body).await?;
     match s.submit(Request::Heartbeat { lease_id: req.lease_id }).await? {
         Answer::Ok => Ok(ok(&HeartbeatResponse { lease_expires_ms: s.lease_timeout_ms })),
         other => Err(ApiError::unexpected(other)),
     }
 }
 
-async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
-    let req: ReleaseRequest = parse(&s, &headers, body)?;
+async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let req: ReleaseRequest = parse(&s, &headers, body).await?;
     let checkpoint = match req.checkpoint {
         Some(text) => {
             let task = s.task_spec(req.task_id).ok_or_else(|| ApiError::conflict(Refusal::WrongTask(req.task_id)))?;
@@ -310,8 +333,8 @@ async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<
     }
 }
 
-async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Result<Bytes, BytesRejection>) -> ApiResult {
-    let req: FailRequest = parse(&s, &headers, body)?;
+async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let req: FailRequest = parse(&s, &headers, body).await?;
     match s.submit(Request::Fail { lease_id: req.lease_id, task_id: req.task_id, reason: req.reason }).await? {
         Answer::Ok => Ok(ok(&OkResponse { ok: true })),
         other => Err(ApiError::unexpected(other)),
@@ -352,12 +375,8 @@ async fn slurm_jobs(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResu
 
 /// `POST /v1/slurm-jobs`: records a job `meander slurm` submitted, so that the
 /// command never opens the database beside the coordinator.
-async fn record_slurm_job(
-    State(s): State<Arc<Shared>>,
-    headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> ApiResult {
-    let job: crate::slurm_cmd::SlurmJobRecord = parse(&s, &headers, body)?;
+async fn record_slurm_job(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let job: crate::slurm_cmd::SlurmJobRecord = parse(&s, &headers, body).await?;
     if let Some(why) = job.invalid() {
         return Err(ApiError::bad(why));
     }
@@ -384,8 +403,63 @@ fn router(s: Arc<Shared>) -> Router {
         .route("/v1/results", get(results))
         .route("/v1/slurm-jobs", get(slurm_jobs).post(record_slurm_job))
         .fallback(not_found)
-        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(s)
+}
+
+/// How long a connection may take to send a request's head, from when it opens and,
+/// kept alive, from the end of each answer; then it is closed (a client that comes
+/// back opens another). Without it a connection that never sends a whole head
+/// (a client stopped or cut off mid-request, a node that died) held a file descriptor
+/// for good, and enough of them left the coordinator unable to accept any.
+pub const HEAD_WAIT: Duration = Duration::from_secs(30);
+
+/// Serves `app` on `listener` (HTTP/1.1) until `stop` completes, then stops accepting,
+/// closes idle connections and waits for every request being served to be answered.
+async fn serve_http(listener: tokio::net::TcpListener, app: Router, stop: impl Future<Output = ()>) {
+    use hyper_util::rt::{TokioIo, TokioTimer};
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let mut http = hyper::server::conn::http1::Builder::new();
+    http.timer(TokioTimer::new()).header_read_timeout(HEAD_WAIT);
+    let mut said_accept_error = false;
+    tokio::pin!(stop);
+    loop {
+        let stream = tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok((stream, _)) => {
+                    said_accept_error = false;
+                    stream
+                }
+                Err(e) => {
+                    accept_failed(e, &mut said_accept_error).await;
+                    continue;
+                }
+            },
+            () = &mut stop => break,
+        };
+        let service = hyper_util::service::TowerToHyperService::new(app.clone());
+        let connection = graceful.watch(http.serve_connection(TokioIo::new(stream), service));
+        // Its error (a client gone, a head too slow or malformed) ends only it.
+        tokio::spawn(async move {
+            let _ = connection.await;
+        });
+    }
+    drop(listener);
+    graceful.shutdown().await;
+}
+
+/// After a failed `accept`: nothing to do for a connection that broke off before it
+/// was taken; otherwise (out of file descriptors, say) says so once and waits a
+/// moment, as connections close, instead of spinning.
+async fn accept_failed(e: std::io::Error, said: &mut bool) {
+    use std::io::ErrorKind::{ConnectionAborted, ConnectionRefused, ConnectionReset};
+    if matches!(e.kind(), ConnectionAborted | ConnectionRefused | ConnectionReset) {
+        return;
+    }
+    if !*said {
+        note(format_args!("cannot accept connections ({e}); retrying every 100 ms"));
+        *said = true;
+    }
+    tokio::time::sleep(Duration::from_millis(100)).await;
 }
 
 /// Asks the writer once a second to re-queue expired leases (it logs them).
@@ -576,23 +650,21 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let tick = tokio::spawn(expiry_tick(jobs.clone()));
     let writer_gone = jobs.clone();
     let drain_jobs = jobs.clone();
-    let served = axum::serve(listener, router(shared))
-        .with_graceful_shutdown(async move {
-            let stop_now = shutdown_signal();
-            tokio::pin!(stop_now);
-            tokio::select! {
+    serve_http(listener, router(shared), async move {
+        let stop_now = shutdown_signal();
+        tokio::pin!(stop_now);
+        tokio::select! {
+            _ = &mut stop_now => {},
+            _ = usr2.recv() => tokio::select! {
+                _ = drain(drain_jobs) => {},
+                // SIGTERM or SIGINT meanwhile: at once.
                 _ = &mut stop_now => {},
-                _ = usr2.recv() => tokio::select! {
-                    _ = drain(drain_jobs) => {},
-                    // SIGTERM or SIGINT meanwhile: at once.
-                    _ = &mut stop_now => {},
-                },
-                // Without its writer the coordinator can only answer 503: stop.
-                _ = writer_gone.closed() => note(format_args!("the writer stopped")),
-            }
-        })
-        .await
-        .context("the HTTP server stopped");
+            },
+            // Without its writer the coordinator can only answer 503: stop.
+            _ = writer_gone.closed() => note(format_args!("the writer stopped")),
+        }
+    })
+    .await;
     tick.abort();
     let _ = tick.await;
     // Every handler has answered; the writer finishes what is queued and stops.
@@ -601,7 +673,6 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         .await?
         .map_err(|_| anyhow::anyhow!("the coordinator's writer panicked"))?
         .context("the coordinator's writer failed")?;
-    served?;
     let _ = std::fs::remove_file(dir.join(folder::PID_FILE));
     say(format_args!("meander serve: stopped; {stats}"));
     Ok(())
@@ -618,6 +689,47 @@ mod tests {
 
     fn refusal(r: Result<String, ApiError>) -> Option<(StatusCode, String)> {
         r.err().map(|e| (e.0, e.1))
+    }
+
+    #[tokio::test]
+    async fn a_body_is_read_whole_and_refused_when_too_large_or_when_it_stops_arriving() {
+        use axum::body::Bytes;
+        use http_body_util::channel::Channel;
+        use std::time::Instant;
+        let stall = Duration::from_millis(300);
+        let status = |r: Result<Vec<u8>, ApiError>| r.err().map(|e| (e.0, e.1));
+        let none = HeaderMap::new();
+        assert_eq!(read_body(&none, Body::from("abc"), stall).await.ok(), Some(b"abc".to_vec()));
+        // Said to be too large: refused before any of it is read, so at once even
+        // when none of it ever comes.
+        let mut declared = HeaderMap::new();
+        declared.insert(header::CONTENT_LENGTH, HeaderValue::from(MAX_BODY_BYTES as u64 + 1));
+        let (_sender, never) = Channel::<Bytes>::new(1);
+        let started = Instant::now();
+        let r = status(read_body(&declared, Body::new(never), stall).await);
+        assert!(matches!(&r, Some((StatusCode::PAYLOAD_TOO_LARGE, _))), "{r:?}");
+        assert!(started.elapsed() < stall, "{:?}", started.elapsed());
+        // Larger than said (or than allowed, unsaid): refused once it is.
+        let big = vec![b' '; MAX_BODY_BYTES + 1];
+        let r = status(read_body(&none, Body::from(big), stall).await);
+        assert!(matches!(&r, Some((StatusCode::PAYLOAD_TOO_LARGE, _))), "{r:?}");
+        // A body that stops arriving: 408 one stall after its last byte.
+        let (mut sender, stalled) = Channel::<Bytes>::new(4);
+        sender.send_data(Bytes::from_static(b"{\"worker\":")).await.unwrap();
+        let started = Instant::now();
+        let r = status(read_body(&none, Body::new(stalled), stall).await);
+        assert!(matches!(&r, Some((StatusCode::REQUEST_TIMEOUT, m)) if m.contains("stopped arriving")), "{r:?}");
+        assert!(started.elapsed() >= stall && started.elapsed() < 3 * stall, "{:?}", started.elapsed());
+        // One that keeps arriving is read whole, however long it takes in all.
+        let (mut sender, slow) = Channel::<Bytes>::new(1);
+        let send = tokio::spawn(async move {
+            for part in [&b"a"[..], b"b", b"c", b"d", b"e"] {
+                tokio::time::sleep(stall / 2).await;
+                sender.send_data(Bytes::from_static(part)).await.unwrap();
+            }
+        });
+        assert_eq!(read_body(&none, Body::new(slow), stall).await.ok(), Some(b"abcde".to_vec()));
+        send.await.unwrap();
     }
 
     #[test]

@@ -528,6 +528,66 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
 }
 
+/// Whether `GET /health` is answered 200 on a new connection within `wait`.
+fn answers_health(addr: &str, wait: Duration) -> bool {
+    use std::io::{Read, Write};
+    let Ok(sock) = addr.parse() else { return false };
+    let Ok(mut s) = std::net::TcpStream::connect_timeout(&sock, wait) else { return false };
+    let _ = s.set_read_timeout(Some(wait));
+    if s.write_all(b"GET /health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").is_err() {
+        return false;
+    }
+    let mut head = [0u8; 12];
+    s.read_exact(&mut head).is_ok() && &head == b"HTTP/1.1 200"
+}
+
+#[test]
+fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_workers_out() {
+    use std::io::{Read, Write};
+    let dir = scratch("stalled-connections");
+    let camp = init(&dir, SPEC);
+    // A login node's descriptors are few (soft limit 1024): here 128, and more
+    // connections than that which never send a byte (clients stopped or cut off
+    // mid-request, nodes that died). Until they were closed after a while, they held
+    // their descriptors for good, and the coordinator could accept no other.
+    let server = Server::start_with_open_files(&camp, &[], Some(128));
+    let mut idle = Vec::new();
+    for _ in 0..200 {
+        match std::net::TcpStream::connect_timeout(&server.addr.parse().unwrap(), Duration::from_secs(2)) {
+            Ok(s) => idle.push(s),
+            Err(_) => break,
+        }
+    }
+    assert!(idle.len() > 128, "only {} connections", idle.len());
+    let started = Instant::now();
+    assert!(!answers_health(&server.addr, Duration::from_secs(2)), "answered with every descriptor taken");
+    // Closed 30 s after they opened: the coordinator answers again.
+    let deadline = started + Duration::from_secs(45);
+    while !answers_health(&server.addr, Duration::from_secs(3)) {
+        assert!(Instant::now() < deadline, "no answer {:?} after the connections opened", started.elapsed());
+    }
+    let mut closed = 0;
+    for s in &mut idle {
+        s.set_nonblocking(true).unwrap();
+        closed += usize::from(matches!(s.read(&mut [0u8; 1]), Ok(0)));
+    }
+    assert!(closed >= 100, "{closed} of {} idle connections closed", idle.len());
+    drop(idle);
+
+    // A body said to be larger than allowed is refused at once, before it is sent
+    // (it was waited for).
+    let mut s = std::net::TcpStream::connect(&server.addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let head = format!(
+        "POST /v1/report HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {}\r\nContent-Length: 40000000\r\n\r\n",
+        server.token
+    );
+    s.write_all(head.as_bytes()).unwrap();
+    let mut answer = [0u8; 12];
+    s.read_exact(&mut answer).expect("an answer before the body");
+    assert_eq!(&answer, b"HTTP/1.1 413");
+}
+
 #[test]
 fn coordinator_sigkill_loses_nothing_acknowledged() {
     let dir = scratch("sigkill");

@@ -68,14 +68,30 @@ pub struct Server {
 
 impl Server {
     pub fn start(camp: &Path, extra: &[&str]) -> Server {
+        Self::start_with_open_files(camp, extra, None)
+    }
+
+    /// As [`Server::start`], with at most `open_files` file descriptors if given
+    /// (RLIMIT_NOFILE; a login node's soft limit is often 1024).
+    pub fn start_with_open_files(camp: &Path, extra: &[&str], open_files: Option<u64>) -> Server {
         let mut args = vec!["serve", "--dir", camp.to_str().unwrap()];
         args.extend_from_slice(extra);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_meander"))
-            .args(&args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn meander serve");
+        let mut command = Command::new(env!("CARGO_BIN_EXE_meander"));
+        command.args(&args).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        if let Some(n) = open_files {
+            use std::os::unix::process::CommandExt;
+            // SAFETY: only setrlimit, async-signal-safe, between fork and exec.
+            unsafe {
+                command.pre_exec(move || {
+                    let limit = libc::rlimit { rlim_cur: n, rlim_max: n };
+                    if libc::setrlimit(libc::RLIMIT_NOFILE, &limit) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    Ok(())
+                });
+            }
+        }
+        let mut child = command.spawn().expect("spawn meander serve");
         let mut line = String::new();
         let mut out = BufReader::new(child.stdout.take().unwrap());
         out.read_line(&mut line).unwrap();

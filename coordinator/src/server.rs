@@ -210,8 +210,36 @@ async fn health() -> Response {
     ok(&OkResponse { ok: true })
 }
 
+/// The longest worker name a lease takes: the coordinator keeps it with the lease,
+/// so names of the body's size (32 MiB) on every task would fill its memory.
+pub const MAX_WORKER_NAME_BYTES: usize = 256;
+/// How much of a failure's reason is kept (with the failed task, in memory too):
+/// the rest is cut, and said to be.
+pub const MAX_REASON_BYTES: usize = 4096;
+
+/// `reason` cut to [`MAX_REASON_BYTES`] (at a character's boundary), saying how much
+/// was cut.
+fn kept_reason(mut reason: String) -> String {
+    if reason.len() > MAX_REASON_BYTES {
+        let mut end = MAX_REASON_BYTES;
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        let cut = reason.len() - end;
+        reason.truncate(end);
+        reason.push_str(&format!(" ... ({cut} more bytes not kept)"));
+    }
+    reason
+}
+
 async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
     let req: LeaseRequest = parse(&s, &headers, body).await?;
+    if req.worker.len() > MAX_WORKER_NAME_BYTES {
+        return Err(ApiError::bad(format!(
+            "worker: a name of {} bytes; at most {MAX_WORKER_NAME_BYTES} (a host name and pid, or a job id)",
+            req.worker.len()
+        )));
+    }
     let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
     let (leased, done) = match s.submit(Request::Lease { worker: req.worker, lease_id: lease_id.clone() }).await? {
         Answer::Lease { leased, campaign_done } => (leased, campaign_done),
@@ -335,7 +363,8 @@ async fn release(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -
 
 async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
     let req: FailRequest = parse(&s, &headers, body).await?;
-    match s.submit(Request::Fail { lease_id: req.lease_id, task_id: req.task_id, reason: req.reason }).await? {
+    let reason = kept_reason(req.reason);
+    match s.submit(Request::Fail { lease_id: req.lease_id, task_id: req.task_id, reason }).await? {
         Answer::Ok => Ok(ok(&OkResponse { ok: true })),
         other => Err(ApiError::unexpected(other)),
     }
@@ -730,6 +759,15 @@ mod tests {
         });
         assert_eq!(read_body(&none, Body::new(slow), stall).await.ok(), Some(b"abcde".to_vec()));
         send.await.unwrap();
+    }
+
+    #[test]
+    fn a_long_reason_is_cut_at_a_character_and_says_so() {
+        assert_eq!(kept_reason("boom".into()), "boom");
+        let long = format!("{}\u{e9}{}", "x".repeat(MAX_REASON_BYTES - 1), "y".repeat(100));
+        let kept = kept_reason(long);
+        assert!(kept.starts_with(&"x".repeat(MAX_REASON_BYTES - 1)), "{kept}");
+        assert!(kept.ends_with(" ... (102 more bytes not kept)"), "{kept}");
     }
 
     #[test]

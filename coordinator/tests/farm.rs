@@ -589,6 +589,30 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
 }
 
 #[test]
+fn names_and_reasons_kept_by_the_coordinator_are_bounded() {
+    // The coordinator keeps a lease's worker name and a failed task's reason in
+    // memory: names of the body's size (32 MiB) on every task would fill it.
+    let dir = scratch("bounded-strings");
+    let camp = init(&dir, SPEC);
+    let server = Server::start(&camp, &[]);
+    let r = server.post("/v1/lease", format!(r#"{{"worker":"{}","threads":1}}"#, "w".repeat(257)).as_bytes());
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("a name of 257 bytes; at most 256"), "{}", r.body);
+    // A long failure reason is kept cut, and says so.
+    let reason = "r".repeat(12_000);
+    for _ in 0..2 {
+        let lease = server.lease();
+        assert_eq!(lease.task.task_id, 0);
+        let body = format!(r#"{{"lease_id":"{}","task_id":0,"reason":"{reason}"}}"#, lease.lease_id);
+        assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
+    }
+    server.stop();
+    let kept = failure_reasons(&camp);
+    assert_eq!(kept.len(), 1);
+    assert!(kept[0].len() < 5000 && kept[0].ends_with("(7904 more bytes not kept)"), "{}", &kept[0][4000..]);
+}
+
+#[test]
 fn coordinator_sigkill_loses_nothing_acknowledged() {
     let dir = scratch("sigkill");
     let camp = init(&dir, SPEC);

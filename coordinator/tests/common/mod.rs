@@ -245,6 +245,16 @@ pub fn task_row(camp: &Path, task_id: u64) -> TaskRow {
     })
 }
 
+/// The reasons of the failed tasks, in task order.
+pub fn failure_reasons(camp: &Path) -> Vec<String> {
+    with_db(camp, async |c| {
+        sqlx::query_scalar("SELECT reason FROM tasks WHERE state = 'failed' ORDER BY task_id")
+            .fetch_all(c)
+            .await
+            .unwrap()
+    })
+}
+
 /// Every task's attempts (crashes counted against it), in task order.
 pub fn attempts(camp: &Path) -> Vec<i64> {
     with_db(camp, async |c| {

@@ -23,10 +23,27 @@ pub struct InitArgs {
     pub extend: bool,
 }
 
+/// The largest spec file read: a spec is a few lines, and a list of 10^6 densities
+/// (the most grid points a campaign may have) about 20 MB.
+pub const MAX_SPEC_BYTES: u64 = 64 << 20;
+
 /// Reads and checks a spec file; a refusal is said as `spec.toml:LINE:COLUMN:
 /// campaign spec: `field`: reason` (where the text places it), exit status 2.
 pub fn read_spec(path: &Path) -> Result<CampaignSpec> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_SPEC_BYTES + 1).read_to_end(&mut bytes))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    if bytes.len() as u64 > MAX_SPEC_BYTES {
+        refuse!("{}: larger than {} MiB: not a campaign spec", path.display(), MAX_SPEC_BYTES >> 20);
+    }
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let valid = e.utf8_error().valid_up_to();
+        let before = String::from_utf8_lossy(&e.as_bytes()[..valid]);
+        let at = schemas::spec::SpecLocation::of(&before, valid);
+        refused(format!("{}:{at}: campaign spec: not UTF-8 text (a TOML file is UTF-8)", path.display()))
+    })?;
     CampaignSpec::from_toml(&text).map_err(|e| {
         let at = e.location.map_or(String::new(), |l| format!(":{l}"));
         refused(format!("{}{at}: {e}", path.display()))

@@ -87,3 +87,44 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
         refused(&["results", "--dir", f, "--format", "json"], "meander init");
     }
 }
+
+/// `meander init` of `spec` (bytes) into a new folder must be refused as given
+/// (status 2) in one line saying `expected`, creating nothing.
+fn spec_refused(dir: &std::path::Path, name: &str, spec: &[u8], expected: &str) {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, spec).unwrap();
+    let camp = dir.join(name);
+    let (code, out, err) = meander(&["init", path.to_str().unwrap(), "--dir", camp.to_str().unwrap()]);
+    assert_eq!(code, 2, "{name}: status {code}:\n{out}{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{name}: not one line:\n{err}");
+    assert!(err.contains(expected), "{name}: {expected:?} not said:\n{err}");
+    assert!(!camp.exists(), "{name}: the campaign was created");
+}
+
+#[test]
+fn specs_that_make_no_campaign_are_refused_as_given() {
+    let dir = scratch("spec-limits");
+    // Not UTF-8 (a byte of Latin-1): said where, as a spec error (it was a failure
+    // to read the file, status 1).
+    let latin1 = SPEC.replacen("wall-follow", "wall-follow\u{e9}", 1).replacen('\u{e9}', "\u{ff}", 1);
+    let latin1: Vec<u8> = latin1.chars().map(|c| c as u32 as u8).collect();
+    spec_refused(&dir, "latin1", &latin1, "latin1.toml:3:20: campaign spec: not UTF-8 text");
+    // 0 and -0 are one density (the database's unique index refused the second, status 1).
+    spec_refused(&dir, "zeros", SPEC.replace("[0.1, 0.3]", "[0.0, 0.1, -0.0]").as_bytes(), "0 appears twice");
+    // More grid points than any command can list, however few tasks (10^8 points
+    // took init minutes and more than 5 GB; 2*10^6 were created).
+    let wide =
+        SPEC.replace("[0.1, 0.3]", "{ from = 0.01, to = 0.4, steps = 2000000 }").replace("seeds   = 2", "seeds = 1");
+    spec_refused(
+        &dir,
+        "wide",
+        wide.as_bytes(),
+        "4000000 grid points (2000000 densities x 2 radii) is more than the limit",
+    );
+    // A file of a spec's name that is no spec at all is not read whole.
+    let huge = dir.join("huge.toml");
+    std::fs::File::create(&huge).unwrap().set_len(65 << 20).unwrap();
+    let (code, _, err) = meander(&["init", huge.to_str().unwrap(), "--dir", dir.join("huge").to_str().unwrap()]);
+    assert_eq!((code, err.trim().lines().count()), (2, 1), "{err}");
+    assert!(err.contains("larger than 64 MiB: not a campaign spec"), "{err}");
+}

@@ -77,6 +77,10 @@ fn field_location(text: &str, field: &str) -> Option<SpecLocation> {
 
 /// The largest campaign `meander init` accepts.
 pub const MAX_TASKS: u64 = 100_000_000;
+/// The most grid points a campaign may have: each is a row of the status and the
+/// results, listed in memory by every command that reads them (10^8 points took
+/// `meander init` more than 5 GB and minutes before it was refused).
+pub const MAX_POINTS: u64 = 1_000_000;
 
 /// A campaign, as written in `campaign.toml` (DESIGN.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -361,10 +365,19 @@ impl CampaignSpec {
                 return Err(SpecError::new("grid.density", "a log scale needs from > 0 and to > 0"));
             }
         }
-        // The task count (`task_count`), from the axis lengths before any axis is
-        // built: a range of 4e9 steps would take 32 GB to list.
-        let planned =
-            self.grid.density.len() as u128 * self.grid.radius.values().len() as u128 * self.grid.seeds as u128;
+        // The point and task counts (`task_count`), from the axis lengths before any
+        // axis is built: a range of 4e9 steps would take 32 GB to list.
+        let (n_densities, n_radii) = (self.grid.density.len() as u128, self.grid.radius.values().len() as u128);
+        let points = n_densities * n_radii;
+        if points > MAX_POINTS as u128 {
+            return Err(SpecError::new(
+                "grid",
+                format!(
+                    "{points} grid points ({n_densities} densities x {n_radii} radii) is more than the limit of {MAX_POINTS}"
+                ),
+            ));
+        }
+        let planned = points * self.grid.seeds as u128;
         if planned > MAX_TASKS as u128 {
             return Err(SpecError::new("grid", format!("{planned} tasks is more than the limit of {MAX_TASKS}")));
         }
@@ -490,10 +503,11 @@ fn locate(text: &str, offset: usize) -> String {
     }
 }
 
-/// Whether two axis values are one: at most [`ULPS_OF_ONE_VALUE`] units in the last
-/// place apart (see [`GridPoint::is_stored_as`]).
+/// Whether two axis values are one: equal (0 and -0 are one value, and one row of
+/// the database), or at most [`ULPS_OF_ONE_VALUE`] units in the last place apart
+/// (see [`GridPoint::is_stored_as`]).
 fn same_value(a: f64, b: f64) -> bool {
-    a.to_bits().abs_diff(b.to_bits()) <= ULPS_OF_ONE_VALUE
+    a == b || a.to_bits().abs_diff(b.to_bits()) <= ULPS_OF_ONE_VALUE
 }
 
 /// How far apart in the last place a density may be stored and computed: one
@@ -702,6 +716,18 @@ checkpoint_every = "500ms"
         let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "{ from = 0.1, to = 0.3, steps = 4294967295 }"));
         assert_eq!(e.field, "grid");
         assert!(e.reason.contains("more than the limit"), "{e}");
+        // 0 and -0 are one density (one row of the database: it refused the second).
+        let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.0, 0.02, -0.0]"));
+        assert_eq!(e.field, "grid.density");
+        assert!(e.reason.contains("0 appears twice"), "{e}");
+        // Too many grid points, however few tasks, refused before the axis is listed
+        // (an axis of 10^8 steps took minutes and more than 5 GB before).
+        let e = err(&FIG3
+            .replace("[0.02, 0.04, 0.08]", "{ from = 0.01, to = 0.3, steps = 2000000 }")
+            .replace("[0.5, 2.0, \"inf\"]", "[1.0]")
+            .replace("seeds   = 4", "seeds = 1"));
+        assert_eq!(e.field, "grid");
+        assert!(e.reason.contains("2000000 grid points (2000000 densities x 1 radii) is more than the limit"), "{e}");
         // Near-twins anywhere in a long axis are found.
         let many: Vec<String> = (0..20_000).map(|i| format!("{}", 0.01 + i as f64 * 1e-5)).collect();
         let twin = format!("[{}, {}]", many.join(", "), 0.01 + 12_345.0 * 1e-5);

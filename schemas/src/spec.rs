@@ -477,8 +477,18 @@ impl CampaignSpec {
     }
 }
 
-/// The field at a byte offset of the TOML text (the key of that line), for errors.
+/// The field at a byte offset of the TOML text (the key of that line), for errors;
+/// control characters in it escaped, so that the refusal stays one line on a
+/// terminal (a `\r` in a key rewrote the line's start).
 fn locate(text: &str, offset: usize) -> String {
+    let field = locate_raw(text, offset);
+    if !field.contains(char::is_control) {
+        return field;
+    }
+    field.chars().map(|c| if c.is_control() { c.escape_default().to_string() } else { c.to_string() }).collect()
+}
+
+fn locate_raw(text: &str, offset: usize) -> String {
     let mut section = String::new();
     let mut key = String::new();
     let mut pos = 0;
@@ -487,6 +497,8 @@ fn locate(text: &str, offset: usize) -> String {
         if t.starts_with('[') {
             section = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
             key.clear();
+        } else if t.starts_with('#') {
+            // A comment names no field, even with an `=` in it.
         } else if let Some((k, _)) = t.split_once('=') {
             key = k.trim().to_string();
         }
@@ -716,6 +728,14 @@ checkpoint_every = "500ms"
         let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "{ from = 0.1, to = 0.3, steps = 4294967295 }"));
         assert_eq!(e.field, "grid");
         assert!(e.reason.contains("more than the limit"), "{e}");
+        // A comment is no field (one with `=` named the error after it), and a control
+        // character is said escaped, so that the refusal stays one line.
+        let e = err(&format!("# a = b \u{1}\n{FIG3}"));
+        assert_eq!(e.field, "spec", "{e}");
+        let e = err(&FIG3.replacen("name", "\u{1}name", 1));
+        assert_eq!(e.field, "\\u{1}name", "{e}");
+        let e = err(&FIG3.replace("tracers_per_task = 2", "tracers\r_per_task = 2"));
+        assert_eq!(e.field, "run.tracers\\r_per_task", "{e}");
         // 0 and -0 are one density (one row of the database: it refused the second).
         let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.0, 0.02, -0.0]"));
         assert_eq!(e.field, "grid.density");

@@ -2,8 +2,8 @@
 //! against a fake, and its ureq implementation.
 
 use crate::protocol::{
-    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
-    ReportResponse,
+    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, MAX_BODY_BYTES, ReleaseRequest,
+    ReportRequest, ReportResponse,
 };
 use std::path::PathBuf;
 use std::time::Duration;
@@ -177,6 +177,22 @@ impl HttpApi {
         body: &B,
         wait: Duration,
     ) -> Result<ureq::http::Response<ureq::Body>, ApiError> {
+        // A body the coordinator cannot take is not sent: it would read none of it
+        // and answer 413 while this is still writing, which then fails as a broken
+        // pipe and was retried as an unreachable coordinator until the worker gave up.
+        let body = serde_json::to_vec(body)
+            .map_err(|e| ApiError::Refused { status: 400, body: format!("cannot write the request: {e}") })?;
+        if body.len() > MAX_BODY_BYTES {
+            return Err(ApiError::Refused {
+                status: 413,
+                body: format!(
+                    "not sent: its body of {} bytes is larger than the coordinator takes ({MAX_BODY_BYTES} bytes); a \
+                     task whose checkpoint is that large cannot be run: give the campaign fewer tracers_per_task \
+                     (or fewer lags_per_decade)",
+                    body.len()
+                ),
+            });
+        }
         let url = format!("{}{path}", self.server.base_url()?);
         // A zero timeout would fail at once, before any I/O.
         let wait = Some(wait.clamp(Duration::from_millis(100), MAX_WAIT));
@@ -191,7 +207,8 @@ impl HttpApi {
             .timeout_per_read(wait)
             .build()
             .header("Authorization", &self.auth)
-            .send_json(body)
+            .header("Content-Type", "application/json")
+            .send(&body[..])
             .map_err(|e| ApiError::Transient(format!("POST {url}: {e}")))
     }
 

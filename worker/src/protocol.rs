@@ -1,6 +1,7 @@
 //! The coordinator's wire types, as the worker uses them: the `schemas` crate's.
 
 pub use schemas::{
-    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest,
-    ReportResponse, SnapshotCounters, SnapshotError, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds,
+    CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, MAX_BODY_BYTES, ReleaseRequest,
+    ReportRequest, ReportResponse, SnapshotCounters, SnapshotError, TaskCheckpoint, TaskSnapshot, TaskSpec,
+    task_tracer_seeds,
 };

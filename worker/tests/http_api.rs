@@ -79,3 +79,22 @@ fn a_call_to_a_silent_server_gives_up_after_its_wait() {
     assert!(matches!(&r, Err(ApiError::Transient(m)) if m.contains("timeout")), "{r:?}");
     assert!(elapsed >= Duration::from_millis(1900) && elapsed < Duration::from_secs(20), "gave up after {elapsed:?}");
 }
+
+/// A request larger than the coordinator takes is refused (413) without being sent:
+/// the coordinator would answer 413 before reading it, and the upload then failed as
+/// a broken pipe, retried as an unreachable coordinator for the whole
+/// `--unreachable-timeout`.
+#[test]
+fn a_body_larger_than_the_coordinator_takes_is_not_sent() {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    listener.set_nonblocking(true).unwrap();
+    let api = HttpApi::new(Server::Url(format!("http://{}", listener.local_addr().unwrap())), "test-token");
+    let checkpoint = Some("x".repeat(schemas::MAX_BODY_BYTES));
+    let r =
+        api.release(&ReleaseRequest { lease_id: "l".into(), task_id: 1, checkpoint, seq: 2 }, Duration::from_secs(5));
+    assert!(
+        matches!(&r, Err(ApiError::Refused { status: 413, body }) if body.contains("fewer tracers_per_task")),
+        "{r:?}"
+    );
+    assert!(listener.accept().is_err(), "the request was sent");
+}

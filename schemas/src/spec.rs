@@ -77,6 +77,10 @@ fn field_location(text: &str, field: &str) -> Option<SpecLocation> {
 
 /// The largest campaign `meander init` accepts.
 pub const MAX_TASKS: u64 = 100_000_000;
+/// The most tracers a task may have: more could never be reported (a checkpoint
+/// holds more than 1 kB per tracer, a report at most `MAX_BODY_BYTES`), and a worker
+/// built them all first (4e9 tracers took its memory).
+pub const MAX_TRACERS_PER_TASK: u32 = 100_000;
 /// The most grid points a campaign may have: each is a row of the status and the
 /// results, listed in memory by every command that reads them (10^8 points took
 /// `meander init` more than 5 GB and minutes before it was refused).
@@ -343,6 +347,16 @@ impl CampaignSpec {
         }
         if self.run.tracers_per_task == 0 {
             return Err(SpecError::new("run.tracers_per_task", "must be at least 1"));
+        }
+        if self.run.tracers_per_task > MAX_TRACERS_PER_TASK {
+            return Err(SpecError::new(
+                "run.tracers_per_task",
+                format!(
+                    "at most {MAX_TRACERS_PER_TASK}: a task's reports carry every tracer's state (more than 1 kB \
+                     each) and must fit in {} MiB",
+                    crate::MAX_BODY_BYTES >> 20
+                ),
+            ));
         }
         if self.run.max_attempts == 0 {
             return Err(SpecError::new("run.max_attempts", "must be at least 1"));
@@ -736,6 +750,9 @@ checkpoint_every = "500ms"
         assert_eq!(e.field, "\\u{1}name", "{e}");
         let e = err(&FIG3.replace("tracers_per_task = 2", "tracers\r_per_task = 2"));
         assert_eq!(e.field, "run.tracers\\r_per_task", "{e}");
+        let e = err(&FIG3.replace("tracers_per_task = 2", "tracers_per_task = 4294967295"));
+        assert_eq!(e.field, "run.tracers_per_task");
+        assert!(e.reason.contains("at most 100000"), "{e}");
         // 0 and -0 are one density (one row of the database: it refused the second).
         let e = err(&FIG3.replace("[0.02, 0.04, 0.08]", "[0.0, 0.02, -0.0]"));
         assert_eq!(e.field, "grid.density");

@@ -68,14 +68,30 @@ pub struct Server {
 
 impl Server {
     pub fn start(camp: &Path, extra: &[&str]) -> Server {
+        Self::start_with_open_files(camp, extra, None)
+    }
+
+    /// As [`Server::start`], with at most `open_files` file descriptors if given
+    /// (RLIMIT_NOFILE; a login node's soft limit is often 1024).
+    pub fn start_with_open_files(camp: &Path, extra: &[&str], open_files: Option<u64>) -> Server {
         let mut args = vec!["serve", "--dir", camp.to_str().unwrap()];
         args.extend_from_slice(extra);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_meander"))
-            .args(&args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn meander serve");
+        let mut command = Command::new(env!("CARGO_BIN_EXE_meander"));
+        command.args(&args).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        if let Some(n) = open_files {
+            use std::os::unix::process::CommandExt;
+            // SAFETY: only setrlimit, async-signal-safe, between fork and exec.
+            unsafe {
+                command.pre_exec(move || {
+                    let limit = libc::rlimit { rlim_cur: n, rlim_max: n };
+                    if libc::setrlimit(libc::RLIMIT_NOFILE, &limit) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    Ok(())
+                });
+            }
+        }
+        let mut child = command.spawn().expect("spawn meander serve");
         let mut line = String::new();
         let mut out = BufReader::new(child.stdout.take().unwrap());
         out.read_line(&mut line).unwrap();
@@ -224,6 +240,16 @@ pub fn task_row(camp: &Path, task_id: u64) -> TaskRow {
         sqlx::query_as("SELECT state, seq, simulated_time, snapshot, checkpoint FROM tasks WHERE task_id = ?")
             .bind(task_id as i64)
             .fetch_one(c)
+            .await
+            .unwrap()
+    })
+}
+
+/// The reasons of the failed tasks, in task order.
+pub fn failure_reasons(camp: &Path) -> Vec<String> {
+    with_db(camp, async |c| {
+        sqlx::query_scalar("SELECT reason FROM tasks WHERE state = 'failed' ORDER BY task_id")
+            .fetch_all(c)
             .await
             .unwrap()
     })

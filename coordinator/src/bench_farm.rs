@@ -158,17 +158,6 @@ fn threads_cpu(pid: u32) -> std::collections::BTreeMap<String, f64> {
     by_name
 }
 
-fn raise_fd_limit() {
-    // SAFETY: plain getrlimit/setrlimit on our own process.
-    unsafe {
-        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) == 0 {
-            r.rlim_cur = r.rlim_max;
-            libc::setrlimit(libc::RLIMIT_NOFILE, &r);
-        }
-    }
-}
-
 fn percentile(sorted: &[u32], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -188,7 +177,7 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     if a.reports_per_task == 0 {
         refuse!("--reports-per-task: at least 1 (the last one completes the task)");
     }
-    raise_fd_limit();
+    crate::server::raise_open_files_limit();
     let scratch = a.dir.is_none();
     let dir = a
         .dir

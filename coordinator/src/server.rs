@@ -607,8 +607,23 @@ pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u
     Ok((lease_timeout_ms, heartbeat_ms))
 }
 
+/// Raises this process's soft limit of open files to its hard limit: each worker's
+/// connection takes a descriptor, and a login node's soft limit (often 1024) is far
+/// below what it allows (often 2^19 or more). Where it cannot, the limit stays.
+pub fn raise_open_files_limit() {
+    // SAFETY: getrlimit/setrlimit on this process, with a struct they fill or read.
+    unsafe {
+        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) == 0 && r.rlim_cur < r.rlim_max {
+            r.rlim_cur = r.rlim_max;
+            libc::setrlimit(libc::RLIMIT_NOFILE, &r);
+        }
+    }
+}
+
 pub fn run(a: ServeArgs) -> Result<()> {
     let (lease_timeout_ms, heartbeat_ms) = check_timeouts(&a.lease_timeout, a.heartbeat.as_deref())?;
+    raise_open_files_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(serve(a, lease_timeout_ms, heartbeat_ms))
 }

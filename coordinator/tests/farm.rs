@@ -550,7 +550,7 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
     // connections than that which never send a byte (clients stopped or cut off
     // mid-request, nodes that died). Until they were closed after a while, they held
     // their descriptors for good, and the coordinator could accept no other.
-    let server = Server::start_with_open_files(&camp, &[], Some(128));
+    let server = Server::start_with_open_files(&camp, &[], Some((128, 128)));
     let mut idle = Vec::new();
     for _ in 0..200 {
         match std::net::TcpStream::connect_timeout(&server.addr.parse().unwrap(), Duration::from_secs(2)) {
@@ -586,6 +586,20 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
     let mut answer = [0u8; 12];
     s.read_exact(&mut answer).expect("an answer before the body");
     assert_eq!(&answer, b"HTTP/1.1 413");
+}
+
+/// The coordinator raises its soft limit of open files to the hard one (each
+/// worker's connection takes one): started with 128 of a hard 1024, it runs with 1024.
+#[test]
+fn the_coordinator_takes_all_the_open_files_it_may() {
+    let dir = scratch("open-files");
+    let camp = init(&dir, SPEC);
+    let server = Server::start_with_open_files(&camp, &[], Some((128, 1024)));
+    let limits = std::fs::read_to_string(format!("/proc/{}/limits", server.child.id())).unwrap();
+    let line = limits.lines().find(|l| l.starts_with("Max open files")).unwrap();
+    let numbers: Vec<&str> = line.split_whitespace().skip(3).take(2).collect();
+    assert_eq!(numbers, ["1024", "1024"], "{line}");
+    server.stop();
 }
 
 #[test]

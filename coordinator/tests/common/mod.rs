@@ -71,19 +71,19 @@ impl Server {
         Self::start_with_open_files(camp, extra, None)
     }
 
-    /// As [`Server::start`], with at most `open_files` file descriptors if given
-    /// (RLIMIT_NOFILE; a login node's soft limit is often 1024).
-    pub fn start_with_open_files(camp: &Path, extra: &[&str], open_files: Option<u64>) -> Server {
+    /// As [`Server::start`], with RLIMIT_NOFILE's (soft, hard) limits of open files
+    /// if given (a login node's soft limit is often 1024).
+    pub fn start_with_open_files(camp: &Path, extra: &[&str], open_files: Option<(u64, u64)>) -> Server {
         let mut args = vec!["serve", "--dir", camp.to_str().unwrap()];
         args.extend_from_slice(extra);
         let mut command = Command::new(env!("CARGO_BIN_EXE_meander"));
         command.args(&args).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        if let Some(n) = open_files {
+        if let Some((soft, hard)) = open_files {
             use std::os::unix::process::CommandExt;
             // SAFETY: only setrlimit, async-signal-safe, between fork and exec.
             unsafe {
                 command.pre_exec(move || {
-                    let limit = libc::rlimit { rlim_cur: n, rlim_max: n };
+                    let limit = libc::rlimit { rlim_cur: soft, rlim_max: hard };
                     if libc::setrlimit(libc::RLIMIT_NOFILE, &limit) != 0 {
                         return Err(std::io::Error::last_os_error());
                     }

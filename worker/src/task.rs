@@ -31,6 +31,12 @@ pub enum TaskError {
     Checkpoint(#[from] schemas::CheckpointError),
     #[error("cannot start tracer {index}: {source}")]
     Tracer { index: usize, source: sim_core::SimError },
+    #[error(
+        "the task has {0} tracers, more than the {max} a task may have (its reports could never be sent); \
+         make a campaign with fewer tracers_per_task",
+        max = schemas::spec::MAX_TRACERS_PER_TASK
+    )]
+    TooManyTracers(u32),
 }
 
 pub struct TaskRunner {
@@ -42,6 +48,11 @@ impl TaskRunner {
     /// The task's tracers: from `checkpoint` (a TaskCheckpoint JSON string) when given,
     /// else new ones. Built on the current rayon pool.
     pub fn new(spec: &TaskSpec, checkpoint: Option<&str>) -> Result<TaskRunner, TaskError> {
+        // `meander init` refuses such specs; a campaign made before it did is failed
+        // here, with the reason, instead of every worker aborting on the allocation.
+        if spec.tracers > schemas::spec::MAX_TRACERS_PER_TASK {
+            return Err(TaskError::TooManyTracers(spec.tracers));
+        }
         let seeds: Vec<sim_core::Seeds> = (0..spec.tracers).map(|j| task_tracer_seeds(spec.disorder_seed, j)).collect();
         let tracers: Vec<Option<Tracer>> = match checkpoint {
             Some(text) => {
@@ -146,4 +157,28 @@ impl Slot {
 /// Human-readable wall time left for a task, from its progress rate.
 pub fn eta(done: f64, total: f64, rate: f64) -> Option<Duration> {
     (rate > 0.0 && total >= done).then(|| Duration::from_secs_f64((total - done) / rate))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim_core::{Params, Radius, Rule};
+
+    #[test]
+    fn a_task_with_more_tracers_than_allowed_is_refused_before_anything_is_built() {
+        let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 10.0);
+        let spec = |tracers| TaskSpec {
+            task_id: 0,
+            density: 0.3,
+            radius: params.radius,
+            seed_index: 0,
+            params,
+            tracers,
+            disorder_seed: 1,
+            checkpoint_every_ms: 1000,
+        };
+        let e = TaskRunner::new(&spec(4_000_000_000), None).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("4000000000 tracers, more than the 100000") && e.contains("fewer tracers_per_task"), "{e}");
+        assert!(TaskRunner::new(&spec(2), None).is_ok());
+    }
 }

@@ -503,13 +503,30 @@ async fn expiry_tick(jobs: mpsc::Sender<Job>) {
     }
 }
 
-async fn shutdown_signal() {
-    use tokio::signal::unix::{SignalKind, signal};
-    let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
-    let mut int = signal(SignalKind::interrupt()).expect("SIGINT handler");
-    tokio::select! {
-        _ = term.recv() => {},
-        _ = int.recv() => {},
+/// SIGTERM and SIGINT, caught from the moment they are registered: before the
+/// coordinator writes its pid and says where it listens, so that a stop sent as soon
+/// as those are known (by a script, a test) is a clean stop, not the signal's
+/// default action (which it was when they were registered once serving began).
+struct StopSignals {
+    term: tokio::signal::unix::Signal,
+    int: tokio::signal::unix::Signal,
+}
+
+impl StopSignals {
+    fn register() -> Result<StopSignals> {
+        use tokio::signal::unix::{SignalKind, signal};
+        Ok(StopSignals {
+            term: signal(SignalKind::terminate()).context("cannot handle SIGTERM")?,
+            int: signal(SignalKind::interrupt()).context("cannot handle SIGINT")?,
+        })
+    }
+
+    /// Until either arrives.
+    async fn recv(&mut self) {
+        tokio::select! {
+            _ = self.term.recv() => {},
+            _ = self.int.recv() => {},
+        }
     }
 }
 
@@ -685,6 +702,9 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         heartbeat_ms,
         lease_timeout_ms,
     });
+    // Not before: a Ctrl-C while the start-up waits (for the folder's lock, say)
+    // should still end it at once.
+    let mut stop_signals = StopSignals::register()?;
     folder::write_atomic(&dir.join(folder::PID_FILE), format!("{}\n", std::process::id()).as_bytes())?;
     folder::write_atomic(&dir.join(folder::URL_FILE), format!("{url}\n").as_bytes())?;
     say(format_args!(
@@ -695,7 +715,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let writer_gone = jobs.clone();
     let drain_jobs = jobs.clone();
     serve_http(listener, router(shared), async move {
-        let stop_now = shutdown_signal();
+        let stop_now = stop_signals.recv();
         tokio::pin!(stop_now);
         tokio::select! {
             _ = &mut stop_now => {},

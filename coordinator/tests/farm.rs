@@ -588,6 +588,19 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
     assert_eq!(&answer, b"HTTP/1.1 413");
 }
 
+/// A SIGTERM sent as soon as the coordinator has said where it listens is a clean
+/// stop (exit 0, "stopped" said), every time: the signals were caught only once it
+/// served, and one sent before killed it (CI caught it once in the test below).
+#[test]
+fn a_coordinator_stopped_as_soon_as_it_listens_stops_cleanly() {
+    let dir = scratch("stop-at-once");
+    let camp = init(&dir, SPEC);
+    for _ in 0..20 {
+        let said = Server::start(&camp, &[]).stop();
+        assert!(said.contains("meander serve: stopped"), "{said}");
+    }
+}
+
 /// The coordinator raises its soft limit of open files to the hard one (each
 /// worker's connection takes one): started with 128 of a hard 1024, it runs with 1024.
 #[test]

@@ -146,9 +146,15 @@ const LARGEST_START_SQUARE: f64 = 1024.0;
 /// that sums over tracers and tasks stay exact and never overflow.
 pub const MAX_EVENTS: u64 = 1 << 53;
 
-/// How far inside a disc a resumed position may lie: far above the roundoff of the
-/// dynamics (~1e-11), so that no state a run produces is refused.
+/// How far inside a disc a resumed position may lie, near the origin: far above the
+/// roundoff of the dynamics there (~1e-11), so that no state a run produces is
+/// refused.
 const RESUME_TOLERANCE: f64 = 1e-6;
+/// And per unit of the position's size: positions are not wrapped, and at |x| ~ 1e10
+/// (a ballistic run of T = 1e10) one ulp of a coordinate is 1.9e-6, so a hit point
+/// `centre + normal` lies that far inside its disc by roundoff alone. 1e-13 is ~450
+/// ulps.
+const RESUME_TOLERANCE_PER_SIZE: f64 = 1e-13;
 
 /// Consecutive zero-length events after which roundoff contacts are no longer taken
 /// immediately (a guard against cycling at an exact multiple-disc corner).
@@ -544,11 +550,13 @@ fn valid_time(t: Time) -> bool {
     t.hi.is_finite() && t.lo.is_finite() && t.hi + t.lo == t.hi
 }
 
-/// `Ok` if `p` lies outside every disc but `except`, up to [`RESUME_TOLERANCE`].
+/// `Ok` if `p` lies outside every disc but `except`, up to [`RESUME_TOLERANCE`] and
+/// [`RESUME_TOLERANCE_PER_SIZE`] of `p`'s size.
 fn outside_discs<S: ObstacleSource>(source: &mut S, p: Vec2, except: Option<ObstacleId>) -> Result<(), &'static str> {
+    let tolerance = RESUME_TOLERANCE + RESUME_TOLERANCE_PER_SIZE * p.x.abs().max(p.y.abs());
     let mut inside = false;
     source.visit(Aabb::around(p, 1.5), None, |o: &Obstacle| {
-        inside |= Some(o.id) != except && (o.centre - p).norm() - 1.0 < -RESUME_TOLERANCE;
+        inside |= Some(o.id) != except && (o.centre - p).norm() - 1.0 < -tolerance;
     });
     if inside { Err("lies inside a disc") } else { Ok(()) }
 }

@@ -72,3 +72,37 @@ fn every_state_of_a_run_passes_the_resume_check() {
     println!("{checked} states of {events} events checked: {mid_slide} mid-slide, {orbiting} runs ended on an orbit");
     assert!(checked > 12_000 && mid_slide > 5_000 && orbiting > 3, "{checked} {mid_slide} {orbiting}");
 }
+
+/// Far from the origin (positions are not wrapped): a nearly ballistic run of
+/// T = 1e10 ends ~1e10 away, where one ulp of a coordinate is ~2e-6, and its states
+/// late in the run pass too (an absolute 1e-6 allowance inside a disc refused 34 of
+/// 60,000 such checks).
+#[test]
+fn states_far_from_the_origin_pass_the_resume_check() {
+    let mut rng = SplitMix64::new(11);
+    let mut params = Params::new(Rule::WallFollow, 3e-4, Radius::Infinite, 1e10);
+    params.equilibrate = 1e9;
+    let seeds = simulation_seeds(13, 2);
+    let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
+    let mut lookup = CellCache::new(Tracer::disorder_for(&params, &seeds));
+    let mut tracer = Tracer::new(params, seeds, &mut cache).expect("a start");
+    let end = params.equilibrate + params.time;
+    tracer.run(&mut cache, RunLimit { until: Some(end - 1e8), max_events: None }, &mut NoObserver);
+    let far = tracer.position().x.abs().max(tracer.position().y.abs());
+    let mut checked = 0;
+    while !tracer.is_finished() && checked < 20_000 {
+        let limit = if rng.next_f64() < 0.3 {
+            RunLimit { until: Some(tracer.time() + rng.next_f64() * 100.0), max_events: None }
+        } else {
+            RunLimit { until: None, max_events: Some((rng.next_f64() * 5.0) as u64) }
+        };
+        tracer.run(&mut cache, limit, &mut NoObserver);
+        let back: Tracer = serde_json::from_str(&serde_json::to_string(&tracer).expect("serialises")).expect("parses");
+        for t in [&tracer, &back] {
+            t.validate(&mut lookup).unwrap_or_else(|e| panic!("t = {}, at {:?}: refused: {e}", t.time(), t.position()));
+        }
+        checked += 1;
+    }
+    println!("{checked} states checked from {far:.3e} away");
+    assert!(far > 8.6e9 && checked == 20_000, "{far} {checked}");
+}

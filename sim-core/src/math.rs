@@ -349,6 +349,10 @@ impl Time {
     pub fn min(self, o: Time) -> Time {
         if self.le(o) { self } else { o }
     }
+    #[inline]
+    pub fn max(self, o: Time) -> Time {
+        if o.le(self) { self } else { o }
+    }
 }
 
 /// A sum with Neumaier compensation: adding 10^9 terms loses no more than a few ulps.

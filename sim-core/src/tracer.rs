@@ -256,7 +256,9 @@ impl Tracer {
     /// Advances the tracer until it finishes or reaches the limit.
     pub fn run<S: ObstacleSource, O: Observer>(&mut self, source: &mut S, limit: RunLimit, obs: &mut O) -> RunStatus {
         let end = self.sampler.end();
-        let pause_at = limit.until.map(Time::from_f64).filter(|u| u.lt(end));
+        // A pause at or before the clock (`time() + step` rounds to an f64, which can
+        // fall below the double-double clock) is a pause now: never a step back.
+        let pause_at = limit.until.map(|u| Time::from_f64(u).max(self.time)).filter(|u| u.lt(end));
         let mut events_left = limit.max_events.unwrap_or(u64::MAX);
         let kappa = self.curvature();
         loop {

@@ -107,3 +107,53 @@ fn resuming_from_checkpoints_equals_the_uninterrupted_run_bit_for_bit() {
     }
     assert!(total_mid_slide > 10, "only {total_mid_slide} checkpoints were taken mid-slide");
 }
+
+/// A pause asked for at a time already past (a caller's `time() + step` rounded
+/// below the double-double clock, or a plain earlier time) returns at once and
+/// changes nothing: the clock never runs backwards and the run ends as if never asked.
+#[test]
+fn a_pause_at_a_time_already_past_changes_nothing() {
+    let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 2e4);
+    let seeds = simulation_seeds(7, 3);
+    let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
+    let mut straight = Tracer::new(params, seeds, &mut cache).expect("start");
+    let mut paused = straight.clone();
+    straight.run(&mut cache, RunLimit::default(), &mut NoObserver);
+    let mut rng = SplitMix64::new(17);
+    let mut asked = 0;
+    loop {
+        let step = RunLimit { until: None, max_events: Some((rng.next_f64() * 50.0) as u64) };
+        if paused.run(&mut cache, step, &mut NoObserver) == RunStatus::Finished {
+            break;
+        }
+        let before = paused.clone();
+        for until in [paused.time() - 1e-9 * paused.time(), paused.time() - 1.0, -1.0] {
+            let status = paused.run(&mut cache, RunLimit { until: Some(until), max_events: None }, &mut NoObserver);
+            assert_eq!(status, RunStatus::Paused, "until {until} at {}", before.time());
+            assert_eq!(paused, before, "a pause at {until}, before the clock's {}, changed the state", before.time());
+            asked += 1;
+        }
+        // At the clock's own f64, rounded either side of the pair: a pause there, after
+        // an event due in the rounding if there is one, and never a step back.
+        let status = paused.run(&mut cache, RunLimit { until: Some(paused.time()), max_events: None }, &mut NoObserver);
+        assert_eq!(status, RunStatus::Paused);
+        let (clock_before, clock_after) = (clock(&before), clock(&paused));
+        assert!(clock_before <= clock_after, "the clock ran back from {clock_before:?} to {clock_after:?}");
+        assert!(clock_after.0 + clock_after.1 == before.time(), "{clock_after:?} from {}", before.time());
+    }
+    assert!(asked > 100, "{asked}");
+    assert_eq!(paused, straight);
+}
+
+/// A tracer's clock as (hi, lo), read from its serialised state (its RNG holds a
+/// u128, which `serde_json::Value` cannot, so this works on the text).
+fn clock(tracer: &Tracer) -> (f64, f64) {
+    let json = serde_json::to_string(tracer).expect("serialises");
+    let key = r#""time":{"hi":"#;
+    assert_eq!(json.matches(key).count(), 1, "one clock in {json}");
+    let start = json.find(key).expect("a clock") + 7;
+    let len = json[start..].find('}').expect("the clock's end") + 1;
+    let clock: serde_json::Value = serde_json::from_str(&json[start..start + len]).expect("the clock parses");
+    let part = |k: &str| clock[k].as_f64().expect("a number");
+    (part("hi"), part("lo"))
+}

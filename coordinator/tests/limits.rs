@@ -121,6 +121,10 @@ fn specs_that_make_no_campaign_are_refused_as_given() {
         wide.as_bytes(),
         "4000000 grid points (2000000 densities x 2 radii) is more than the limit",
     );
+    // More tracers than a report can carry at these lags (every task failed at its
+    // first report, each attempt, when init let 1,000 tracers at T = 1e9 through).
+    let crowded = SPEC.replace("time = 50", "time = 1e9").replace("tracers_per_task = 2", "tracers_per_task = 1000");
+    spec_refused(&dir, "crowded", crowded.as_bytes(), "`run.tracers_per_task`: at most ");
     // A file of a spec's name that is no spec at all is not read whole.
     let huge = dir.join("huge.toml");
     std::fs::File::create(&huge).unwrap().set_len(65 << 20).unwrap();

@@ -77,9 +77,10 @@ fn field_location(text: &str, field: &str) -> Option<SpecLocation> {
 
 /// The largest campaign `meander init` accepts.
 pub const MAX_TASKS: u64 = 100_000_000;
-/// The most tracers a task may have: more could never be reported (a checkpoint
-/// holds more than 1 kB per tracer, a report at most `MAX_BODY_BYTES`), and a worker
-/// built them all first (4e9 tracers took its memory).
+/// The most tracers a task may have, whatever the lags: a worker builds them all
+/// first (4e9 tracers took its memory). Fewer fit in a report at most lag grids
+/// (checked too: [`crate::ReportSize`]); this bounds what a worker takes from a
+/// campaign made before that check.
 pub const MAX_TRACERS_PER_TASK: u32 = 100_000;
 /// The most grid points a campaign may have: each is a row of the status and the
 /// results, listed in memory by every command that reads them (10^8 points took
@@ -352,8 +353,8 @@ impl CampaignSpec {
             return Err(SpecError::new(
                 "run.tracers_per_task",
                 format!(
-                    "at most {MAX_TRACERS_PER_TASK}: a task's reports carry every tracer's state (more than 1 kB \
-                     each) and must fit in {} MiB",
+                    "at most {MAX_TRACERS_PER_TASK}: a worker builds every tracer of a task at once, and a \
+                     task's reports carry every tracer's state (kilobytes each) in at most {} MiB",
                     crate::MAX_BODY_BYTES >> 20
                 ),
             ));
@@ -421,7 +422,34 @@ impl CampaignSpec {
                 SpecError::new(field, format!("{p}: {} ({})", e.reason, e.value))
             })?;
         }
-        Ok(())
+        self.check_report_size()
+    }
+
+    /// Every report of a task must fit in [`crate::MAX_BODY_BYTES`], or the task
+    /// fails at its first one. The highest density samples the most lags in long
+    /// streams, so its tracers' states are the largest.
+    fn check_report_size(&self) -> Result<(), SpecError> {
+        let Some(densest) = self.points().into_iter().max_by(|a, b| a.density.total_cmp(&b.density)) else {
+            return Ok(());
+        };
+        let size = crate::ReportSize::of(&self.params(densest));
+        if size.body(self.run.tracers_per_task) <= crate::MAX_BODY_BYTES as u64 {
+            return Ok(());
+        }
+        let lags = sim_core::observables::lag_grid(self.lags_per_decade, self.time).len();
+        Err(SpecError::new(
+            "run.tracers_per_task",
+            format!(
+                "at most {} at these lags ({lags}: time = {}, lags_per_decade = {}): a task's reports carry every \
+                 tracer's state, up to {:.1} kB each, and must fit in {} MiB; split the tracers over more seeds \
+                 (grid.seeds) or use fewer lags per decade",
+                size.max_tracers(),
+                self.time,
+                self.lags_per_decade,
+                size.per_tracer as f64 / 1e3,
+                crate::MAX_BODY_BYTES >> 20
+            ),
+        ))
     }
 
     /// What differs between two specs, one line per field (empty when equal).

@@ -25,6 +25,8 @@
 
 use crate::{CheckpointSchema, SnapshotSchema, task_tracer_seeds};
 use serde::{Deserialize, Serialize};
+use sim_core::math::Time;
+use sim_core::observables::Sampler;
 use sim_core::tracer::StateError;
 use sim_core::{CellCache, MsdAccumulator, ObstacleSource, Params, Radius, SimError, Tracer};
 
@@ -145,6 +147,106 @@ impl TaskCheckpoint {
     pub fn all_finished(&self) -> bool {
         self.tracers.iter().all(Tracer::is_finished)
     }
+}
+
+/// Upper bounds on the bytes a task's reports take: a [`ReportRequest`] body carries
+/// every tracer's state (its checkpoint, escaped as a JSON string) and the task's
+/// merged sums, both growing with the lags; `meander init` refuses tasks whose
+/// reports could not be sent (larger than [`MAX_BODY_BYTES`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReportSize {
+    /// Per tracer, in the checkpoint string.
+    pub per_tracer: u64,
+    /// The snapshot and the rest of the body, once per report.
+    pub fixed: u64,
+}
+
+/// What a state's JSON holds besides its numbers and quotes: room for the
+/// longest segment (a slide names its disc) and the report's own fields.
+const REPORT_SLACK: u64 = 1024;
+
+impl ReportSize {
+    /// The bounds at `params` (valid parameters). The layout of a tracer's state is
+    /// at its largest at its start (the lag grid, and every sampling stream queued;
+    /// more lags are sampled in long streams, which hold positions, at higher
+    /// density), and its numbers change length: each is counted here at its longest
+    /// (24 characters for an f64, 39 for the RNG's u128 words).
+    pub fn of(params: &Params) -> ReportSize {
+        let text = |json: Result<String, serde_json::Error>| json_text_bound(&json.expect("a state always serialises"));
+        let sampler = text(serde_json::to_string(&Sampler::new(params, Time::ZERO)));
+        // The rest of a tracer's state, from one in an empty plane (which always has
+        // a start) with its own sampler taken out.
+        let empty = Params { density: 0.0, geometry: sim_core::Geometry::Plane, ..*params };
+        let seeds = task_tracer_seeds(0, 0);
+        let mut cache = CellCache::new(Tracer::disorder_for(&empty, &seeds));
+        let rest = Tracer::new(empty, seeds, &mut cache).map_or(TextBound { bytes: 0, quotes: 0 }, |t| {
+            let own = text(serde_json::to_string(t.sampler()));
+            let whole = text(serde_json::to_string(&t));
+            TextBound { bytes: whole.bytes - own.bytes, quotes: whole.quotes - own.quotes }
+        });
+        // In the report the checkpoint is a JSON string: every quote gains a backslash.
+        let per_tracer = rest.bytes + rest.quotes + sampler.bytes + sampler.quotes + REPORT_SLACK;
+        // The snapshot: the sampler's two accumulators (within its bound) and counters.
+        let fixed = sampler.bytes + 2 * REPORT_SLACK;
+        ReportSize { per_tracer, fixed }
+    }
+
+    /// The bound on a report of `tracers` tracers.
+    pub fn body(&self, tracers: u32) -> u64 {
+        self.fixed + u64::from(tracers) * self.per_tracer
+    }
+
+    /// The most tracers whose reports fit in [`MAX_BODY_BYTES`].
+    pub fn max_tracers(&self) -> u64 {
+        (MAX_BODY_BYTES as u64).saturating_sub(self.fixed) / self.per_tracer
+    }
+}
+
+/// A bound on a JSON text's length when each of its numbers is as long as it can
+/// be, and its count of quotes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct TextBound {
+    bytes: u64,
+    quotes: u64,
+}
+
+fn json_text_bound(json: &str) -> TextBound {
+    /// The longest f64 serde_json writes (`-2.2250738585072014e-308`).
+    const LONGEST_FLOAT: u64 = 24;
+    /// The longest integer (a u128).
+    const LONGEST_INTEGER: u64 = 39;
+    let (mut bytes, mut quotes, mut number, mut in_string, mut escaped) = (0u64, 0u64, 0u64, false, false);
+    let end_number = |number: &mut u64, bytes: &mut u64| {
+        if *number > 0 {
+            *bytes += if *number > LONGEST_FLOAT { LONGEST_INTEGER } else { LONGEST_FLOAT };
+            *number = 0;
+        }
+    };
+    for c in json.bytes() {
+        if in_string {
+            bytes += 1;
+            match (escaped, c) {
+                (true, _) => escaped = false,
+                (false, b'\\') => escaped = true,
+                (false, b'"') => {
+                    in_string = false;
+                    quotes += 1;
+                }
+                _ => {}
+            }
+        } else if matches!(c, b'0'..=b'9' | b'-') || number > 0 && matches!(c, b'+' | b'.' | b'e' | b'E') {
+            number += 1;
+        } else {
+            end_number(&mut number, &mut bytes);
+            bytes += 1;
+            if c == b'"' {
+                in_string = true;
+                quotes += 1;
+            }
+        }
+    }
+    end_number(&mut number, &mut bytes);
+    TextBound { bytes, quotes }
 }
 
 /// Counters summed over a task's tracers.

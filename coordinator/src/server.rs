@@ -442,8 +442,15 @@ fn router(s: Arc<Shared>) -> Router {
 /// for good, and enough of them left the coordinator unable to accept any.
 pub const HEAD_WAIT: Duration = Duration::from_secs(30);
 
+/// How long a stop waits for the requests being served to be answered. Those still
+/// arriving then (a head or body that stalls: a client stopped or cut off) are cut,
+/// unanswered, so none was acknowledged and its client sends it again; the stop waited
+/// for them up to [`HEAD_WAIT`], or a minute for a stalled body.
+pub const STOP_WAIT: Duration = Duration::from_secs(5);
+
 /// Serves `app` on `listener` (HTTP/1.1) until `stop` completes, then stops accepting,
-/// closes idle connections and waits for every request being served to be answered.
+/// closes idle connections and waits up to [`STOP_WAIT`] for every request being
+/// served to be answered.
 async fn serve_http(listener: tokio::net::TcpListener, app: Router, stop: impl Future<Output = ()>) {
     use hyper_util::rt::{TokioIo, TokioTimer};
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
@@ -473,7 +480,11 @@ async fn serve_http(listener: tokio::net::TcpListener, app: Router, stop: impl F
         });
     }
     drop(listener);
-    graceful.shutdown().await;
+    if tokio::time::timeout(STOP_WAIT, graceful.shutdown()).await.is_err() {
+        note(format_args!(
+            "requests still arriving {STOP_WAIT:?} after the stop were cut, unanswered (their clients send them again)"
+        ));
+    }
 }
 
 /// After a failed `accept`: nothing to do for a connection that broke off before it

@@ -601,6 +601,39 @@ fn a_coordinator_stopped_as_soon_as_it_listens_stops_cleanly() {
     }
 }
 
+/// A stop does not wait for requests that stall on their way in: a head never
+/// finished and a body stopped halfway are cut after `STOP_WAIT` (5 s), unanswered,
+/// and it stops cleanly; it waited up to 30 s for the head and a minute for the body.
+#[test]
+fn a_stop_cuts_requests_that_stall_on_their_way_in() {
+    use std::io::Write;
+    let dir = scratch("stop-stalled");
+    let camp = init(&dir, SPEC);
+    let server = Server::start(&camp, &[]);
+    let lease = server.lease();
+    let mut half_head = std::net::TcpStream::connect(&server.addr).unwrap();
+    half_head.write_all(b"POST /v1/report HTTP/1.1\r\nHost: x\r\n").unwrap();
+    let mut half_body = std::net::TcpStream::connect(&server.addr).unwrap();
+    let head = format!(
+        "POST /v1/report HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {}\r\nContent-Length: 100000\r\n\r\n",
+        server.token
+    );
+    half_body.write_all(head.as_bytes()).unwrap();
+    half_body.write_all(format!(r#"{{"lease_id":"{}","task_id":0,"#, lease.lease_id).as_bytes()).unwrap();
+    // Both are being read when the stop comes.
+    std::thread::sleep(Duration::from_millis(300));
+    let started = Instant::now();
+    let said = server.stop();
+    let took = started.elapsed();
+    assert!(said.contains("meander serve: stopped"), "{said}");
+    assert!(took < Duration::from_secs(15), "the stop took {took:?}");
+    // Nothing was damaged: the campaign serves again.
+    let again = Server::start(&camp, &[]);
+    assert_eq!(again.get("/v1/task-counts").status, 200);
+    again.stop();
+    drop((half_head, half_body));
+}
+
 /// The coordinator raises its soft limit of open files to the hard one (each
 /// worker's connection takes one): started with 128 of a hard 1024, it runs with 1024.
 #[test]

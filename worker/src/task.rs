@@ -133,8 +133,12 @@ impl Slot {
             None => FIRST_SLICE_EVENTS,
         }
         .max(100.0) as u64;
+        // The smallest step the clock can take: ~4.5 ulps of it (an absolute floor
+        // rounded back to the clock late in a run, and a slice that made no progress
+        // then never made any again).
+        let least_step = (self.tracer.time() * 1e-15).max(1e-9);
         let until =
-            self.time_per_sec.map(|r| self.tracer.time() + (r * wall).min(self.last_time * MAX_GROWTH).max(1e-9));
+            self.time_per_sec.map(|r| self.tracer.time() + (r * wall).min(self.last_time * MAX_GROWTH).max(least_step));
         let (t0, e0) = (self.tracer.time(), self.tracer.counters().events);
         let started = Instant::now();
         self.tracer.run(&mut self.cache, RunLimit { until, max_events: Some(max_events) }, &mut NoObserver);
@@ -142,7 +146,7 @@ impl Slot {
         let de = (self.tracer.counters().events - e0) as f64;
         let dt = self.tracer.time() - t0;
         self.last_events = de.max(100.0);
-        self.last_time = dt.max(1e-9);
+        self.last_time = dt.max(least_step);
         if secs > 1e-4 {
             self.events_per_sec = Some((de / secs).max(100.0));
             self.time_per_sec = Some((dt / secs).max(1e-6));
@@ -180,5 +184,37 @@ mod tests {
         let e = TaskRunner::new(&spec(4_000_000_000), None).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("4000000000 tracers, more than the 100000") && e.contains("fewer tracers_per_task"), "{e}");
         assert!(TaskRunner::new(&spec(2), None).is_ok());
+    }
+
+    /// A slice that made no progress (a suspended worker whose measured rate fell to
+    /// nothing, say) late in a run: the next ones still do. With an absolute floor of
+    /// 1e-9 on the step, `time() + step` rounded back to the clock beyond t ~ 1e7 and
+    /// the slot spun without ever advancing.
+    #[test]
+    fn a_slot_whose_slice_made_no_progress_advances_again() {
+        let params = Params::new(Rule::WallFollow, 3e-4, Radius::Infinite, 1e9);
+        let spec = TaskSpec {
+            task_id: 0,
+            density: 3e-4,
+            radius: params.radius,
+            seed_index: 0,
+            params,
+            tracers: 1,
+            disorder_seed: 1,
+            checkpoint_every_ms: 1000,
+        };
+        let Ok(mut runner) = TaskRunner::new(&spec, None) else { panic!("a start") };
+        let slot = &mut runner.slots[0];
+        slot.tracer.run(&mut slot.cache, RunLimit { until: Some(1e8), max_events: None }, &mut NoObserver);
+        let t0 = slot.tracer.time();
+        // What a slice that measured dt = 0 leaves.
+        slot.last_time = 0.0;
+        slot.last_events = 100.0;
+        slot.time_per_sec = Some(1e-9);
+        slot.events_per_sec = Some(1000.0);
+        for _ in 0..15 {
+            slot.advance(0.1);
+        }
+        assert!(slot.tracer.time() > t0 + 1.0, "15 slices went from t = {t0} to {}", slot.tracer.time());
     }
 }

@@ -63,6 +63,7 @@ pub async fn init(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<Strin
     if dir.join(db::DB_FILE).exists() {
         return reinit(spec, dir, extend).await;
     }
+    spec.check_reports_fit().map_err(refused)?;
     let start = Instant::now();
     let parent = match dir.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -190,6 +191,7 @@ async fn reinit(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String>
     if let Err(why) = old.check_extension(spec) {
         refuse!("cannot extend campaign {:?}: {why}", old.name);
     }
+    spec.check_reports_fit().map_err(|e| refused(format!("cannot extend campaign {:?}: {e}", old.name)))?;
     let (points, tasks) = db::extend_campaign(&mut conn, spec).await?;
     use sqlx::Connection;
     conn.close().await?;

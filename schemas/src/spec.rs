@@ -422,13 +422,16 @@ impl CampaignSpec {
                 SpecError::new(field, format!("{p}: {} ({})", e.reason, e.value))
             })?;
         }
-        self.check_report_size()
+        Ok(())
     }
 
-    /// Every report of a task must fit in [`crate::MAX_BODY_BYTES`], or the task
-    /// fails at its first one. The highest density samples the most lags in long
-    /// streams, so its tracers' states are the largest.
-    fn check_report_size(&self) -> Result<(), SpecError> {
+    /// What a campaign being made (or extended) must also satisfy: every report of a
+    /// task must fit in [`crate::MAX_BODY_BYTES`], or the task fails at its first
+    /// one. Not part of [`CampaignSpec::validate`], which a stored spec passes each
+    /// time it is loaded: the bound is conservative (up to ~1.8x), so a campaign made
+    /// before this check, whose reports fit, still opens. The highest density samples
+    /// the most lags in long streams, so its tracers' states are the largest.
+    pub fn check_reports_fit(&self) -> Result<(), SpecError> {
         let Some(densest) = self.points().into_iter().max_by(|a, b| a.density.total_cmp(&b.density)) else {
             return Ok(());
         };

@@ -78,14 +78,16 @@ fn init_refuses_tasks_whose_reports_would_not_fit() {
     let fit = ReportSize::of(&probe.params(probe.points()[0])).max_tracers();
     println!("{fit} tracers fit at T = 1e9, 10 lags per decade");
     assert!((200..5_000).contains(&fit), "{fit} tracers fit in {MAX_BODY_BYTES} bytes");
-    let accepted = spec("wall-follow", 1e9, 10, 0.3, "1", fit as u32);
-    assert!(accepted.validate().is_ok());
+    assert_eq!(spec("wall-follow", 1e9, 10, 0.3, "1", fit as u32).check_reports_fit(), Ok(()));
     let text = format!(
         "name='t'\nrule='wall-follow'\ntime=1e9\n[grid]\ndensity=[0.01, 0.3]\nradius=[1]\nseeds=1\n[run]\n\
          tracers_per_task={}\n",
         fit + 1
     );
-    let refused = CampaignSpec::from_toml(&text).expect_err("one tracer too many").to_string();
+    // A stored spec still parses (a campaign made before the check opens), but a new
+    // campaign is refused.
+    let crowded = CampaignSpec::from_toml(&text).expect("a spec that parses");
+    let refused = crowded.check_reports_fit().expect_err("one tracer too many").to_string();
     assert!(refused.contains("run.tracers_per_task") && refused.contains(&format!("at most {fit} ")), "{refused}");
     assert!(refused.contains("grid.seeds") && refused.contains("lags_per_decade"), "{refused}");
 }

@@ -442,10 +442,13 @@ fn router(s: Arc<Shared>) -> Router {
 /// for good, and enough of them left the coordinator unable to accept any.
 pub const HEAD_WAIT: Duration = Duration::from_secs(30);
 
-/// How long a stop waits for the requests being served to be answered. Those still
-/// arriving then (a head or body that stalls: a client stopped or cut off) are cut,
-/// unanswered, so none was acknowledged and its client sends it again; the stop waited
-/// for them up to [`HEAD_WAIT`], or a minute for a stalled body.
+/// How long a stop waits for the requests being served to be answered. Those not
+/// answered by then (a head or body that stalls: a client stopped or cut off) get no
+/// answer, or a 503 once the writer has stopped, so none is acknowledged and its client
+/// sends it again; the stop waited for them up to [`HEAD_WAIT`], or a minute for a
+/// stalled body. (A lease granted just before, whose answer is still being written
+/// to a stalled client then, is lost with it: its task waits out the lease timeout,
+/// as when a worker dies just after leasing.)
 pub const STOP_WAIT: Duration = Duration::from_secs(5);
 
 /// Serves `app` on `listener` (HTTP/1.1) until `stop` completes, then stops accepting,
@@ -482,7 +485,7 @@ async fn serve_http(listener: tokio::net::TcpListener, app: Router, stop: impl F
     drop(listener);
     if tokio::time::timeout(STOP_WAIT, graceful.shutdown()).await.is_err() {
         note(format_args!(
-            "requests still arriving {STOP_WAIT:?} after the stop were cut, unanswered (their clients send them again)"
+            "stopping with requests still unanswered {STOP_WAIT:?} after the stop (stalled clients; they send them again)"
         ));
     }
 }

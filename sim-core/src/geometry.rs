@@ -85,7 +85,7 @@ impl Orbit {
         // Off it: the root without cancellation, -(a + sq)/c for a >= 0, else
         // -A/(a - sq). No real root (disc < 0) makes sq, and so the key, NaN. On
         // it (a < 0), -A/(2a). One division serves all three.
-        let sq = (a * a - big_a * c).sqrt();
+        let sq = discriminant(b, kappa, c).sqrt();
         let forward = a >= 0.0;
         let on_boundary = c == 0.0;
         let numerator = if forward { -(a + sq) } else { -big_a };
@@ -130,7 +130,7 @@ impl Orbit {
             let key = -big_a / (2.0 * a);
             return if kappa == 0.0 && key >= 0.0 { None } else { Some(key) };
         }
-        let disc = a * a - big_a * c;
+        let disc = discriminant(b, kappa, c);
         if disc < 0.0 {
             return None;
         }
@@ -184,6 +184,16 @@ impl Orbit {
         let (sh, ch) = crate::math::sin_cos(half);
         self.start + self.velocity.rotate(ch, sh) * (2.0 * r * sh)
     }
+}
+
+/// The quadratic's discriminant `a^2 - A c`, off the boundary (`c = |q|^2 - 1 > 0`),
+/// as `1 - w^2` with `w = b - c/(2R)`: the same number (`a^2 + b^2 = |q|^2`), without
+/// the cancellation of `a^2` against `c ~ |q|^2` that cost ~1e-16 |q|^2 absolute, and
+/// put hit points of long flights inside their discs (3e-2 at n* = 1e-7).
+#[inline(always)]
+fn discriminant(b: f64, kappa: f64, c: f64) -> f64 {
+    let w = b - 0.5 * kappa * c;
+    (1.0 - w) * (1.0 + w)
 }
 
 /// Where a counter-clockwise slide on the unit disc at `O` meets the unit disc at

@@ -152,9 +152,10 @@ pub const MAX_EVENTS: u64 = 1 << 53;
 const RESUME_TOLERANCE: f64 = 1e-6;
 /// And per unit of the position's size: positions are not wrapped, and at |x| ~ 1e10
 /// (a ballistic run of T = 1e10) one ulp of a coordinate is 1.9e-6, so a hit point
-/// `centre + normal` lies that far inside its disc by roundoff alone. 1e-13 is ~450
-/// ulps.
-const RESUME_TOLERANCE_PER_SIZE: f64 = 1e-13;
+/// `centre + normal` lies up to about half that inside its disc by roundoff alone.
+/// 4e-15 is ~18 ulps: room for the roundoff, and still a check at |x| ~ 1e15 (0.1 of
+/// a radius there is 250 times this).
+const RESUME_TOLERANCE_PER_SIZE: f64 = 4e-15;
 
 /// Consecutive zero-length events after which roundoff contacts are no longer taken
 /// immediately (a guard against cycling at an exact multiple-disc corner).

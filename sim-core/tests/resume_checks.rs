@@ -76,7 +76,7 @@ fn every_state_of_a_run_passes_the_resume_check() {
 /// Far from the origin (positions are not wrapped): a nearly ballistic run of
 /// T = 1e10 ends ~1e10 away, where one ulp of a coordinate is ~2e-6, and its states
 /// late in the run pass too (an absolute 1e-6 allowance inside a disc refused 34 of
-/// 60,000 such checks).
+/// 60,000 such checks; 1e-6 plus 4e-15 of the position's size refuses none).
 #[test]
 fn states_far_from_the_origin_pass_the_resume_check() {
     let mut rng = SplitMix64::new(11);
@@ -105,4 +105,44 @@ fn states_far_from_the_origin_pass_the_resume_check() {
     }
     println!("{checked} states checked from {far:.3e} away");
     assert!(far > 8.6e9 && checked == 20_000, "{far} {checked}");
+}
+
+/// Very dilute specular runs (flights of ~1e5 to ~1e7): each reflection's hit point,
+/// where the next flight starts, lies on its disc to the roundoff of the flight's
+/// length, and every state passes the resume check. The discriminant's cancellation
+/// (a^2 against |q|^2 - 1) put hit points up to 3e-2 inside their discs at n* = 1e-7,
+/// and the check refused 2-30 % of the states at n* <= 1e-5.
+#[test]
+fn dilute_specular_flights_hit_their_discs_on_the_boundary() {
+    let mut worst_ratio: f64 = 0.0;
+    for (k, density) in [1e-5, 1e-6, 1e-7].into_iter().enumerate() {
+        let params = Params::new(Rule::Specular, density, Radius::Infinite, 1e15);
+        let seeds = simulation_seeds(1, k as u64);
+        let mut cache = CellCache::new(Tracer::disorder_for(&params, &seeds));
+        let mut lookup = CellCache::new(Tracer::disorder_for(&params, &seeds));
+        let mut tracer = Tracer::new(params, seeds, &mut cache).expect("a start");
+        let mut previous = tracer.position();
+        let mut reflections = 0;
+        while reflections < 2000 {
+            tracer.run(&mut cache, RunLimit { until: None, max_events: Some(1) }, &mut NoObserver);
+            tracer.validate(&mut lookup).unwrap_or_else(|e| panic!("n* = {density}, t = {}: {e}", tracer.time()));
+            let Segment::Free { start, .. } = *tracer.segment() else { continue };
+            if start == previous {
+                continue;
+            }
+            let flight = (start - previous).norm();
+            let depth = -sim_core::tracer::clearance(&mut lookup, start);
+            // The hit point's roundoff: a few ulps of the flight (its start's own
+            // rounding and the root's), and of the position.
+            let scale = f64::EPSILON * flight.max(start.norm());
+            worst_ratio = worst_ratio.max(depth / scale);
+            assert!(
+                depth <= 16.0 * scale,
+                "n* = {density}: a hit {depth:.2e} inside its disc after a flight of {flight:.3e}"
+            );
+            previous = start;
+            reflections += 1;
+        }
+    }
+    println!("worst hit depth: {worst_ratio:.2} x EPSILON x the flight");
 }

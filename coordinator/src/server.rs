@@ -446,9 +446,9 @@ pub const HEAD_WAIT: Duration = Duration::from_secs(30);
 /// answered by then (a head or body that stalls: a client stopped or cut off) get no
 /// answer, or a 503 once the writer has stopped, so none is acknowledged and its client
 /// sends it again; the stop waited for them up to [`HEAD_WAIT`], or a minute for a
-/// stalled body. (A lease granted just before, whose answer is still being written
-/// to a stalled client then, is lost with it: its task waits out the lease timeout,
-/// as when a worker dies just after leasing.)
+/// stalled body. Nothing is leased once a stop begins; a lease granted just before,
+/// whose answer is still being written to a stalled client after this, is lost with
+/// it: its task waits out the lease timeout, as when a worker dies just after leasing.
 pub const STOP_WAIT: Duration = Duration::from_secs(5);
 
 /// Serves `app` on `listener` (HTTP/1.1) until `stop` completes, then stops accepting,
@@ -728,6 +728,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let tick = tokio::spawn(expiry_tick(jobs.clone()));
     let writer_gone = jobs.clone();
     let drain_jobs = jobs.clone();
+    let stop_jobs = jobs.clone();
     serve_http(listener, router(shared), async move {
         let stop_now = stop_signals.recv();
         tokio::pin!(stop_now);
@@ -741,6 +742,10 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
             // Without its writer the coordinator can only answer 503: stop.
             _ = writer_gone.closed() => note(format_args!("the writer stopped")),
         }
+        // Nothing is leased once the stop has begun: a lease granted to a request that
+        // is still arriving could be lost with it (cut after STOP_WAIT), and would
+        // then cost its task a lease timeout and an attempt.
+        let _ = stop_jobs.send(Job::Do(Request::Drain, None)).await;
     })
     .await;
     tick.abort();

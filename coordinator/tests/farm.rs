@@ -634,6 +634,42 @@ fn a_stop_cuts_requests_that_stall_on_their_way_in() {
     drop((half_head, half_body));
 }
 
+/// Nothing is leased once a stop has begun: a lease request that finishes arriving
+/// after the SIGTERM is answered 204 (nothing leasable), so no lease can be lost with
+/// a connection cut at the stop (it would cost its task a lease timeout and an attempt).
+#[test]
+fn nothing_is_leased_once_a_stop_has_begun() {
+    use std::io::{Read, Write};
+    let dir = scratch("stop-no-lease");
+    let camp = init(&dir, SPEC);
+    let server = Server::start(&camp, &[]);
+    let body = br#"{"worker":"late","threads":1}"#;
+    let mut s = std::net::TcpStream::connect(&server.addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let head = format!(
+        "POST /v1/lease HTTP/1.1\r\nHost: x\r\nConnection: close\r\nAuthorization: Bearer {}\r\n\
+         Content-Length: {}\r\n\r\n",
+        server.token,
+        body.len()
+    );
+    s.write_all(head.as_bytes()).unwrap();
+    s.write_all(&body[..5]).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: a signal to the child this test started.
+    unsafe { libc::kill(server.child.id() as i32, libc::SIGTERM) };
+    std::thread::sleep(Duration::from_millis(500));
+    s.write_all(&body[5..]).unwrap();
+    let mut answer = String::new();
+    let _ = s.read_to_string(&mut answer);
+    assert!(answer.starts_with("HTTP/1.1 204"), "{answer}");
+    let said = server.stop();
+    assert!(said.contains("meander serve: stopped"), "{said}");
+    let again = Server::start(&camp, &[]);
+    let counts = again.get("/v1/task-counts");
+    assert!(counts.body.contains(r#""running":0"#), "{}", counts.body);
+    again.stop();
+}
+
 /// The coordinator raises its soft limit of open files to the hard one (each
 /// worker's connection takes one): started with 128 of a hard 1024, it runs with 1024.
 #[test]

@@ -221,10 +221,7 @@ pub const MAX_REASON_BYTES: usize = 4096;
 /// was cut.
 fn kept_reason(mut reason: String) -> String {
     if reason.len() > MAX_REASON_BYTES {
-        let mut end = MAX_REASON_BYTES;
-        while !reason.is_char_boundary(end) {
-            end -= 1;
-        }
+        let end = reason.floor_char_boundary(MAX_REASON_BYTES);
         let cut = reason.len() - end;
         reason.truncate(end);
         reason.push_str(&format!(" ... ({cut} more bytes not kept)"));
@@ -750,7 +747,8 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     .await;
     tick.abort();
     let _ = tick.await;
-    // Every handler has answered; the writer finishes what is queued and stops.
+    // Every handler has answered, or been given up on after STOP_WAIT (it can only
+    // get a 503 from here on); the writer finishes what is queued and stops.
     let _ = jobs.send(Job::Stop).await;
     let stats = tokio::task::spawn_blocking(move || writer.join())
         .await?

@@ -246,6 +246,10 @@ impl Tracer {
     pub fn time(&self) -> f64 {
         self.time.to_f64()
     }
+    /// The clock itself, in double-double ([`Tracer::time`] is it rounded).
+    pub fn clock(&self) -> Time {
+        self.time
+    }
     /// Total simulated time of the run (equilibration + measurement).
     pub fn total_time(&self) -> f64 {
         self.sampler.end().to_f64()
@@ -557,19 +561,22 @@ fn valid_time(t: Time) -> bool {
 /// [`RESUME_TOLERANCE_PER_SIZE`] of `p`'s size.
 fn outside_discs<S: ObstacleSource>(source: &mut S, p: Vec2, except: Option<ObstacleId>) -> Result<(), &'static str> {
     let tolerance = RESUME_TOLERANCE + RESUME_TOLERANCE_PER_SIZE * p.x.abs().max(p.y.abs());
-    let mut inside = false;
-    source.visit(Aabb::around(p, 1.5), None, |o: &Obstacle| {
-        inside |= Some(o.id) != except && (o.centre - p).norm() - 1.0 < -tolerance;
-    });
-    if inside { Err("lies inside a disc") } else { Ok(()) }
+    if clearance_except(source, p, except) < -tolerance { Err("lies inside a disc") } else { Ok(()) }
 }
 
 /// The minimum over nearby discs of (distance to centre - 1) at `p`: negative means
 /// inside a disc. For invariant checks.
 pub fn clearance<S: ObstacleSource>(source: &mut S, p: Vec2) -> f64 {
+    clearance_except(source, p, None)
+}
+
+/// [`clearance`] over the nearby discs but `except` (the one a slide is on).
+fn clearance_except<S: ObstacleSource>(source: &mut S, p: Vec2, except: Option<ObstacleId>) -> f64 {
     let mut worst = f64::INFINITY;
     source.visit(Aabb::around(p, 1.5), None, &mut |o: &Obstacle| {
-        worst = worst.min((o.centre - p).norm() - 1.0);
+        if Some(o.id) != except {
+            worst = worst.min((o.centre - p).norm() - 1.0);
+        }
     });
     worst
 }

@@ -137,23 +137,10 @@ fn a_pause_at_a_time_already_past_changes_nothing() {
         // an event due in the rounding if there is one, and never a step back.
         let status = paused.run(&mut cache, RunLimit { until: Some(paused.time()), max_events: None }, &mut NoObserver);
         assert_eq!(status, RunStatus::Paused);
-        let (clock_before, clock_after) = (clock(&before), clock(&paused));
-        assert!(clock_before <= clock_after, "the clock ran back from {clock_before:?} to {clock_after:?}");
-        assert!(clock_after.0 + clock_after.1 == before.time(), "{clock_after:?} from {}", before.time());
+        let (clock_before, clock_after) = (before.clock(), paused.clock());
+        assert!(clock_before.le(clock_after), "the clock ran back from {clock_before:?} to {clock_after:?}");
+        assert!(clock_after.to_f64() == before.time(), "{clock_after:?} from {}", before.time());
     }
     assert!(asked > 100, "{asked}");
     assert_eq!(paused, straight);
-}
-
-/// A tracer's clock as (hi, lo), read from its serialised state (its RNG holds a
-/// u128, which `serde_json::Value` cannot, so this works on the text).
-fn clock(tracer: &Tracer) -> (f64, f64) {
-    let json = serde_json::to_string(tracer).expect("serialises");
-    let key = r#""time":{"hi":"#;
-    assert_eq!(json.matches(key).count(), 1, "one clock in {json}");
-    let start = json.find(key).expect("a clock") + 7;
-    let len = json[start..].find('}').expect("the clock's end") + 1;
-    let clock: serde_json::Value = serde_json::from_str(&json[start..start + len]).expect("the clock parses");
-    let part = |k: &str| clock[k].as_f64().expect("a number");
-    (part("hi"), part("lo"))
 }

@@ -168,19 +168,24 @@ mod tests {
     use super::*;
     use sim_core::{Params, Radius, Rule};
 
-    #[test]
-    fn a_task_with_more_tracers_than_allowed_is_refused_before_anything_is_built() {
-        let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 10.0);
-        let spec = |tracers| TaskSpec {
+    /// Task 0 of `tracers` tracers at `params`.
+    fn task(params: Params, tracers: u32) -> TaskSpec {
+        TaskSpec {
             task_id: 0,
-            density: 0.3,
+            density: params.density,
             radius: params.radius,
             seed_index: 0,
             params,
             tracers,
             disorder_seed: 1,
             checkpoint_every_ms: 1000,
-        };
+        }
+    }
+
+    #[test]
+    fn a_task_with_more_tracers_than_allowed_is_refused_before_anything_is_built() {
+        let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 10.0);
+        let spec = |tracers| task(params, tracers);
         let e = TaskRunner::new(&spec(4_000_000_000), None).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("4000000000 tracers, more than the 100000") && e.contains("fewer tracers_per_task"), "{e}");
         assert!(TaskRunner::new(&spec(2), None).is_ok());
@@ -192,17 +197,7 @@ mod tests {
     /// the slot spun without ever advancing.
     #[test]
     fn a_slot_whose_slice_made_no_progress_advances_again() {
-        let params = Params::new(Rule::WallFollow, 3e-4, Radius::Infinite, 1e9);
-        let spec = TaskSpec {
-            task_id: 0,
-            density: 3e-4,
-            radius: params.radius,
-            seed_index: 0,
-            params,
-            tracers: 1,
-            disorder_seed: 1,
-            checkpoint_every_ms: 1000,
-        };
+        let spec = task(Params::new(Rule::WallFollow, 3e-4, Radius::Infinite, 1e9), 1);
         let Ok(mut runner) = TaskRunner::new(&spec, None) else { panic!("a start") };
         let slot = &mut runner.slots[0];
         slot.tracer.run(&mut slot.cache, RunLimit { until: Some(1e8), max_events: None }, &mut NoObserver);

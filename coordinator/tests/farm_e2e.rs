@@ -768,7 +768,8 @@ fn a_completing_report_whose_answer_a_coordinator_sigkill_lost_is_counted_once_a
     assert!(st.success(), "worker a failed ({st}):\n{log}");
     assert!(log.contains("the coordinator answers again"), "the worker never saw the outage:\n{log}");
     assert!(proxy.completing_reports() >= 2, "the completing report was not sent again:\n{log}");
-    assert!(!log.contains("409"), "the replay was refused:\n{log}");
+    // The worker's words for a 409, not the number: "409" can be in a pid or a port.
+    assert!(!log.contains("refused as stale") && !log.contains("no longer ours"), "the replay was refused:\n{log}");
     assert!(log.contains("1 task(s) done, 0 released, 0 dropped, 0 failed"), "{log}");
     assert_eq!(status_done(&dir), (1, 1));
     assert_eq!(common::attempts(&dir), vec![0]);

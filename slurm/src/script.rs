@@ -1,10 +1,14 @@
 //! Rendering sbatch scripts: the worker array job and the coordinator job.
 //!
-//! Both scripts follow the same pattern: `#SBATCH` lines, `set -euo pipefail`, then the
-//! program started in the background and waited for (`cmd & wait`), because bash runs a
-//! trap only while it waits. The trap forwards SLURM's pre-timeout signal
+//! Both scripts follow the same pattern: `#SBATCH` lines, `set -euo pipefail`, the trap,
+//! then the program started in the background and waited for (`cmd & wait`), because
+//! bash runs a trap only while it waits. The trap forwards SLURM's pre-timeout signal
 //! (`--signal=B:USR1@lead`, sent to the batch shell only) and SIGTERM to the program, and
-//! the script exits with the program's own exit status.
+//! the script exits with the program's own exit status. The trap is set before anything
+//! else: SLURM may send the pre-timeout signal as the job starts (it checks time limits
+//! every half minute or so), and an untrapped USR1 kills bash, ending the job FAILED; a
+//! signal that comes before the program starts ends the script with status 0 and the
+//! program is not started.
 //!
 //! Every value that reaches the shell is quoted with [`shell_escape`]; values that reach
 //! `#SBATCH` lines are checked for newlines and control characters, and `%` in paths is
@@ -426,17 +430,40 @@ fn output_pattern(field: &'static str, dir: &Path, file: &str) -> Result<String,
     Ok(format!("{}/{file}", dir.replace('%', "%%")))
 }
 
-/// The bash that runs `"$@"`-like `cmd` in the background, forwards `signals` to it as
-/// `forward_as`, waits for it across interruptions and exits with its status.
-fn render_run(out: &mut String, cmd: &str, signals: &str, forward_as: &str) {
+/// The bash that sets the trap [`render_run`] relies on, first thing in a script: until
+/// the program runs, the trap only notes that `signals` came (`stop`); then it forwards
+/// them to the program as `forward_as`.
+fn render_trap(out: &mut String, signals: &str, forward_as: &str) {
     out.push_str(&format!(
-        r#"# Run in the background and wait: bash runs a trap only while it waits. The trap
-# forwards the signal; a trap interrupts `wait`, so wait again until the program is gone.
+        r#"# The trap first: SLURM may send its pre-timeout signal as the job starts, and bash
+# dies of a signal it does not trap. Until the program runs, the trap only notes it.
 pid=""
-forward() {{ if [ -n "$pid" ]; then kill -{forward_as} "$pid" 2>/dev/null || true; fi; }}
+stop=""
+forward() {{ stop=1; if [ -n "$pid" ]; then kill -{forward_as} "$pid" 2>/dev/null || true; fi; }}
 trap forward {signals}
+
+"#
+    ));
+}
+
+/// The bash that runs `"$@"`-like `cmd` (named `what` in words) in the background,
+/// forwards the signals of [`render_trap`] to it as `forward_as`, waits for it across
+/// interruptions and exits with its status; or, told to stop before, exits 0 without
+/// starting it.
+fn render_run(out: &mut String, cmd: &str, what: &str, forward_as: &str) {
+    out.push_str(&format!(
+        r#"# Told to stop before the program started: nothing runs that needs stopping, and a
+# program started now could be signalled before it catches the signal.
+if [ -n "$stop" ]; then
+    echo "meander: told to stop (USR1 or TERM) before {what} started; not starting it" >&2
+    exit 0
+fi
+# Run in the background and wait: bash runs a trap only while it waits. A trap
+# interrupts `wait`, so wait again until the program is gone.
 {cmd} &
 pid=$!
+# A signal just before the line above found no pid to forward to.
+if [ -n "$stop" ]; then kill -{forward_as} "$pid" 2>/dev/null || true; fi
 status=0
 while :; do
     wait "$pid" && status=0 || status=$?
@@ -487,10 +514,10 @@ pub fn render_worker_script(spec: &WorkerJobSpec, array_range: (u64, u64)) -> Re
     header.render(&mut out, Some(array))?;
     let lead = spec.resources.signal_lead_seconds;
     let tries = URL_WAIT_SECONDS / 5;
+    out.push_str("set -euo pipefail\n\n");
+    render_trap(&mut out, "USR1 TERM", "USR1");
     out.push_str(&format!(
-        r#"set -euo pipefail
-
-WORKER={worker}
+        r#"WORKER={worker}
 URL_FILE={url_file}
 TOKEN={token}
 THREADS="{threads}"
@@ -501,13 +528,14 @@ export MEANDER_SLURM_SIGNAL_LEAD={lead}
 # follows a coordinator restarted on a new port.
 URL=""
 for _ in $(seq 1 {tries}); do
+    if [ -n "$stop" ]; then break; fi
     if [ -s "$URL_FILE" ]; then
         IFS= read -r URL < "$URL_FILE" || true
         [ -n "$URL" ] && break
     fi
     sleep 5
 done
-if [ -z "$URL" ]; then
+if [ -z "$URL" ] && [ -z "$stop" ]; then
     echo "meander: no coordinator URL in $URL_FILE after {URL_WAIT_SECONDS} s" >&2
     exit 1
 fi
@@ -528,7 +556,7 @@ fi
     render_run(
         &mut out,
         r#""$WORKER" --server-file "$URL_FILE" --token-file "$TOKEN" --threads "$THREADS""#,
-        "USR1 TERM",
+        "the worker",
         "USR1",
     );
     Ok(out)
@@ -547,10 +575,10 @@ pub fn render_coordinator_script(spec: &CoordinatorJobSpec) -> Result<String, Sc
     };
     let mut out = String::from("#!/bin/bash\n# meander coordinator job, generated by meander (slurm crate).\n");
     header.render(&mut out, None)?;
+    out.push_str("set -euo pipefail\n\n");
+    render_trap(&mut out, "TERM USR1", "TERM");
     out.push_str(&format!(
-        r#"set -euo pipefail
-
-MEANDER={meander}
+        r#"MEANDER={meander}
 DIR={dir}
 PORT={port}
 
@@ -561,7 +589,7 @@ PORT={port}
 "#,
         port = spec.port
     ));
-    render_run(&mut out, r#""$MEANDER" serve --dir "$DIR" --bind "0.0.0.0:$PORT""#, "TERM USR1", "TERM");
+    render_run(&mut out, r#""$MEANDER" serve --dir "$DIR" --bind "0.0.0.0:$PORT""#, "the coordinator", "TERM");
     Ok(out)
 }
 

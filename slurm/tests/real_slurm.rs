@@ -26,7 +26,7 @@ fn enabled() -> bool {
 /// and on USR1 or TERM records the signal and exits 0 (as a worker that checkpointed
 /// and released its task would). `FAKE_SECONDS` is how long it works otherwise.
 const FAKE: &str = r#"#!/bin/bash
-here=$(dirname "$0")
+here=${0%/*}
 me="${SLURM_ARRAY_JOB_ID:-x}_${SLURM_ARRAY_TASK_ID:-x}"
 trap 'echo usr1 >> "$here/out/$me.signal"; exit 0' USR1
 trap 'echo term >> "$here/out/$me.signal"; exit 0' TERM
@@ -195,11 +195,21 @@ fn the_pre_timeout_signal_reaches_the_worker_before_the_limit() {
     let seen = wait_done(&cli, job.job_id, Duration::from_secs(150));
     let took = now() - submitted;
     let infos = cli.scontrol_show_job(job.job_id).unwrap_or_else(|e| panic!("{e}"));
-    let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)))
-        .unwrap_or_else(|e| panic!("the worker saw no signal ({seen:?}, {infos:?}): {e}"));
-    eprintln!("timeout: worker saw {signals:?} after about {took} s; states {seen:?}");
-    assert_eq!(signals, "usr1\n");
-    assert_eq!(infos.first().map(|i| &i.state), Some(&JobState::Completed));
+    let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)));
+    let said = fs::read_to_string(dir.join(format!("slurm-logs/worker-{}_0.out", job.job_id))).unwrap_or_default();
+    match signals {
+        Ok(signals) => {
+            eprintln!("timeout: worker saw {signals:?} after about {took} s; states {seen:?}");
+            assert_eq!(signals, "usr1\n");
+        }
+        // SLURM checks time limits every half minute or so, and may send the signal
+        // as the job starts: then the script ends without starting the worker.
+        Err(e) => assert!(
+            said.contains("told to stop (USR1 or TERM) before the worker started"),
+            "the worker saw no signal ({seen:?}, {infos:?}): {e}; the job said:\n{said}"
+        ),
+    }
+    assert_eq!(infos.first().map(|i| &i.state), Some(&JobState::Completed), "{said}");
     assert!(took < 60, "took {took} s");
     let _ = fs::remove_dir_all(&dir);
 }

@@ -66,6 +66,13 @@ fn spawn(dir: &Path, script: &str, mode: &str, slurm_job: bool) -> Child {
         .env("TZ", "UTC")
         .env_remove("SLURM_ARRAY_JOB_ID")
         .env_remove("SLURM_ARRAY_TASK_ID");
+    // What the script itself says, for the tests that read it.
+    match fs::File::create(dir.join("script.err")) {
+        Ok(f) => {
+            cmd.stderr(f);
+        }
+        Err(e) => panic!("create script.err: {e}"),
+    }
     if slurm_job {
         let path_var = format!("{}:{}", dir.join("bin").display(), std::env::var("PATH").unwrap_or_default());
         cmd.env("SLURM_JOB_ID", "77").env("PATH", path_var);
@@ -98,6 +105,34 @@ fn finish(mut child: Child) -> i32 {
             Err(e) => panic!("wait: {e}"),
         }
     }
+}
+
+/// Waits until bash has a handler for SIGUSR1 and SIGTERM (their bits in
+/// /proc/PID/status's SigCgt mask): the script has set its trap.
+fn wait_for_trap(child: &Child) {
+    let bits = (1u64 << (libc_signal::USR1 - 1)) | (1u64 << (libc_signal::TERM - 1));
+    let status = format!("/proc/{}/status", child.id());
+    let start = Instant::now();
+    loop {
+        let caught = fs::read_to_string(&status)
+            .ok()
+            .and_then(|t| t.lines().find_map(|l| l.strip_prefix("SigCgt:").map(|m| m.trim().to_owned())))
+            .and_then(|m| u64::from_str_radix(&m, 16).ok())
+            .unwrap_or(0);
+        if caught & bits == bits {
+            return;
+        }
+        if start.elapsed() > Duration::from_secs(10) {
+            panic!("the script never trapped USR1 and TERM (SigCgt {caught:x})");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Linux's numbers of the two signals the scripts trap.
+mod libc_signal {
+    pub const USR1: u32 = 10;
+    pub const TERM: u32 = 15;
 }
 
 fn signal(child: &Child, sig: &str) {
@@ -163,4 +198,31 @@ fn coordinator_gets_term_and_its_arguments() {
     let expected = format!("serve\n--dir\n{}\n--bind\n0.0.0.0:0\n", dir.display());
     assert_eq!(read(&dir.join("args")), expected);
     let _ = fs::remove_dir_all(&dir);
+}
+
+/// SLURM may send the pre-timeout signal as the job starts (and scancel may come while
+/// the script waits for the coordinator's URL): the script has its trap from the start,
+/// so bash does not die of it (the job would end FAILED), and it ends with status 0
+/// without starting the worker. (With the trap set only before the worker started, no
+/// trap was there while the script waited.)
+#[test]
+fn a_signal_before_the_worker_starts_ends_the_script_cleanly_without_it() {
+    for sig in ["USR1", "TERM"] {
+        let dir = setup(&format!("early-{sig}"));
+        // No URL yet: the script waits for one.
+        if let Err(e) = fs::write(dir.join("coordinator.url"), "") {
+            panic!("write: {e}");
+        }
+        let child = spawn(&dir, &worker_script(&dir), "wait", true);
+        wait_for_trap(&child);
+        signal(&child, sig);
+        assert_eq!(finish(child), 0, "{sig}: {}", read(&dir.join("script.err")));
+        assert!(!dir.join("started").exists(), "{sig}: the worker was started");
+        let said = read(&dir.join("script.err"));
+        assert!(
+            said.contains("told to stop (USR1 or TERM) before the worker started; not starting it"),
+            "{sig}: {said}"
+        );
+        let _ = fs::remove_dir_all(&dir);
+    }
 }

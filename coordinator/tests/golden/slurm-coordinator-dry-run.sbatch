@@ -10,6 +10,13 @@
 #SBATCH --signal=B:TERM@300
 set -euo pipefail
 
+# The trap first: SLURM may send its pre-timeout signal as the job starts, and bash
+# dies of a signal it does not trap. Until the program runs, the trap only notes it.
+pid=""
+stop=""
+forward() { stop=1; if [ -n "$pid" ]; then kill -TERM "$pid" 2>/dev/null || true; fi; }
+trap forward TERM USR1
+
 MEANDER=@BIN@/meander
 DIR=@CAMPAIGN@
 PORT=8765
@@ -18,13 +25,18 @@ PORT=8765
 # $DIR/coordinator.url; workers re-read it on every call, so they follow a coordinator
 # restarted on another port (or node).
 
-# Run in the background and wait: bash runs a trap only while it waits. The trap
-# forwards the signal; a trap interrupts `wait`, so wait again until the program is gone.
-pid=""
-forward() { if [ -n "$pid" ]; then kill -TERM "$pid" 2>/dev/null || true; fi; }
-trap forward TERM USR1
+# Told to stop before the program started: nothing runs that needs stopping, and a
+# program started now could be signalled before it catches the signal.
+if [ -n "$stop" ]; then
+    echo "meander: told to stop (USR1 or TERM) before the coordinator started; not starting it" >&2
+    exit 0
+fi
+# Run in the background and wait: bash runs a trap only while it waits. A trap
+# interrupts `wait`, so wait again until the program is gone.
 "$MEANDER" serve --dir "$DIR" --bind "0.0.0.0:$PORT" &
 pid=$!
+# A signal just before the line above found no pid to forward to.
+if [ -n "$stop" ]; then kill -TERM "$pid" 2>/dev/null || true; fi
 status=0
 while :; do
     wait "$pid" && status=0 || status=$?

@@ -15,6 +15,13 @@
 #SBATCH --constraint avx2
 set -euo pipefail
 
+# The trap first: SLURM may send its pre-timeout signal as the job starts, and bash
+# dies of a signal it does not trap. Until the program runs, the trap only notes it.
+pid=""
+stop=""
+forward() { stop=1; if [ -n "$pid" ]; then kill -USR1 "$pid" 2>/dev/null || true; fi; }
+trap forward USR1 TERM
+
 WORKER=@BIN@/meander-worker
 URL_FILE=@CAMPAIGN@/coordinator.url
 TOKEN=@CAMPAIGN@/token
@@ -26,13 +33,14 @@ export MEANDER_SLURM_SIGNAL_LEAD=240
 # follows a coordinator restarted on a new port.
 URL=""
 for _ in $(seq 1 60); do
+    if [ -n "$stop" ]; then break; fi
     if [ -s "$URL_FILE" ]; then
         IFS= read -r URL < "$URL_FILE" || true
         [ -n "$URL" ] && break
     fi
     sleep 5
 done
-if [ -z "$URL" ]; then
+if [ -z "$URL" ] && [ -z "$stop" ]; then
     echo "meander: no coordinator URL in $URL_FILE after 300 s" >&2
     exit 1
 fi
@@ -48,13 +56,18 @@ if [ -n "$JOB_REF" ] && END=$(squeue --noheader --jobs="$JOB_REF" --format=%e 2>
     export MEANDER_SLURM_JOB_END="$END_UNIX"
 fi
 
-# Run in the background and wait: bash runs a trap only while it waits. The trap
-# forwards the signal; a trap interrupts `wait`, so wait again until the program is gone.
-pid=""
-forward() { if [ -n "$pid" ]; then kill -USR1 "$pid" 2>/dev/null || true; fi; }
-trap forward USR1 TERM
+# Told to stop before the program started: nothing runs that needs stopping, and a
+# program started now could be signalled before it catches the signal.
+if [ -n "$stop" ]; then
+    echo "meander: told to stop (USR1 or TERM) before the worker started; not starting it" >&2
+    exit 0
+fi
+# Run in the background and wait: bash runs a trap only while it waits. A trap
+# interrupts `wait`, so wait again until the program is gone.
 "$WORKER" --server-file "$URL_FILE" --token-file "$TOKEN" --threads "$THREADS" &
 pid=$!
+# A signal just before the line above found no pid to forward to.
+if [ -n "$stop" ]; then kill -USR1 "$pid" 2>/dev/null || true; fi
 status=0
 while :; do
     wait "$pid" && status=0 || status=$?

@@ -88,6 +88,8 @@ if [[ "$NODE_LINE" =~ RealMemory=([0-9]+) ]]; then
 fi
 NODE_NAME=${NODE_LINE%% *}
 NODE_NAME=${NODE_NAME#NodeName=}
+# CR_CPU, not CR_Core: on a VM whose two CPUs are one core's two threads, CR_Core gives
+# each one-CPU job the whole core, and the tests that need two jobs at once wait forever.
 NEW_CONF=$(cat <<EOF
 # Written by meander .ci/slurm-up.sh: a one-node cluster for tests.
 ClusterName=meander-ci
@@ -97,7 +99,7 @@ SlurmdUser=root
 AuthType=auth/munge
 CredType=cred/munge
 SelectType=select/cons_tres
-SelectTypeParameters=CR_Core
+SelectTypeParameters=CR_CPU
 ProctrackType=proctrack/pgid
 TaskPlugin=task/none
 MpiDefault=none
@@ -128,13 +130,22 @@ if [ ! -f "$CONF" ] || [ "$(cat "$CONF")" != "$NEW_CONF" ]; then
     CONF_CHANGED=1
 fi
 
-# 4. daemons
-if alive "$DIR/run/slurmctld.pid" slurmctld; then
-    if [ "$CONF_CHANGED" = 1 ]; then
-        log "slurm.conf changed: scontrol reconfigure"
-        scontrol reconfigure || true
-    fi
-else
+# 4. daemons. A changed slurm.conf restarts them: `scontrol reconfigure` does not
+# apply every setting (SelectType and its parameters need a restart).
+if [ "$CONF_CHANGED" = 1 ]; then
+    for daemon in slurmd slurmctld; do
+        if alive "$DIR/run/$daemon.pid" "$daemon"; then
+            log "slurm.conf changed: restarting $daemon"
+            kill "$(cat "$DIR/run/$daemon.pid")" 2>/dev/null || true
+            for _ in $(seq 1 100); do
+                alive "$DIR/run/$daemon.pid" "$daemon" || break
+                sleep 0.1
+            done
+            if alive "$DIR/run/$daemon.pid" "$daemon"; then die "$daemon did not stop within 10 s"; fi
+        fi
+    done
+fi
+if ! alive "$DIR/run/slurmctld.pid" slurmctld; then
     log "starting slurmctld"
     setsid nohup /usr/sbin/slurmctld -D -f "$CONF" >"$DIR/log/slurmctld.out" 2>&1 </dev/null &
     echo $! > "$DIR/run/slurmctld.pid"

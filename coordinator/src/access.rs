@@ -519,7 +519,7 @@ mod tests {
     #[test]
     fn an_answer_that_keeps_arriving_is_not_cut_and_one_that_stalls_is() {
         // Waits of 1 s: a document sent in 8 parts 0.5 s apart (4 s in all, four
-        // times the waits) arrives whole; one whose last part stalls for 3 s fails,
+        // times the waits) arrives whole; one whose last part stalls for 5 s fails,
         // one wait into the stall.
         let tasks = TaskCounts { queued: 3, running: 2, done: 7, failed: 1 };
         let body = serde_json::to_string(&tasks).expect("json");
@@ -530,12 +530,12 @@ mod tests {
         let got = CoordinatorClient::with_waits(&url, "t", wait, wait).get_json::<TaskCounts>("/v1/task-counts");
         assert_eq!(got.expect("a slow but moving answer"), tasks);
         assert!(started.elapsed() >= Duration::from_millis(3500), "{:?}", started.elapsed());
-        let url = trickling_server(body, 8, gap, Duration::from_secs(3));
+        let url = trickling_server(body, 8, gap, Duration::from_secs(5));
         let started = std::time::Instant::now();
         let e = CoordinatorClient::with_waits(&url, "t", wait, wait).get_json::<TaskCounts>("/v1/task-counts");
         assert!(e.is_err(), "a stalled answer was accepted");
-        // It fails one wait into the stall (3.5 s + 1 s), not when the stall ends (6.5 s).
+        // It fails one wait into the stall (3.5 s + 1 s), not when the stall ends (8.5 s).
         let took = started.elapsed();
-        assert!(took >= Duration::from_millis(4000) && took < Duration::from_millis(5500), "{took:?}");
+        assert!(took >= Duration::from_millis(4000) && took < Duration::from_millis(7000), "{took:?}");
     }
 }

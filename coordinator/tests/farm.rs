@@ -361,7 +361,9 @@ fn init_a_million_tasks() {
 fn api_abuse_gets_4xx_and_changes_nothing() {
     let dir = scratch("abuse");
     let camp = init(&dir, SPEC);
-    let server = Server::start(&camp, &["--lease-timeout", "1s", "--heartbeat", "200ms"]);
+    // Leases of 3 s: the lease below must outlive the calls and `meander status` runs
+    // between its reports on a loaded machine (1 s did not leave enough room).
+    let server = Server::start(&camp, &["--lease-timeout", "3s", "--heartbeat", "1s"]);
 
     // No token / wrong token.
     let r = http(&server.addr, "POST", "/v1/lease", None, br#"{"worker":"w","threads":1}"#);
@@ -468,7 +470,9 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let hb = HeartbeatRequest { lease_id: idle.lease_id.clone() };
     assert_eq!(server.post_json("/v1/heartbeat", &hb).status, 200);
     let keep = HeartbeatRequest { lease_id: again.lease_id.clone() };
-    let deadline = Instant::now() + Duration::from_millis(2600);
+    // Expired once the lease timeout has passed and the once-a-second expiry tick has
+    // come: within 4 s of the heartbeat above.
+    let deadline = Instant::now() + Duration::from_millis(5000);
     while Instant::now() < deadline {
         assert_eq!(server.post_json("/v1/heartbeat", &keep).status, 200);
         std::thread::sleep(Duration::from_millis(200));
@@ -526,6 +530,31 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, 0);
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
+}
+
+/// A loopback port bound and never listened on (connections to it are refused, and no
+/// other socket can bind it while the descriptor is open): the descriptor and the port.
+fn a_closed_port() -> (std::os::fd::OwnedFd, u16) {
+    use std::os::fd::FromRawFd;
+    // SAFETY: plain socket calls on a descriptor this function creates and hands back
+    // owned; the address structures are fully initialised with their true sizes.
+    unsafe {
+        let fd = libc::socket(libc::AF_INET, libc::SOCK_STREAM, 0);
+        assert!(fd >= 0, "socket: {}", std::io::Error::last_os_error());
+        let fd = std::os::fd::OwnedFd::from_raw_fd(fd);
+        let mut addr: libc::sockaddr_in = std::mem::zeroed();
+        addr.sin_family = libc::AF_INET as libc::sa_family_t;
+        addr.sin_addr.s_addr = u32::from(std::net::Ipv4Addr::LOCALHOST).to_be();
+        let len = std::mem::size_of::<libc::sockaddr_in>() as libc::socklen_t;
+        use std::os::fd::AsRawFd;
+        let bound = libc::bind(fd.as_raw_fd(), (&raw const addr).cast(), len);
+        assert_eq!(bound, 0, "bind: {}", std::io::Error::last_os_error());
+        let mut got: libc::sockaddr_in = std::mem::zeroed();
+        let mut got_len = len;
+        let named = libc::getsockname(fd.as_raw_fd(), (&raw mut got).cast(), &mut got_len);
+        assert_eq!(named, 0, "getsockname: {}", std::io::Error::last_os_error());
+        (fd, u16::from_be(got.sin_port))
+    }
 }
 
 /// Whether `GET /health` is answered 200 on a new connection within `wait`.
@@ -657,7 +686,9 @@ fn nothing_is_leased_once_a_stop_has_begun() {
     std::thread::sleep(Duration::from_millis(300));
     // SAFETY: a signal to the child this test started.
     unsafe { libc::kill(server.child.id() as i32, libc::SIGTERM) };
-    std::thread::sleep(Duration::from_millis(500));
+    // Time for the stop to begin on a loaded machine, well within the 5 s the stop
+    // waits for requests still arriving.
+    std::thread::sleep(Duration::from_millis(2000));
     s.write_all(&body[5..]).unwrap();
     let mut answer = String::new();
     let _ = s.read_to_string(&mut answer);
@@ -1015,6 +1046,11 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     // database is read.
     server.kill9();
     assert!(camp.join("coordinator.url").exists());
+    // From here the URL names a port this test holds closed: the killed coordinator's
+    // port is free for any other test's coordinator to bind meanwhile, and one that
+    // did would answer the health probe.
+    let (_closed, closed_port) = a_closed_port();
+    std::fs::write(camp.join("coordinator.url"), format!("http://127.0.0.1:{closed_port}\n")).unwrap();
     assert_eq!(status_json(&camp)["tasks"]["queued"], 8);
 
     // Another process holds the lock (as a coordinator starting up would): waited

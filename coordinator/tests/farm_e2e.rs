@@ -67,6 +67,22 @@ impl Drop for Procs {
     }
 }
 
+/// [`serve`], on a port other than `old_url`'s: the kernel may hand a restarted
+/// coordinator its old port again (rarely), and then a worker that follows the URL file
+/// to a new port is not tested. One on the old port is stopped and started again.
+fn serve_elsewhere(dir: &Path, log: &str, old_url: &str) -> Child {
+    for _ in 0..10 {
+        let mut child = serve(dir, log);
+        let url = std::fs::read_to_string(dir.join("coordinator.url")).unwrap();
+        if url.trim() != old_url.trim() {
+            return child;
+        }
+        signal(&child, 15);
+        wait_exit(&mut child, "a coordinator on the old port", Duration::from_secs(20));
+    }
+    panic!("ten coordinators in a row got the old port {}", old_url.trim());
+}
+
 fn signal(c: &Child, sig: i32) {
     let r = Command::new("kill").arg(format!("-{sig}")).arg(c.id().to_string()).status().unwrap();
     assert!(r.success());
@@ -348,7 +364,8 @@ fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
     let log = log_of(&dir, "a");
     assert!(st.success(), "worker a after SIGTERM: {st}\n{log}");
     assert!(took < Duration::from_secs(5), "took {took:?}");
-    assert!(log.contains("released"), "{log}");
+    // The release's own line ("released" alone is in every exit line's counts).
+    assert!(log.contains("and released"), "{log}");
     procs.0.push(worker(&dir, "b"));
     let st = wait_exit(&mut procs.0[2], "worker b", LIMIT);
     let log_b = log_of(&dir, "b");
@@ -462,9 +479,7 @@ fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
     signal(&procs.0[0], 9);
     wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(1500));
-    procs.0.push(serve(&dir, "coordinator-2.log"));
-    let new_url = std::fs::read_to_string(dir.join("coordinator.url")).unwrap();
-    assert_ne!(new_url, old_url, "the restarted coordinator is on the same port: nothing tested");
+    procs.0.push(serve_elsewhere(&dir, "coordinator-2.log", &old_url));
     let st = wait_exit(&mut job.0, "the worker script", LIMIT);
     let log = log_of(&dir, "a");
     assert!(st.success(), "the worker script failed ({st}):\n{log}");
@@ -510,7 +525,7 @@ fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
     let coordinator = std::fs::read_to_string(logs.join("coordinator.log")).unwrap();
     for i in 0..2 {
         let log = worker_log(i);
-        assert!(log.contains("released") && !log.contains("unreachable"), "worker {i}:\n{log}\n{coordinator}");
+        assert!(log.contains("and released") && !log.contains("unreachable"), "worker {i}:\n{log}\n{coordinator}");
     }
     assert!(coordinator.contains("SIGUSR2"), "{coordinator}");
     let states = task_states(&dir);
@@ -758,9 +773,9 @@ fn a_completing_report_whose_answer_a_coordinator_sigkill_lost_is_counted_once_a
     go.send(()).unwrap();
     // The worker retries while no coordinator listens, then reaches a new one.
     std::thread::sleep(Duration::from_millis(1500));
+    // (On whichever port: the worker reaches it through the proxy.)
     procs.0.push(serve(&dir, "coordinator-2.log"));
     let second = url(&dir);
-    assert_ne!(second, first, "the restarted coordinator is on the same port");
     *proxy.upstream.lock().unwrap() = second.trim_start_matches("http://").to_string();
 
     let st = wait_exit(&mut procs.0[1], "worker a", LIMIT);
@@ -786,7 +801,9 @@ fn a_completing_report_whose_answer_a_coordinator_sigkill_lost_is_counted_once_a
 const STAND_IN_WORKER: &str = r#"#!/usr/bin/env python3
 import json, os, sys, time, urllib.request
 
-HOLD = 11.5
+# Past meander run's progress line at 10 s (printed once the other three tasks have
+# failed), with room on a loaded machine.
+HOLD = 13
 args = dict(zip(sys.argv[1::2], sys.argv[2::2]))
 name, url_file = args["--name"], args["--server-file"]
 token = open(args["--token-file"]).read().strip()
@@ -896,7 +913,7 @@ fn meander_run_waits_for_a_running_task_and_ends_soon_after_the_last_one_fails()
     let log = run_log();
     assert_eq!(st.code(), Some(1), "tasks failed for good, so meander run fails ({st}):\n{}", logs());
     // About 0.3 s on this machine; a run that read the counts only at its status
-    // look (every 10 s without a terminal) would take ~8 s here.
+    // look (every 10 s without a terminal) would take ~6 s here.
     eprintln!("meander run exited {after:.2} s after the last task ended");
     assert!(after < 3.0, "meander run exited {after:.1} s after the last task ended:\n{log}");
     assert!(

@@ -103,7 +103,10 @@ fn chromium_dom(index: &Path) -> Option<String> {
         );
         return None;
     };
-    let profile = tmp_dir("chromium-profile");
+    // One profile per run: two tests may render at once, and Chromium hands its URL
+    // to a live instance that holds the profile instead of loading it.
+    static PROFILES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let profile = tmp_dir(&format!("chromium-profile-{}", PROFILES.fetch_add(1, std::sync::atomic::Ordering::SeqCst)));
     let index = index.canonicalize().unwrap();
     let out = Command::new(exe)
         .args([

@@ -329,8 +329,10 @@ fn clear_errors() {
     assert!(err.contains("meander slurm coordinator --dir") && err.contains("nothing was submitted"), "{err}");
     assert!(env.submitted().is_empty(), "a worker job was submitted");
 
-    // A coordinator serves the campaign, but there is no sbatch.
-    let _server = common::Server::start(&env.dir, &[]);
+    // A coordinator serves the campaign, but there is no sbatch. On a port of its own:
+    // serve would reuse the URL file's port 9, which root can bind, and another test
+    // of this file uses that URL as one nobody answers.
+    let _server = common::Server::start(&env.dir, &["--bind", "127.0.0.1:0"]);
     std::fs::remove_file(env.fake_bin.join("sbatch")).expect("rm sbatch");
     let path_without_sbatch = format!("{}:/usr/bin/nonexistent", env.fake_bin.display());
     let out = Command::new(env!("CARGO_BIN_EXE_meander"))

@@ -551,7 +551,7 @@ pub const DRAIN_LIMIT: Duration = Duration::from_secs(30);
 /// (released, done, failed or expired) or [`DRAIN_LIMIT`] has passed. Without it
 /// the workers' last report and release found the coordinator gone, and each of
 /// their leases later expired and cost its task an attempt.
-async fn drain(jobs: mpsc::Sender<Job>) {
+async fn drain(jobs: &mpsc::Sender<Job>) {
     let started = tokio::time::Instant::now();
     let mut said = false;
     loop {
@@ -723,8 +723,6 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         shared.spec.name, counts.done, counts.running, counts.queued, counts.failed
     ));
     let tick = tokio::spawn(expiry_tick(jobs.clone()));
-    let writer_gone = jobs.clone();
-    let drain_jobs = jobs.clone();
     let stop_jobs = jobs.clone();
     serve_http(listener, router(shared), async move {
         let stop_now = stop_signals.recv();
@@ -732,12 +730,12 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         tokio::select! {
             _ = &mut stop_now => {},
             _ = usr2.recv() => tokio::select! {
-                _ = drain(drain_jobs) => {},
+                _ = drain(&stop_jobs) => {},
                 // SIGTERM or SIGINT meanwhile: at once.
                 _ = &mut stop_now => {},
             },
             // Without its writer the coordinator can only answer 503: stop.
-            _ = writer_gone.closed() => note(format_args!("the writer stopped")),
+            _ = stop_jobs.closed() => note(format_args!("the writer stopped")),
         }
         // Nothing is leased once the stop has begun: a lease granted to a request that
         // is still arriving could be lost with it (cut after STOP_WAIT), and would

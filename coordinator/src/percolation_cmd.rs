@@ -1,6 +1,6 @@
 //! `meander percolation`: the static continuum percolation of the obstacle discs
 //! (wrapping probability in periodic boxes, finite-size extrapolation; see
-//! `sim_core::percolation`), the void's localisation threshold n*_c and, from the halo
+//! `analysis::percolation`), the void's localisation threshold n*_c and, from the halo
 //! argument, the meandering line n*_m(R) = n*_c / (1 + R)^2.
 //!
 //! `--format json` prints `meander.percolation/1`:
@@ -15,7 +15,8 @@ use crate::refusal::{refuse, refused};
 use anyhow::Result;
 use clap::Args;
 use serde::Serialize;
-use sim_core::percolation::{self, N_C_REFERENCE, PercolationConfig, SizeEstimate, Wrapping};
+use analysis::N_C as N_C_REFERENCE;
+use analysis::percolation::{self, PercolationConfig, SizeEstimate, Wrapping};
 use std::time::Instant;
 
 #[derive(Args, Debug, Clone)]

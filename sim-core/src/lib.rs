@@ -14,14 +14,10 @@
 //! - [`tracer`]: one swimmer's serialisable state and event loop, with both rules;
 //! - [`observables`]: lag grid, EA/TA MSD sampler, mergeable accumulators;
 //! - [`ensemble`]: many tracers on rayon, combined;
-//! - [`analysis`]: derived quantities of MSD curves (D(t), local exponent, long-time
-//!   D, localisation length, state classification);
-//! - [`percolation`]: the static continuum percolation of the discs (n*_c);
 //! - [`params`], [`seeds`], [`math`]: parameters and validation, seed derivation,
 //!   numerics (double-double time, libm);
 //! - [`cpu`]: whether this CPU has the instruction-set extensions the build uses.
 
-pub mod analysis;
 pub mod cpu;
 pub mod disorder;
 pub mod dynamics;
@@ -30,7 +26,6 @@ pub mod geometry;
 pub mod math;
 pub mod observables;
 pub mod params;
-pub mod percolation;
 pub mod seeds;
 pub mod tracer;
 

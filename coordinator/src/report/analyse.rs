@@ -1,9 +1,9 @@
 //! The numbers of the report: per grid point, the derived curves, fits and state
-//! (all computed by `sim_core::analysis`), and the per-task subsets.
+//! (all computed by the `analysis` crate), and the per-task subsets.
 
 use super::input::{ReportInput, ResultPoint, same_point};
 use serde::Serialize;
-use sim_core::analysis::{
+use analysis::msd::{
     self, Classification, ClassifyOptions, DiffusivityFit, DiffusivityPoint, ExponentOptions, ExponentPoint,
     FitOptions, Mobility, MotionState, MsdPoint, PlateauFit, TaskClass,
 };
@@ -27,22 +27,13 @@ impl Default for Exponents {
     }
 }
 
-/// The paper's localisation threshold.
-pub const N_C: f64 = analysis::N_C;
+pub use analysis::N_C;
 /// Magnetotransport value of the local exponent at the meandering transition, 2/z.
 pub const GAMMA_MAGNETO: f64 = 0.581;
 
-/// `n*_m(R) = n*_c / (1 + R)^2` (0 for R = infinity).
+/// `n*_m(R)` at the localisation threshold [`N_C`] (0 for R = infinity).
 pub fn meandering_density(r: f64) -> f64 {
-    if r.is_finite() { N_C / ((1.0 + r) * (1.0 + r)) } else { 0.0 }
-}
-
-/// Numeric value of a radius (infinity for "inf").
-pub fn radius_value(r: Radius) -> f64 {
-    match r {
-        Radius::Finite(x) => x,
-        Radius::Infinite => f64::INFINITY,
-    }
+    analysis::meandering_density(N_C, r)
 }
 
 /// A result that may have failed: the value or why not.
@@ -132,7 +123,7 @@ pub struct PointReport {
 
 impl PointReport {
     pub fn r(&self) -> f64 {
-        radius_value(self.radius)
+        self.radius.value()
     }
     /// No MSD value for this point yet (no task has reported one).
     pub fn no_data(&self) -> bool {
@@ -237,18 +228,18 @@ fn point_reason(p: &PointReport) -> String {
 
 fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -> PointReport {
     let msd = msd_points(&p.ta);
-    let r = radius_value(p.radius);
+    let r = p.radius.value();
     let p0 = input
         .extras
         .iter()
         .find(|e| same_point(e.density, e.radius, p.density, p.radius))
         .map(|e| e.never_collided_fraction);
     let ctx =
-        analysis::StateContext { orbit_radius: r, never_collided_fraction: p0, density: Some(p.density), n_c: N_C };
+        msd::StateContext { orbit_radius: r, never_collided_fraction: p0, density: Some(p.density), n_c: N_C };
     let classification = if msd.is_empty() {
         Outcome::Failed("no results yet".into())
     } else {
-        Outcome::of(analysis::classify_state(&msd, &ctx, opts))
+        Outcome::of(msd::classify_state(&msd, &ctx, opts))
     };
     let state = classification.ok().map_or(MotionState::Undetermined, |c| c.state);
     let tasks: Vec<_> = input.tasks.iter().filter(|t| same_point(t.density, t.radius, p.density, p.radius)).collect();
@@ -277,10 +268,10 @@ fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -
         }),
         never_collided_fraction: p0,
         msd_ea: msd_points(&p.ea),
-        diffusivity: analysis::diffusivity_curve(&msd).unwrap_or_default(),
-        gamma: analysis::local_exponent(&msd, &ExponentOptions::default()).unwrap_or_default(),
-        d_fit: Outcome::of(analysis::fit_long_time_diffusivity(&msd, &FitOptions::diffusive())),
-        l2_fit: Outcome::of(analysis::fit_localisation_length(&msd, &FitOptions::plateau())),
+        diffusivity: msd::diffusivity_curve(&msd).unwrap_or_default(),
+        gamma: msd::local_exponent(&msd, &ExponentOptions::default()).unwrap_or_default(),
+        d_fit: Outcome::of(msd::fit_long_time_diffusivity(&msd, &FitOptions::diffusive())),
+        l2_fit: Outcome::of(msd::fit_localisation_length(&msd, &FitOptions::plateau())),
         classification,
         state,
         reason: String::new(),
@@ -298,7 +289,7 @@ fn subsets(tasks: &[&super::input::TaskCurve], opts: &ClassifyOptions) -> Subset
         .zip(&curves)
         .map(|(t, c)| TaskReport {
             task_id: t.task_id,
-            class: Outcome::of(analysis::classify_task(c, opts)),
+            class: Outcome::of(msd::classify_task(c, opts)),
             has_errors: rows_have_errors(&t.ta),
         })
         .collect();
@@ -309,8 +300,8 @@ fn subsets(tasks: &[&super::input::TaskCurve], opts: &ClassifyOptions) -> Subset
         .filter(|(r, _)| r.class.ok().map(|c| c.mobility) == Some(Mobility::Mobile))
         .map(|(_, c)| c.as_slice())
         .collect();
-    let mobile_msd = if mobile.is_empty() { Vec::new() } else { analysis::average_msd(&mobile).unwrap_or_default() };
-    let gamma_inf = analysis::local_exponent(&mobile_msd, &ExponentOptions::default()).unwrap_or_default();
+    let mobile_msd = if mobile.is_empty() { Vec::new() } else { msd::average_msd(&mobile).unwrap_or_default() };
+    let gamma_inf = msd::local_exponent(&mobile_msd, &ExponentOptions::default()).unwrap_or_default();
     Subsets {
         mobile: count(Mobility::Mobile),
         trapped: count(Mobility::Trapped),
@@ -335,7 +326,7 @@ pub fn radii(points: &[PointReport]) -> Vec<Radius> {
             out.push(p.radius);
         }
     }
-    out.sort_by(|a, b| radius_value(*a).total_cmp(&radius_value(*b)));
+    out.sort_by(|a, b| a.value().total_cmp(&b.value()));
     out
 }
 

@@ -1,7 +1,7 @@
 //! The paper's figures (Figs. 3-7) for whatever grid the campaign has. A figure the
 //! grid cannot support is skipped with the reason, which index.html shows.
 
-use super::analyse::{Exponents, GAMMA_MAGNETO, N_C, PointReport, points_of, radii, radius_value};
+use super::analyse::{Exponents, GAMMA_MAGNETO, N_C, PointReport, points_of, radii};
 use super::plot::{
     Drawing, FigureFiles, Page, Plot, Series, category_color, curve_color, err, padded_range, render, viridis,
 };
@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde::Serialize;
 use sim_core::Radius;
-use sim_core::analysis::MotionState;
+use analysis::msd::MotionState;
 use std::path::Path;
 
 /// One figure of the report, drawn or skipped.
@@ -258,7 +258,7 @@ fn meandering_curve(x: (f64, f64), y: (f64, f64)) -> Vec<(f64, f64)> {
     (0..=400)
         .map(|k| {
             let v = y.0 + (y.1 - y.0) * k as f64 / 400.0;
-            (N_C * v * v / ((1.0 + v) * (1.0 + v)), v)
+            (analysis::meandering_density(N_C, 1.0 / v), v)
         })
         .filter(|&(n, _)| n >= x.0 && n <= x.1)
         .collect()
@@ -414,7 +414,7 @@ fn map_figure(dir: &Path, points: &[PointReport]) -> Result<Figure> {
     let id = "fig3_diffusivity_map".to_string();
     let mut caption = "log₁₀ of the long-time D in units of σv over (n*, σ/R); cells without a D are grey by state (dark: localised, light: orbiting, near-white: undetermined or no results yet). Black: n*c; red: n*m(R) = n*c/(1+R)².".to_string();
     let densities = unique_sorted(points.iter().map(|p| p.density).collect());
-    let inv_r = unique_sorted(points.iter().map(|p| 1.0 / radius_value(p.radius)).collect());
+    let inv_r = unique_sorted(points.iter().map(|p| 1.0 / p.radius.value()).collect());
     if densities.len() < 2 || inv_r.len() < 2 {
         return Ok(Figure {
             id,
@@ -472,7 +472,7 @@ fn map_figure(dir: &Path, points: &[PointReport]) -> Result<Figure> {
 
 /// n*m at σ/R = `v`.
 fn analyse_nm(v: f64) -> f64 {
-    N_C * v * v / ((1.0 + v) * (1.0 + v))
+    analysis::meandering_density(N_C, 1.0 / v)
 }
 
 /// Fig. 7: two panels of rectified data.
@@ -506,7 +506,7 @@ fn rectification_figure(dir: &Path, points: &[PointReport], ex: &Exponents) -> R
     left.markers = true;
     right.markers = true;
     for (i, &r) in radii(points).iter().enumerate() {
-        if !radius_value(r).is_finite() {
+        if !r.value().is_finite() {
             continue;
         }
         let pts = points_of(points, r);

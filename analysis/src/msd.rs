@@ -58,12 +58,11 @@
 //! 4. Otherwise the plateau: orbiting if it is within a factor of 2 of the free-circle
 //!    average `2 R^2`, localised otherwise. A weak heuristic, flagged as such.
 
-use crate::math;
+use crate::N_C;
+use sim_core::math;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// The paper's localisation threshold `n*_c`.
-pub const N_C: f64 = 0.359_081;
 /// Relative floor on `msd_err` used for weights.
 pub const REL_ERR_FLOOR: f64 = 1e-9;
 

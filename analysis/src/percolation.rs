@@ -47,17 +47,14 @@
 
 use std::f64::consts::PI;
 
-use crate::math;
+use crate::meandering_density;
+use sim_core::math;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Reference value of the threshold density (Mertens & Moore 2012).
-pub const N_C_REFERENCE: f64 = 0.359_081_4;
-/// Reference value of the critical filling factor `eta_c = pi n_c`.
-pub const ETA_C_REFERENCE: f64 = 1.128_087_37;
 /// Correlation-length exponent of 2D percolation.
 pub const NU_2D: f64 = 4.0 / 3.0;
 /// Smallest accepted box side: the cell list needs at least 3 cells of side >= 2 per
@@ -206,12 +203,6 @@ pub struct MeanderPoint {
     pub n_m: f64,
     /// `n_c_err / (1 + R)^2`.
     pub n_m_err: f64,
-}
-
-/// The meandering density `n_m(R) = n_c / (1 + R)^2` (halo argument: discs of radius
-/// `1 + R` percolate). `R = infinity` gives 0.
-pub fn meandering_density(n_c: f64, r: f64) -> f64 {
-    n_c / ((1.0 + r) * (1.0 + r))
 }
 
 /// [`meandering_density`] for several radii, with the propagated error.
@@ -652,6 +643,7 @@ pub fn estimate_threshold_with_threads(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::N_C;
 
     #[test]
     fn chain_wraps_in_x_only() {
@@ -722,9 +714,9 @@ mod tests {
 
     #[test]
     fn meandering_line_matches_paper() {
-        assert!((meandering_density(N_C_REFERENCE, 0.5) - 0.159_592).abs() < 1e-6);
-        assert!((meandering_density(N_C_REFERENCE, 2.0) - 0.039_898).abs() < 1e-6);
-        assert_eq!(meandering_density(N_C_REFERENCE, f64::INFINITY), 0.0);
+        assert!((meandering_density(N_C, 0.5) - 0.159_592).abs() < 1e-6);
+        assert!((meandering_density(N_C, 2.0) - 0.039_898).abs() < 1e-6);
+        assert_eq!(meandering_density(N_C, f64::INFINITY), 0.0);
         let line = meandering_line(0.36, 0.004, &[0.0, 1.0]);
         assert_eq!(line[1].n_m, 0.09);
         assert_eq!(line[1].n_m_err, 0.001);
@@ -765,7 +757,7 @@ mod tests {
         // from the thresholds of e.g. bond or site models), and a transition width
         // that is neither zero nor huge.
         let est = estimate_size(12.0, 400, 11, Wrapping::Horizontal).unwrap();
-        assert!((est.n_l - N_C_REFERENCE).abs() < 0.03, "n_L = {} +- {}", est.n_l, est.n_l_err);
+        assert!((est.n_l - N_C).abs() < 0.03, "n_L = {} +- {}", est.n_l, est.n_l_err);
         assert!(est.width > 0.01 && est.width < 0.15, "width {}", est.width);
         assert!((est.n_mean_err - est.width / 20.0).abs() < 1e-12);
         assert!(est.n_l_err > 0.0 && est.n_l_err < 2.0 * est.n_mean_err);
@@ -799,10 +791,10 @@ mod tests {
             );
         }
         eprintln!(
-            "n_c = {:.6} +- {:.6}  (ref {N_C_REFERENCE})  chi2 = {:.2} / {}  a = {:.4}",
+            "n_c = {:.6} +- {:.6}  (ref {N_C})  chi2 = {:.2} / {}  a = {:.4}",
             res.n_c, res.n_c_err, res.chi2, res.dof, res.amplitude
         );
-        assert!((res.n_c - N_C_REFERENCE).abs() < 0.01 * N_C_REFERENCE);
-        assert!((res.n_c - N_C_REFERENCE).abs() < 3.0 * res.n_c_err);
+        assert!((res.n_c - N_C).abs() < 0.01 * N_C);
+        assert!((res.n_c - N_C).abs() < 3.0 * res.n_c_err);
     }
 }

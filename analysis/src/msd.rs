@@ -59,8 +59,8 @@
 //!    average `2 R^2`, localised otherwise. A weak heuristic, flagged as such.
 
 use crate::N_C;
-use sim_core::math;
 use serde::{Deserialize, Serialize};
+use sim_core::math;
 use thiserror::Error;
 
 /// Relative floor on `msd_err` used for weights.

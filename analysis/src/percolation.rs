@@ -48,11 +48,11 @@
 use std::f64::consts::PI;
 
 use crate::meandering_density;
-use sim_core::math;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use sim_core::math;
 use thiserror::Error;
 
 /// Correlation-length exponent of 2D percolation.

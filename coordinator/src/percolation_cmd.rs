@@ -12,11 +12,11 @@
 
 use crate::output::outln;
 use crate::refusal::{refuse, refused};
+use analysis::N_C as N_C_REFERENCE;
+use analysis::percolation::{self, PercolationConfig, SizeEstimate, Wrapping};
 use anyhow::Result;
 use clap::Args;
 use serde::Serialize;
-use analysis::N_C as N_C_REFERENCE;
-use analysis::percolation::{self, PercolationConfig, SizeEstimate, Wrapping};
 use std::time::Instant;
 
 #[derive(Args, Debug, Clone)]

@@ -27,8 +27,7 @@ use crate::{CheckpointSchema, SnapshotSchema, task_tracer_seeds};
 use serde::{Deserialize, Serialize};
 use sim_core::math::Time;
 use sim_core::observables::Sampler;
-use sim_core::tracer::StateError;
-use sim_core::{CellCache, MsdAccumulator, ObstacleSource, Params, Radius, SimError, Tracer};
+use sim_core::{CellCache, MsdAccumulator, ObstacleSource, Params, Radius, SimError, StateError, Tracer};
 
 /// The response header telling a worker whether the campaign is over.
 pub const CAMPAIGN_HEADER: &str = "x-meander-campaign";

@@ -27,10 +27,12 @@ pub mod math;
 pub mod observables;
 pub mod params;
 pub mod seeds;
+pub mod state_error;
 pub mod tracer;
 
 pub use disorder::{BruteForce, CellCache, Disorder, Obstacle, ObstacleId, ObstacleSource};
 pub use ensemble::{EnsembleResult, TracerResult, simulate, simulation_seeds};
 pub use observables::{MsdAccumulator, MsdRow};
 pub use params::{Geometry, ParamError, Params, Radius, Rule};
+pub use state_error::StateError;
 pub use tracer::{Counters, NoObserver, Observer, RunLimit, RunStatus, Seeds, SimError, Tracer};

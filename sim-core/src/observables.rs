@@ -20,7 +20,7 @@
 
 use crate::math::{CompensatedSum, Time, Vec2, pow10};
 use crate::params::{Params, Radius, SHORTEST_LAG};
-use crate::tracer::StateError;
+use crate::state_error::StateError;
 use serde::{Deserialize, Serialize};
 use std::cmp::{Ordering, Reverse};
 use std::collections::BinaryHeap;

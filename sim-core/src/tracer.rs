@@ -13,6 +13,7 @@ use crate::math::{TAU, Time, Vec2};
 use crate::observables::Sampler;
 use crate::params::{Geometry, ParamError, Params, Rule};
 use crate::seeds::tracer_rng;
+use crate::state_error::StateError;
 use rand::RngExt;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
@@ -122,21 +123,6 @@ pub enum SimError {
     Params(#[from] ParamError),
     #[error("no void point found for the start after {tries} tries at density {density}: lower the density")]
     NoVoid { tries: u32, density: f64 },
-}
-
-/// What is wrong in a deserialised tracer (a damaged or forged checkpoint): the
-/// field and why it cannot be resumed.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("`{field}` {problem}")]
-pub struct StateError {
-    pub field: String,
-    pub problem: String,
-}
-
-impl StateError {
-    pub fn new(field: impl Into<String>, problem: impl Into<String>) -> StateError {
-        StateError { field: field.into(), problem: problem.into() }
-    }
 }
 
 /// The side of the largest square a start point is searched in, in the plane.

@@ -2,11 +2,11 @@
 //! (all computed by the `analysis` crate), and the per-task subsets.
 
 use super::input::{ReportInput, ResultPoint, same_point};
-use serde::Serialize;
 use analysis::msd::{
     self, Classification, ClassifyOptions, DiffusivityFit, DiffusivityPoint, ExponentOptions, ExponentPoint,
     FitOptions, Mobility, MotionState, MsdPoint, PlateauFit, TaskClass,
 };
+use serde::Serialize;
 use sim_core::{MsdRow, Radius};
 
 /// Exponents used for the rectification plots (Fig. 7), with where they come from.
@@ -234,8 +234,7 @@ fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -
         .iter()
         .find(|e| same_point(e.density, e.radius, p.density, p.radius))
         .map(|e| e.never_collided_fraction);
-    let ctx =
-        msd::StateContext { orbit_radius: r, never_collided_fraction: p0, density: Some(p.density), n_c: N_C };
+    let ctx = msd::StateContext { orbit_radius: r, never_collided_fraction: p0, density: Some(p.density), n_c: N_C };
     let classification = if msd.is_empty() {
         Outcome::Failed("no results yet".into())
     } else {

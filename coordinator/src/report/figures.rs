@@ -5,13 +5,13 @@ use super::analyse::{Exponents, GAMMA_MAGNETO, N_C, PointReport, points_of, radi
 use super::plot::{
     Drawing, FigureFiles, Page, Plot, Series, category_color, curve_color, err, padded_range, render, viridis,
 };
+use analysis::msd::MotionState;
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde::Serialize;
 use sim_core::Radius;
-use analysis::msd::MotionState;
 use std::path::Path;
 
 /// One figure of the report, drawn or skipped.

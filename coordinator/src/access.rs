@@ -8,215 +8,14 @@
 //! so a `meander slurm submit` or `meander status` on the login node must not open
 //! the file beside it.
 
-use crate::db;
+use crate::client::{CoordinatorClient, HttpError, LOCK_HOLDER_WAIT};
 use crate::folder;
-use crate::slurm_cmd::{RecordedJob, SlurmJobRecord};
-use crate::status_cmd::{ResultsDoc, StatusDoc, TaskCounts};
-use anyhow::{Context, Result, bail};
-use serde::Serialize;
-use serde::de::DeserializeOwned;
+use crate::queue::{self, CampaignData};
+use anyhow::{Result, bail};
+use schemas::{RecordedJob, ResultsDoc, SlurmJobRecord, StatusDoc, TaskCounts};
 use sqlx::Connection;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-
-/// How long `GET /health` may take: the route does no work, so a live coordinator
-/// answers within milliseconds; one that accepts the connection and is still silent
-/// after this is stopped or stuck.
-const HEALTH_WAIT: Duration = Duration::from_secs(10);
-/// How long any read of an answer may wait for bytes: the other routes' answers
-/// start only once the whole document is built, which for a large campaign's
-/// results takes a while (and ureq's per-read limit also bounds the wait for the
-/// headers). There is no limit on the whole, so a large answer that keeps arriving
-/// is never cut short; a coordinator that is silent altogether is caught by
-/// [`HEALTH_WAIT`] first.
-const READ_WAIT: Duration = Duration::from_secs(300);
-/// How long sending a request may stall.
-const WRITE_WAIT: Duration = Duration::from_secs(60);
-/// How long a command waits for the holder of the folder's lock to answer or let go:
-/// a coordinator starting up (migrations, its URL not yet written), an `init
-/// --extend` or a `retry`.
-const LOCK_HOLDER_WAIT: Duration = Duration::from_secs(30);
-
-/// A client of a running coordinator (blocking; for the CLI).
-pub struct CoordinatorClient {
-    agent: ureq::Agent,
-    base: String,
-    auth: String,
-}
-
-/// What answers at a coordinator's URL.
-enum Probe {
-    /// A coordinator: `GET /health` answered 200.
-    Answering,
-    /// Nothing listens there (refused, unreachable, no such host), or something
-    /// other than a coordinator answered.
-    Nobody,
-    /// The connection was accepted and no answer came in time: a coordinator that is
-    /// stopped (SIGSTOP, a suspended job or laptop) or stuck.
-    Silent(String),
-}
-
-impl CoordinatorClient {
-    /// A client of the coordinator at `url` (with or without `http://`).
-    pub fn new(url: &str, token: &str) -> CoordinatorClient {
-        Self::with_waits(url, token, READ_WAIT, WRITE_WAIT)
-    }
-
-    /// As [`CoordinatorClient::new`], with the waits for each read (the answer's
-    /// start included) and each write given (for tests).
-    fn with_waits(url: &str, token: &str, read: Duration, write: Duration) -> CoordinatorClient {
-        let base = url.trim().trim_end_matches('/');
-        let base = if base.contains("://") { base.to_string() } else { format!("http://{base}") };
-        let agent: ureq::Agent = ureq::Agent::config_builder()
-            .http_status_as_error(false)
-            .timeout_connect(Some(Duration::from_secs(3)))
-            .timeout_send_request(Some(write))
-            .timeout_per_write(Some(write))
-            .timeout_recv_response(Some(read))
-            .timeout_per_read(Some(read))
-            .build()
-            .into();
-        CoordinatorClient { agent, base, auth: format!("Bearer {}", token.trim()) }
-    }
-
-    /// How the campaign in `dir` must be reached: through the coordinator its URL
-    /// file names if that one answers; else, if nothing listens there and no process
-    /// holds the folder's lock, through its database. A coordinator that accepts
-    /// connections but does not answer, or a lock holder that neither answers nor
-    /// lets go within [`LOCK_HOLDER_WAIT`], is an error: the database is never opened
-    /// beside a live coordinator (DESIGN.md), which on NFS or Lustre could be on
-    /// another host.
-    pub fn serving(dir: &Path) -> Result<Option<CoordinatorClient>> {
-        let started = std::time::Instant::now();
-        let mut told = false;
-        loop {
-            let client = match std::fs::read_to_string(dir.join(folder::URL_FILE)) {
-                Ok(url) if !url.trim().is_empty() => Some(CoordinatorClient::new(&url, &folder::read_token(dir)?)),
-                _ => None,
-            };
-            let probe = client.as_ref().map_or(Probe::Nobody, |c| c.probe());
-            match (probe, client) {
-                (Probe::Answering, Some(c)) => return Ok(Some(c)),
-                // A coordinator that runs has its pid file (removed when it stops) or
-                // its lock: a silent program on a stale URL's port without either is
-                // not one.
-                (Probe::Silent(why), Some(c)) if dir.join(folder::PID_FILE).exists() || folder::lock_is_held(dir) => {
-                    bail!(
-                        "the coordinator at {} ({}) accepted the connection but did not answer within {} s ({why}): \
-                     it is stopped (SIGSTOP, a suspended job or laptop) or stuck, and campaign.db is not read beside \
-                     a live coordinator. Try again; resume it (kill -CONT) or stop it (kill) first; if no coordinator \
-                     runs there, delete {}",
-                        c.base,
-                        pid_note(dir),
-                        HEALTH_WAIT.as_secs(),
-                        dir.join(folder::URL_FILE).display()
-                    )
-                }
-                _ if !folder::lock_is_held(dir) => return Ok(None),
-                _ if started.elapsed() >= LOCK_HOLDER_WAIT => bail!(
-                    "a process holds {} ({}) but no coordinator answers at its URL: a coordinator still starting, or \
-                     an `init --extend` or a `retry` still running, after {} s; campaign.db is not opened beside it. \
-                     Try again once it has started or finished",
-                    dir.join(folder::LOCK_FILE).display(),
-                    pid_note(dir),
-                    LOCK_HOLDER_WAIT.as_secs()
-                ),
-                _ => {
-                    if !told {
-                        eprintln!(
-                            "meander: waiting (at most {} s) for the process holding {} to answer or finish",
-                            LOCK_HOLDER_WAIT.as_secs(),
-                            dir.join(folder::LOCK_FILE).display()
-                        );
-                        told = true;
-                    }
-                    std::thread::sleep(Duration::from_millis(250));
-                }
-            }
-        }
-    }
-
-    pub fn base(&self) -> &str {
-        &self.base
-    }
-
-    /// Whether a coordinator answers `GET /health` (within [`HEALTH_WAIT`]).
-    pub fn health(&self) -> bool {
-        matches!(self.probe(), Probe::Answering)
-    }
-
-    fn probe(&self) -> Probe {
-        let wait = Some(HEALTH_WAIT);
-        let resp = self
-            .agent
-            .get(format!("{}/health", self.base))
-            .config()
-            .timeout_send_request(wait)
-            .timeout_recv_response(wait)
-            .timeout_recv_body(wait)
-            .build()
-            .call();
-        use ureq::Timeout as T;
-        match resp {
-            Ok(r) if r.status().as_u16() == 200 => Probe::Answering,
-            Err(ureq::Error::Timeout(
-                t @ (T::SendRequest | T::SendBody | T::RecvResponse | T::RecvBody | T::PerRead | T::PerWrite),
-            )) => Probe::Silent(format!("{t:?} timed out")),
-            _ => Probe::Nobody,
-        }
-    }
-
-    pub fn get_json<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
-        let url = format!("{}{path}", self.base);
-        let resp = self.agent.get(&url).header("Authorization", &self.auth).call();
-        answer(resp, &format!("GET {url}"))
-    }
-
-    pub fn post_json<B: Serialize, T: DeserializeOwned>(&self, path: &str, body: &B) -> Result<T> {
-        let url = format!("{}{path}", self.base);
-        let resp = self.agent.post(&url).header("Authorization", &self.auth).send_json(body);
-        answer(resp, &format!("POST {url}"))
-    }
-}
-
-/// "pid N" from the folder's pid file, for messages.
-fn pid_note(dir: &Path) -> String {
-    match folder::recorded_pid(dir) {
-        Some(pid) => format!("pid {pid} in {}", dir.join(folder::PID_FILE).display()),
-        None => "no pid file".to_owned(),
-    }
-}
-
-/// An answer of the coordinator other than 200 (so that callers can tell a route it
-/// does not have, 404, from other failures).
-#[derive(Debug, thiserror::Error)]
-#[error("{what}: HTTP {status}: {message}")]
-pub struct HttpError {
-    pub what: String,
-    pub status: u16,
-    pub message: String,
-}
-
-/// The body of a 200 as `T`, or why not: no answer, or the coordinator's message.
-fn answer<T: DeserializeOwned>(resp: Result<ureq::http::Response<ureq::Body>, ureq::Error>, what: &str) -> Result<T> {
-    let mut resp = resp.with_context(|| what.to_owned())?;
-    let status = resp.status().as_u16();
-    if status != 200 {
-        let text = resp.body_mut().read_to_string().unwrap_or_default();
-        let mut message = serde_json::from_str::<schemas::ErrorResponse>(&text).map(|e| e.error).unwrap_or(text);
-        if status == 401 {
-            // The folder's URL file led here and its token was refused: most likely
-            // another campaign's coordinator now has the port of this one's last run.
-            message = format!(
-                "the coordinator there refused this campaign's token ({message}): it serves another campaign \
-                 (coordinator.url is stale: delete it if no coordinator serves this campaign), or the token file \
-                 changed since it started"
-            );
-        }
-        return Err(HttpError { what: what.to_owned(), status, message }.into());
-    }
-    resp.body_mut().read_json().with_context(|| format!("{what}: unexpected answer"))
-}
 
 /// Where a command reads and records a campaign's state.
 pub enum CampaignAccess {
@@ -232,7 +31,7 @@ impl CampaignAccess {
     /// coordinator can then open until this value is dropped: so drop it as soon as
     /// the campaign's state is read or recorded (before calling SLURM or printing).
     pub fn for_folder(dir: &Path) -> Result<CampaignAccess> {
-        db::require_campaign(dir)?;
+        queue::require_campaign(dir)?;
         let started = std::time::Instant::now();
         let limit = folder::READERS_WAIT + LOCK_HOLDER_WAIT;
         let mut told = false;
@@ -241,7 +40,7 @@ impl CampaignAccess {
                 return Ok(CampaignAccess::Coordinator(c));
             }
             if let Some(lock) = folder::lock_shared(dir)? {
-                return Ok(CampaignAccess::Database { path: dir.join(db::DB_FILE), _lock: Some(lock) });
+                return Ok(CampaignAccess::Database { path: dir.join(queue::DB_FILE), _lock: Some(lock) });
             }
             // A coordinator (or an `init --extend`, a `retry`) waits for the readers
             // to finish, which takes it at most `READERS_WAIT`, or took the lock since
@@ -280,9 +79,7 @@ impl CampaignAccess {
     pub fn status_doc(&self) -> Result<StatusDoc> {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/status"),
-            CampaignAccess::Database { path, .. } => {
-                read_database(path, async |c| crate::status_cmd::status_doc(c).await)
-            }
+            CampaignAccess::Database { path, .. } => read_database(path, async |c| queue::status_doc(c).await),
         }
     }
 
@@ -297,18 +94,14 @@ impl CampaignAccess {
                 }
                 counts => counts,
             },
-            CampaignAccess::Database { path, .. } => {
-                read_database(path, async |c| crate::status_cmd::task_counts(c).await)
-            }
+            CampaignAccess::Database { path, .. } => read_database(path, async |c| queue::task_counts(c).await),
         }
     }
 
     pub fn results_doc(&self) -> Result<ResultsDoc> {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/results"),
-            CampaignAccess::Database { path, .. } => {
-                read_database(path, async |c| crate::status_cmd::results_doc(c).await)
-            }
+            CampaignAccess::Database { path, .. } => read_database(path, async |c| queue::results_doc(c).await),
         }
     }
 
@@ -316,9 +109,7 @@ impl CampaignAccess {
     pub fn recorded_jobs(&self) -> Result<Vec<RecordedJob>> {
         match self {
             CampaignAccess::Coordinator(c) => c.get_json("/v1/slurm-jobs"),
-            CampaignAccess::Database { path, .. } => {
-                read_database(path, async |c| crate::slurm_cmd::recorded_jobs(c).await)
-            }
+            CampaignAccess::Database { path, .. } => read_database(path, async |c| queue::recorded_jobs(c).await),
         }
     }
 
@@ -327,8 +118,8 @@ impl CampaignAccess {
         match self {
             CampaignAccess::Coordinator(c) => c.post_json::<_, schemas::OkResponse>("/v1/slurm-jobs", job).map(|_| ()),
             CampaignAccess::Database { path, .. } => runtime()?.block_on(async {
-                let mut conn = db::open_rw(path, false, true).await?;
-                crate::slurm_cmd::record_job(&mut conn, job, db::now_ms()).await?;
+                let mut conn = queue::open_rw(path, false, true).await?;
+                queue::record_job(&mut conn, job, queue::now_ms()).await?;
                 conn.close().await?;
                 anyhow::Ok(())
             }),
@@ -336,10 +127,19 @@ impl CampaignAccess {
     }
 }
 
+/// The merged results, per-task curves and progress of a campaign folder, read from
+/// its database: beside a running coordinator if there is one (on its host), else
+/// holding the folder's lock shared so that none starts on the database meanwhile.
+pub fn campaign_data(dir: &Path) -> Result<CampaignData> {
+    queue::require_campaign(dir)?;
+    let _no_coordinator_meanwhile = folder::lock_shared(dir)?;
+    read_database(&dir.join(queue::DB_FILE), async |conn| queue::campaign_data(conn).await)
+}
+
 /// Runs `f` on a read-only connection to the database at `path`.
 pub fn read_database<T>(path: &Path, f: impl AsyncFnOnce(&mut sqlx::SqliteConnection) -> Result<T>) -> Result<T> {
     runtime()?.block_on(async {
-        let mut conn = db::open_ro(path).await?;
+        let mut conn = queue::open_ro(path).await?;
         let out = f(&mut conn).await?;
         conn.close().await?;
         Ok(out)
@@ -400,7 +200,7 @@ mod tests {
         use std::sync::atomic::{AtomicBool, Ordering};
         let dir = folder::tests::scratch("access-gate");
         // A file by the database\'s name: these tests are about the lock, not its content.
-        std::fs::write(dir.join(db::DB_FILE), b"").unwrap();
+        std::fs::write(dir.join(queue::DB_FILE), b"").unwrap();
         let first_reader = CampaignAccess::for_folder(&dir).expect("no coordinator: the database");
         let (first_done, coordinator_done) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
         let coordinator = {
@@ -440,7 +240,7 @@ mod tests {
         use std::sync::atomic::{AtomicBool, Ordering};
         let dir = folder::tests::scratch("access-reader");
         // A file by the database\'s name: these tests are about the lock, not its content.
-        std::fs::write(dir.join(db::DB_FILE), b"").unwrap();
+        std::fs::write(dir.join(queue::DB_FILE), b"").unwrap();
         let access = CampaignAccess::for_folder(&dir).expect("no coordinator: the database");
         assert!(matches!(access, CampaignAccess::Database { _lock: Some(_), .. }), "the database without the lock");
         let done_reading = std::sync::Arc::new(AtomicBool::new(false));
@@ -488,54 +288,166 @@ mod tests {
         );
         serve.join().expect("server");
     }
+}
 
-    /// A server that answers one request with `body`, sending its bytes in `pieces`
-    /// parts `gap` apart, and waits `stall` before the last part.
-    fn trickling_server(body: String, pieces: usize, gap: Duration, stall: Duration) -> String {
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-        let addr = listener.local_addr().expect("address");
-        std::thread::spawn(move || {
-            let (mut stream, _) = listener.accept().expect("accept");
-            let mut reader = BufReader::new(stream.try_clone().expect("clone"));
-            let mut line = String::new();
-            while reader.read_line(&mut line).expect("request") > 0 && line != "\r\n" {
-                line.clear();
-            }
-            let head =
-                format!("HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n", body.len());
-            let _ = stream.write_all(head.as_bytes());
-            let parts: Vec<&[u8]> = body.as_bytes().chunks(body.len().div_ceil(pieces)).collect();
-            assert_eq!(parts.len(), pieces, "a body of {} bytes in {pieces} parts", body.len());
-            for (k, part) in parts.iter().enumerate() {
-                std::thread::sleep(if k + 1 == parts.len() { stall } else { gap });
-                if stream.write_all(part).and_then(|()| stream.flush()).is_err() {
-                    return;
-                }
-            }
-        });
-        format!("http://{addr}")
+#[cfg(test)]
+mod database_tests {
+    use super::*;
+    use crate::queue;
+    use sqlx::SqliteConnection;
+    use std::path::Path;
+
+    /// A fresh campaign `name` (3 seeds per point of `grid`, the `[grid]` table's
+    /// density and radius lines) in a temporary folder: the runtime, the folder and
+    /// its database's path.
+    fn new_campaign(name: &str, grid: &str) -> (tokio::runtime::Runtime, PathBuf, PathBuf) {
+        let dir = std::env::temp_dir().join(format!("meander-status-unit-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = schemas::CampaignSpec::from_toml(&format!(
+            "name = \"{name}\"\nrule = \"wall-follow\"\ntime = 10.0\nbox = \"infinite\"\n[grid]\n{grid}\nseeds = 3\n[run]\ntracers_per_task = 1\n"
+        ))
+        .expect("spec");
+        let rt = runtime().expect("rt");
+        rt.block_on(crate::campaign::init(&spec, &dir, false)).expect("init");
+        let path = dir.join(queue::DB_FILE);
+        (rt, dir, path)
     }
 
+    /// Runs `statements` on a writer's connection to `path` (opened, so migrated).
+    fn write_sql(rt: &tokio::runtime::Runtime, path: &Path, statements: &[&'static str]) {
+        rt.block_on(async {
+            let mut c = queue::open_rw(path, false, true).await?;
+            for &sql in statements {
+                sqlx::query(sql).execute(&mut c).await?;
+            }
+            c.close().await?;
+            anyhow::Ok(())
+        })
+        .expect("sql");
+    }
+
+    /// What a campaign made before migration 0002 looks like.
+    const MAKE_OLDER: [&str; 2] = ["DROP INDEX tasks_by_state", "DELETE FROM _sqlx_migrations WHERE version = 2"];
+
+    /// On a real campaign database with tasks in every state, the counts read alone
+    /// (as `meander slurm autoscale` reads them without a coordinator) are the status
+    /// document's totals, which are the sums of its points.
     #[test]
-    fn an_answer_that_keeps_arriving_is_not_cut_and_one_that_stalls_is() {
-        // Waits of 1 s: a document sent in 8 parts 0.5 s apart (4 s in all, four
-        // times the waits) arrives whole; one whose last part stalls for 5 s fails,
-        // one wait into the stall.
-        let tasks = TaskCounts { queued: 3, running: 2, done: 7, failed: 1 };
-        let body = serde_json::to_string(&tasks).expect("json");
-        let wait = Duration::from_secs(1);
-        let gap = Duration::from_millis(500);
-        let url = trickling_server(body.clone(), 8, gap, gap);
-        let started = std::time::Instant::now();
-        let got = CoordinatorClient::with_waits(&url, "t", wait, wait).get_json::<TaskCounts>("/v1/task-counts");
-        assert_eq!(got.expect("a slow but moving answer"), tasks);
-        assert!(started.elapsed() >= Duration::from_millis(3500), "{:?}", started.elapsed());
-        let url = trickling_server(body, 8, gap, Duration::from_secs(5));
-        let started = std::time::Instant::now();
-        let e = CoordinatorClient::with_waits(&url, "t", wait, wait).get_json::<TaskCounts>("/v1/task-counts");
-        assert!(e.is_err(), "a stalled answer was accepted");
-        // It fails one wait into the stall (3.5 s + 1 s), not when the stall ends (8.5 s).
-        let took = started.elapsed();
-        assert!(took >= Duration::from_millis(4000) && took < Duration::from_millis(7000), "{took:?}");
+    fn task_counts_are_the_status_documents_totals() {
+        let (rt, dir, path) = new_campaign("counts", "density = [0.1, 0.2, 0.3]\nradius = [1.0, \"inf\"]");
+        // 18 tasks: 4 running, 5 done, 2 failed, 7 queued, spread over the points.
+        rt.block_on(async {
+            let mut c = queue::open_rw(&path, false, true).await?;
+            let states: [(&str, &[i64]); 3] =
+                [("running", &[1, 4, 9, 16]), ("done", &[0, 2, 7, 11, 12]), ("failed", &[5, 17])];
+            for (state, ids) in states {
+                for &id in ids {
+                    sqlx::query("UPDATE tasks SET state = ? WHERE task_id = ?")
+                        .bind(state)
+                        .bind(id)
+                        .execute(&mut c)
+                        .await?;
+                }
+            }
+            c.close().await?;
+            anyhow::Ok(())
+        })
+        .expect("mixed states");
+        let access = CampaignAccess::unlocked_database(path.clone());
+        let counts = access.task_counts().expect("task counts");
+        assert_eq!(counts, TaskCounts { queued: 7, running: 4, done: 5, failed: 2 });
+        let doc = access.status_doc().expect("status");
+        assert_eq!(doc.tasks, counts);
+        let sum = doc.points.iter().fold(TaskCounts::default(), |t, p| TaskCounts {
+            queued: t.queued + p.queued,
+            running: t.running + p.running,
+            done: t.done + p.done,
+            failed: t.failed + p.failed,
+        });
+        assert_eq!(sum, counts);
+        // A task naming a grid point that does not exist (an edit in the sqlite3
+        // shell, which does not enforce foreign keys): every reader refuses with
+        // the reason, none panics.
+        write_sql(&rt, &path, &["PRAGMA foreign_keys = OFF", "UPDATE tasks SET point_id = 99 WHERE task_id = 13"]);
+        let why = |e: anyhow::Error| format!("{e:#}");
+        for message in [
+            access.status_doc().map(|_| ()).map_err(why),
+            access.results_doc().map(|_| ()).map_err(why),
+            read_database(&path, async |c| queue::campaign_data(c).await).map(|_| ()).map_err(why),
+        ] {
+            let message = message.expect_err("a damaged database is refused");
+            assert!(message.contains("task 13 belongs to grid point 99, but the campaign has 6 points"), "{message}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Counting tasks reads the state index alone, not the task rows (whose MSD
+    /// snapshots make them large), also in a campaign made before the index existed:
+    /// a writer's next open adds it.
+    #[test]
+    fn task_counts_read_the_state_index_also_in_an_older_campaign() {
+        let (rt, dir, path) = new_campaign("index", "density = [0.1]\nradius = [1.0]");
+        async fn plan(c: &mut SqliteConnection) -> Result<String> {
+            let rows: Vec<(i64, i64, i64, String)> =
+                sqlx::query_as(sqlx::AssertSqlSafe(format!("EXPLAIN QUERY PLAN {}", queue::TASK_COUNTS_SQL)))
+                    .fetch_all(c)
+                    .await?;
+            Ok(rows.into_iter().map(|r| r.3).collect::<Vec<_>>().join("; "))
+        }
+        // A reader does not migrate, so it shows the plan of the database as it is.
+        let read_plan = || read_database(&path, async |c| plan(c).await).expect("plan");
+        let new_plan = read_plan();
+        write_sql(&rt, &path, &MAKE_OLDER);
+        let old_plan = read_plan();
+        write_sql(&rt, &path, &[]);
+        let migrated_plan = read_plan();
+        let counts = CampaignAccess::unlocked_database(path.clone()).task_counts().expect("counts");
+        assert!(new_plan.contains("COVERING INDEX tasks_by_state"), "{new_plan}");
+        assert!(!old_plan.contains("tasks_by_state"), "{old_plan}");
+        assert!(migrated_plan.contains("COVERING INDEX tasks_by_state"), "{migrated_plan}");
+        assert_eq!(counts, TaskCounts { queued: 3, ..TaskCounts::default() });
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Two writers opening a campaign that lacks a migration at the same moment (a
+    /// `serve` starting while `meander slurm coordinator` records its job) both
+    /// succeed: sqlx takes no lock on SQLite, so the later one meets the migration
+    /// half done or done by the other, and must look again rather than fail.
+    #[test]
+    fn two_writers_migrating_an_older_campaign_at_once_both_open_it() {
+        let seeds = "density = [0.1, 0.2, 0.3, 0.4]\nradius = [1.0, 2.0, 3.0, 4.0, 5.0]";
+        let (rt, dir, path) = new_campaign("race", seeds);
+        // Many tasks, so that building the index takes long enough to overlap.
+        write_sql(
+            &rt,
+            &path,
+            &["WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n WHERE i < 4000) \
+                 INSERT INTO tasks (point_id, seed_index, snapshot) \
+                 SELECT point_id, seed_index + 3 * i, printf('%.*c', 600, 'x') FROM tasks, n"],
+        );
+        write_sql(&rt, &path, &MAKE_OLDER);
+        for round in 0..3 {
+            let opened: Vec<std::result::Result<(), String>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..2)
+                    .map(|_| {
+                        scope.spawn(|| {
+                            let rt = runtime().map_err(|e| e.to_string())?;
+                            rt.block_on(async {
+                                let c = queue::open_rw(&path, false, true).await?;
+                                c.close().await?;
+                                anyhow::Ok(())
+                            })
+                            .map_err(|e| format!("{e:#}"))
+                        })
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("panicked".into()))).collect()
+            });
+            for r in &opened {
+                assert!(r.is_ok(), "round {round}: {r:?}");
+            }
+            write_sql(&rt, &path, &MAKE_OLDER);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -5,7 +5,6 @@
 use anyhow::{Context, Result, bail};
 use std::fs::{File, OpenOptions};
 use std::io::Write;
-use std::os::unix::fs::OpenOptionsExt;
 use std::os::unix::io::AsRawFd;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -15,37 +14,6 @@ pub const TOKEN_FILE: &str = "token";
 pub const URL_FILE: &str = "coordinator.url";
 pub const PID_FILE: &str = "coordinator.pid";
 pub const LOCK_FILE: &str = "coordinator.lock";
-
-/// Random bytes as lowercase hex.
-pub fn random_hex(bytes: usize) -> Result<String> {
-    let mut buf = vec![0u8; bytes];
-    getrandom::fill(&mut buf).map_err(|e| anyhow::anyhow!("no randomness: {e}"))?;
-    Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
-}
-
-/// A new 32-byte token, readable by the owner only.
-pub fn write_token(path: &Path) -> Result<()> {
-    let token = random_hex(32)?;
-    let mut f = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o600)
-        .open(path)
-        .with_context(|| format!("cannot create {}", path.display()))?;
-    writeln!(f, "{token}")?;
-    f.sync_all()?;
-    Ok(())
-}
-
-pub fn read_token(dir: &Path) -> Result<String> {
-    let path = dir.join(TOKEN_FILE);
-    let t = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let t = t.trim().to_string();
-    if t.is_empty() {
-        bail!("{} is empty", path.display());
-    }
-    Ok(t)
-}
 
 /// Writes a file atomically: a temporary file beside it, fsynced, then renamed.
 pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
@@ -179,7 +147,9 @@ pub fn lock_advising(dir: &Path, advice: &str) -> Result<FolderLock> {
 /// file behind).
 fn holder(dir: &Path) -> String {
     match recorded_pid(dir) {
-        Some(pid) if process_alive(pid) => format!("a coordinator is serving {} (pid {pid})", dir.display()),
+        Some(pid) if host::platform::process_alive(pid) => {
+            format!("a coordinator is serving {} (pid {pid})", dir.display())
+        }
         _ => format!(
             "another process holds {}: a coordinator starting, an `init --extend` or a `retry`",
             dir.join(LOCK_FILE).display()
@@ -187,23 +157,9 @@ fn holder(dir: &Path) -> String {
     }
 }
 
-/// This host's name (`localhost` if it cannot be read).
-pub fn hostname() -> String {
-    let mut buf = [0u8; 256];
-    // SAFETY: gethostname writes at most buf.len() bytes into buf.
-    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
-    if rc != 0 {
-        return "localhost".into();
-    }
-    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
-    String::from_utf8_lossy(&buf[..end]).into_owned()
-}
-
-/// Whether process `pid` exists on this host (another user's counts).
-pub fn process_alive(pid: i32) -> bool {
-    // SAFETY: signal 0 only asks whether the process exists.
-    pid > 0
-        && (unsafe { libc::kill(pid, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM))
+/// The campaign's token, from the folder's token file.
+pub fn read_token(dir: &Path) -> Result<String> {
+    Ok(host::token::read(&dir.join(TOKEN_FILE))?.0)
 }
 
 /// The pid in the folder's pid file (a coordinator's, while it runs or after it was

@@ -23,7 +23,7 @@
 //! in the same transaction as the end itself, and given back to a new core with
 //! [`Core::remember`]. Heartbeats are idempotent anyway.
 
-use serde::{Deserialize, Serialize};
+pub use schemas::TaskCounts;
 use std::collections::hash_map::Entry;
 use std::collections::{BTreeSet, HashMap};
 use std::ops::Deref;
@@ -131,16 +131,6 @@ pub struct Ended {
     pub completed_at: Option<f64>,
     /// When it ended (forgotten [`ENDED_MEMORY_MS`] later).
     pub at_ms: Ms,
-}
-
-/// Tasks by state: what the core holds now, the `tasks` object of the status
-/// document, and the answer of `GET /v1/task-counts`.
-#[derive(Serialize, Deserialize, Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct TaskCounts {
-    pub queued: u64,
-    pub running: u64,
-    pub done: u64,
-    pub failed: u64,
 }
 
 /// Notices when the coordinator itself was away, so that its absence is not blamed

@@ -6,12 +6,12 @@
 //! each is answered only once that committed. The `GET` routes (status, task counts,
 //! results, SLURM jobs) read on a second, read-only connection.
 
-use crate::db;
 use crate::folder;
 use crate::lease_core::Refusal;
-use crate::refusal::{refuse, refused};
+use crate::merge::long_time_d;
+use crate::queue;
+use crate::queue::status_doc;
 use crate::report_body;
-use crate::status_cmd::{long_time_d, status_doc};
 use crate::writer::{self, Answer, Job, JobError, PreparedReport, Request};
 use anyhow::{Context, Result};
 use axum::Router;
@@ -20,6 +20,7 @@ use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use host::{refuse, refused};
 use http_body_util::BodyExt;
 use schemas::{
     CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
@@ -36,33 +37,20 @@ use std::time::Duration;
 use tokio::sync::Mutex;
 use tokio::sync::{mpsc, oneshot};
 
-#[derive(clap::Args, Debug)]
-pub struct ServeArgs {
+/// How `meander serve` runs: the folder, where it listens, the lease timing and
+/// when commits reach the disk.
+#[derive(Clone, Debug)]
+pub struct ServeConfig {
     /// The campaign folder (made by `meander init`).
-    #[arg(long)]
     pub dir: PathBuf,
-    /// Address to listen on. Default: the address of the last run (from
-    /// D/coordinator.url) if it is free, else 127.0.0.1 on a free port.
-    #[arg(long)]
+    /// The address to listen on; `None`: the last run's address if it is free,
+    /// else 127.0.0.1 on a free port.
     pub bind: Option<String>,
-    /// A lease ends this long after its last report or heartbeat.
-    #[arg(long, default_value = DEFAULT_LEASE_TIMEOUT)]
-    pub lease_timeout: String,
-    /// When a commit reaches the disk: `normal` (every acknowledged report survives
-    /// a crash or SIGKILL of the coordinator; a power loss may roll back the last
-    /// seconds) or `full` (fsync at every commit: survives power loss, slower).
-    #[arg(long, value_enum, default_value = "normal")]
-    pub sync: SyncMode,
-    /// How often workers are asked to send heartbeats [default: 5s, or a third of
-    /// the lease timeout if that is shorter].
-    #[arg(long)]
-    pub heartbeat: Option<String>,
-}
-
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SyncMode {
-    Normal,
-    Full,
+    pub lease_timeout_ms: u64,
+    pub heartbeat_ms: u64,
+    /// fsync at every commit (survives power loss), not only at checkpoints of the
+    /// WAL (survives a crash of the process).
+    pub full_sync: bool,
 }
 
 struct Shared {
@@ -112,7 +100,7 @@ impl ApiError {
         ApiError(StatusCode::CONFLICT, r.to_string())
     }
     fn internal(e: anyhow::Error) -> ApiError {
-        note(format_args!("internal error: {e:#}"));
+        tracing::error!("internal error: {e:#}");
         ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error: {e:#}"))
     }
     /// The writer stopped (the coordinator is shutting down): whether a request it
@@ -237,7 +225,7 @@ async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> 
             req.worker.len()
         )));
     }
-    let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
+    let lease_id = host::token::random_hex(16).map_err(ApiError::internal)?;
     let (leased, done) = match s.submit(Request::Lease { worker: req.worker, lease_id: lease_id.clone() }).await? {
         Answer::Lease { leased, campaign_done } => (leased, campaign_done),
         other => return Err(ApiError::unexpected(other)),
@@ -379,7 +367,7 @@ async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
 async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let counts = crate::status_cmd::task_counts(&mut r).await.map_err(ApiError::internal)?;
+    let counts = queue::task_counts(&mut r).await.map_err(ApiError::internal)?;
     Ok(ok(&counts))
 }
 
@@ -387,7 +375,7 @@ async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiRes
 async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let doc = crate::status_cmd::results_doc(&mut r).await.map_err(ApiError::internal)?;
+    let doc = queue::results_doc(&mut r).await.map_err(ApiError::internal)?;
     Ok(ok(&doc))
 }
 
@@ -395,14 +383,14 @@ async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult 
 async fn slurm_jobs(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let jobs = crate::slurm_cmd::recorded_jobs(&mut r).await.map_err(ApiError::internal)?;
+    let jobs = queue::recorded_jobs(&mut r).await.map_err(ApiError::internal)?;
     Ok(ok(&jobs))
 }
 
 /// `POST /v1/slurm-jobs`: records a job `meander slurm` submitted, so that the
 /// command never opens the database beside the coordinator.
 async fn record_slurm_job(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
-    let job: crate::slurm_cmd::SlurmJobRecord = parse(&s, &headers, body).await?;
+    let job: schemas::SlurmJobRecord = parse(&s, &headers, body).await?;
     if let Some(why) = job.invalid() {
         return Err(ApiError::bad(why));
     }
@@ -481,9 +469,9 @@ async fn serve_http(listener: tokio::net::TcpListener, app: Router, stop: impl F
     }
     drop(listener);
     if tokio::time::timeout(STOP_WAIT, graceful.shutdown()).await.is_err() {
-        note(format_args!(
+        tracing::warn!(
             "stopping with requests still unanswered {STOP_WAIT:?} after the stop (stalled clients; they send them again)"
-        ));
+        );
     }
 }
 
@@ -496,7 +484,7 @@ async fn accept_failed(e: std::io::Error, said: &mut bool) {
         return;
     }
     if !*said {
-        note(format_args!("cannot accept connections ({e}); retrying every 100 ms"));
+        tracing::error!("cannot accept connections ({e}); retrying every 100 ms");
         *said = true;
     }
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -565,23 +553,23 @@ async fn drain(jobs: &mpsc::Sender<Job>) {
         };
         if running == 0 {
             if said {
-                note(format_args!("every lease granted since the start has ended: stopping"));
+                tracing::info!("every lease granted since the start has ended: stopping");
             }
             return;
         }
         if !said {
-            note(format_args!(
+            tracing::info!(
                 "SIGUSR2: leasing nothing more; waiting (at most {} s) for the {running} task(s) leased since the \
                  start to be reported and released",
                 DRAIN_LIMIT.as_secs()
-            ));
+            );
             said = true;
         }
         if started.elapsed() >= DRAIN_LIMIT {
-            note(format_args!(
+            tracing::warn!(
                 "{running} lease(s) still running after {} s: stopping anyway (they expire later)",
                 DRAIN_LIMIT.as_secs()
-            ));
+            );
             return;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -594,14 +582,6 @@ fn say(line: std::fmt::Arguments) {
     let mut out = std::io::stdout().lock();
     let _ = writeln!(out, "{line}");
     let _ = out.flush();
-}
-
-/// A log line on stderr, prefixed `meander serve: `, that never panics: when the
-/// log's disk is full (often the database's disk too) `eprintln!` would kill the
-/// coordinator over a log line, while its batches only fail and are retried.
-pub(crate) fn note(line: std::fmt::Arguments) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr().lock(), "meander serve: {line}");
 }
 
 fn previous_address(dir: &Path) -> Option<String> {
@@ -618,9 +598,9 @@ pub const DEFAULT_LEASE_TIMEOUT: &str = "30s";
 /// creates anything); returns them in ms.
 pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u64, u64)> {
     let lease_timeout_ms =
-        schemas::parse_duration_ms(lease_timeout).map_err(|e| refused(format!("--lease-timeout: {e}")))?;
+        schemas::duration::parse_ms(lease_timeout).map_err(|e| refused(format!("--lease-timeout: {e}")))?;
     let heartbeat_ms = match heartbeat {
-        Some(h) => schemas::parse_duration_ms(h).map_err(|e| refused(format!("--heartbeat: {e}")))?,
+        Some(h) => schemas::duration::parse_ms(h).map_err(|e| refused(format!("--heartbeat: {e}")))?,
         None => (lease_timeout_ms / 3).min(5000),
     };
     if lease_timeout_ms < 1000 {
@@ -635,42 +615,29 @@ pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u
     Ok((lease_timeout_ms, heartbeat_ms))
 }
 
-/// Raises this process's soft limit of open files to its hard limit: each worker's
-/// connection takes a descriptor, and a login node's soft limit (often 1024) is far
-/// below what it allows (often 2^19 or more). Where it cannot, the limit stays.
-pub fn raise_open_files_limit() {
-    // SAFETY: getrlimit/setrlimit on this process, with a struct they fill or read.
-    unsafe {
-        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) == 0 && r.rlim_cur < r.rlim_max {
-            r.rlim_cur = r.rlim_max;
-            libc::setrlimit(libc::RLIMIT_NOFILE, &r);
-        }
-    }
-}
-
-pub fn run(a: ServeArgs) -> Result<()> {
-    let (lease_timeout_ms, heartbeat_ms) = check_timeouts(&a.lease_timeout, a.heartbeat.as_deref())?;
-    raise_open_files_limit();
+/// Serves the campaign until a signal stops it: SIGTERM or SIGINT at once,
+/// SIGUSR2 once the leases granted since the start have ended.
+pub fn run(cfg: ServeConfig) -> Result<()> {
+    host::platform::raise_open_files_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    rt.block_on(serve(a, lease_timeout_ms, heartbeat_ms))
+    rt.block_on(serve(cfg))
 }
 
-async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result<()> {
-    let dir = a.dir;
-    db::require_campaign(&dir)?;
-    let db_path = dir.join(db::DB_FILE);
+async fn serve(a: ServeConfig) -> Result<()> {
+    let ServeConfig { dir, lease_timeout_ms, heartbeat_ms, .. } = a.clone();
+    queue::require_campaign(&dir)?;
+    let db_path = dir.join(queue::DB_FILE);
     // Registered first, so that `meander run`'s death during the start-up is a
     // drain (of nothing yet) and not the signal's default action.
     let mut usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())
         .context("cannot handle SIGUSR2")?;
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
-    let mut conn = db::open_serving(&db_path, a.sync == SyncMode::Full).await?;
-    let spec = db::load_spec(&mut conn).await?;
-    let points = db::load_points(&mut conn).await?;
-    let mut core = db::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;
-    let now = db::now_ms();
+    let mut conn = queue::open_serving(&db_path, a.full_sync).await?;
+    let spec = queue::load_spec(&mut conn).await?;
+    let points = queue::load_points(&mut conn).await?;
+    let mut core = queue::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;
+    let now = queue::now_ms();
     core.grace(now);
     let tasks = (0..core.len() as u64)
         .map(|id| {
@@ -684,7 +651,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
             Ok(l) => l,
             Err(e) if a.bind.is_none() => {
-                note(format_args!("the last address {addr} is taken ({e}); picking a free port"));
+                tracing::warn!("the last address {addr} is taken ({e}); picking a free port");
                 tokio::net::TcpListener::bind("127.0.0.1:0").await?
             }
             Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
@@ -693,7 +660,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     };
     let local = listener.local_addr()?;
     let url = if local.ip().is_unspecified() {
-        format!("http://{}:{}", crate::folder::hostname(), local.port())
+        format!("http://{}:{}", host::platform::hostname(), local.port())
     } else {
         format!("http://{local}")
     };
@@ -705,7 +672,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
     let writer = writer::spawn(core, conn, queue, allowed_gap_ms).context("cannot start the writer thread")?;
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
-        reader: Mutex::new(db::open_ro(&db_path).await?),
+        reader: Mutex::new(queue::open_ro(&db_path).await?),
         token,
         spec,
         points,
@@ -735,7 +702,7 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
                 _ = &mut stop_now => {},
             },
             // Without its writer the coordinator can only answer 503: stop.
-            _ = stop_jobs.closed() => note(format_args!("the writer stopped")),
+            _ = stop_jobs.closed() => tracing::error!("the writer stopped"),
         }
         // Nothing is leased once the stop has begun: a lease granted to a request that
         // is still arriving could be lost with it (cut after STOP_WAIT), and would

@@ -18,8 +18,8 @@
 //! than each waiting for a lock. A lone request is a batch of one: nothing waits
 //! for a batch to fill.
 
-use crate::db::{self, ReportData};
 use crate::lease_core::{Core, Ms, Refusal, Tentative, Watchdog};
+use crate::queue::{self, ReportData};
 use anyhow::{Context, Result};
 use sqlx::{Connection, SqliteConnection};
 use std::collections::HashSet;
@@ -56,7 +56,7 @@ pub enum Request {
     /// The once-a-second re-queue of expired leases.
     Expire,
     /// A SLURM job `meander slurm` submitted (checked: it cannot fail a constraint).
-    RecordSlurmJob(crate::slurm_cmd::SlurmJobRecord),
+    RecordSlurmJob(schemas::SlurmJobRecord),
     /// The coordinator is stopping once its workers have given their tasks back:
     /// lease nothing from now on; answers how many leases granted since it started
     /// are still running.
@@ -234,18 +234,18 @@ impl Writer {
     /// not (and then the core is as before the batch).
     pub async fn run_batch(&mut self, batch: Vec<(Request, Option<Reply>)>) {
         let Writer { core, conn, stats, watchdog, started, inherited, draining } = self;
-        let now = db::now_ms();
+        let now = queue::now_ms();
         let mono = started.elapsed().as_millis() as Ms;
         if let Some(gap) = watchdog.before_batch(now, mono) {
             core.grace(now);
             let running = core.counts().running;
             if running > 0 {
-                crate::server::note(format_args!(
+                tracing::warn!(
                     "nothing was persisted for {:.1} s (the coordinator was stopped or suspended, its clock \
                      stepped, or its database refused writes): the {running} running lease(s) get a full \
                      timeout to report again",
                     gap as f64 / 1000.0
-                ));
+                );
             }
         }
         let mut outcomes = Vec::with_capacity(batch.len());
@@ -271,7 +271,7 @@ impl Writer {
                 stats.jobs += batch.len() as u64;
                 stats.largest = stats.largest.max(batch.len());
                 for line in logs {
-                    crate::server::note(format_args!("{line}"));
+                    tracing::info!("{line}");
                 }
                 for ((_, reply), outcome) in batch.into_iter().zip(outcomes) {
                     if let Some(reply) = reply {
@@ -287,7 +287,7 @@ impl Writer {
                 watchdog.after_batch(false);
                 stats.failed += 1;
                 let why = format!("{e:#}");
-                crate::server::note(format_args!("a batch of {} requests was not persisted: {why}", batch.len()));
+                tracing::error!("a batch of {} requests was not persisted: {why}", batch.len());
                 for (_, reply) in batch {
                     if let Some(reply) = reply {
                         let _ = reply.send(Err(JobError::NotPersisted(why.clone())));
@@ -323,7 +323,7 @@ async fn step(
         Request::Lease { worker, lease_id } => match t.decide_lease(now, worker, lease_id) {
             None => Answer::Lease { leased: None, campaign_done: t.campaign_done() },
             Some(grant) => {
-                let checkpoint = db::apply_lease(conn, &grant, now).await?;
+                let checkpoint = queue::apply_lease(conn, &grant, now).await?;
                 t.apply_lease(&grant);
                 Answer::Lease { leased: Some((grant.task_id, checkpoint)), campaign_done: t.campaign_done() }
             }
@@ -333,7 +333,7 @@ async fn step(
             if accept.replay {
                 // Its first copy was merged: only the lease's renewal is written.
                 if !accept.done {
-                    db::apply_heartbeat(conn, accept.task_id, accept.expires_ms).await?;
+                    queue::apply_heartbeat(conn, accept.task_id, accept.expires_ms).await?;
                 }
             } else {
                 let data = ReportData {
@@ -342,7 +342,7 @@ async fn step(
                     events: r.events,
                     d_estimate: r.d_estimate,
                 };
-                db::apply_report(conn, &accept, &data, now).await?;
+                queue::apply_report(conn, &accept, &data, now).await?;
             }
             t.apply_report(&accept, now);
             if accept.done && !accept.replay {
@@ -352,14 +352,14 @@ async fn step(
         }
         Request::Heartbeat { lease_id } => {
             let (id, expires) = decided!(t.decide_heartbeat(now, lease_id));
-            db::apply_heartbeat(conn, id, expires).await?;
+            queue::apply_heartbeat(conn, id, expires).await?;
             t.apply_heartbeat(id, expires);
             Answer::Ok
         }
         Request::Release { lease_id, task_id, seq, checkpoint } => {
             let d = decided!(t.decide_release(now, lease_id, *task_id, *seq, checkpoint.is_some()));
             if !d.replay {
-                db::apply_release(conn, &d, checkpoint.as_deref(), now).await?;
+                queue::apply_release(conn, &d, checkpoint.as_deref(), now).await?;
             }
             t.apply_release(&d, now);
             if !d.replay {
@@ -369,7 +369,7 @@ async fn step(
         }
         Request::Fail { lease_id, task_id, reason } => {
             let r = decided!(t.decide_fail(now, lease_id, *task_id, reason));
-            db::apply_requeues(conn, std::slice::from_ref(&r), now).await?;
+            queue::apply_requeues(conn, std::slice::from_ref(&r), now).await?;
             t.apply_requeue(&r);
             logs.push(match &r.failed {
                 Some(why) => format!("task {} failed: {why}", r.task_id),
@@ -380,7 +380,7 @@ async fn step(
         Request::Expire => {
             let expired = t.decide_expire(now);
             if !expired.is_empty() {
-                db::apply_requeues(conn, &expired, now).await?;
+                queue::apply_requeues(conn, &expired, now).await?;
             }
             for r in &expired {
                 t.apply_requeue(r);
@@ -392,7 +392,7 @@ async fn step(
             // Ended leases remembered for replays, long enough.
             let forgotten = t.decide_forget(now);
             if !forgotten.is_empty() {
-                db::forget_ended(conn, &forgotten).await?;
+                queue::forget_ended(conn, &forgotten).await?;
             }
             for id in forgotten {
                 t.apply_forget(id);
@@ -400,7 +400,7 @@ async fn step(
             Answer::Ok
         }
         Request::RecordSlurmJob(job) => {
-            crate::slurm_cmd::record_job(conn, job, now).await?;
+            queue::record_job(conn, job, now).await?;
             Answer::Ok
         }
         Request::Drain => {
@@ -417,7 +417,7 @@ async fn step(
 /// replay too: the table then holds exactly what the core remembers.
 async fn persist_ended(t: &Tentative<'_>, conn: &mut SqliteConnection, task_id: u64) -> Result<()> {
     let ended = t.ended(task_id).with_context(|| format!("task {task_id} ended, but its lease is not remembered"))?;
-    db::put_ended(conn, task_id, ended).await
+    queue::put_ended(conn, task_id, ended).await
 }
 
 #[cfg(test)]
@@ -435,9 +435,9 @@ mod tests {
             "name = 'w'\nrule = 'wall-follow'\ntime = 10\n[grid]\ndensity = [0.1, 0.2]\nradius = [1.0]\nseeds = 2\n",
         )
         .unwrap();
-        let mut conn = db::open_rw(&dir.join(db::DB_FILE), true, false).await.unwrap();
-        db::create_campaign(&mut conn, &spec).await.unwrap();
-        let core = db::load_core(&mut conn, spec.run.max_attempts, 60_000).await.unwrap();
+        let mut conn = queue::open_rw(&dir.join(queue::DB_FILE), true, false).await.unwrap();
+        queue::create_campaign(&mut conn, &spec).await.unwrap();
+        let core = queue::load_core(&mut conn, spec.run.max_attempts, 60_000).await.unwrap();
         Writer::new(core, conn, 5_000)
     }
 
@@ -588,7 +588,7 @@ mod tests {
     /// A new writer over the same database, as after a restart (the core reloaded).
     async fn restarted(w: Writer) -> Writer {
         let Writer { mut conn, .. } = w;
-        let core = db::load_core(&mut conn, 3, 60_000).await.unwrap();
+        let core = queue::load_core(&mut conn, 3, 60_000).await.unwrap();
         Writer::new(core, conn, 5_000)
     }
 
@@ -641,7 +641,7 @@ mod tests {
 
         // An end older than the memory (as if the coordinator had been down that long):
         // forgotten at the first expiry tick, in the database too.
-        let old = db::now_ms() - crate::lease_core::ENDED_MEMORY_MS - 1_000;
+        let old = queue::now_ms() - crate::lease_core::ENDED_MEMORY_MS - 1_000;
         sqlx::query("UPDATE ended_leases SET ended_ms = ? WHERE task_id = 0")
             .bind(old as i64)
             .execute(&mut w.conn)

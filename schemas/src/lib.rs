@@ -1,6 +1,16 @@
-//! The serde types every meander process shares: the campaign spec (TOML), the
-//! tasks it enumerates, the coordinator's HTTP protocol (lease, report, heartbeat,
-//! release, fail), the checkpoint envelope and the result snapshot.
+//! # schemas
+//!
+//! Every document that crosses a process or file boundary, one serde type each:
+//! the campaign spec (TOML) and the tasks it enumerates ([`spec`]); the
+//! coordinator's HTTP protocol, the checkpoint envelope and the result snapshot
+//! ([`wire`]); the merged results and per-task curves ([`results`]); the status
+//! and task counts ([`status`]); the SLURM job records ([`slurm_jobs`]); what
+//! `simulate`, `percolation` and `report` write ([`simulate`], [`percolation`],
+//! [`report`]). Outside scripts parse these; changing one means bumping its
+//! schema string.
+//!
+//! It may not do I/O or know how a document travels (HTTP, files, SQL): it says
+//! what the documents are and checks them.
 //!
 //! Versioning: the HTTP routes carry the protocol version (`/v1/...`,
 //! [`PROTOCOL_VERSION`]); the documents that are stored or forwarded verbatim
@@ -12,14 +22,28 @@
 //! [`TaskCheckpoint::to_json`] / [`TaskCheckpoint::from_json`] (typed, straight to a
 //! string), never through `serde_json::Value`.
 
+pub mod duration;
+pub mod percolation;
+pub mod report;
+pub mod results;
+pub mod simulate;
+pub mod slurm_jobs;
 pub mod spec;
+pub mod status;
 pub mod wire;
+
+pub use results::{PointExtra, ResultPoint, ResultsDoc, TaskCurve, TaskCurvesDoc};
+pub use slurm_jobs::{RecordedJob, SlurmJobRecord, SlurmJobStatus};
+pub use status::{PointStatus, StatusDoc, TaskCounts};
 
 pub use spec::{
     CampaignSpec, DensityAxis, GridPoint, GridSpec, RadiusAxis, RunSpec, Scale, SpecError, TaskKey, enumerate_tasks,
-    parse_duration_ms, point_hash, task_disorder_seed, task_tracer_seeds,
+    point_hash, task_disorder_seed, task_tracer_seeds,
 };
 pub use wire::*;
+
+/// The `schema` entry of a campaign database's meta table.
+pub const CAMPAIGN_DB_SCHEMA: &str = "meander.campaign-db/1";
 
 /// The HTTP protocol version: routes are `/v{PROTOCOL_VERSION}/...`.
 pub const PROTOCOL_VERSION: u32 = 1;

@@ -311,7 +311,7 @@ impl CampaignSpec {
 
     /// Milliseconds between checkpoints.
     pub fn checkpoint_every_ms(&self) -> u64 {
-        parse_duration_ms(&self.run.checkpoint_every).unwrap_or(60_000)
+        crate::duration::parse_ms(&self.run.checkpoint_every).unwrap_or(60_000)
     }
 
     pub fn task_count(&self) -> u64 {
@@ -362,12 +362,12 @@ impl CampaignSpec {
         if self.run.max_attempts == 0 {
             return Err(SpecError::new("run.max_attempts", "must be at least 1"));
         }
-        match parse_duration_ms(&self.run.checkpoint_every) {
+        match crate::duration::parse_ms(&self.run.checkpoint_every) {
             Ok(0) => {
                 return Err(SpecError::new("run.checkpoint_every", "must be longer than 0"));
             }
             Ok(_) => {}
-            Err(reason) => return Err(SpecError::new("run.checkpoint_every", reason)),
+            Err(e) => return Err(SpecError::new("run.checkpoint_every", e.to_string())),
         }
         if let DensityAxis::Range(r) = &self.grid.density {
             if r.steps == 0 {
@@ -666,30 +666,6 @@ pub fn task_tracer_seeds(task_disorder_seed: u64, j: u32) -> Seeds {
     Seeds { disorder: task_disorder_seed, start: derive(task_disorder_seed, stream::START, j as u64) }
 }
 
-/// A humane duration in milliseconds: "500ms", "30s", "1.5s", "5m", "1h".
-pub fn parse_duration_ms(s: &str) -> Result<u64, String> {
-    let t = s.trim();
-    let split = t
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .ok_or_else(|| format!("\"{s}\" has no unit: write e.g. 500ms, 30s, 5m or 1h"))?;
-    let (num, unit) = t.split_at(split);
-    let value: f64 = num.parse().map_err(|_| format!("\"{s}\" does not start with a number (e.g. 30s)"))?;
-    let scale = match unit.trim() {
-        "ms" => 1.0,
-        "s" => 1e3,
-        "m" | "min" => 60e3,
-        "h" => 3600e3,
-        other => {
-            return Err(format!("unknown unit \"{other}\" in \"{s}\": use ms, s, m or h"));
-        }
-    };
-    let ms = value * scale;
-    if !ms.is_finite() || ms > 1e15 {
-        return Err(format!("\"{s}\" is too long"));
-    }
-    Ok(ms.round() as u64)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -833,18 +809,6 @@ checkpoint_every = "500ms"
         let e = err(&format!("schema = 'meander.campaign/9'\n{FIG3}"));
         assert!(e.reason.contains("meander.campaign/9"), "{e}");
         CampaignSpec::from_toml(&format!("schema = 'meander.campaign/1'\n{FIG3}")).unwrap();
-    }
-
-    #[test]
-    fn durations() {
-        assert_eq!(parse_duration_ms("500ms"), Ok(500));
-        assert_eq!(parse_duration_ms("30s"), Ok(30_000));
-        assert_eq!(parse_duration_ms("1.5s"), Ok(1_500));
-        assert_eq!(parse_duration_ms("5m"), Ok(300_000));
-        assert_eq!(parse_duration_ms("1h"), Ok(3_600_000));
-        assert!(parse_duration_ms("30").is_err());
-        assert!(parse_duration_ms("s").is_err());
-        assert!(parse_duration_ms("3d").is_err());
     }
 
     #[test]

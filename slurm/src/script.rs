@@ -32,7 +32,7 @@ pub const MAX_SIGNAL_LEAD_SECONDS: u32 = 65535;
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ScriptError {
     /// The time limit text is not one of the forms sbatch takes.
-    #[error("invalid time limit {input:?}: {reason} (expected HH:MM:SS, MM:SS, D-HH:MM:SS, D-HH:MM, D-HH or minutes)")]
+    #[error("invalid time limit {input:?}: {reason}")]
     InvalidTimeLimit { input: String, reason: String },
     /// A field of the spec has a value that cannot go into the script.
     #[error("invalid {field}: {reason}")]
@@ -48,9 +48,9 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> ScriptError {
 
 /// A job's time limit, in seconds (at least one).
 ///
-/// Parsed from the forms sbatch takes: `MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM`,
-/// `D-HH:MM:SS`. Minutes and seconds after the first field must be below 60, and hours
-/// after a day count below 24. Serialised as the text [`TimeLimit::to_sbatch`] gives.
+/// Parsed from sbatch's forms (`MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM`,
+/// `D-HH:MM:SS`; a bare number is minutes) or a number with a unit (`90s`, `2h`,
+/// [`schemas::duration`]), rounded up to whole seconds. Serialised as the text [`TimeLimit::to_sbatch`] gives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct TimeLimit {
@@ -60,8 +60,14 @@ pub struct TimeLimit {
 impl TimeLimit {
     /// Parses a time limit as given to `sbatch --time`.
     pub fn parse(input: &str) -> Result<Self, ScriptError> {
-        let seconds = parse_duration_seconds(input)
-            .map_err(|reason| ScriptError::InvalidTimeLimit { input: input.to_owned(), reason })?;
+        let bad = |reason: String| ScriptError::InvalidTimeLimit { input: input.to_owned(), reason };
+        // A bare number is minutes, as sbatch reads it.
+        let seconds = if input.trim().bytes().all(|b| b.is_ascii_digit()) && !input.trim().is_empty() {
+            schemas::duration::clock_seconds(input).map_err(bad)?
+        } else {
+            let d = schemas::duration::parse_walltime(input).map_err(|e| bad(e.to_string()))?;
+            d.as_secs() + u64::from(d.subsec_nanos() > 0)
+        };
         if seconds.div_ceil(60) >= u64::from(u32::MAX) {
             return Err(ScriptError::InvalidTimeLimit {
                 input: input.to_owned(),
@@ -122,60 +128,6 @@ impl From<TimeLimit> for String {
     fn from(t: TimeLimit) -> String {
         t.to_sbatch()
     }
-}
-
-fn parse_field(text: &str, what: &str) -> Result<u64, String> {
-    if text.is_empty() {
-        return Err(format!("the {what} field is empty"));
-    }
-    if !text.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(format!("the {what} field {text:?} is not a whole number"));
-    }
-    text.parse::<u64>().map_err(|_| format!("the {what} field {text:?} is too large"))
-}
-
-fn below(value: u64, limit: u64, what: &str) -> Result<u64, String> {
-    if value >= limit { Err(format!("{what} must be below {limit}, got {value}")) } else { Ok(value) }
-}
-
-/// Parses a SLURM duration (`MM`, `MM:SS`, `HH:MM:SS`, `D-HH[:MM[:SS]]`) into seconds;
-/// the error is the reason, in words. Zero is accepted here.
-pub(crate) fn parse_duration_seconds(input: &str) -> Result<u64, String> {
-    let text = input.trim();
-    if text.is_empty() {
-        return Err("it is empty".into());
-    }
-    let overflow = || "it is too large".to_string();
-    let (days, clock) = match text.split_once('-') {
-        Some((d, rest)) => (Some(parse_field(d, "days")?), rest),
-        None => (None, text),
-    };
-    let parts: Vec<&str> = clock.split(':').collect();
-    let (h, m, s) = match (days, parts.as_slice()) {
-        (None, [m]) => (0, parse_field(m, "minutes")?, 0),
-        (None, [m, s]) => (0, parse_field(m, "minutes")?, below(parse_field(s, "seconds")?, 60, "seconds")?),
-        (None, [h, m, s]) => (
-            parse_field(h, "hours")?,
-            below(parse_field(m, "minutes")?, 60, "minutes")?,
-            below(parse_field(s, "seconds")?, 60, "seconds")?,
-        ),
-        (Some(_), [h]) => (below(parse_field(h, "hours")?, 24, "hours")?, 0, 0),
-        (Some(_), [h, m]) => {
-            (below(parse_field(h, "hours")?, 24, "hours")?, below(parse_field(m, "minutes")?, 60, "minutes")?, 0)
-        }
-        (Some(_), [h, m, s]) => (
-            below(parse_field(h, "hours")?, 24, "hours")?,
-            below(parse_field(m, "minutes")?, 60, "minutes")?,
-            below(parse_field(s, "seconds")?, 60, "seconds")?,
-        ),
-        _ => return Err("it has too many ':'-separated fields".into()),
-    };
-    days.unwrap_or(0)
-        .checked_mul(86_400)
-        .and_then(|d| h.checked_mul(3600).and_then(|h| d.checked_add(h)))
-        .and_then(|x| m.checked_mul(60).and_then(|m| x.checked_add(m)))
-        .and_then(|x| x.checked_add(s))
-        .ok_or_else(overflow)
 }
 
 /// Quotes `s` for bash: unchanged if it is made of safe characters only, otherwise in
@@ -619,23 +571,25 @@ mod tests {
         assert_eq!(secs("2-03:04:05"), 2 * 86400 + 3 * 3600 + 4 * 60 + 5);
         assert_eq!(secs("1-12"), 36 * 3600);
         assert_eq!(secs("1-00:30"), 86400 + 1800);
-        assert_eq!(secs("30"), 1800);
         assert_eq!(secs(" 00:00:01 "), 1);
+        assert_eq!(secs("30"), 1800, "a bare number is minutes, as sbatch reads it");
+        assert_eq!(secs("2h"), 7200);
+        assert_eq!(secs("1.5s"), 2, "SLURM counts whole seconds: rounded up");
     }
 
     #[test]
     fn time_limit_errors_say_what_is_wrong() {
-        assert!(err("").contains("empty"));
+        assert!(err("").contains("is not a walltime"));
         assert!(err("01:60:00").contains("minutes must be below 60"));
         assert!(err("10:75").contains("seconds must be below 60"));
         assert!(err("1-24:00:00").contains("hours must be below 24"));
         assert!(err("1:2:3:4").contains("too many"));
-        assert!(err("1h").contains("not a whole number"));
-        assert!(err("-01:00:00").contains("days field is empty"));
+        assert!(err("1h30").contains("is not a walltime"));
+        assert!(err("-01:00:00").contains("is not a walltime"));
         assert!(err("00:00:00").contains("positive"));
-        assert!(err("01::00").contains("minutes field is empty"));
-        assert!(err("99999999999999999999:00").contains("too large"));
-        assert!(err("213503982334602-00:00:00").contains("too large"));
+        assert!(err("01::00").contains("minutes are not a whole number"));
+        assert!(err("99999999999999999999:00").contains("too many"));
+        assert!(err("213503982334602-00:00:00").contains("longer than any run"));
         assert!(err("3000000-00:00:00").contains("longer than SLURM"));
     }
 

@@ -125,7 +125,7 @@ pub fn parse_slurm_duration(input: &str) -> Result<Option<u64>, TimeError> {
     if ["UNLIMITED", "INFINITE", "NONE", "N/A", "PARTITION_LIMIT"].iter().any(|u| t.eq_ignore_ascii_case(u)) {
         return Ok(None);
     }
-    crate::script::parse_duration_seconds(t)
+    schemas::duration::clock_seconds(t)
         .map(Some)
         .map_err(|reason| TimeError::Duration { input: input.to_owned(), reason })
 }

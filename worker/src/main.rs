@@ -1,14 +1,15 @@
 //! `meander-worker --server URL --token-file F [--threads N]`: see the crate docs.
 
 use anyhow::{Context, Result, bail};
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches, Parser};
+use host::refused;
+use schemas::duration;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Duration;
 use worker::api::{HttpApi, Server};
 use worker::run::{Config, Control, Exit, Fatal};
-use worker::{log, parse_duration};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -37,60 +38,19 @@ struct Args {
     #[arg(long, default_value = "never")]
     max_idle: String,
     /// Exit with an error when the coordinator stays unreachable this long.
-    #[arg(long, default_value = "120s", value_parser = parse_duration)]
+    #[arg(long, default_value = "120s", value_parser = duration::parse)]
     unreachable_timeout: Duration,
     /// In a time-limited job: stop taking work, checkpoint and release this long before
     /// the job's end (from MEANDER_SLURM_JOB_END, or squeue's time left). Default: the
     /// job script's signal lead (MEANDER_SLURM_SIGNAL_LEAD), else 120 s.
-    #[arg(long, value_parser = parse_duration)]
+    #[arg(long, value_parser = duration::parse)]
     walltime_margin: Option<Duration>,
     /// The name the coordinator shows for this worker (default: host-pid).
     #[arg(long)]
     name: Option<String>,
     /// Wall time of one slice of simulation between looks at signals and clocks.
-    #[arg(long, default_value = "500ms", value_parser = parse_duration, hide = true)]
+    #[arg(long, default_value = "500ms", value_parser = duration::parse, hide = true)]
     slice: Duration,
-}
-
-/// A refusal of the command line as given (a flag's value, or the URL found in
-/// `--server-file`): exit status 2, as clap's own usage errors; any other error is
-/// status 1 (README, "Exit status").
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-struct Refused(String);
-
-/// Exit status 2: the command line or its input was refused.
-const USAGE: u8 = 2;
-/// Exit status 1: the worker failed once started (or cannot run on this CPU).
-const FAILED: u8 = 1;
-
-fn read_token(path: &PathBuf) -> Result<String> {
-    use std::os::unix::fs::PermissionsExt;
-    let meta = std::fs::metadata(path).with_context(|| format!("cannot read the token file {}", path.display()))?;
-    let mode = meta.permissions().mode();
-    if mode & 0o077 != 0 {
-        log(&format!(
-            "warning: the token file {} is readable by others (mode {:o}); chmod 600 it",
-            path.display(),
-            mode & 0o777
-        ));
-    }
-    let token =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read the token file {}", path.display()))?;
-    let token = token.trim().to_string();
-    if token.is_empty() {
-        bail!("the token file {} is empty", path.display());
-    }
-    Ok(token)
-}
-
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .ok()
-        .or_else(|| std::env::var("HOSTNAME").ok())
-        .map(|h| h.trim().to_string())
-        .filter(|h| !h.is_empty())
-        .unwrap_or_else(|| "localhost".into())
 }
 
 /// The job's end in unix seconds: MEANDER_SLURM_JOB_END, else squeue's time left.
@@ -111,39 +71,6 @@ fn job_end() -> Option<i64> {
     Some(now + left as i64)
 }
 
-/// `args` with a value that starts with `-` and a digit (`--threads -1`,
-/// `--walltime-margin -5s`) joined to its flag (`--threads=-1`), so that the flag's
-/// own check refuses it, saying what is allowed, instead of clap reading it as short
-/// options (`unexpected argument '-1'`). Every flag of the worker but `--help` and
-/// `--version` takes a value and none has a short form, so a flag whose value is
-/// missing (`--threads --name w1`) is still said to lack one. (`meander`'s own
-/// rewrite also knows subcommands, flags without values and `-inf`.)
-fn join_hyphen_numbers(args: impl IntoIterator<Item = std::ffi::OsString>) -> Vec<std::ffi::OsString> {
-    let mut out: Vec<std::ffi::OsString> = Vec::new();
-    let mut words = args.into_iter().peekable();
-    while let Some(word) = words.next() {
-        let flag = word
-            .to_str()
-            .filter(|w| w.starts_with("--") && !w.contains('=') && !matches!(*w, "--" | "--help" | "--version"));
-        let number = words.peek().and_then(|w| w.to_str()).filter(|v| {
-            v.strip_prefix('-').is_some_and(|rest| rest.starts_with(|c: char| c.is_ascii_digit() || c == '.'))
-        });
-        match (flag, number) {
-            (Some(f), Some(v)) => {
-                out.push(format!("{f}={v}").into());
-                words.next();
-            }
-            _ if word == "--" => {
-                out.push(word);
-                out.extend(words);
-                break;
-            }
-            _ => out.push(word),
-        }
-    }
-    out
-}
-
 fn main() -> ExitCode {
     if sim_core::cpu::lacks_build_features() {
         // Plain writes of constant text: this CPU cannot run the formatting code
@@ -151,20 +78,23 @@ fn main() -> ExitCode {
         use std::io::Write;
         let _ = std::io::stderr().write_all(b"meander-worker: ");
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
-        return ExitCode::from(FAILED);
+        return ExitCode::from(host::FAILED);
     }
-    let args = match Args::try_parse_from(join_hyphen_numbers(std::env::args_os())) {
+    let mut cmd = host::argv::negative_numbers_everywhere(Args::command());
+    cmd.build();
+    let words = host::argv::join_hyphen_numbers(&cmd, std::env::args_os().collect());
+    let args = match cmd.try_get_matches_from_mut(words).and_then(|m| Args::from_arg_matches(&m)) {
         Ok(a) => a,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(USAGE) } else { ExitCode::SUCCESS };
+            return if e.use_stderr() { ExitCode::from(host::USAGE) } else { ExitCode::SUCCESS };
         }
     };
     match real_main(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            log(&format!("error: {e:#}"));
-            ExitCode::from(if e.chain().any(|c| c.is::<Refused>()) { USAGE } else { FAILED })
+            tracing::error!("{e:#}");
+            ExitCode::from(host::exit_status(&e))
         }
     }
 }
@@ -177,19 +107,24 @@ fn real_main(args: Args) -> Result<()> {
         signal_hook::flag::register(sig, ctl.stop.clone())?;
     }
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, ctl.stop.clone())?;
+    let name = args.name.clone().unwrap_or_else(|| format!("{}-{}", host::platform::hostname(), std::process::id()));
+    host::log::init(format!("worker[{name}]"), host::log::LogFormat::Text, None)?;
 
-    let token = read_token(&args.token_file)?;
+    let (token, warning) = host::token::read(&args.token_file)?;
+    if let Some(w) = warning {
+        tracing::warn!("{w}");
+    }
     let server = match (args.server, args.server_file) {
         (Some(u), _) => Server::Url(u),
         (None, Some(f)) => Server::File(f),
         (None, None) => bail!("give --server URL or --server-file FILE"),
     };
     // A URL that can never work is refused now, not retried for --unreachable-timeout.
-    server.check().map_err(Refused)?;
+    server.check().map_err(refused)?;
     let env = slurm::SlurmEnv::from_env();
     let threads = match args.threads {
         Some(n) => {
-            schemas::check_threads("--threads", n).map_err(Refused)?;
+            schemas::check_threads("--threads", n).map_err(refused)?;
             n
         }
         None => env
@@ -200,11 +135,11 @@ fn real_main(args: Args) -> Result<()> {
     };
     let max_idle = match args.max_idle.trim() {
         "never" | "none" | "inf" => None,
-        s => Some(parse_duration(s).map_err(|e| Refused(format!("--max-idle: {e}")))?),
+        s => Some(duration::parse(s).map_err(|e| refused(format!("--max-idle: {e}")))?),
     };
     let job_end_unix = job_end();
     let cfg = Config {
-        name: args.name.unwrap_or_else(|| format!("{}-{}", hostname(), std::process::id())),
+        name,
         threads,
         max_idle,
         unreachable_timeout: args.unreachable_timeout,
@@ -222,7 +157,7 @@ fn real_main(args: Args) -> Result<()> {
         .thread_name(|i| format!("sim-{i}"))
         .build()
         .context("cannot start the simulation threads")?;
-    log(&format!(
+    tracing::info!(
         "worker {} starting: {} thread(s), coordinator {}{}",
         cfg.name,
         threads,
@@ -231,7 +166,7 @@ fn real_main(args: Args) -> Result<()> {
             Server::File(f) => format!("from {}", f.display()),
         },
         cfg.walltime_left().map(|l| format!(", walltime left {} s", l.as_secs())).unwrap_or_default()
-    ));
+    );
     let api = Arc::new(HttpApi::new(server, &token));
     match worker::run::run(api, &cfg, &ctl, &pool) {
         Ok((exit, stats)) => {
@@ -241,10 +176,14 @@ fn real_main(args: Args) -> Result<()> {
                 Exit::Signal => "asked to stop",
                 Exit::Walltime => "the job's walltime is nearly over",
             };
-            log(&format!(
+            tracing::info!(
                 "exiting ({why}): {} task(s) done, {} released, {} dropped, {} failed, {} reports",
-                stats.tasks_done, stats.tasks_released, stats.tasks_dropped, stats.tasks_failed, stats.reports
-            ));
+                stats.tasks_done,
+                stats.tasks_released,
+                stats.tasks_dropped,
+                stats.tasks_failed,
+                stats.reports
+            );
             Ok(())
         }
         Err(Fatal::Unreachable(u)) => {

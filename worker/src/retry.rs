@@ -111,7 +111,7 @@ pub fn retry<T>(
         match f(left.max(MIN_ATTEMPT)) {
             Ok(v) => {
                 if let Some(t) = first_failure {
-                    crate::log(&format!("the coordinator answers again (after {:.1} s)", t.elapsed().as_secs_f64()));
+                    tracing::info!("the coordinator answers again (after {:.1} s)", t.elapsed().as_secs_f64());
                 }
                 return Ok(v);
             }
@@ -124,7 +124,7 @@ pub fn retry<T>(
                     );
                 }
                 let delay = backoff.next_delay().min(limit - waited);
-                crate::log(&format!("cannot {what}: {msg}; retrying in {:.1} s", delay.as_secs_f64()));
+                tracing::warn!("cannot {what}: {msg}; retrying in {:.1} s", delay.as_secs_f64());
                 if sleep_unless(delay, stop) {
                     return Err(RetryError::Stopped);
                 }

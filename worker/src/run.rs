@@ -101,11 +101,11 @@ pub fn run(api: Arc<dyn Api>, cfg: &Config, ctl: &Control, pool: &rayon::ThreadP
             return Ok((Exit::Signal, stats));
         }
         if cfg.walltime_low() {
-            crate::log(&format!(
+            tracing::info!(
                 "walltime left {:.0} s is under the margin {:.0} s: taking no more work",
                 cfg.walltime_left().unwrap_or_default().as_secs_f64(),
                 cfg.walltime_margin.as_secs_f64()
-            ));
+            );
             return Ok((Exit::Walltime, stats));
         }
         let req = LeaseRequest { worker: cfg.name.clone(), threads: cfg.threads as u32 };
@@ -118,16 +118,13 @@ pub fn run(api: Arc<dyn Api>, cfg: &Config, ctl: &Control, pool: &rayon::ThreadP
             };
         match outcome {
             LeaseOutcome::Nothing { pending: false } => {
-                crate::log("the campaign is done: nothing left to lease");
+                tracing::info!("the campaign is done: nothing left to lease");
                 return Ok((Exit::CampaignDone, stats));
             }
             LeaseOutcome::Nothing { pending: true } => {
                 let since = *idle_since.get_or_insert_with(Instant::now);
                 if cfg.max_idle.is_some_and(|m| since.elapsed() >= m) {
-                    crate::log(&format!(
-                        "no task to lease for {:.0} s (--max-idle): exiting",
-                        since.elapsed().as_secs_f64()
-                    ));
+                    tracing::info!("no task to lease for {:.0} s (--max-idle): exiting", since.elapsed().as_secs_f64());
                     return Ok((Exit::Idle, stats));
                 }
                 if sleep_unless(idle_backoff.next_delay(), Some(&ctl.stop)) {
@@ -184,7 +181,7 @@ impl Heartbeat {
                             return;
                         }
                         // The main loop sees unreachability when it reports.
-                        Err(e) => crate::log(&format!("heartbeat failed: {e}")),
+                        Err(e) => tracing::warn!("heartbeat failed: {e}"),
                     }
                 }
             })
@@ -228,7 +225,7 @@ fn run_lease(
     let task_id = spec.task_id;
     let lease_id = lease.lease_id.clone();
     let resumed = lease.checkpoint.is_some();
-    crate::log(&format!(
+    tracing::info!(
         "task {task_id}: n* = {} R = {} seed {} ({} tracers, T = {}){}",
         spec.density,
         spec.params.radius,
@@ -236,7 +233,7 @@ fn run_lease(
         spec.tracers,
         spec.params.time,
         if resumed { ", from its checkpoint" } else { "" }
-    ));
+    );
     let every = Duration::from_millis(lease.heartbeat_ms.max(100));
     let heartbeat = Heartbeat::start(api.clone(), lease_id.clone(), every, cfg.unreachable_timeout);
     let built = pool.install(|| std::panic::catch_unwind(|| TaskRunner::new(spec, lease.checkpoint.as_deref())));
@@ -259,7 +256,7 @@ fn run_lease(
         }
         let done = runner.is_finished();
         if heartbeat.lost() && !done {
-            crate::log(&format!("task {task_id}: the lease is no longer ours (409 on heartbeat): dropping it"));
+            tracing::warn!("task {task_id}: the lease is no longer ours (409 on heartbeat): dropping it");
             stats.tasks_dropped += 1;
             return Ok(LeaseEnd::Lost);
         }
@@ -322,7 +319,7 @@ fn run_lease(
             } else {
                 "someone else owns the task now; dropping it"
             };
-            crate::log(&format!("task {task_id}: report {seq} refused as stale (409) {why}"));
+            tracing::warn!("task {task_id}: report {seq} refused as stale (409) {why}");
             stats.tasks_dropped += 1;
             return Ok(LeaseEnd::Lost);
         }
@@ -332,14 +329,14 @@ fn run_lease(
         let eta = crate::task::eta(runner.simulated_time(), runner.total_time(), rate)
             .map(fmt_secs)
             .unwrap_or_else(|| "?".into());
-        crate::log(&format!(
+        tracing::info!(
             "task {task_id}: {:.1}% (t = {:.4e} of {:.4e}), {:.3e} events/s, ETA {eta}{}",
             100.0 * runner.simulated_time() / runner.total_time().max(1e-300),
             runner.simulated_time(),
             runner.total_time(),
             (runner.events() - e_start) as f64 / wall.as_secs_f64().max(1e-9),
             if done { ", done" } else { "" }
-        ));
+        );
         if done {
             stats.tasks_done += 1;
             return Ok(LeaseEnd::Finished);
@@ -350,19 +347,16 @@ fn run_lease(
             match retry("release the task", limit, None, |wait| api.release(&rel, wait)) {
                 Ok(_) => {
                     stats.tasks_released += 1;
-                    crate::log(&format!(
-                        "task {task_id}: checkpointed at t = {:.4e} and released",
-                        runner.simulated_time()
-                    ));
+                    tracing::info!("task {task_id}: checkpointed at t = {:.4e} and released", runner.simulated_time());
                 }
                 // Not fatal: the report was acknowledged, the lease will expire.
-                Err(RetryError::Unreachable(u)) => crate::log(&format!(
+                Err(RetryError::Unreachable(u)) => tracing::warn!(
                     "task {task_id}: could not release ({}); its lease will expire and it resumes from the reported checkpoint",
                     cap(u)
-                )),
-                Err(e) => crate::log(&format!(
+                ),
+                Err(e) => tracing::warn!(
                     "task {task_id}: could not release ({e}); its lease will expire and it resumes from the reported checkpoint"
-                )),
+                ),
             }
             return Ok(LeaseEnd::Released(exit));
         }
@@ -385,14 +379,14 @@ fn fail(
     reason: String,
     stats: &mut Stats,
 ) -> Result<LeaseEnd, Fatal> {
-    crate::log(&format!("task {}: failed: {reason}", lease.task.task_id));
+    tracing::warn!("task {}: failed: {reason}", lease.task.task_id);
     stats.tasks_failed += 1;
     let req = FailRequest { lease_id: lease.lease_id.clone(), task_id: lease.task.task_id, reason };
     match retry("report a failure", cfg.unreachable_timeout, None, |wait| api.fail(&req, wait)) {
         Ok(_) => Ok(LeaseEnd::Failed),
         Err(RetryError::Unreachable(u)) => Err(u.into()),
         Err(RetryError::Api(e)) => {
-            crate::log(&format!("the failure report was refused: {e}"));
+            tracing::warn!("the failure report was refused: {e}");
             Ok(LeaseEnd::Failed)
         }
         Err(RetryError::Stopped) => Ok(LeaseEnd::Failed),

@@ -1,0 +1,39 @@
+//! What `meander simulate --format json` prints (`meander.simulate/1`, DESIGN.md).
+
+use serde::{Deserialize, Serialize};
+use sim_core::ensemble::TracersSummary;
+use sim_core::{Geometry, MsdRow, Radius};
+
+/// The parameters of the run, as given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimulateParams {
+    pub rule: String,
+    pub density: f64,
+    pub radius: Radius,
+    pub time: f64,
+    pub tracers: u64,
+    pub seed: u64,
+    #[serde(rename = "box")]
+    pub geometry: Geometry,
+    pub delta_max_frac: f64,
+    pub lags_per_decade: u32,
+    pub equilibrate: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimulateDoc {
+    pub schema: String,
+    pub params: SimulateParams,
+    /// Ensemble average from the measurement start.
+    pub ea: Vec<MsdRow>,
+    /// Time average over origins along each trajectory.
+    pub ta: Vec<MsdRow>,
+    pub tracers_summary: TracersSummary,
+    pub events: u64,
+    pub wall_seconds: f64,
+    pub events_per_second: f64,
+}
+
+impl SimulateDoc {
+    pub const SCHEMA: &'static str = "meander.simulate/1";
+}

@@ -33,6 +33,7 @@ fn params(density: f64, radius: f64, time: f64) -> Params {
         geometry: Geometry::Plane,
         delta_max_frac: 0.9,
         lags_per_decade: 10,
+        hist_bins_per_decade: 0,
     }
 }
 

@@ -75,6 +75,7 @@ impl SimulateArgs {
             geometry: self.geometry,
             delta_max_frac: self.delta_max_frac,
             lags_per_decade: self.lags_per_decade,
+            hist_bins_per_decade: 0,
         }
     }
 }

@@ -71,6 +71,7 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
         geometry: args.geometry,
         delta_max_frac: args.delta_max_frac,
         lags_per_decade: 10,
+        hist_bins_per_decade: 0,
     };
     params.validate().map_err(refused)?;
     crate::simulate::warn_if_ignored("trajectory", params.rule, args.delta_max_frac_given);

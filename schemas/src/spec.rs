@@ -306,6 +306,7 @@ impl CampaignSpec {
             geometry: self.geometry,
             delta_max_frac: self.delta_max_frac,
             lags_per_decade: self.lags_per_decade,
+            hist_bins_per_decade: 0,
         }
     }
 

@@ -4,6 +4,7 @@
 //! depend on the number of threads.
 
 use crate::disorder::CellCache;
+use crate::histogram::DisplacementHistogram;
 use crate::observables::{MsdAccumulator, MsdRow, ensemble_rows};
 use crate::params::Params;
 use crate::seeds::{derive, stream};
@@ -32,6 +33,7 @@ impl TracerResult {
     /// The memory one tracer's result takes until the ensemble is combined: its two
     /// accumulators (a lag time, an orbit term and the sums per lag) grow with the
     /// number of lags, ~128 bytes per lag (170 lags at T = 1e15 and 10 per decade).
+    /// Its histograms are summed as tracers finish (one kept per run, not counted).
     pub fn bytes_for(params: &Params) -> usize {
         let lags = crate::observables::lag_grid(params.lags_per_decade, params.time).len();
         let per_lag = 2 * std::mem::size_of::<f64>() + std::mem::size_of::<crate::observables::LagSums>();
@@ -60,13 +62,53 @@ pub struct TracersSummary {
 pub struct EnsembleResult {
     pub ea: Vec<MsdRow>,
     pub ta: Vec<MsdRow>,
+    /// The tracers' displacement histograms, summed (when the parameters keep them).
+    pub ea_hist: Option<DisplacementHistogram>,
+    pub ta_hist: Option<DisplacementHistogram>,
     pub summary: TracersSummary,
     pub events: u64,
+    /// Per tracer, in tracer order (their histograms are summed above, not kept here).
     pub tracers: Vec<TracerResult>,
 }
 
-/// Combines per-group results (tracers here, tasks in a campaign), in the order given.
-pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
+/// Finished tracers' results, in tracer order, with their histograms taken out and
+/// summed: exact integer sums, so the grouping rayon picks does not matter, and a
+/// run keeps one histogram in memory instead of one per tracer.
+#[derive(Default)]
+struct Collected {
+    results: Vec<TracerResult>,
+    ea_hist: Option<DisplacementHistogram>,
+    ta_hist: Option<DisplacementHistogram>,
+}
+
+/// `sum += h` (the tracers of one run share their bins and lags).
+fn add_histogram(sum: &mut Option<DisplacementHistogram>, h: Option<DisplacementHistogram>) {
+    match (sum.as_mut(), h) {
+        (Some(s), Some(h)) => s.merge(&h).expect("the tracers of one run share their bins and lags"),
+        (None, h) => *sum = h,
+        (Some(_), None) => {}
+    }
+}
+
+impl Collected {
+    fn push(mut self, mut r: TracerResult) -> Collected {
+        add_histogram(&mut self.ea_hist, r.ea.hist.take());
+        add_histogram(&mut self.ta_hist, r.ta.hist.take());
+        self.results.push(r);
+        self
+    }
+
+    fn append(mut self, o: Collected) -> Collected {
+        add_histogram(&mut self.ea_hist, o.ea_hist);
+        add_histogram(&mut self.ta_hist, o.ta_hist);
+        self.results.extend(o.results);
+        self
+    }
+}
+
+/// Combines per-tracer results, in the order given.
+fn combine(params: &Params, collected: Collected) -> EnsembleResult {
+    let Collected { results, ea_hist, ta_hist } = collected;
     let ea: Vec<&MsdAccumulator> = results.iter().map(|r| &r.ea).collect();
     let ta: Vec<&MsdAccumulator> = results.iter().map(|r| &r.ta).collect();
     let n = results.len().max(1) as f64;
@@ -78,6 +120,8 @@ pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
     EnsembleResult {
         ea: ensemble_rows(&ea),
         ta: ensemble_rows(&ta),
+        ea_hist,
+        ta_hist,
         summary,
         events: results.iter().map(|r| r.counters.events).sum(),
         tracers: results,
@@ -87,7 +131,12 @@ pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
 /// Runs `tracers` independent tracers on the current rayon pool.
 pub fn simulate(params: &Params, tracers: u64, seed: u64) -> Result<EnsembleResult, SimError> {
     params.validate()?;
-    let results: Result<Vec<TracerResult>, SimError> =
-        (0..tracers).into_par_iter().map(|i| run_tracer(params, simulation_seeds(seed, i))).collect();
-    Ok(combine(params, results?))
+    // Fold and reduce keep the tracers in order (each fold is a contiguous run of
+    // them, and the reduction joins neighbours).
+    let collected = (0..tracers)
+        .into_par_iter()
+        .map(|i| run_tracer(params, simulation_seeds(seed, i)))
+        .try_fold(Collected::default, |c, r| r.map(|r| c.push(r)))
+        .try_reduce(Collected::default, |a, b| Ok(a.append(b)))?;
+    Ok(combine(params, collected))
 }

@@ -13,6 +13,8 @@
 //!   exit or a corner);
 //! - [`tracer`]: one swimmer's serialisable state and event loop, with both rules;
 //! - [`observables`]: lag grid, EA/TA MSD sampler, mergeable accumulators;
+//! - [`histogram`]: per-lag counts of displacement lengths (the van Hove function's
+//!   self part), fed beside the MSD sums;
 //! - [`ensemble`]: many tracers on rayon, combined;
 //! - [`params`], [`seeds`], [`math`]: parameters and validation, seed derivation,
 //!   numerics (double-double time, libm);
@@ -23,6 +25,7 @@ pub mod disorder;
 pub mod dynamics;
 pub mod ensemble;
 pub mod geometry;
+pub mod histogram;
 pub mod math;
 pub mod observables;
 pub mod params;
@@ -32,6 +35,7 @@ pub mod tracer;
 
 pub use disorder::{BruteForce, CellCache, Disorder, Obstacle, ObstacleId, ObstacleSource};
 pub use ensemble::{EnsembleResult, TracerResult, simulate, simulation_seeds};
+pub use histogram::DisplacementHistogram;
 pub use observables::{MsdAccumulator, MsdRow};
 pub use params::{Geometry, ParamError, Params, Radius, Rule};
 pub use state_error::StateError;

@@ -18,6 +18,7 @@
 //! pairs with their origin on that circle all have `r^2 = 4R^2 sin^2(tau/2R)`, so
 //! they are *counted* (`orbit_pairs`) rather than sampled, and folded in at readout.
 
+use crate::histogram::{DisplacementHistogram, HistogramError};
 use crate::math::{CompensatedSum, Time, Vec2, pow10};
 use crate::params::{Params, Radius, SHORTEST_LAG};
 use crate::state_error::StateError;
@@ -76,13 +77,17 @@ impl LagSums {
     }
 }
 
-/// Per-lag sums over a set of pairs (one tracer, a task, or any union of them).
+/// Per-lag sums over a set of pairs (one tracer, a task, or any union of them), and
+/// their displacement histogram when one is kept.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MsdAccumulator {
     pub taus: Vec<f64>,
     /// `r^2` of a pair on an eternal circle at each lag (0 for straight lines).
     pub orbit_r2: Vec<f64>,
     pub lags: Vec<LagSums>,
+    /// The same pairs (orbit pairs included) counted by displacement length.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hist: Option<DisplacementHistogram>,
 }
 
 /// Totals of one lag after folding in the orbit pairs.
@@ -93,10 +98,16 @@ pub struct LagTotals {
     pub sum_r4: f64,
 }
 
-/// Accumulators of different lag grids were merged.
+/// Accumulators of different lag grids, or histograms, were merged.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("cannot merge MSD accumulators with different lag grids ({0} vs {1} lags)")]
-pub struct LagGridMismatch(pub usize, pub usize);
+pub enum LagGridMismatch {
+    #[error("cannot merge MSD accumulators with different lag grids ({0} vs {1} lags)")]
+    Lags(usize, usize),
+    #[error("cannot merge MSD accumulators with and without displacement histograms")]
+    Histogram,
+    #[error(transparent)]
+    HistogramGrid(#[from] HistogramError),
+}
 
 impl MsdAccumulator {
     pub fn new(taus: Vec<f64>, radius: Radius) -> MsdAccumulator {
@@ -111,12 +122,40 @@ impl MsdAccumulator {
             })
             .collect();
         let lags = vec![LagSums::default(); taus.len()];
-        MsdAccumulator { taus, orbit_r2, lags }
+        MsdAccumulator { taus, orbit_r2, lags, hist: None }
+    }
+
+    /// With a displacement histogram of `bins_per_decade` (none for 0).
+    pub fn with_histogram(mut self, bins_per_decade: u32) -> MsdAccumulator {
+        self.hist = (bins_per_decade > 0).then(|| DisplacementHistogram::new(bins_per_decade, self.taus.len()));
+        self
+    }
+
+    /// Counts a pair of lag `k` with squared displacement `r2`.
+    #[inline]
+    pub fn add(&mut self, k: usize, r2: f64) {
+        self.lags[k].add(r2);
+        if let Some(h) = &mut self.hist {
+            h.add(k, r2);
+        }
+    }
+
+    /// Counts `n` pairs of lag `k` on an eternal orbit (each `r^2 = orbit_r2[k]`).
+    pub fn add_orbit_pairs(&mut self, k: usize, n: u64) {
+        self.lags[k].orbit_pairs += n;
+        if let Some(h) = &mut self.hist {
+            h.add_many(k, self.orbit_r2[k], n);
+        }
     }
 
     pub fn merge(&mut self, o: &MsdAccumulator) -> Result<(), LagGridMismatch> {
         if self.taus != o.taus || self.orbit_r2 != o.orbit_r2 {
-            return Err(LagGridMismatch(self.taus.len(), o.taus.len()));
+            return Err(LagGridMismatch::Lags(self.taus.len(), o.taus.len()));
+        }
+        match (&mut self.hist, &o.hist) {
+            (Some(a), Some(b)) => a.merge(b)?,
+            (None, None) => {}
+            _ => return Err(LagGridMismatch::Histogram),
         }
         for (a, b) in self.lags.iter_mut().zip(&o.lags) {
             a.merge(b);
@@ -309,8 +348,8 @@ impl Sampler {
             short_next: vec![0; n_short],
             long,
             queue: BinaryHeap::new(),
-            ea: MsdAccumulator::new(taus.clone(), params.radius),
-            ta: MsdAccumulator::new(taus.clone(), params.radius),
+            ea: MsdAccumulator::new(taus.clone(), params.radius).with_histogram(params.hist_bins_per_decade),
+            ta: MsdAccumulator::new(taus.clone(), params.radius).with_histogram(params.hist_bins_per_decade),
             taus,
             finished: false,
         };
@@ -327,6 +366,18 @@ impl Sampler {
     /// Positions held by the sampler (a measure of its memory).
     pub fn stored_positions(&self) -> usize {
         self.origins.len() + self.long.iter().map(|l| l.ring.len()).sum::<usize>()
+    }
+
+    /// At most how many pairs each TA lag has yet to count (a fresh sampler's: over
+    /// the whole run). A long lag's first samples only fill its ring, so they are
+    /// counted here too: an upper bound.
+    pub fn ta_pairs_left(&self) -> Vec<u64> {
+        let mut left = vec![0; self.taus.len()];
+        for id in FIRST_SHORT..FIRST_SHORT + (self.short_next.len() + self.long.len()) as u32 {
+            let (lag, n) = self.remaining_pairs(id);
+            left[lag] = n;
+        }
+        left
     }
 
     fn burst_time(&self, j: u64) -> Time {
@@ -416,7 +467,7 @@ impl Sampler {
         match id {
             EA_STREAM => {
                 let r2 = (x - self.ea_origin).norm2();
-                self.ea.lags[self.ea_next].add(r2);
+                self.ea.add(self.ea_next, r2);
                 self.ea_next += 1;
             }
             ORIGIN_STREAM => {
@@ -432,14 +483,14 @@ impl Sampler {
                 if s < self.short_next.len() {
                     let n = self.origins.len() as u64;
                     let o = self.origins[(self.short_next[s] % n) as usize];
-                    self.ta.lags[s].add((x - o).norm2());
+                    self.ta.add(s, (x - o).norm2());
                     self.short_next[s] += 1;
                 } else {
                     let l = &mut self.long[s - self.short_next.len()];
                     let slot = (l.next % ORIGINS_PER_LAG) as usize;
                     if l.next >= ORIGINS_PER_LAG {
                         let r2 = (x - l.ring[slot]).norm2();
-                        self.ta.lags[l.lag].add(r2);
+                        self.ta.add(l.lag, r2);
                     }
                     l.ring[slot] = x;
                     l.next += 1;
@@ -484,7 +535,7 @@ impl Sampler {
     /// Counts the remaining pairs of stream `id` (all on the orbit) up to the end.
     fn count_orbit_pairs(&mut self, id: u32) {
         let (lag, pairs) = self.remaining_pairs(id);
-        self.ta.lags[lag].orbit_pairs += pairs;
+        self.ta.add_orbit_pairs(lag, pairs);
     }
 
     /// The TA lag of pair stream `id` and how many of its pairs lie between its
@@ -524,7 +575,8 @@ impl Sampler {
     /// samples taken are exactly those before its pending ones, all at or before
     /// `now` and those pending at or after it; the queue holds exactly the streams'
     /// pending samples; the pair counts are the streams' own (and the orbit pairs
-    /// those left at the end of an eternal orbit); the sums are finite and within
+    /// those left at the end of an eternal orbit), and so are, lag by lag, the
+    /// displacement histograms' (over the parameters' bins); the sums are finite and within
     /// what pairs of such positions give. So resuming it indexes nothing out of
     /// range, samples nothing in the past, and merging its sums cannot overflow.
     /// O(lags).
@@ -547,6 +599,13 @@ impl Sampler {
         for (name, sums, f) in [("sampler.ea", &self.ea, &fresh.ea), ("sampler.ta", &self.ta, &fresh.ta)] {
             if !(sums.taus == f.taus && sums.orbit_r2 == f.orbit_r2 && sums.lags.len() == f.lags.len()) {
                 return Err(StateError::new(name, "sums over another lag grid than the tracer's parameters give"));
+            }
+            let grid = |h: &DisplacementHistogram| (h.bins_per_decade(), h.lags());
+            if sums.hist.as_ref().map(grid) != f.hist.as_ref().map(grid) {
+                return Err(StateError::new(
+                    format!("{name}.hist"),
+                    "is not a histogram over the bins and lags the tracer's parameters give",
+                ));
             }
         }
         // The sizes are right: every index below is in range.
@@ -633,6 +692,14 @@ impl Sampler {
                 let field = || format!("sampler.{name}.lags[{k}]");
                 if name == "ta" && (l.count, l.orbit_pairs) != expected[k] {
                     return Err(StateError::new(field(), "counts other pairs than its stream took"));
+                }
+                if let Some(h) = &sums.hist
+                    && h.total(k) != u128::from(l.count) + u128::from(l.orbit_pairs)
+                {
+                    return Err(StateError::new(
+                        format!("sampler.{name}.hist"),
+                        format!("counts {} pairs at lag {k}, its sums {}", h.total(k), l.count + l.orbit_pairs),
+                    ));
                 }
                 let n = l.count as f64;
                 for (sum, most) in [(&l.sum_r2, n * r2_max), (&l.sum_r4, n * r2_max * r2_max)] {

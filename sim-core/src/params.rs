@@ -167,6 +167,14 @@ pub struct Params {
     pub delta_max_frac: f64,
     /// Lags per decade of the MSD grid.
     pub lags_per_decade: u32,
+    /// Bins per decade of the displacement histograms (0: none). A state written
+    /// without the field (before histograms) has none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub hist_bins_per_decade: u32,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// Densities above this are refused: the void is then a fraction exp(-pi n*) = 0.2 %
@@ -194,6 +202,7 @@ impl Params {
             geometry: Geometry::Plane,
             delta_max_frac: DEFAULT_DELTA_MAX_FRAC,
             lags_per_decade: 10,
+            hist_bins_per_decade: crate::histogram::DEFAULT_BINS_PER_DECADE,
         }
     }
 
@@ -263,6 +272,13 @@ impl Params {
         }
         if self.lags_per_decade == 0 || self.lags_per_decade > 1000 {
             return Err(ParamError::new("lags-per-decade", self.lags_per_decade, "must be between 1 and 1000"));
+        }
+        if self.hist_bins_per_decade > crate::histogram::MAX_BINS_PER_DECADE {
+            return Err(ParamError::new(
+                "hist-bins-per-decade",
+                self.hist_bins_per_decade,
+                format!("must be between 0 (no histograms) and {}", crate::histogram::MAX_BINS_PER_DECADE),
+            ));
         }
         if let Geometry::Periodic { side } = self.geometry {
             let (orbit, what) = match self.radius {
@@ -336,6 +352,7 @@ mod tests {
             (Params { time: 2e15, ..base() }, "time"),
             (Params { geometry: Geometry::Periodic { side: 3.9 }, ..base() }, "box"),
             (Params { geometry: Geometry::Periodic { side: 10.0 }, radius: Radius::Finite(5.0), ..base() }, "box"),
+            (Params { hist_bins_per_decade: 65, ..base() }, "hist-bins-per-decade"),
         ];
         for (p, name) in cases {
             let e = p.validate().expect_err("must be refused");
@@ -344,6 +361,8 @@ mod tests {
             assert!(!e.to_string().is_empty() && e.to_string().len() < 200, "{e}");
         }
         assert!(base().validate().is_ok());
+        assert!(Params { hist_bins_per_decade: 0, ..base() }.validate().is_ok());
+        assert!(Params { hist_bins_per_decade: 64, ..base() }.validate().is_ok());
         assert!(
             Params { radius: Radius::Infinite, geometry: Geometry::Periodic { side: 5.0 }, ..base() }
                 .validate()

@@ -532,9 +532,12 @@ impl Tracer {
 
     /// Bytes of the tracer's own state (without the obstacle cache).
     pub fn memory_bytes(&self) -> usize {
+        let histograms: usize =
+            [&self.sampler.ea, &self.sampler.ta].iter().filter_map(|a| a.hist.as_ref()).map(|h| h.heap_bytes()).sum();
         std::mem::size_of::<Tracer>()
             + self.sampler.stored_positions() * std::mem::size_of::<Vec2>()
             + self.sampler.ea.taus.len() * 2 * 64
+            + histograms
     }
 }
 

@@ -431,6 +431,24 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let r = server.post_json("/v1/report", &grid);
     assert_eq!(r.status, 400, "{}", r.body);
     assert!(r.body.contains("lag grid"), "{}", r.body);
+    // Damaged counts: a checkpoint whose first histogram counts one pair more at its
+    // first lag than its sums do (400, damaged), and a snapshot whose counts are not
+    // the checkpoint's (400).
+    let mut counts = r2.clone();
+    let key = "\"hist\":{\"bins_per_decade\":8,\"lags\":[[[";
+    let at = counts.checkpoint.find(key).unwrap() + key.len();
+    let comma = at + counts.checkpoint[at..].find(',').unwrap();
+    let end = comma + counts.checkpoint[comma..].find(']').unwrap();
+    let n: u64 = counts.checkpoint[comma + 1..end].parse().unwrap();
+    counts.checkpoint.replace_range(comma + 1..end, &(n + 1).to_string());
+    let r = server.post_json("/v1/report", &counts);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("damaged") && r.body.contains("sampler.ea.hist"), "{}", r.body);
+    let mut forged_counts = r2.clone();
+    forged_counts.snapshot.ta.hist.as_mut().unwrap().add(0, 1.0);
+    let r = server.post_json("/v1/report", &forged_counts);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("does not match the checkpoint"), "{}", r.body);
     // A snapshot formatted otherwise (pretty-printed) but equal: accepted below; one
     // with the same numbers for another task: 400.
     let mut elsewhere = r2.clone();
@@ -1279,4 +1297,74 @@ fn the_replay_of_a_completing_report_is_answered_again_after_a_sigkill_and_resta
     assert_eq!(support::attempts(&camp), vec![0; 8]);
     assert_eq!(integrity(&camp), "ok");
     server.stop();
+}
+
+#[test]
+fn a_campaign_made_before_histograms_opens_resumes_and_reports_as_it_was() {
+    // What `meander init` and the workers wrote before displacement histograms: a
+    // stored spec without `hist_bins_per_decade`, and states without histograms.
+    // This build writes the same states when the setting is 0 (a state without
+    // histograms has no key for them); the spec's line is taken out here.
+    let dir = scratch("before-hist");
+    let made_before = |name: &str| {
+        let sub = dir.join(name);
+        std::fs::create_dir_all(&sub).unwrap();
+        let camp = init(&sub, &format!("hist_bins_per_decade = 0\n{SPEC}"));
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async {
+            use sqlx::ConnectOptions;
+            let mut c =
+                sqlx::sqlite::SqliteConnectOptions::new().filename(camp.join("campaign.db")).connect().await.unwrap();
+            let done = sqlx::query(
+                "UPDATE meta SET value = replace(value, 'hist_bins_per_decade = 0\n', '') WHERE key = 'spec'",
+            )
+            .execute(&mut c)
+            .await
+            .unwrap();
+            assert_eq!(done.rows_affected(), 1);
+            let stored: String =
+                sqlx::query_scalar("SELECT value FROM meta WHERE key = 'spec'").fetch_one(&mut c).await.unwrap();
+            assert!(!stored.contains("hist"), "{stored}");
+        });
+        camp
+    };
+    let old_file = write(&dir.join("old.toml"), SPEC);
+    let run = |camp: &Path| {
+        let (code, out, err) = meander(&["run", &old_file, "--dir", camp.to_str().unwrap(), "--workers", "1"]);
+        assert_eq!(code, 0, "meander run of the spec file the campaign was made from: {out}{err}");
+    };
+    let results = |camp: &Path| {
+        let (code, out, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
+        assert_eq!(code, 0, "{err}");
+        out
+    };
+
+    // Interrupted: one task reported half way and released, then the rest run by
+    // `meander run` of the spec file, which does not name the setting either.
+    let camp = made_before("interrupted");
+    let server = Server::start(&camp, &[]);
+    let lease = server.lease();
+    assert_eq!(lease.task.params.hist_bins_per_decade, 0);
+    let half = report(&lease, 1, 20.0, false);
+    assert!(!half.checkpoint.contains("hist") && !serde_json::to_string(&half.snapshot).unwrap().contains("hist"));
+    assert_eq!(server.post_json("/v1/report", &half).status, 200);
+    let release =
+        ReleaseRequest { lease_id: lease.lease_id.clone(), task_id: lease.task.task_id, checkpoint: None, seq: 1 };
+    assert_eq!(server.post_json("/v1/release", &release).status, 200);
+    server.stop();
+    assert!(status_json(&camp)["tasks"]["queued"].as_u64().unwrap() > 0);
+    run(&camp);
+    let resumed = results(&camp);
+    assert!(!resumed.contains("\"hist\""), "{resumed:.300}");
+    assert_eq!(status_json(&camp)["tasks"]["done"], 8);
+
+    // Uninterrupted, the same results bit for bit.
+    let straight = made_before("straight");
+    run(&straight);
+    assert_eq!(results(&straight), resumed);
+    // Its histograms cannot be turned on afterwards: that would change its results.
+    let on = write(&dir.join("on.toml"), &format!("hist_bins_per_decade = 8\n{SPEC}"));
+    let (code, _, err) = meander(&["init", &on, "--dir", straight.to_str().unwrap(), "--extend"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("hist_bins_per_decade: 0 -> 8"), "{err}");
 }

@@ -150,6 +150,7 @@ async fn reinit(spec: &CampaignSpec, dir: &Path, extend: bool) -> Result<String>
         folder::lock_advising(dir, "stop it first (it may be another `meander run` of this campaign still stopping)")?;
     let mut conn = queue::open_rw(&dir.join(queue::DB_FILE), false, true).await?;
     let old = queue::load_spec(&mut conn).await?;
+    let spec = &spec.for_campaign(&old);
     let diffs = old.differences(spec);
     if diffs.is_empty() {
         return Ok(format!(

@@ -248,7 +248,7 @@ pub async fn get_meta(conn: &mut SqliteConnection, key: &'static str) -> Result<
 pub async fn load_spec(conn: &mut SqliteConnection) -> Result<CampaignSpec> {
     let text =
         get_meta(conn, "spec").await?.context("the database has no campaign spec (was `meander init` interrupted?)")?;
-    CampaignSpec::from_toml(&text).context("the stored campaign spec does not parse")
+    CampaignSpec::from_stored_toml(&text).context("the stored campaign spec does not parse")
 }
 
 /// Grid points by point id (index).

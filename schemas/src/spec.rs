@@ -3,6 +3,7 @@
 use crate::CampaignSchema;
 use crate::wire::TaskSpec;
 use serde::{Deserialize, Serialize};
+use sim_core::histogram::{DEFAULT_BINS_PER_DECADE, MAX_BINS_PER_DECADE};
 use sim_core::seeds::{derive, stream};
 use sim_core::{Geometry, Params, Radius, Rule, Seeds, math};
 use std::fmt;
@@ -108,6 +109,12 @@ pub struct CampaignSpec {
     pub lags_per_decade: u32,
     #[serde(default)]
     pub equilibrate: f64,
+    /// Bins per decade of the displacement histograms, 0 for none. A spec that does
+    /// not name it gets [`DEFAULT_BINS_PER_DECADE`] in a new campaign and keeps the
+    /// campaign's in an existing one; a stored spec without it is one of a campaign
+    /// made before histograms, which has none ([`CampaignSpec::from_stored_toml`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hist_bins_per_decade: Option<u32>,
     pub grid: GridSpec,
     #[serde(default)]
     pub run: RunSpec,
@@ -279,9 +286,31 @@ impl CampaignSpec {
         Ok(spec)
     }
 
-    /// The spec as TOML (what `meander init` stores).
+    /// Parses a spec as a campaign stored it: one stored before displacement
+    /// histograms does not name `hist_bins_per_decade`, and its tasks (and their
+    /// checkpoints) have none.
+    pub fn from_stored_toml(text: &str) -> Result<CampaignSpec, SpecError> {
+        let mut spec = CampaignSpec::from_toml(text)?;
+        spec.hist_bins_per_decade.get_or_insert(0);
+        Ok(spec)
+    }
+
+    /// The spec as TOML (what `meander init` stores), every setting written out.
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a campaign spec always serialises")
+        let settled = CampaignSpec { hist_bins_per_decade: Some(self.hist_bins()), ..self.clone() };
+        toml::to_string(&settled).expect("a campaign spec always serialises")
+    }
+
+    /// Bins per decade of the displacement histograms (0: none).
+    pub fn hist_bins(&self) -> u32 {
+        self.hist_bins_per_decade.unwrap_or(DEFAULT_BINS_PER_DECADE)
+    }
+
+    /// This spec, read as one for the campaign `stored` holds: settings it does not
+    /// name (`hist_bins_per_decade`) are the campaign's, so that the spec file a
+    /// campaign was made from before the setting existed still resumes it.
+    pub fn for_campaign(&self, stored: &CampaignSpec) -> CampaignSpec {
+        CampaignSpec { hist_bins_per_decade: self.hist_bins_per_decade.or(stored.hist_bins_per_decade), ..self.clone() }
     }
 
     /// The grid points, radius outermost, in the order written.
@@ -306,7 +335,7 @@ impl CampaignSpec {
             geometry: self.geometry,
             delta_max_frac: self.delta_max_frac,
             lags_per_decade: self.lags_per_decade,
-            hist_bins_per_decade: 0,
+            hist_bins_per_decade: self.hist_bins(),
         }
     }
 
@@ -358,6 +387,12 @@ impl CampaignSpec {
                      task's reports carry every tracer's state (kilobytes each) in at most {} MiB",
                     crate::MAX_BODY_BYTES >> 20
                 ),
+            ));
+        }
+        if self.hist_bins() > MAX_BINS_PER_DECADE {
+            return Err(SpecError::new(
+                "hist_bins_per_decade",
+                format!("{}: must be between 0 (no histograms) and {MAX_BINS_PER_DECADE}", self.hist_bins()),
             ));
         }
         if self.run.max_attempts == 0 {
@@ -446,7 +481,7 @@ impl CampaignSpec {
             format!(
                 "at most {} at these lags ({lags}: time = {}, lags_per_decade = {}): a task's reports carry every \
                  tracer's state, up to {:.1} kB each, and must fit in {} MiB; split the tracers over more seeds \
-                 (grid.seeds) or use fewer lags per decade",
+                 (grid.seeds) or use fewer lags_per_decade or hist_bins_per_decade",
                 size.max_tracers(),
                 self.time,
                 self.lags_per_decade,
@@ -472,6 +507,7 @@ impl CampaignSpec {
         cmp("delta_max_frac", self.delta_max_frac.to_string(), new.delta_max_frac.to_string());
         cmp("lags_per_decade", self.lags_per_decade.to_string(), new.lags_per_decade.to_string());
         cmp("equilibrate", self.equilibrate.to_string(), new.equilibrate.to_string());
+        cmp("hist_bins_per_decade", self.hist_bins().to_string(), new.hist_bins().to_string());
         cmp("grid.density", format!("{:?}", self.grid.density.values()), format!("{:?}", new.grid.density.values()));
         let radii = |s: &CampaignSpec| {
             let v: Vec<String> = s.grid.radius.values().iter().map(|r| r.to_string()).collect();
@@ -497,6 +533,7 @@ impl CampaignSpec {
             "delta_max_frac",
             "lags_per_decade",
             "equilibrate",
+            "hist_bins_per_decade",
             "run.tracers_per_task",
         ];
         for d in self.differences(new) {
@@ -700,10 +737,42 @@ checkpoint_every = "500ms"
         assert_eq!(s.run.max_attempts, 3);
         assert_eq!(s.checkpoint_every_ms(), 500);
         assert_eq!(s.points()[8].radius, Radius::Infinite);
-        // Round trip through the stored TOML.
-        let back = CampaignSpec::from_toml(&s.to_toml()).unwrap();
-        assert_eq!(back, s);
+        assert_eq!((s.hist_bins_per_decade, s.hist_bins()), (None, 8));
+        // Round trip through the stored TOML, which writes every setting out.
+        let back = CampaignSpec::from_stored_toml(&s.to_toml()).unwrap();
+        assert_eq!(back, CampaignSpec { hist_bins_per_decade: Some(8), ..s.clone() });
         assert!(s.differences(&back).is_empty());
+        assert_eq!(s.params(s.points()[0]).hist_bins_per_decade, 8);
+    }
+
+    #[test]
+    fn a_campaign_stored_before_histograms_keeps_none() {
+        // What `meander init` stored before the setting existed: no such line.
+        let old = CampaignSpec::from_stored_toml(FIG3).unwrap();
+        assert_eq!(old.hist_bins(), 0);
+        assert_eq!(old.task_spec(0, old.points()[0], 0).params.hist_bins_per_decade, 0);
+        // The spec file it was made from resumes it as it was (no difference to refuse),
+        // while one that names another value is a change of results.
+        let file = CampaignSpec::from_toml(FIG3).unwrap();
+        assert!(old.differences(&file.for_campaign(&old)).is_empty());
+        let named = CampaignSpec::from_toml(&format!("hist_bins_per_decade = 8\n{FIG3}")).unwrap();
+        let why = old.check_extension(&named.for_campaign(&old)).unwrap_err();
+        assert!(why.starts_with("hist_bins_per_decade: 0 -> 8"), "{why}");
+        // A new campaign from the file stores the default, written out.
+        assert!(file.to_toml().contains("hist_bins_per_decade = 8"));
+        let off = CampaignSpec::from_toml(&format!("hist_bins_per_decade = 0\n{FIG3}")).unwrap();
+        assert_eq!(CampaignSpec::from_stored_toml(&off.to_toml()).unwrap().hist_bins(), 0);
+    }
+
+    #[test]
+    fn histogram_bins_are_refused_outside_0_to_64() {
+        let e = err(&format!("hist_bins_per_decade = 65\n{FIG3}"));
+        assert_eq!(e.field, "hist_bins_per_decade");
+        assert!(e.reason.contains("between 0 (no histograms) and 64"), "{e}");
+        assert_eq!(e.location.map(|l| (l.line, l.column)), Some((1, 24)));
+        let e = err(&format!("hist_bins_per_decade = -1\n{FIG3}"));
+        assert_eq!(e.field, "hist_bins_per_decade");
+        CampaignSpec::from_toml(&format!("hist_bins_per_decade = 64\n{FIG3}")).unwrap();
     }
 
     #[test]

@@ -14,7 +14,7 @@
 //! - `GET /v1/status` -> the `meander.status/1` document.
 //! - `GET /v1/task-counts` -> `{queued, running, done, failed}`: that document's
 //!   `tasks` alone (what `meander slurm autoscale` reads at each look).
-//! - `GET /v1/results` -> the `meander.results/1` document (as `meander results
+//! - `GET /v1/results` -> the `meander.results/2` document (as `meander results
 //!   --format json` prints it).
 //! - `GET /v1/slurm-jobs` -> `[{job_id, kind, array_size}]`, the recorded SLURM jobs,
 //!   oldest first; `POST /v1/slurm-jobs` records one that `meander slurm` submitted
@@ -25,6 +25,7 @@
 
 use crate::{CheckpointSchema, SnapshotSchema, task_tracer_seeds};
 use serde::{Deserialize, Serialize};
+use sim_core::histogram::json_bound;
 use sim_core::math::Time;
 use sim_core::observables::Sampler;
 use sim_core::{CellCache, MsdAccumulator, ObstacleSource, Params, Radius, SimError, StateError, Tracer};
@@ -152,12 +153,35 @@ impl TaskCheckpoint {
 /// every tracer's state (its checkpoint, escaped as a JSON string) and the task's
 /// merged sums, both growing with the lags; `meander init` refuses tasks whose
 /// reports could not be sent (larger than [`MAX_BODY_BYTES`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ReportSize {
     /// Per tracer, in the checkpoint string.
     pub per_tracer: u64,
-    /// The snapshot and the rest of the body, once per report.
+    /// The snapshot and the rest of the body, once per report (but for the
+    /// snapshot's histograms, which grow with the tracers).
     pub fixed: u64,
+    histograms: Option<HistogramBound>,
+}
+
+/// What bounds the counts of a snapshot's displacement histograms: the lags, and at
+/// most how many pairs one tracer counts at each.
+#[derive(Clone, Debug, PartialEq)]
+struct HistogramBound {
+    bins_per_decade: u32,
+    taus: Vec<f64>,
+    ea_pairs: Vec<u64>,
+    ta_pairs: Vec<u64>,
+}
+
+impl HistogramBound {
+    /// Of the histograms of `tracers` tracers' pairs: EA and TA, or one tracer's when
+    /// `tracers` is 1, `(bytes, quotes)`.
+    fn of(&self, tracers: u64) -> (u64, u64) {
+        let times = |pairs: &[u64]| pairs.iter().map(|p| p.saturating_mul(tracers)).collect::<Vec<u64>>();
+        let (ea, ea_quotes) = json_bound(self.bins_per_decade, &self.taus, &times(&self.ea_pairs));
+        let (ta, ta_quotes) = json_bound(self.bins_per_decade, &self.taus, &times(&self.ta_pairs));
+        (ea + ta, ea_quotes + ta_quotes)
+    }
 }
 
 /// What a state's JSON holds besides its numbers and quotes: room for the
@@ -169,10 +193,14 @@ impl ReportSize {
     /// at its largest at its start (the lag grid, and every sampling stream queued;
     /// more lags are sampled in long streams, which hold positions, at higher
     /// density), and its numbers change length: each is counted here at its longest
-    /// (24 characters for an f64, 39 for the RNG's u128 words).
+    /// (24 characters for an f64, 39 for the RNG's u128 words). The displacement
+    /// histograms, empty at the start, are bounded by the pairs each lag counts
+    /// ([`json_bound`]): one per lag in a tracer's EA, at most what its streams take
+    /// in its TA, and the tracers' sums in the snapshot.
     pub fn of(params: &Params) -> ReportSize {
         let text = |json: Result<String, serde_json::Error>| json_text_bound(&json.expect("a state always serialises"));
-        let sampler = text(serde_json::to_string(&Sampler::new(params, Time::ZERO)));
+        let fresh = Sampler::new(params, Time::ZERO);
+        let sampler = text(serde_json::to_string(&fresh));
         // The rest of a tracer's state, from one in an empty plane (which always has
         // a start) with its own sampler taken out.
         let empty = Params { density: 0.0, geometry: sim_core::Geometry::Plane, ..*params };
@@ -183,21 +211,39 @@ impl ReportSize {
             let whole = text(serde_json::to_string(&t));
             TextBound { bytes: whole.bytes - own.bytes, quotes: whole.quotes - own.quotes }
         });
+        let histograms = (params.hist_bins_per_decade > 0).then(|| HistogramBound {
+            bins_per_decade: params.hist_bins_per_decade,
+            taus: fresh.ta.taus.clone(),
+            ea_pairs: vec![1; fresh.ta.taus.len()],
+            ta_pairs: fresh.ta_pairs_left(),
+        });
         // In the report the checkpoint is a JSON string: every quote gains a backslash.
-        let per_tracer = rest.bytes + rest.quotes + sampler.bytes + sampler.quotes + REPORT_SLACK;
+        let (counts, count_quotes) = histograms.as_ref().map_or((0, 0), |h| h.of(1));
+        let per_tracer =
+            rest.bytes + rest.quotes + sampler.bytes + sampler.quotes + counts + count_quotes + REPORT_SLACK;
         // The snapshot: the sampler's two accumulators (within its bound) and counters.
         let fixed = sampler.bytes + 2 * REPORT_SLACK;
-        ReportSize { per_tracer, fixed }
+        ReportSize { per_tracer, fixed, histograms }
     }
 
     /// The bound on a report of `tracers` tracers.
     pub fn body(&self, tracers: u32) -> u64 {
-        self.fixed + u64::from(tracers) * self.per_tracer
+        let snapshot_counts = self.histograms.as_ref().map_or(0, |h| h.of(u64::from(tracers)).0);
+        self.fixed + snapshot_counts + u64::from(tracers) * self.per_tracer
     }
 
-    /// The most tracers whose reports fit in [`MAX_BODY_BYTES`].
+    /// The most tracers whose reports fit in [`MAX_BODY_BYTES`] (the bound grows with
+    /// them: found by bisection).
     pub fn max_tracers(&self) -> u64 {
-        (MAX_BODY_BYTES as u64).saturating_sub(self.fixed) / self.per_tracer
+        let fits = |n: u64| self.body(u32::try_from(n).unwrap_or(u32::MAX)) <= MAX_BODY_BYTES as u64;
+        // Each tracer takes at least `per_tracer`: more than that many never fit.
+        let (mut lo, mut hi) = (0u64, MAX_BODY_BYTES as u64 / self.per_tracer.max(1) + 1);
+        // fits(lo), and not fits(hi).
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            if fits(mid) { lo = mid } else { hi = mid }
+        }
+        lo
     }
 }
 

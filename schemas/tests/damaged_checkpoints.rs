@@ -245,6 +245,15 @@ fn take(text: &str, task: &TaskSpec) -> Result<Outcome, String> {
         Err(_) => return Ok(Outcome::Refused),
         Ok(cp) => cp,
     };
+    // What the check promises of the histograms: at every lag, the pairs the sums count.
+    for t in &cp.tracers {
+        for acc in [&t.sampler().ea, &t.sampler().ta] {
+            let h = acc.hist.as_ref().ok_or("an accepted checkpoint lost its histograms")?;
+            if (0..acc.taus.len()).any(|k| h.total(k) != u128::from(acc.totals(k).count)) {
+                return Err("an accepted checkpoint's histogram counts other pairs than its sums".into());
+            }
+        }
+    }
     // The coordinator: the snapshot, stored as JSON, read out and merged.
     let snapshot = TaskSnapshot::of(task.task_id, &cp.tracers).map_err(|e| format!("no snapshot: {e}"))?;
     TaskSnapshot::from_json(&snapshot.to_json()).map_err(|e| format!("the snapshot does not read back: {e}"))?;
@@ -332,6 +341,8 @@ fn damaged_checkpoints_are_refused_or_resume_safely() {
         ".sampler.ea_next",
         ".sampler.origins",
         ".sampler.ta.lags",
+        ".sampler.ta.hist",
+        ".sampler.ea.hist",
         ".segment.Slide",
         ".segment.Free",
         ".time.",
@@ -396,4 +407,40 @@ fn a_changed_random_generator_state_is_accepted() {
             assert_eq!(take_guarded(text, task.clone()), Ok(Outcome::Ran), "{what}");
         }
     }
+}
+
+#[test]
+fn histograms_that_do_not_match_their_sums_or_grid_are_refused() {
+    let (task, bases) = checkpoints();
+    let base = &bases[1];
+    let refusal = |text: &str| TaskCheckpoint::from_json_for(text, &task).expect_err("must be refused").to_string();
+    // The TA histogram of tracer 0, found in the text.
+    let start = base.find("\"hist\":{\"bins_per_decade\":8,\"lags\":[").expect("a histogram");
+    let rows_at = start + base[start..].find("\"lags\":[").unwrap() + "\"lags\":[".len();
+    // A count raised by one: no longer the lag's pair count.
+    let first_pair = rows_at + base[rows_at..].find("[[").unwrap() + 2;
+    let comma = first_pair + base[first_pair..].find(',').unwrap();
+    let bracket = comma + base[comma..].find(']').unwrap();
+    let count: u64 = base[comma + 1..bracket].parse().unwrap();
+    let mut raised = base.clone();
+    raised.replace_range(comma + 1..bracket, &(count + 1).to_string());
+    let why = refusal(&raised);
+    assert!(why.contains("hist") && why.contains("pairs at lag"), "{why}");
+    // Another bin count per decade than the task's, and no histogram at all.
+    let why = refusal(&base.replacen("\"bins_per_decade\":8", "\"bins_per_decade\":9", 1));
+    assert!(why.contains("is not a histogram over the bins and lags"), "{why}");
+    let end = start + base[start..].find("]}").unwrap() + 2;
+    let mut dropped = base.clone();
+    dropped.replace_range(start - 1..end, "");
+    let why = refusal(&dropped);
+    assert!(why.contains("is not a histogram over the bins and lags"), "{why}");
+    // One lag fewer than the grid (its first row removed).
+    let row_end = rows_at + base[rows_at..].find("],").unwrap() + 2;
+    let mut short = base.clone();
+    short.replace_range(rows_at..row_end, "");
+    assert!(refusal(&short).contains("is not a histogram over the bins and lags"));
+    // Not a sparse row: a bin past the last, or listed twice.
+    let mut beyond = base.clone();
+    beyond.replace_range(first_pair..comma, "90");
+    assert!(refusal(&beyond).contains("beyond the last bin"));
 }

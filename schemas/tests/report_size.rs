@@ -1,9 +1,11 @@
 //! The bound on a report's size (`ReportSize`, what `meander init` checks
 //! `tracers_per_task` against) holds for real reports, as the worker writes them, at
 //! every point of a run and over lag grids, rules, densities and radii; and it is
-//! within 2x of the largest report seen (numbers that stay short, such as zero sums,
-//! are counted at their longest), so `init` never refuses a task whose reports take
-//! less than half of what the coordinator reads.
+//! within 2.25x of the largest report seen (numbers that stay short, such as zero
+//! sums, are counted at their longest, and a lag's displacement histogram may fill
+//! every bin up to its lag, where an orbiting tracer fills one: 1.6-1.8x without
+//! histograms, 1.75-2.1x with them), so `init` never refuses a task whose reports
+//! take less than 44 % of what the coordinator reads.
 
 use schemas::{CampaignSpec, MAX_BODY_BYTES, ReportRequest, ReportSize, TaskCheckpoint, TaskSnapshot};
 use sim_core::seeds::SplitMix64;
@@ -66,7 +68,7 @@ fn reports_stay_within_their_bound() {
         }
         let ratio = bound.body(task.tracers) as f64 / largest as f64;
         println!("{rule} T={time} lags={lags} n={density} R={radius}: largest report {largest} B, bound {ratio:.2}x");
-        assert!(ratio < 2.0, "{rule} T={time} lags={lags}: bound {ratio:.2}x the largest report");
+        assert!(ratio < 2.25, "{rule} T={time} lags={lags}: bound {ratio:.2}x the largest report");
     }
 }
 

@@ -532,7 +532,7 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let (code, out, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
     assert_eq!(code, 0, "{err}");
     let res: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert_eq!(res["schema"], "meander.results/1");
+    assert_eq!(res["schema"], "meander.results/2");
     let p = &res["points"][0];
     assert_eq!((p["density"].as_f64(), p["radius"].as_f64()), (Some(0.1), Some(1.0)));
     assert_eq!(p["tasks_done"], 1);
@@ -546,6 +546,40 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, 0);
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
+    // Its displacement histograms, every bin written out, add up to the rows' counts;
+    // hist-csv has the same counts, one row per bin.
+    let (ea, ta) = (fin.snapshot.ea.hist.as_ref(), fin.snapshot.ta.hist.as_ref());
+    let want = schemas::HistDoc::new(&fin.snapshot.ta.taus, ea, ta).expect("histograms are kept by default");
+    assert_eq!(p["hist"], serde_json::to_value(&want).unwrap());
+    assert_eq!(want.r_edges.len(), 89);
+    for kind in ["ea", "ta"] {
+        for (h, row) in p["hist"][kind].as_array().unwrap().iter().zip(p[kind].as_array().unwrap()) {
+            assert_eq!(h["t"], row["t"]);
+            let counts: Vec<u64> = h["counts"].as_array().unwrap().iter().map(|c| c.as_u64().unwrap()).collect();
+            assert_eq!(counts.len(), 90);
+            assert_eq!(counts.iter().sum::<u64>(), row["count"].as_u64().unwrap(), "{kind} at t = {}", row["t"]);
+        }
+    }
+    let (code, table, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "hist-csv"]);
+    assert_eq!(code, 0, "{err}");
+    let mut lines = table.lines();
+    assert_eq!(lines.next(), Some("density,radius,kind,t,bin,r_lo,r_hi,count,fraction,probability_density"));
+    let first: Vec<Vec<&str>> =
+        lines.map(|l| l.split(',').collect::<Vec<_>>()).filter(|f| f[0] == "0.1" && f[1] == "1").collect();
+    assert_eq!(first.len(), 2 * want.ta.len() * 90);
+    let ta_row = &first[want.ea.len() * 90 + 90 * 10..][..90];
+    for (bin, f) in ta_row.iter().enumerate() {
+        assert_eq!((f[2], f[4].parse::<usize>().unwrap()), ("ta", bin));
+        assert_eq!(f[7].parse::<u64>().unwrap(), want.ta[10].counts[bin]);
+        if bin == 89 {
+            assert!(f[6].is_empty() && f[9].is_empty(), "the last bin has no upper edge: {f:?}");
+        } else if f[7] != "0" {
+            let (lo, hi, density): (f64, f64, f64) =
+                (f[5].parse().unwrap(), f[6].parse().unwrap(), f[9].parse().unwrap());
+            let fraction: f64 = f[8].parse().unwrap();
+            assert!((density * (hi - lo) / fraction - 1.0).abs() < 1e-12, "{f:?}");
+        }
+    }
 }
 
 /// A loopback port bound and never listened on (connections to it are refused, and no
@@ -1355,7 +1389,7 @@ fn a_campaign_made_before_histograms_opens_resumes_and_reports_as_it_was() {
     assert!(status_json(&camp)["tasks"]["queued"].as_u64().unwrap() > 0);
     run(&camp);
     let resumed = results(&camp);
-    assert!(!resumed.contains("\"hist\""), "{resumed:.300}");
+    assert!(resumed.contains("\"schema\":\"meander.results/2\"") && !resumed.contains("\"hist\""), "{resumed:.300}");
     assert_eq!(status_json(&camp)["tasks"]["done"], 8);
 
     // Uninterrupted, the same results bit for bit.

@@ -33,7 +33,7 @@ fn json_output_has_the_contract_keys() {
     let (code, out, err) = meander(BASE);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
-    assert_eq!(v["schema"], "meander.simulate/1");
+    assert_eq!(v["schema"], "meander.simulate/2");
     for key in ["rule", "density", "radius", "time", "tracers", "seed", "box", "delta_max_frac"] {
         assert!(!v["params"][key].is_null(), "params.{key} missing");
     }
@@ -72,6 +72,37 @@ fn json_output_has_the_contract_keys() {
     let v: serde_json::Value = serde_json::from_str(&inf).expect("json");
     assert_eq!(v["params"]["radius"], "inf");
     assert_eq!(v["params"]["box"], 50.0);
+}
+
+#[test]
+fn json_output_has_the_displacement_histograms_unless_turned_off() {
+    let (code, out, err) = meander(BASE);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    assert_eq!(v["params"]["hist_bins_per_decade"], 8);
+    let edges = v["hist"]["r_edges"].as_array().expect("r_edges");
+    assert_eq!(edges.len(), 89);
+    assert_eq!((edges[0].as_f64(), edges[88].as_f64()), (Some(1e-3), Some(1e8)));
+    for series in ["ea", "ta"] {
+        let rows = v["hist"][series].as_array().expect("hist rows");
+        assert_eq!(rows.len(), 54);
+        for (h, row) in rows.iter().zip(v[series].as_array().unwrap()) {
+            assert_eq!(h["t"], row["t"]);
+            let counts = h["counts"].as_array().unwrap();
+            assert_eq!(counts.len(), 90, "K edges, K + 1 counts");
+            assert_eq!(counts.iter().map(|c| c.as_u64().unwrap()).sum::<u64>(), row["count"].as_u64().unwrap());
+        }
+    }
+    // Off: no `hist` at all, the same schema, and the MSD rows bit for bit.
+    let mut args = BASE.to_vec();
+    args.extend(["--hist-bins-per-decade", "0"]);
+    let (code, off, err) = meander(&args);
+    assert_eq!(code, 0, "{err}");
+    let w: serde_json::Value = serde_json::from_str(&off).expect("one JSON object");
+    assert!(w.get("hist").is_none());
+    assert_eq!(w["schema"], "meander.simulate/2");
+    assert_eq!(w["params"]["hist_bins_per_decade"], 0);
+    assert_eq!((&w["ea"], &w["ta"]), (&v["ea"], &v["ta"]));
 }
 
 #[test]
@@ -206,6 +237,8 @@ fn impossible_input_is_refused_in_one_line() {
         ("--equilibrate", "1e300", "equilibrate"),
         ("--threads", "100000", "threads"),
         ("--tracers", "4294967296", "tracers"),
+        ("--hist-bins-per-decade", "65", "invalid hist-bins-per-decade = 65: must be between 0 (no histograms) and 64"),
+        ("--hist-bins-per-decade", "-1", "hist-bins-per-decade"),
     ];
     for (flag, value, name) in cases {
         let mut args: Vec<&str> = BASE.to_vec();

@@ -89,7 +89,7 @@ fn the_exit_status_tells_a_refusal_from_a_failure() {
         (vec!["serve".into(), "--dir".into(), d.into(), "--lease-timeout".into(), "10ms".into()], "--lease-timeout"),
         (
             vec!["report".into(), "--results".into(), write(&dir.join("r.json"), "{}"), "--out".into(), d.into()],
-            "not a meander.results/1 document",
+            "not a meander.results/2 document",
         ),
     ];
     for (args, said) in &refusals {

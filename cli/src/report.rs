@@ -15,7 +15,7 @@ pub struct ReportArgs {
     /// read-only (also beside a running coordinator: run it on that host).
     #[arg(long, conflicts_with = "results", required_unless_present = "results")]
     pub dir: Option<PathBuf>,
-    /// A `meander.results/1` JSON file instead of a campaign folder.
+    /// A `meander.results/2` (or `/1`) JSON file instead of a campaign folder.
     #[arg(long)]
     pub results: Option<PathBuf>,
     /// Optional `meander.task-curves/1` JSON: per-task TA curves and per-point

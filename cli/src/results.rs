@@ -1,17 +1,26 @@
 //! `meander results`: a campaign's merged MSD per grid point as CSV or JSON
-//! ([`schemas::ResultsDoc`]), or each task's TA MSD for `meander report --tasks`.
+//! ([`schemas::ResultsDoc`]), its displacement histograms as CSV, or each task's TA
+//! MSD for `meander report --tasks`.
 
 use crate::output::outln;
 use anyhow::{Result, bail};
 use coordinator::access::CampaignAccess;
+use host::refuse;
+use schemas::{HistDoc, ResultsDoc};
+use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultsFormat {
     /// Merged EA and TA MSD per grid point, one row per lag.
     Csv,
-    /// The `meander.results/1` document.
+    /// The `meander.results/2` document.
     Json,
+    /// The displacement histograms, one row per grid point, kind (ea, ta), lag and
+    /// bin: the bin's edges in |dr| (r_lo, r_hi; r_hi empty for the last bin, which
+    /// has no upper edge), its count, the count's fraction of the lag's pairs, and
+    /// the probability density per unit |dr| (count / (pairs x (r_hi - r_lo))).
+    HistCsv,
     /// Each task's TA MSD and each point's never-collided fraction, as the
     /// `meander.task-curves/1` document `meander report --tasks` reads.
     TaskCurves,
@@ -36,6 +45,16 @@ pub fn run(a: ResultsArgs) -> Result<()> {
         ResultsFormat::Json => {
             let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
             outln!("{}", serde_json::to_string(&doc)?);
+            doc.points.len()
+        }
+        ResultsFormat::HistCsv => {
+            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
+            if !write_hist_csv(&doc, std::io::BufWriter::new(crate::output::Stdout))? && !doc.points.is_empty() {
+                refuse!(
+                    "no grid point has displacement histograms: the campaign keeps none (hist_bins_per_decade = 0) \
+                     or has no results yet"
+                );
+            }
             doc.points.len()
         }
         ResultsFormat::Csv => {
@@ -67,4 +86,41 @@ pub fn run(a: ResultsArgs) -> Result<()> {
         bail!("the campaign has no grid points");
     }
     Ok(())
+}
+
+/// Writes the `hist-csv` rows of every point with histograms, row by row (a large
+/// campaign's table is far larger than its document); false when none has any.
+fn write_hist_csv(doc: &ResultsDoc, mut out: impl Write) -> Result<bool> {
+    let mut any = false;
+    for p in &doc.points {
+        let Some(HistDoc { r_edges, ea, ta }) = &p.hist else { continue };
+        if !any {
+            writeln!(out, "density,radius,kind,t,bin,r_lo,r_hi,count,fraction,probability_density")?;
+            any = true;
+        }
+        for (kind, rows) in [("ea", ea), ("ta", ta)] {
+            for row in rows {
+                let total: u64 = row.counts.iter().sum();
+                for (bin, &count) in row.counts.iter().enumerate() {
+                    let lo = if bin == 0 { 0.0 } else { r_edges[bin - 1] };
+                    let hi = r_edges.get(bin).copied();
+                    let share = |width: f64| {
+                        if total == 0 { String::new() } else { (count as f64 / (total as f64 * width)).to_string() }
+                    };
+                    writeln!(
+                        out,
+                        "{},{},{kind},{},{bin},{lo},{},{count},{},{}",
+                        p.density,
+                        p.radius,
+                        row.t,
+                        hi.map_or(String::new(), |h| h.to_string()),
+                        share(1.0),
+                        hi.map_or(String::new(), |h| share(h - lo)),
+                    )?;
+                }
+            }
+        }
+    }
+    out.flush()?;
+    Ok(any)
 }

@@ -5,6 +5,8 @@ use crate::output::outln;
 use anyhow::{Context, Result};
 use clap::Args;
 use host::{refuse, refused};
+use schemas::HistDoc;
+use schemas::simulate::SimulateDoc;
 use serde::Serialize;
 use sim_core::ensemble::TracersSummary;
 use sim_core::params::DEFAULT_DELTA_MAX_FRAC;
@@ -43,6 +45,9 @@ pub struct SimulateArgs {
     /// MSD lags per decade.
     #[arg(long, default_value_t = 10)]
     pub lags_per_decade: u32,
+    /// Bins per decade of |dr| of the displacement histograms (0 to 64; 0: none).
+    #[arg(long, default_value_t = sim_core::histogram::DEFAULT_BINS_PER_DECADE)]
+    pub hist_bins_per_decade: u32,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -75,7 +80,7 @@ impl SimulateArgs {
             geometry: self.geometry,
             delta_max_frac: self.delta_max_frac,
             lags_per_decade: self.lags_per_decade,
-            hist_bins_per_decade: 0,
+            hist_bins_per_decade: self.hist_bins_per_decade,
         }
     }
 }
@@ -93,6 +98,7 @@ struct JsonParams {
     delta_max_frac: f64,
     lags_per_decade: u32,
     equilibrate: f64,
+    hist_bins_per_decade: u32,
 }
 
 #[derive(Serialize)]
@@ -101,6 +107,8 @@ struct JsonOutput<'a> {
     params: JsonParams,
     ea: &'a [MsdRow],
     ta: &'a [MsdRow],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    hist: Option<HistDoc>,
     tracers_summary: TracersSummary,
     events: u64,
     wall_seconds: f64,
@@ -174,7 +182,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     let result = pool.install(|| sim_core::simulate(&params, args.tracers, args.seed)).map_err(refused)?;
     let wall = started.elapsed().as_secs_f64();
     let out = JsonOutput {
-        schema: "meander.simulate/1",
+        schema: SimulateDoc::SCHEMA,
         params: JsonParams {
             rule: params.rule.name(),
             density: params.density,
@@ -186,9 +194,14 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             delta_max_frac: params.delta_max_frac,
             lags_per_decade: params.lags_per_decade,
             equilibrate: params.equilibrate,
+            hist_bins_per_decade: params.hist_bins_per_decade,
         },
         ea: &result.ea,
         ta: &result.ta,
+        hist: result
+            .tracers
+            .first()
+            .and_then(|r| HistDoc::new(&r.ea.taus, result.ea_hist.as_ref(), result.ta_hist.as_ref())),
         tracers_summary: result.summary,
         events: result.events,
         wall_seconds: wall,

@@ -9,7 +9,8 @@
 
 use anyhow::{Context, Result};
 use schemas::{
-    GridPoint, PointExtra, PointStatus, ResultPoint, ResultsDoc, StatusDoc, TaskCounts, TaskCurve, TaskSnapshot,
+    GridPoint, HistDoc, PointExtra, PointStatus, ResultPoint, ResultsDoc, StatusDoc, TaskCounts, TaskCurve,
+    TaskSnapshot,
 };
 use sim_core::MsdAccumulator;
 use sim_core::observables::{ensemble_rows, standard_error};
@@ -99,7 +100,8 @@ fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
 }
 
 /// The merged results: per grid point, the EA and TA MSD over its tasks' latest
-/// snapshots (finished or not), with the standard error across tasks.
+/// snapshots (finished or not), with the standard error across tasks, and their
+/// displacement histograms summed.
 pub fn results_doc(campaign: String, points: &[GridPoint], rows: Vec<TaskRow>) -> Result<ResultsDoc> {
     let mut done = vec![0u64; points.len()];
     for r in rows.iter().filter(|r| r.state == "done") {
@@ -115,16 +117,19 @@ pub fn results_doc(campaign: String, points: &[GridPoint], rows: Vec<TaskRow>) -
             let s = &snaps[i];
             let ea: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ea).collect();
             let ta: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ta).collect();
-            ResultPoint {
+            let hist = HistDoc::summed(&ea, &ta)
+                .with_context(|| format!("grid point {}: its tasks' stored snapshots do not merge", points[i]))?;
+            Ok(ResultPoint {
                 density: points[i].density,
                 radius: points[i].radius,
                 tasks_done: done[i],
                 tracers: s.iter().map(|x| x.counters.tracers as u64).sum(),
                 ea: ensemble_rows(&ea),
                 ta: ensemble_rows(&ta),
-            }
+                hist,
+            })
         })
-        .collect();
+        .collect::<Result<_>>()?;
     Ok(ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign, points })
 }
 

@@ -61,12 +61,12 @@ pub fn same_point(d1: f64, r1: Radius, d2: f64, r2: Radius) -> bool {
         }
 }
 
-/// Parses and checks a `meander.results/1` document.
+/// Parses and checks a `meander.results/2` (or `/1`) document.
 pub fn parse_results(text: &str) -> Result<ResultsDoc> {
     let doc: ResultsDoc =
-        serde_json::from_str(text).map_err(|e| refused(format!("not a meander.results/1 document: {e}")))?;
-    if doc.schema != ResultsDoc::SCHEMA {
-        refuse!("schema is {:?}, expected {:?}", doc.schema, ResultsDoc::SCHEMA);
+        serde_json::from_str(text).map_err(|e| refused(format!("not a meander.results/2 document: {e}")))?;
+    if !ResultsDoc::READABLE.contains(&doc.schema.as_str()) {
+        refuse!("schema is {:?}, expected {:?} or {:?}", doc.schema, ResultsDoc::READABLE[1], ResultsDoc::READABLE[0]);
     }
     for p in &doc.points {
         if !(p.density.is_finite() && p.density >= 0.0) {

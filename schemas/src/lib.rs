@@ -32,7 +32,7 @@ pub mod spec;
 pub mod status;
 pub mod wire;
 
-pub use results::{PointExtra, ResultPoint, ResultsDoc, TaskCurve, TaskCurvesDoc};
+pub use results::{HistDoc, HistRow, PointExtra, ResultPoint, ResultsDoc, TaskCurve, TaskCurvesDoc};
 pub use slurm_jobs::{RecordedJob, SlurmJobRecord, SlurmJobStatus};
 pub use status::{PointStatus, StatusDoc, TaskCounts};
 

@@ -1,5 +1,6 @@
-//! What `meander simulate --format json` prints (`meander.simulate/1`, DESIGN.md).
+//! What `meander simulate --format json` prints (`meander.simulate/2`, DESIGN.md).
 
+use crate::results::HistDoc;
 use serde::{Deserialize, Serialize};
 use sim_core::ensemble::TracersSummary;
 use sim_core::{Geometry, MsdRow, Radius};
@@ -18,6 +19,9 @@ pub struct SimulateParams {
     pub delta_max_frac: f64,
     pub lags_per_decade: u32,
     pub equilibrate: f64,
+    /// Absent in `/1` documents (before histograms).
+    #[serde(default)]
+    pub hist_bins_per_decade: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -28,6 +32,9 @@ pub struct SimulateDoc {
     pub ea: Vec<MsdRow>,
     /// Time average over origins along each trajectory.
     pub ta: Vec<MsdRow>,
+    /// The tracers' displacement histograms (absent with `hist_bins_per_decade = 0`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hist: Option<HistDoc>,
     pub tracers_summary: TracersSummary,
     pub events: u64,
     pub wall_seconds: f64,
@@ -35,5 +42,6 @@ pub struct SimulateDoc {
 }
 
 impl SimulateDoc {
-    pub const SCHEMA: &'static str = "meander.simulate/1";
+    /// `/1` with `params.hist_bins_per_decade` and `hist` (old keys unchanged).
+    pub const SCHEMA: &'static str = "meander.simulate/2";
 }

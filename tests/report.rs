@@ -39,8 +39,9 @@ fn params(density: f64, radius: f64, time: f64) -> Params {
 
 const DENSITIES: [f64; 3] = [0.05, 0.2, 0.3];
 
-/// A `meander.results/1` document and a `meander.task-curves/1` document from real
-/// runs: per (n*, R), 3 tasks of 2 tracers each, merged into the point.
+/// A `meander.results/1` document (as written before displacement histograms) and a
+/// `meander.task-curves/1` document from real runs: per (n*, R), 3 tasks of 2
+/// tracers each, merged into the point.
 fn synthetic_campaign(radii: &[f64]) -> (Value, Value) {
     let mut points = Vec::new();
     let mut tasks = Vec::new();
@@ -279,6 +280,8 @@ fn report_renders_every_figure_from_a_small_campaign() {
     ] {
         assert!(ids.contains(&want), "figure {want} missing from {ids:?}");
     }
+    // Results without histograms (meander.results/1) get no van Hove figures.
+    assert!(!ids.iter().any(|id| id.starts_with("van_hove")), "{ids:?}");
     for f in figures {
         let id = f["id"].as_str().unwrap();
         if f["files"].is_null() {
@@ -530,8 +533,33 @@ fn a_report_from_exported_files_draws_what_the_campaign_folder_draws() {
         meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&from_files),
     );
     let read = |out: &Path, name: &str| std::fs::read_to_string(out.join(name)).unwrap();
-    for figure in ["fig6b_msd_mobile_R1.svg", "fig6b_gamma_inf_R1.svg"] {
+    for figure in [
+        "fig6b_msd_mobile_R1.svg",
+        "fig6b_gamma_inf_R1.svg",
+        "van_hove_nm_R1.svg",
+        "van_hove_nc_R1.svg",
+        "van_hove_mobile_R1.svg",
+    ] {
         assert_eq!(read(&from_dir, figure), read(&from_files, figure), "{figure}");
+    }
+    // The displacement histograms' figures: four lags a decade apart at the points
+    // nearest n*_m(1) = 0.0898 (here 0.2) and n*_c (0.3), the mobile fraction of both.
+    let summary: Value = serde_json::from_str(&read(&from_dir, "summary.json")).unwrap();
+    let figure = |id: &str| summary["figures"].as_array().unwrap().iter().find(|f| f["id"] == id).cloned();
+    for (id, curves, near) in
+        [("van_hove_nm_R1", 4, "n* = 0.2,"), ("van_hove_nc_R1", 4, "n* = 0.3,"), ("van_hove_mobile_R1", 2, "")]
+    {
+        let f = figure(id).unwrap_or_else(|| panic!("no figure {id}"));
+        assert!(f["skipped"].is_null(), "{id} skipped: {}", f["skipped"]);
+        assert_eq!(f["curves"], curves, "{id}");
+        assert_eq!(svg_curves(&from_dir.join(format!("{id}.svg"))), curves, "{id}");
+        assert!(f["caption"].as_str().unwrap().contains(near), "{id}: {}", f["caption"]);
+        assert_png(&from_dir.join(format!("{id}.png")));
+    }
+    if let Some(dom) = chromium_dom(&from_dir.join("index.html")) {
+        for id in ["van_hove_nm_R1", "van_hove_nc_R1", "van_hove_mobile_R1"] {
+            assert!(dom.contains(&format!("id=\"{id}\"")), "DOM lacks figure {id}");
+        }
     }
     // Each row but its last column: whether the point is complete, which only the
     // folder knows (empty from files).

@@ -55,7 +55,7 @@ fn split_partial(
 /// Draws `plot`, or records why it was skipped: "no results yet" when none of the
 /// points `pts` (those of one radius; none for a figure across radii) has any, else
 /// `empty_reason`.
-fn draw_or_skip(
+pub(crate) fn draw_or_skip(
     dir: &Path,
     id: String,
     paper: &str,

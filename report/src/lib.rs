@@ -3,8 +3,9 @@
 //! From a campaign's merged results (and, when available, per-task curves) to the
 //! numbers and figures of the paper: the analysis of each grid point ([`analyse`],
 //! over the `analysis` crate), the figures ([`figures`], drawn with [`plot`]), the
-//! tables ([`csv`]) and a self-contained `index.html`; and the drawing of one
-//! swimmer's path ([`trajectory`]).
+//! tables ([`csv`]) and a self-contained `index.html`; the displacement
+//! histograms' figures ([`van_hove`]); and the drawing of one swimmer's path
+//! ([`trajectory`]).
 //!
 //! It may not reach a campaign itself (the CLI hands it a [`ReportInput`]) or
 //! compute fits of its own (the `analysis` crate does).
@@ -24,6 +25,7 @@ mod html;
 pub mod input;
 pub mod plot;
 pub mod trajectory;
+pub mod van_hove;
 
 use anyhow::{Context, Result};
 use schemas::report::{Constants, Exponents, Figure, PointReport, Progress, ReportSummary};
@@ -44,7 +46,8 @@ pub struct ReportOutput {
 pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<ReportOutput> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let points = analyse::analyse(input);
-    let figures = figures::all_figures(out, &points, ex)?;
+    let mut figures = figures::all_figures(out, &points, ex)?;
+    figures.extend(van_hove::figures(out, input, &points)?);
     let progress = Progress::of(&points);
     let summary = ReportSummary {
         schema: ReportSummary::SCHEMA.into(),

@@ -13,7 +13,7 @@
 //! every feature the build enables. So this reads CPUID (and XGETBV, for the
 //! operating system's support of the AVX registers) itself, and is written so that
 //! it compiles to plain scalar code, which any x86-64 runs (checked under QEMU with
-//! older CPU models: `coordinator/tests/cpu_check.rs`). It knows the features of the
+//! older CPU models: `tests/cpu_check.rs`). It knows the features of the
 //! x86-64 levels v1 to v4, so it covers builds for any of them; a build for a
 //! particular CPU (`-C target-cpu=native`) may use more than it checks.
 

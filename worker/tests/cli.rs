@@ -78,7 +78,8 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
         let lines: Vec<&str> = err.lines().collect();
         assert_eq!(lines.len(), 1, "--server {url}: one line expected:\n{err}");
         assert!(
-            lines[0].contains(&format!("error: --server {url}: "))
+            lines[0].contains(" ERROR worker[")
+                && lines[0].contains(&format!(": --server {url}: "))
                 && lines[0].contains("expected e.g. http://host:port"),
             "--server {url}: {err}"
         );
@@ -98,7 +99,7 @@ fn a_negative_value_is_refused_by_its_flag() {
         (&["--threads", "-1"][..], "invalid value '-1' for '--threads <THREADS>'"),
         (&["--walltime-margin", "-5s"], "invalid value '-5s' for '--walltime-margin <WALLTIME_MARGIN>'"),
         (&["--unreachable-timeout", "-.5"], "invalid value '-.5' for '--unreachable-timeout <UNREACHABLE_TIMEOUT>'"),
-        (&["--max-idle", "-3s"], "--max-idle: \"-3s\" is not a non-negative duration"),
+        (&["--max-idle", "-3s"], "--max-idle: \"-3s\" is not a duration"),
         (&["--walltime-margin", "--threads", "2"], "a value is required for '--walltime-margin"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_meander-worker"))
@@ -132,10 +133,12 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
     assert_eq!(code, Some(2), "still running or wrong exit after {elapsed:?}; stderr:\n{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.contains(&format!(
-            "error: --server-file {} holds \"ftp://127.0.0.1:1\": not an http:// URL",
-            bad.display()
-        )) && err.contains("expected e.g. http://host:port"),
+        err.contains(" ERROR worker[")
+            && err.contains(&format!(
+                ": --server-file {} holds \"ftp://127.0.0.1:1\": not an http:// URL",
+                bad.display()
+            ))
+            && err.contains("expected e.g. http://host:port"),
         "{err}"
     );
 

@@ -421,18 +421,100 @@ pub async fn load_core(conn: &mut SqliteConnection, max_attempts: u32, lease_tim
     let mut core = Core::new(entries, max_attempts, lease_timeout_ms);
     // Every row, however old: those past the memory are forgotten (and deleted) at
     // the first expiry tick, by the rule that forgets them in a running coordinator.
-    let ended = sqlx::query_as::<_, (i64, String, i64, Option<f64>, i64)>(
-        "SELECT task_id, lease_id, seq, completed_at, ended_ms FROM ended_leases ORDER BY task_id",
-    )
-    .fetch_all(&mut *conn)
-    .await?;
-    for (id, lease_id, seq, completed_at, ended_ms) in ended {
-        let e = Ended { lease_id, seq: seq as u64, completed_at, at_ms: ended_ms as u64 };
-        if !core.remember(id as u64, e) {
+    for (id, e) in ended_leases(conn).await? {
+        if !core.remember(id, e) {
             bail!("campaign.db is inconsistent: an ended lease of task {id}, which does not exist");
         }
     }
     Ok(core)
+}
+
+/// Every persisted ended lease, by task id.
+pub async fn ended_leases(conn: &mut SqliteConnection) -> Result<Vec<(u64, Ended)>> {
+    let rows = sqlx::query_as::<_, (i64, String, i64, Option<f64>, i64)>(
+        "SELECT task_id, lease_id, seq, completed_at, ended_ms FROM ended_leases ORDER BY task_id",
+    )
+    .fetch_all(&mut *conn)
+    .await?;
+    Ok(rows
+        .into_iter()
+        .map(|(id, lease_id, seq, completed_at, ended_ms)| {
+            (id as u64, Ended { lease_id, seq: seq as u64, completed_at, at_ms: ended_ms as u64 })
+        })
+        .collect())
+}
+
+/// A task's row as stored: every column but its key. Read whole only to look at
+/// what the writer wrote (its tests compare it across stores); serving never does.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoredTask {
+    pub point_id: u32,
+    pub seed_index: u32,
+    /// `queued`, `running`, `done` or `failed`.
+    pub state: String,
+    pub attempts: u32,
+    pub lease_id: Option<String>,
+    pub worker: Option<String>,
+    pub lease_expires_ms: Option<u64>,
+    pub seq: Option<u64>,
+    pub reason: Option<String>,
+    pub simulated_time: f64,
+    pub events: u64,
+    pub d_estimate: Option<f64>,
+    pub snapshot: Option<String>,
+    pub checkpoint: Option<String>,
+    pub updated_ms: Option<u64>,
+}
+
+/// Task `task_id`'s whole row, if there is one.
+pub async fn stored_task(conn: &mut SqliteConnection, task_id: u64) -> Result<Option<StoredTask>> {
+    let row = sqlx::query(
+        "SELECT point_id, seed_index, state, attempts, lease_id, worker, lease_expires_ms, seq, reason,
+           simulated_time, events, d_estimate, snapshot, checkpoint, updated_ms
+         FROM tasks WHERE task_id = ?",
+    )
+    .bind(task_id as i64)
+    .fetch_optional(&mut *conn)
+    .await?;
+    let Some(r) = row else { return Ok(None) };
+    let ms = |v: Option<i64>| v.map(|v| v as u64);
+    Ok(Some(StoredTask {
+        point_id: r.try_get::<i64, _>(0)? as u32,
+        seed_index: r.try_get::<i64, _>(1)? as u32,
+        state: r.try_get(2)?,
+        attempts: r.try_get::<i64, _>(3)? as u32,
+        lease_id: r.try_get(4)?,
+        worker: r.try_get(5)?,
+        lease_expires_ms: ms(r.try_get(6)?),
+        seq: ms(r.try_get(7)?),
+        reason: r.try_get(8)?,
+        simulated_time: r.try_get(9)?,
+        events: r.try_get::<i64, _>(10)? as u64,
+        d_estimate: r.try_get(11)?,
+        snapshot: r.try_get(12)?,
+        checkpoint: r.try_get(13)?,
+        updated_ms: ms(r.try_get(14)?),
+    }))
+}
+
+/// For tests of a full disk: `frozen`, the database may not grow past the pages it
+/// has now (a write that needs a new page fails with SQLITE_FULL, as on a full
+/// disk); otherwise up to SQLite's limit. For this connection only.
+#[cfg(test)]
+pub(crate) async fn freeze_size(conn: &mut SqliteConnection, frozen: bool) -> Result<()> {
+    let pages: i64 = if frozen {
+        sqlx::query_scalar("PRAGMA page_count").fetch_one(&mut *conn).await?
+    } else {
+        // SQLite lowers it to the largest it allows.
+        i64::from(u32::MAX)
+    };
+    let set: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(format!("PRAGMA max_page_count = {pages}")))
+        .fetch_one(&mut *conn)
+        .await?;
+    if frozen && set != pages {
+        bail!("max_page_count is {set}, not the {pages} pages asked for");
+    }
+    Ok(())
 }
 
 /// Persists a task's ended lease (its completion or release), in the caller's

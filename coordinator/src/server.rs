@@ -669,7 +669,8 @@ async fn serve(a: ServeConfig) -> Result<()> {
     // coordinator goes away, so an absence longer than the rest of the timeout could
     // expire its lease; the expiry tick makes gaps of ~1 s normal.
     let allowed_gap_ms = lease_timeout_ms.saturating_sub(heartbeat_ms).clamp(1_500, 5_000);
-    let writer = writer::spawn(core, conn, queue, allowed_gap_ms).context("cannot start the writer thread")?;
+    let store = writer::SqliteStore::new(conn);
+    let writer = writer::spawn(core, store, queue, allowed_gap_ms).context("cannot start the writer thread")?;
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
         reader: Mutex::new(queue::open_ro(&db_path).await?),

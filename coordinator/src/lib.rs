@@ -4,9 +4,10 @@
 //! ([`folder`]), making and extending a campaign ([`campaign`]), the SQLite queue
 //! where all SQL lives ([`queue`]), the pure lease core ([`lease_core`]), the single
 //! writer that decides requests against the core and persists them through a
-//! [`writer::Store`] ([`writer`]), the HTTP API ([`server`], with its fast report
-//! reader [`report_body`]), the merge of task snapshots into documents ([`merge`]),
-//! and how a command reaches a campaign, through its coordinator or its database
+//! [`writer::Store`], SQLite when serving and an in-memory fake in tests
+//! ([`writer`]), the HTTP API ([`server`], with its fast report reader
+//! [`report_body`]), the merge of task snapshots into documents ([`merge`]), and
+//! how a command reaches a campaign, through its coordinator or its database
 //! ([`access`], [`client`]).
 //!
 //! It may not parse command lines or print for users: the `meander` binary (the

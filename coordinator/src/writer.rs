@@ -19,12 +19,15 @@
 //! than each waiting for a lock. A lone request is a batch of one: nothing waits
 //! for a batch to fill.
 //!
-//! The store is [`SqliteStore`] when serving.
+//! The store is [`SqliteStore`] when serving; [`MemoryStore`] is a fake with the
+//! same transaction semantics, on which (and on SQLite) the writer's tests run.
 
+pub mod memory_store;
 pub mod store;
 #[cfg(test)]
 mod tests;
 
+pub use memory_store::MemoryStore;
 pub use store::{SqliteStore, Store, WriteBatch};
 
 use crate::lease_core::{Core, Ms, Refusal, Tentative, Watchdog};

@@ -3,8 +3,8 @@
 //! uncommitted discards it), the write that persists each kind of decision of the
 //! lease core, the core as stored (for a start or a restart) and, for tests, a
 //! look at what was written. [`SqliteStore`] is the real one, over the campaign
-//! database (its SQL stays in [`crate::queue`]). It decides nothing: what to
-//! write is the writer's and the core's.
+//! database (its SQL stays in [`crate::queue`]); `memory_store` holds a fake for
+//! tests. It decides nothing: what to write is the writer's and the core's.
 //!
 //! The futures are `Send`, so that a store can serve a writer on any runtime.
 

@@ -1,5 +1,6 @@
-//! The writer's decisions, written once over any [`Store`] and run on SQLite
-//! (`on_sqlite::*`). The clocks are the tests' own ([`Writer::run_batch_at`]), so
+//! The writer's decisions, written once over any [`Store`] and run on both the
+//! in-memory fake and SQLite (`on_memory::*`, `on_sqlite::*`): the same answers,
+//! the same rows. The clocks are the tests' own ([`Writer::run_batch_at`]), so
 //! expiry, the memory of ended leases and the watchdog are stepped, not waited for.
 //! The core's own rules are `lease_core`'s tests.
 
@@ -29,6 +30,21 @@ trait Fixture: Store + Sized {
     /// full disk (small updates in place still succeed).
     async fn fill_disk(&mut self);
     async fn free_disk(&mut self);
+}
+
+impl Fixture for MemoryStore {
+    async fn campaign(_: &str) -> Self {
+        MemoryStore::new(&spec())
+    }
+
+    async fn fill_disk(&mut self) {
+        // About the free space of a page, which SQLite can still use.
+        self.set_room(Some(4096));
+    }
+
+    async fn free_disk(&mut self) {
+        self.set_room(None);
+    }
 }
 
 impl Fixture for SqliteStore {
@@ -148,6 +164,12 @@ const UNKNOWN: Result<Answer, JobError> = Err(JobError::Refused(Refusal::Unknown
 /// Each test, on each store.
 macro_rules! on_each_store {
     ($($test:ident),* $(,)?) => {
+        mod on_memory {
+            $(#[tokio::test]
+            async fn $test() {
+                super::$test::<crate::writer::MemoryStore>(stringify!($test)).await
+            })*
+        }
         mod on_sqlite {
             $(#[tokio::test]
             async fn $test() {
@@ -319,4 +341,37 @@ async fn a_batch_that_cannot_be_written_changes_nothing_and_fails_every_job<S: F
     assert_eq!(answers, vec![Ok(Answer::Ok), leased(1), reported(false), reported(false)]);
     assert_eq!(f.row(0).await.1, Some(2));
     assert_eq!(f.row(1).await.0, "running");
+}
+
+/// A commit that fails (as when the disk refuses the fsync) keeps nothing of its
+/// batch, in the store or the core, and fails every job; SQLite offers no way to
+/// make its commit fail on demand.
+#[tokio::test]
+async fn a_commit_that_fails_keeps_nothing() {
+    let mut f = Farm::<MemoryStore>::new("").await;
+    let job = schemas::SlurmJobRecord {
+        job_id: 7,
+        kind: "worker".into(),
+        array_size: 4,
+        submitted_by: "submit".into(),
+        time_limit: "1:00:00".into(),
+        cluster: None,
+        script: "#!/bin/sh\n".into(),
+    };
+    let reqs = || vec![lease("a"), report("a", 0, 1, 1.0, true, 0), Request::RecordSlurmJob(job.clone())];
+    let (core, task0) = (f.w.core.clone(), f.stored(0).await);
+    f.w.store.fail_commits(true);
+    let answers = f.batch(reqs()).await;
+    assert!(
+        answers.iter().all(|a| matches!(a, Err(JobError::NotPersisted(why)) if why.contains("I/O"))),
+        "{answers:?}"
+    );
+    assert!(f.w.core == core, "the lease core kept part of a failed batch");
+    assert_eq!(f.stored(0).await, task0);
+    assert_eq!((f.ended().await, f.w.store.jobs().count()), (vec![], 0));
+    f.w.store.fail_commits(false);
+    assert_eq!(f.batch(reqs()).await, vec![leased(0), reported(true), Ok(Answer::Ok)]);
+    assert_eq!(f.row(0).await.0, "done");
+    assert_eq!(f.ended().await.len(), 1);
+    assert_eq!(f.w.store.jobs().map(|(j, _)| j.job_id).collect::<Vec<_>>(), vec![7]);
 }

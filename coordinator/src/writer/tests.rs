@@ -115,6 +115,14 @@ impl<S: Fixture> Farm<S> {
         out
     }
 
+    /// The expiry tick once a second, as the server sends it, for `ms`.
+    async fn tick_for(&mut self, ms: Ms) {
+        for _ in 0..ms / 1000 {
+            self.advance(1000);
+            assert_eq!(self.batch(vec![Request::Expire]).await, vec![Ok(Answer::Ok)]);
+        }
+    }
+
     async fn stored(&mut self, task: u64) -> StoredTask {
         self.w.store.stored_task(task).await.unwrap().expect("the task exists")
     }
@@ -184,6 +192,11 @@ on_each_store!(
     replays_whose_answer_was_lost_are_answered_and_written_once,
     ended_leases_are_persisted_recognised_after_a_restart_and_deleted_when_forgotten,
     a_batch_that_cannot_be_written_changes_nothing_and_fails_every_job,
+    expired_and_failed_leases_are_stored_requeued_then_failed,
+    a_coordinator_away_or_unable_to_write_gives_running_leases_a_full_timeout,
+    a_drain_leases_nothing_more_and_waits_only_for_its_own_leases,
+    a_lease_hands_out_the_latest_checkpoint_kept,
+    queued_jobs_are_written_in_batches_of_at_most_max_batch_until_stop,
 );
 
 async fn one_transaction_decides_in_order_and_keeps_each_report_once<S: Fixture>(tag: &str) {
@@ -341,6 +354,135 @@ async fn a_batch_that_cannot_be_written_changes_nothing_and_fails_every_job<S: F
     assert_eq!(answers, vec![Ok(Answer::Ok), leased(1), reported(false), reported(false)]);
     assert_eq!(f.row(0).await.1, Some(2));
     assert_eq!(f.row(1).await.0, "running");
+}
+
+/// The expiry tick re-queues a lease one timeout after its last sign of life, and a
+/// failure report re-queues at once; each costs an attempt, and the last one fails
+/// the task for good, in the store as in the core.
+async fn expired_and_failed_leases_are_stored_requeued_then_failed<S: Fixture>(tag: &str) {
+    let mut f = Farm::<S>::new(tag).await;
+    assert_eq!(f.batch(vec![lease("a")]).await, vec![leased(0)]);
+    f.tick_for(LEASE_TIMEOUT_MS).await;
+    assert_eq!(f.row(0).await.0, "running", "expired only after a full timeout");
+    f.tick_for(1_000).await;
+    let t = f.stored(0).await;
+    assert_eq!((t.state.as_str(), t.attempts, t.reason), ("queued", 1, None));
+    assert_eq!((t.lease_id, t.worker, t.lease_expires_ms, t.seq), (None, None, None, None));
+    assert_eq!(f.batch(vec![report("a", 0, 1, 1.0, false, 0)]).await, vec![UNKNOWN]);
+
+    let fail = |lease: &str| Request::Fail { lease_id: lease.into(), task_id: 0, reason: "boom".into() };
+    assert_eq!(f.batch(vec![lease("b"), fail("b")]).await, vec![leased(0), Ok(Answer::Ok)]);
+    let t = f.stored(0).await;
+    assert_eq!((t.state.as_str(), t.attempts, t.lease_id), ("queued", 2, None));
+
+    assert_eq!(f.batch(vec![lease("c")]).await, vec![leased(0)]);
+    f.tick_for(LEASE_TIMEOUT_MS + 1_000).await;
+    let t = f.stored(0).await;
+    let failed = "lease expired 3 times";
+    assert_eq!((t.state.as_str(), t.attempts, t.reason.as_deref()), ("failed", 3, Some(failed)));
+    assert_eq!(f.w.core.task(0).unwrap().state, TaskState::Failed { reason: failed.into() });
+    assert_eq!(f.batch(vec![lease("d")]).await, vec![leased(1)], "a failed task is not leased again");
+}
+
+/// When no batch ran for longer than allowed (the coordinator stopped, or its clock
+/// stepped) or the last one was not persisted, no worker could have kept its lease
+/// alive meanwhile: every running lease gets a full timeout instead of expiring at
+/// the next tick.
+async fn a_coordinator_away_or_unable_to_write_gives_running_leases_a_full_timeout<S: Fixture>(tag: &str) {
+    let mut f = Farm::<S>::new(tag).await;
+    assert_eq!(f.batch(vec![lease("a")]).await, vec![leased(0)]);
+    f.advance(3 * LEASE_TIMEOUT_MS);
+    assert_eq!(f.batch(vec![Request::Expire]).await, vec![Ok(Answer::Ok)]);
+    assert_eq!(f.row(0).await.4.as_deref(), Some("a"), "not expired after an absence");
+    assert_eq!(f.batch(vec![report("a", 0, 1, 1.0, false, 0)]).await, vec![reported(false)]);
+    // With the tick running, the lease expires one timeout after the report.
+    f.tick_for(LEASE_TIMEOUT_MS + 1_000).await;
+    assert_eq!(f.stored(0).await.attempts, 1);
+
+    // A lease at its last moment whose batch fails (its heartbeats could not be
+    // written either): the next tick, a second later, gives it a full timeout.
+    let resumed = Ok(Answer::Lease { leased: Some((0, Some("checkpoint a 1".into()))), campaign_done: false });
+    assert_eq!(f.batch(vec![lease("b")]).await, vec![resumed]);
+    f.tick_for(LEASE_TIMEOUT_MS).await;
+    f.w.store.fill_disk().await;
+    assert!(matches!(
+        &f.batch(vec![report("b", 0, 1, 2.0, false, 200_000)]).await[..],
+        [Err(JobError::NotPersisted(_))]
+    ));
+    f.w.store.free_disk().await;
+    f.tick_for(1_000).await;
+    assert_eq!(f.row(0).await.4.as_deref(), Some("b"), "not expired after a failed batch");
+    f.tick_for(LEASE_TIMEOUT_MS + 1_000).await;
+    assert_eq!(f.stored(0).await.attempts, 2, "expired a timeout later");
+}
+
+/// After a drain nothing more is leased, a batch that fails does not undo it, and
+/// it counts only the running leases this coordinator granted (not those it found
+/// at its start), while their reports and releases go on being taken.
+async fn a_drain_leases_nothing_more_and_waits_only_for_its_own_leases<S: Fixture>(tag: &str) {
+    let mut f = Farm::<S>::new(tag).await;
+    assert_eq!(f.batch(vec![lease("a"), lease("b")]).await, vec![leased(0), leased(1)]);
+    let mut f = f.restarted().await;
+    assert_eq!(f.batch(vec![lease("c")]).await, vec![leased(2)]);
+    f.w.store.fill_disk().await;
+    let answers = f.batch(vec![Request::Drain, report("c", 2, 1, 1.0, false, 200_000)]).await;
+    assert!(answers.iter().all(|a| matches!(a, Err(JobError::NotPersisted(_)))), "{answers:?}");
+    f.w.store.free_disk().await;
+    let nothing = Ok(Answer::Lease { leased: None, campaign_done: false });
+    assert_eq!(f.batch(vec![lease("d")]).await, vec![nothing.clone()]);
+    assert_eq!(f.row(3).await.0, "queued");
+    assert_eq!(f.batch(vec![Request::Drain]).await, vec![Ok(Answer::Draining { running: 1 })]);
+    let answers = f.batch(vec![report("c", 2, 1, 1.0, false, 0), release("c", 2, 1, None), lease("e")]).await;
+    assert_eq!(answers, vec![reported(false), Ok(Answer::Ok), nothing]);
+    assert_eq!(f.batch(vec![Request::Drain]).await, vec![Ok(Answer::Draining { running: 0 })]);
+    assert_eq!(f.w.core.counts().running, 2, "the inherited leases still run");
+}
+
+/// A lease answers with the task's latest checkpoint: a report's, or a release's
+/// when it goes past the lease's last report.
+async fn a_lease_hands_out_the_latest_checkpoint_kept<S: Fixture>(tag: &str) {
+    let mut f = Farm::<S>::new(tag).await;
+    let leased_from = |checkpoint: &str| {
+        vec![Ok(Answer::Lease { leased: Some((0, Some(checkpoint.to_string()))), campaign_done: false })]
+    };
+    assert_eq!(f.batch(vec![lease("a")]).await, vec![leased(0)]);
+    let answers = f.batch(vec![report("a", 0, 1, 1.0, false, 0), release("a", 0, 1, Some("release a 1"))]).await;
+    assert_eq!(answers, vec![reported(false), Ok(Answer::Ok)]);
+    assert_eq!(f.batch(vec![lease("b")]).await, leased_from("checkpoint a 1"), "not past the report");
+    assert_eq!(f.batch(vec![release("b", 0, 1, Some("release b 1"))]).await, vec![Ok(Answer::Ok)]);
+    assert_eq!(f.batch(vec![lease("c")]).await, leased_from("release b 1"));
+    assert_eq!(f.batch(vec![release("c", 0, 1, None)]).await, vec![Ok(Answer::Ok)]);
+    assert_eq!(f.batch(vec![lease("d")]).await, leased_from("release b 1"), "a release without one keeps it");
+}
+
+/// [`Writer::run`] takes what is queued, at most [`MAX_BATCH`] jobs to a
+/// transaction, answers each, and stops at [`Job::Stop`]: a job queued after it is
+/// not done (its sender learns that the writer is gone).
+async fn queued_jobs_are_written_in_batches_of_at_most_max_batch_until_stop<S: Fixture>(tag: &str) {
+    let mut store = S::campaign(tag).await;
+    let core = store.load_core(MAX_ATTEMPTS, LEASE_TIMEOUT_MS).await.unwrap();
+    let (tx, rx) = mpsc::channel(4 * MAX_BATCH);
+    let mut answers = Vec::new();
+    let mut send = |req| {
+        let (reply, answer) = oneshot::channel();
+        tx.try_send(Job::Do(req, Some(reply))).unwrap();
+        answers.push(answer);
+    };
+    send(lease("a"));
+    for _ in 1..200 {
+        send(Request::Heartbeat { lease_id: "a".into() });
+    }
+    tx.try_send(Job::Stop).unwrap();
+    send(lease("b"));
+    let (mut store, stats) = Writer::new(core, store, ALLOWED_GAP_MS).run(rx).await;
+    assert_eq!(stats, Stats { transactions: 2, jobs: 200, largest: MAX_BATCH, failed: 0 });
+    let after_stop = answers.pop().unwrap();
+    assert!(after_stop.await.is_err(), "a job after the stop was answered");
+    assert_eq!(answers.remove(0).await.unwrap(), leased(0));
+    for a in answers {
+        assert_eq!(a.await.unwrap(), Ok(Answer::Ok));
+    }
+    assert_eq!(store.stored_task(1).await.unwrap().unwrap().state, "queued");
 }
 
 /// A commit that fails (as when the disk refuses the fsync) keeps nothing of its

@@ -4,7 +4,7 @@
 //! database and shown by `meander status`, and the clear errors.
 //!
 //! After an intended change of the script, regenerate the golden files with
-//! `UPDATE_GOLDEN=1 cargo test --release -p coordinator --test slurm_cli` and review
+//! `UPDATE_GOLDEN=1 cargo test --release -p tests --test slurm_cli` and review
 //! the diff.
 
 use std::path::{Path, PathBuf};
@@ -167,7 +167,7 @@ fn normalise(script: &str, dir: &Path) -> String {
 }
 
 fn check_golden(name: &str, actual: &str) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden").join(name);
     if std::env::var("UPDATE_GOLDEN").as_deref() == Ok("1") {
         std::fs::create_dir_all(path.parent().expect("parent")).expect("golden dir");
         std::fs::write(&path, actual).expect("write golden");
@@ -186,7 +186,7 @@ fn check_golden(name: &str, actual: &str) {
             .collect();
         panic!(
             "{} differs from what `meander slurm submit --dry-run` printed:\n{}\n(lines: {} golden, {} printed)\n\
-             If the change is intended: UPDATE_GOLDEN=1 cargo test --release -p coordinator --test slurm_cli",
+             If the change is intended: UPDATE_GOLDEN=1 cargo test --release -p tests --test slurm_cli",
             path.display(),
             diff.join("\n"),
             expected.lines().count(),

@@ -7,7 +7,7 @@
 //! ```
 //! sudo .ci/slurm-up.sh
 //! cargo build --release --workspace
-//! MEANDER_SLURM_TESTS=1 cargo test --release -p coordinator --test slurm_e2e -- --nocapture
+//! MEANDER_SLURM_TESTS=1 cargo test --release -p tests --test slurm_e2e -- --nocapture
 //! ```
 //! The tests take turns (the node has few CPUs), and cancel their jobs when they end.
 

@@ -46,7 +46,7 @@ fn two_inits_racing_on_a_new_folder_create_one_campaign() {
     let spawned: Vec<_> = specs
         .iter()
         .map(|s| {
-            std::process::Command::new(support::bin("meander"))
+            meander_command()
                 .args(["init", s, "--dir", dir.join("camp").to_str().unwrap()])
                 .stdout(std::process::Stdio::piped())
                 .stderr(std::process::Stdio::piped())
@@ -1059,7 +1059,7 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     // Runs meander with `args` while the lock is held, lets go after 2 s, and
     // returns what it did.
     let held_for_2s = |args: &[&str]| {
-        let child = std::process::Command::new(support::bin("meander"))
+        let child = meander_command()
             .args(args)
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
@@ -1106,17 +1106,13 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     assert!(err.contains("coordinator.url is missing: no coordinator is serving this campaign"), "{err}");
     assert_eq!(unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) }, 0);
     // A coordinator cannot start beside the holder either; once it lets go, it can.
-    let mut beside = std::process::Command::new(support::bin("meander"))
+    let mut beside = meander_command()
         .args(["serve", "--dir", c])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while beside.try_wait().unwrap().is_none() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = beside.kill();
+    exit_within(&mut beside, Duration::from_secs(10));
     let refused = beside.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&refused.stderr);
     // The pid file is the SIGKILLed coordinator's, whose process is gone: the holder

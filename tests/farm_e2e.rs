@@ -8,9 +8,14 @@
 //! byte for byte, as an uninterrupted `meander run` of it.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
+use support::libc::{SIGCONT, SIGINT, SIGKILL, SIGSTOP, SIGTERM};
+use support::{
+    Guard, Stop, bin, init, integrity, meander_command, results_json, run_ok, scratch, scratch_with_spec, signal,
+    signal_group, status_json, task_states, wait_exit, wait_until,
+};
 
 // Tasks of a few seconds on one core (1-4 s on the core of 2026-12-15), several slices of the
 // worker's 500 ms, so that a signal sent at a progress line below half way always
@@ -33,105 +38,39 @@ checkpoint_every = "300ms"
 /// Bound on any one wait in these tests.
 const LIMIT: Duration = Duration::from_secs(150);
 
-fn meander() -> PathBuf {
-    support::bin("meander")
-}
-
-fn worker_bin() -> PathBuf {
-    let p = meander().with_file_name("meander-worker");
-    assert!(p.exists(), "{} is missing: build the workspace (cargo test --workspace builds it)", p.display());
-    p
-}
-
-/// A fresh folder for one test, with the spec in it.
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("meander-e2e-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("spec.toml"), SPEC).unwrap();
-    d
-}
-
-/// Child processes killed when the test ends, however it ends.
-#[derive(Default)]
-struct Procs(Vec<Child>);
-
-impl Drop for Procs {
-    fn drop(&mut self) {
-        for c in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
+/// How often the waits below look at the logs and processes they wait on.
+const POLL: Duration = Duration::from_millis(20);
 
 /// [`serve`], on a port other than `old_url`'s: the kernel may hand a restarted
 /// coordinator its old port again (rarely), and then a worker that follows the URL file
 /// to a new port is not tested. One on the old port is stopped and started again.
-fn serve_elsewhere(dir: &Path, log: &str, old_url: &str) -> Child {
+fn serve_elsewhere(dir: &Path, log: &str, old_url: &str) -> Guard {
     for _ in 0..10 {
         let mut child = serve(dir, log);
         let url = std::fs::read_to_string(dir.join("coordinator.url")).unwrap();
         if url.trim() != old_url.trim() {
             return child;
         }
-        signal(&child, 15);
+        signal(child.id(), SIGTERM);
         wait_exit(&mut child, "a coordinator on the old port", Duration::from_secs(20));
     }
     panic!("ten coordinators in a row got the old port {}", old_url.trim());
 }
 
-fn signal(c: &Child, sig: i32) {
-    let r = Command::new("kill").arg(format!("-{sig}")).arg(c.id().to_string()).status().unwrap();
-    assert!(r.success());
+/// `meander serve` on a free loopback port, with short leases, logging to `dir/log`;
+/// returns once it has written its URL file.
+fn serve(dir: &Path, log: &str) -> Guard {
+    let args = ["--bind", "127.0.0.1:0", "--lease-timeout", "3s", "--heartbeat", "500ms"];
+    Guard::new(support::serve_logged(dir, &args, &dir.join(log)), Stop::Kill)
 }
 
-fn run_ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap();
-    assert!(out.status.success(), "{cmd:?} failed: {}\n{}", out.status, String::from_utf8_lossy(&out.stderr));
-    out
-}
-
-fn init(root: &Path) -> PathBuf {
-    let dir = root.join("campaign");
-    run_ok(Command::new(meander()).arg("init").arg(root.join("spec.toml")).arg("--dir").arg(&dir));
-    dir
-}
-
-/// `meander serve` on a free loopback port; returns once /health answers.
-fn serve(dir: &Path, log: &str) -> Child {
-    let url = dir.join("coordinator.url");
-    let _ = std::fs::remove_file(&url);
-    let mut child = Command::new(meander())
-        .arg("serve")
-        .arg("--dir")
-        .arg(dir)
-        .args(["--bind", "127.0.0.1:0", "--lease-timeout", "3s", "--heartbeat", "500ms"])
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join(log)).unwrap())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(30) {
-        if let Ok(u) = std::fs::read_to_string(&url)
-            && !u.trim().is_empty()
-        {
-            return child;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    panic!("the coordinator did not write {}", url.display());
-}
-
-fn worker(dir: &Path, name: &str) -> Child {
+fn worker(dir: &Path, name: &str) -> Guard {
     worker_via(dir, name, &dir.join("coordinator.url"))
 }
 
 /// A worker that reads its coordinator's URL from `server_file`.
-fn worker_via(dir: &Path, name: &str, server_file: &Path) -> Child {
-    Command::new(worker_bin())
+fn worker_via(dir: &Path, name: &str, server_file: &Path) -> Guard {
+    let child = Command::new(bin("meander-worker"))
         .arg("--server-file")
         .arg(server_file)
         .arg("--token-file")
@@ -141,7 +80,8 @@ fn worker_via(dir: &Path, name: &str, server_file: &Path) -> Child {
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(dir.join(format!("{name}.log"))).unwrap())
         .spawn()
-        .unwrap()
+        .unwrap();
+    Guard::new(child, Stop::Kill)
 }
 
 fn log_of(dir: &Path, name: &str) -> String {
@@ -153,11 +93,10 @@ fn log_of(dir: &Path, name: &str) -> String {
 /// least one more slice of simulation is left when the caller's signal lands, however
 /// fast the core). Fails at once if the worker exits first (its tasks all finished
 /// in under two reports each, or it failed).
-fn wait_mid_task(dir: &Path, name: &str, worker: &mut Child) {
-    let start = Instant::now();
-    while start.elapsed() < LIMIT {
+fn wait_mid_task(dir: &Path, name: &str, worker: &mut Guard) {
+    let mid_task = wait_until(LIMIT, POLL, || {
         if support::shows_progress_below_half(&log_of(dir, name)) {
-            return;
+            return true;
         }
         if let Some(st) = worker.try_wait().unwrap() {
             panic!(
@@ -165,35 +104,23 @@ fn wait_mid_task(dir: &Path, name: &str, worker: &mut Child) {
                 log_of(dir, name)
             );
         }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!(
+        false
+    });
+    assert!(
+        mid_task,
         "{name} never reported progress below 50 % (if its tasks finish in under two reports, lengthen SPEC's time):\n{}",
         log_of(dir, name)
     );
 }
 
-fn wait_exit(c: &mut Child, what: &str, limit: Duration) -> std::process::ExitStatus {
-    let start = Instant::now();
-    while start.elapsed() < limit {
-        if let Some(st) = c.try_wait().unwrap() {
-            return st;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("{what} did not exit within {} s", limit.as_secs());
-}
-
 fn results(dir: &Path) -> String {
-    let out = run_ok(Command::new(meander()).args(["results", "--format", "json", "--dir"]).arg(dir));
-    let text = String::from_utf8(out.stdout).unwrap();
+    let text = results_json(dir);
     assert!(text.contains("\"points\""), "{text}");
     text
 }
 
 fn status_done(dir: &Path) -> (u64, u64) {
-    let out = run_ok(Command::new(meander()).args(["status", "--json", "--dir"]).arg(dir));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = status_json(dir);
     let t = &v["tasks"];
     (
         t["done"].as_u64().unwrap(),
@@ -205,37 +132,35 @@ fn status_done(dir: &Path) -> (u64, u64) {
 }
 
 /// `meander run` of `root`'s spec in `dir`, logging to `root/run.log`.
-fn start_run(root: &Path, dir: &Path, workers: u32) -> Child {
-    start_run_of(&meander(), root, dir, workers)
+fn start_run(root: &Path, dir: &Path, workers: u32) -> Guard {
+    start_run_of(&bin("meander"), root, dir, workers)
 }
 
 /// `meander run` of `root/spec.toml` with 2 workers, once each worker of `workers`
 /// has reported progress below 50 % (mid-task: a kill then interrupts real work).
-fn run_until_mid_task(root: &Path, dir: &Path, workers: &[u32]) -> Procs {
-    let mut procs = Procs::default();
-    procs.0.push(start_run(root, dir, 2));
+fn run_until_mid_task(root: &Path, dir: &Path, workers: &[u32]) -> Vec<Guard> {
+    let mut procs = vec![start_run(root, dir, 2)];
     let worker_log = |i: u32| std::fs::read_to_string(dir.join(format!("logs/worker-{i}.log"))).unwrap_or_default();
-    let start = Instant::now();
-    while !workers.iter().all(|&i| support::shows_progress_below_half(&worker_log(i))) {
-        assert!(start.elapsed() < LIMIT, "workers {workers:?} of meander run never reported progress below 50 %");
-        assert!(procs.0[0].try_wait().unwrap().is_none(), "meander run exited early");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let mid_task = wait_until(LIMIT, POLL, || {
+        if workers.iter().all(|&i| support::shows_progress_below_half(&worker_log(i))) {
+            return true;
+        }
+        assert!(procs[0].try_wait().unwrap().is_none(), "meander run exited early");
+        false
+    });
+    assert!(mid_task, "workers {workers:?} of meander run never reported progress below 50 %");
     procs
 }
 
 /// Waits (at most `limit`) until no process works on the campaign in `dir`.
 fn wait_until_none_left(dir: &Path, limit: Duration) {
-    let start = Instant::now();
-    while !processes_of(dir).is_empty() {
-        assert!(start.elapsed() < limit, "left running: {:?}", processes_of(dir));
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let none_left = wait_until(limit, Duration::from_millis(100), || processes_of(dir).is_empty());
+    assert!(none_left, "left running: {:?}", processes_of(dir));
 }
 
 /// [`start_run`] with the `meander` binary at `bin`.
-fn start_run_of(bin: &Path, root: &Path, dir: &Path, workers: u32) -> Child {
-    Command::new(bin)
+fn start_run_of(bin: &Path, root: &Path, dir: &Path, workers: u32) -> Guard {
+    let child = Command::new(bin)
         .arg("run")
         .arg(root.join("spec.toml"))
         .args(["--workers", &workers.to_string(), "--dir"])
@@ -243,14 +168,15 @@ fn start_run_of(bin: &Path, root: &Path, dir: &Path, workers: u32) -> Child {
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(root.join("run.log")).unwrap())
         .spawn()
-        .unwrap()
+        .unwrap();
+    Guard::new(child, Stop::Kill)
 }
 
 /// The results of an uninterrupted `meander run --workers 1` of the spec.
 fn reference() -> &'static str {
     static R: OnceLock<String> = OnceLock::new();
     R.get_or_init(|| {
-        let root = scratch("reference");
+        let root = scratch_with_spec("reference", SPEC);
         let dir = root.join("campaign");
         let mut run = start_run(&root, &dir, 1);
         let st = wait_exit(&mut run, "meander run", LIMIT);
@@ -262,7 +188,7 @@ fn reference() -> &'static str {
         // The report reads the finished campaign straight from its database,
         // per-task curves included.
         let out = root.join("report");
-        let rep = run_ok(Command::new(meander()).arg("report").arg("--dir").arg(&dir).arg("--out").arg(&out));
+        let rep = run_ok(meander_command().arg("report").arg("--dir").arg(&dir).arg("--out").arg(&out));
         assert!(rep.status.success());
         for f in ["index.html", "summary.json", "points.csv", "tasks.csv"] {
             assert!(out.join(f).is_file(), "meander report --dir did not write {f}");
@@ -275,15 +201,14 @@ fn reference() -> &'static str {
 
 /// A fresh campaign `name` served by a coordinator logging to `coordinator_log`,
 /// with `workers` started, returned once the first of them is mid-task: the
-/// coordinator is `procs.0[0]`, the workers follow in order.
-fn started_mid_task(name: &str, coordinator_log: &str, workers: &[&str]) -> (PathBuf, Procs) {
-    let dir = init(&scratch(name));
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, coordinator_log));
+/// coordinator comes first, the workers follow in order.
+fn started_mid_task(name: &str, coordinator_log: &str, workers: &[&str]) -> (PathBuf, Vec<Guard>) {
+    let dir = init(&scratch(name), SPEC);
+    let mut procs = vec![serve(&dir, coordinator_log)];
     for w in workers {
-        procs.0.push(worker(&dir, w));
+        procs.push(worker(&dir, w));
     }
-    wait_mid_task(&dir, workers[0], &mut procs.0[1]);
+    wait_mid_task(&dir, workers[0], &mut procs[1]);
     (dir, procs)
 }
 
@@ -299,10 +224,10 @@ fn assert_same_points(got: &str, want: &str) {
 #[test]
 fn a_worker_killed_mid_task_loses_nothing() {
     let (dir, mut procs) = started_mid_task("sigkill-worker", "coordinator.log", &["a", "b"]);
-    signal(&procs.0[1], 9);
-    let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));
+    signal(procs[1].id(), SIGKILL);
+    let st = wait_exit(&mut procs[1], "worker a", Duration::from_secs(5));
     assert!(!st.success());
-    let st = wait_exit(&mut procs.0[2], "worker b", LIMIT);
+    let st = wait_exit(&mut procs[2], "worker b", LIMIT);
     assert!(st.success(), "worker b failed:\n{}", log_of(&dir, "b"));
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
@@ -311,26 +236,23 @@ fn a_worker_killed_mid_task_loses_nothing() {
 #[test]
 fn the_coordinator_killed_and_restarted_loses_nothing() {
     let (dir, mut procs) = started_mid_task("sigkill-coordinator", "coordinator-1.log", &["a", "b"]);
-    signal(&procs.0[0], 9);
-    wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
+    signal(procs[0].id(), SIGKILL);
+    wait_exit(&mut procs[0], "the coordinator", Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(1500));
     // A new coordinator on the same folder, on a new port: the workers follow it
     // through coordinator.url.
-    procs.0.push(serve(&dir, "coordinator-2.log"));
+    procs.push(serve(&dir, "coordinator-2.log"));
     for (i, name) in [(1, "a"), (2, "b")] {
-        let st = wait_exit(&mut procs.0[i], name, LIMIT);
+        let st = wait_exit(&mut procs[i], name, LIMIT);
         assert!(st.success(), "worker {name} failed:\n{}", log_of(&dir, name));
     }
     let joined = log_of(&dir, "a") + &log_of(&dir, "b");
     assert!(joined.contains("retrying"), "the workers never saw the outage:\n{joined}");
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
-    signal(&procs.0[3], 15);
-    wait_exit(&mut procs.0[3], "the coordinator", Duration::from_secs(15));
-    let out = run_ok(Command::new("python3").arg("-c").arg(
-        "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('PRAGMA integrity_check').fetchone()[0])",
-    ).arg(dir.join("campaign.db")));
-    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "ok");
+    signal(procs[3].id(), SIGTERM);
+    wait_exit(&mut procs[3], "the coordinator", Duration::from_secs(15));
+    assert_eq!(integrity(&dir), "ok");
 }
 
 /// A coordinator stopped (SIGSTOP: as a suspended laptop or a paused VM) for twice
@@ -339,10 +261,10 @@ fn the_coordinator_killed_and_restarted_loses_nothing() {
 #[test]
 fn a_coordinator_stopped_longer_than_the_lease_timeout_costs_no_attempt() {
     let (dir, mut procs) = started_mid_task("sigstop-coordinator", "coordinator.log", &["a"]);
-    signal(&procs.0[0], 19); // SIGSTOP
+    signal(procs[0].id(), SIGSTOP);
     std::thread::sleep(Duration::from_secs(6)); // the lease timeout is 3 s
-    signal(&procs.0[0], 18); // SIGCONT
-    let st = wait_exit(&mut procs.0[1], "worker a", LIMIT);
+    signal(procs[0].id(), SIGCONT);
+    let st = wait_exit(&mut procs[1], "worker a", LIMIT);
     assert!(st.success(), "worker a failed:\n{}", log_of(&dir, "a"));
     let coordinator = log_of(&dir, "coordinator");
     assert!(!coordinator.contains("lease expired"), "a live worker's lease expired:\n{coordinator}");
@@ -356,16 +278,16 @@ fn a_coordinator_stopped_longer_than_the_lease_timeout_costs_no_attempt() {
 fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
     let (dir, mut procs) = started_mid_task("sigterm-worker", "coordinator.log", &["a"]);
     let t0 = Instant::now();
-    signal(&procs.0[1], 15);
-    let st = wait_exit(&mut procs.0[1], "worker a", Duration::from_secs(5));
+    signal(procs[1].id(), SIGTERM);
+    let st = wait_exit(&mut procs[1], "worker a", Duration::from_secs(5));
     let took = t0.elapsed();
     let log = log_of(&dir, "a");
     assert!(st.success(), "worker a after SIGTERM: {st}\n{log}");
     assert!(took < Duration::from_secs(5), "took {took:?}");
     // The release's own line ("released" alone is in every exit line's counts).
     assert!(log.contains("and released"), "{log}");
-    procs.0.push(worker(&dir, "b"));
-    let st = wait_exit(&mut procs.0[2], "worker b", LIMIT);
+    procs.push(worker(&dir, "b"));
+    let st = wait_exit(&mut procs[2], "worker b", LIMIT);
     let log_b = log_of(&dir, "b");
     assert!(st.success(), "worker b failed:\n{log_b}");
     assert!(log_b.contains("from its checkpoint"), "{log_b}");
@@ -396,32 +318,19 @@ fn processes_of(dir: &Path) -> Vec<u32> {
 /// the campaign to the same results.
 #[test]
 fn meander_run_killed_leaves_nothing_running_and_resumes() {
-    let root = scratch("sigkill-run");
+    let root = scratch_with_spec("sigkill-run", SPEC);
     let dir = root.join("campaign");
     let mut procs = run_until_mid_task(&root, &dir, &[0]);
     assert!(processes_of(&dir).len() >= 3, "expected a coordinator and two workers: {:?}", processes_of(&dir));
-    signal(&procs.0[0], 9);
-    wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(5));
+    signal(procs[0].id(), SIGKILL);
+    wait_exit(&mut procs[0], "meander run", Duration::from_secs(5));
     wait_until_none_left(&dir, Duration::from_secs(60));
-    procs.0.push(start_run(&root, &dir, 2));
-    let st = wait_exit(&mut procs.0[1], "the resumed meander run", LIMIT);
+    procs.push(start_run(&root, &dir, 2));
+    let st = wait_exit(&mut procs[1], "the resumed meander run", LIMIT);
     let log = std::fs::read_to_string(root.join("run.log")).unwrap();
     assert!(st.success(), "the resumed meander run failed:\n{log}");
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
-}
-
-/// A process group (a bash script and what it started), SIGKILLed when dropped.
-struct Group(Child);
-
-impl Drop for Group {
-    fn drop(&mut self) {
-        // Not procps' `kill -- -PGID`, which as root on this kind of machine may take
-        // the argument for every process.
-        // SAFETY: signals the group this test started (its leader's pid is the group id).
-        unsafe { libc::kill(-(self.0.id() as libc::pid_t), libc::SIGKILL) };
-        let _ = self.0.wait();
-    }
 }
 
 /// The worker script `meander slurm submit` generates, run by bash as a SLURM array
@@ -432,9 +341,8 @@ impl Drop for Group {
 /// `--unreachable-timeout` and exited 1; its lease then expired at the new coordinator.)
 #[test]
 fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
-    let dir = init(&scratch("slurm-script-restart"));
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, "coordinator-1.log"));
+    let dir = init(&scratch("slurm-script-restart"), SPEC);
+    let mut procs = vec![serve(&dir, "coordinator-1.log")];
     let old_url = std::fs::read_to_string(dir.join("coordinator.url")).unwrap();
     // The script runs the --worker program with its own arguments; this one adds a
     // shorter unreachable timeout, so that a worker that cannot follow fails in 20 s.
@@ -443,14 +351,14 @@ fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
         &wrapper,
         format!(
             "#!/bin/bash\nexec {} --unreachable-timeout 20s --max-idle never --name a \"$@\"\n",
-            worker_bin().display()
+            bin("meander-worker").display()
         ),
     )
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
     let out = run_ok(
-        Command::new(meander())
+        meander_command()
             .args(["slurm", "submit", "--jobs", "1", "--time", "00:10:00", "--cpus-per-task", "1"])
             .args(["--signal-lead", "60", "--dry-run", "--dir"])
             .arg(&dir)
@@ -460,25 +368,25 @@ fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
     let script = String::from_utf8(out.stdout).unwrap();
     std::fs::write(dir.join("worker.sbatch"), &script).unwrap();
     use std::os::unix::process::CommandExt;
-    let mut job = Group(
-        Command::new("bash")
-            .arg(dir.join("worker.sbatch"))
-            .env("SLURM_CPUS_PER_TASK", "1")
-            .env_remove("SLURM_JOB_ID")
-            .env_remove("SLURM_ARRAY_JOB_ID")
-            .env_remove("SLURM_ARRAY_TASK_ID")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.join("a.log")).unwrap())
-            .process_group(0)
-            .spawn()
-            .unwrap(),
-    );
-    wait_mid_task(&dir, "a", &mut job.0);
-    signal(&procs.0[0], 9);
-    wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
+    let job = Command::new("bash")
+        .arg(dir.join("worker.sbatch"))
+        .env("SLURM_CPUS_PER_TASK", "1")
+        .env_remove("SLURM_JOB_ID")
+        .env_remove("SLURM_ARRAY_JOB_ID")
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("a.log")).unwrap())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    // The script and the worker it started, SIGKILLed together however the test ends.
+    let mut job = Guard::new(job, Stop::KillGroup);
+    wait_mid_task(&dir, "a", &mut job);
+    signal(procs[0].id(), SIGKILL);
+    wait_exit(&mut procs[0], "the coordinator", Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(1500));
-    procs.0.push(serve_elsewhere(&dir, "coordinator-2.log", &old_url));
-    let st = wait_exit(&mut job.0, "the worker script", LIMIT);
+    procs.push(serve_elsewhere(&dir, "coordinator-2.log", &old_url));
+    let st = wait_exit(&mut job, "the worker script", LIMIT);
     let log = log_of(&dir, "a");
     assert!(st.success(), "the worker script failed ({st}):\n{log}");
     assert!(log.contains("the coordinator answers again"), "the worker never saw the outage:\n{log}");
@@ -489,21 +397,6 @@ fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
     assert_same_points(&results(&dir), reference());
 }
 
-/// The task states and attempts of a campaign no coordinator serves (read from its
-/// database), as `(state, attempts)` by task.
-fn task_states(dir: &Path) -> Vec<(String, i64)> {
-    let out = run_ok(Command::new("python3").arg("-c").arg(
-        "import sqlite3,sys\nfor r in sqlite3.connect(sys.argv[1]).execute('SELECT state, attempts FROM tasks ORDER BY task_id'): print(r[0], r[1])",
-    ).arg(dir.join("campaign.db")));
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| {
-            let (s, a) = l.split_once(' ').unwrap();
-            (s.to_string(), a.parse().unwrap())
-        })
-        .collect()
-}
-
 /// `meander run` SIGKILLed mid-task: its workers get SIGTERM and its coordinator
 /// SIGUSR2 at the same moment, and the coordinator keeps serving until the workers
 /// have reported and released their tasks. (It used to stop at once on SIGTERM: the
@@ -512,13 +405,13 @@ fn task_states(dir: &Path) -> Vec<(String, i64)> {
 /// of an attempt each.)
 #[test]
 fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
-    let root = scratch("sigkill-run-release");
+    let root = scratch_with_spec("sigkill-run-release", SPEC);
     let dir = root.join("campaign");
     let mut procs = run_until_mid_task(&root, &dir, &[0, 1]);
     let logs = dir.join("logs");
     let worker_log = |i: u32| std::fs::read_to_string(logs.join(format!("worker-{i}.log"))).unwrap_or_default();
-    signal(&procs.0[0], 9);
-    wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(5));
+    signal(procs[0].id(), SIGKILL);
+    wait_exit(&mut procs[0], "meander run", Duration::from_secs(5));
     wait_until_none_left(&dir, Duration::from_secs(40));
     let coordinator = std::fs::read_to_string(logs.join("coordinator.log")).unwrap();
     for i in 0..2 {
@@ -529,8 +422,8 @@ fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
     let states = task_states(&dir);
     assert!(states.iter().all(|(s, a)| s != "running" && *a == 0), "leases left or attempts spent: {states:?}");
     // And the next run finishes it.
-    procs.0.push(start_run(&root, &dir, 2));
-    let st = wait_exit(&mut procs.0[1], "the resumed meander run", LIMIT);
+    procs.push(start_run(&root, &dir, 2));
+    let st = wait_exit(&mut procs[1], "the resumed meander run", LIMIT);
     assert!(st.success(), "{}", std::fs::read_to_string(root.join("run.log")).unwrap());
     assert_eq!(task_states(&dir), vec![("done".to_string(), 0); 4]);
     assert_same_points(&results(&dir), reference());
@@ -540,35 +433,27 @@ fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
 /// dies (its progress bar is hidden there, and a hidden bar's lines went nowhere).
 #[test]
 fn meander_run_without_a_terminal_says_when_a_worker_dies() {
-    let root = scratch("run-no-tty");
+    let root = scratch_with_spec("run-no-tty", SPEC);
     let dir = root.join("campaign");
-    let mut procs = Procs::default();
-    procs.0.push(start_run(&root, &dir, 2));
-    let start = Instant::now();
-    let local0 = loop {
-        let found = processes_of(&dir).into_iter().find(|pid| {
+    let mut run = start_run(&root, &dir, 2);
+    let mut local0 = None;
+    wait_until(LIMIT, Duration::from_millis(50), || {
+        local0 = processes_of(&dir).into_iter().find(|pid| {
             let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
             String::from_utf8_lossy(&cmdline).split('\0').any(|a| a == "local-0")
         });
-        if let Some(pid) = found {
-            break pid;
-        }
-        assert!(start.elapsed() < LIMIT, "worker local-0 never started");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(Command::new("kill").args(["-9", &local0.to_string()]).status().unwrap().success());
-    let start = Instant::now();
-    let log = loop {
-        let log = std::fs::read_to_string(root.join("run.log")).unwrap();
-        if log.contains("worker 0 exited") {
-            break log;
-        }
-        assert!(start.elapsed() < Duration::from_secs(10), "meander run never said worker 0 died:\n{log}");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+        local0.is_some()
+    });
+    signal(local0.expect("worker local-0 never started"), SIGKILL);
+    let mut log = String::new();
+    let said = wait_until(Duration::from_secs(10), Duration::from_millis(100), || {
+        log = std::fs::read_to_string(root.join("run.log")).unwrap();
+        log.contains("worker 0 exited")
+    });
+    assert!(said, "meander run never said worker 0 died:\n{log}");
     assert!(log.contains("logs/worker-0.log"), "{log}");
-    signal(&procs.0[0], 2);
-    let st = wait_exit(&mut procs.0[0], "meander run", Duration::from_secs(60));
+    signal(run.id(), SIGINT);
+    let st = wait_exit(&mut run, "meander run", Duration::from_secs(60));
     assert!(st.success(), "{}", std::fs::read_to_string(root.join("run.log")).unwrap());
 }
 
@@ -579,9 +464,9 @@ fn meander_run_without_a_terminal_says_when_a_worker_dies() {
 #[test]
 fn meander_run_interrupted_during_init_leaves_a_whole_campaign_or_nothing() {
     use std::os::unix::process::CommandExt;
-    let root = scratch("run-init-int");
+    let root = scratch_with_spec("run-init-int", SPEC);
     let dir = root.join("campaign");
-    let out = Command::new(meander())
+    let out = meander_command()
         .arg("run")
         .arg(root.join("spec.toml"))
         .args(["--lease-timeout", "0s", "--dir"])
@@ -598,7 +483,7 @@ fn meander_run_interrupted_during_init_leaves_a_whole_campaign_or_nothing() {
         .replace("radius = [2.0]", "radius = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, \"inf\"]")
         .replace("seeds = 2", "seeds = 100");
     std::fs::write(root.join("big.toml"), big).unwrap();
-    let mut run = Command::new(meander())
+    let mut run = meander_command()
         .arg("run")
         .arg(root.join("big.toml"))
         .args(["--workers", "1", "--dir"])
@@ -610,7 +495,6 @@ fn meander_run_interrupted_during_init_leaves_a_whole_campaign_or_nothing() {
         .unwrap();
     let pgid = run.id();
     // Wait until init is at work (its scratch folder exists), then Ctrl-C the group.
-    let start = Instant::now();
     let scratch_of_init = || {
         std::fs::read_dir(&root)
             .unwrap()
@@ -619,14 +503,15 @@ fn meander_run_interrupted_during_init_leaves_a_whole_campaign_or_nothing() {
             .filter(|n| n.starts_with(".campaign.init-"))
             .collect::<Vec<_>>()
     };
-    while scratch_of_init().is_empty() {
-        assert!(start.elapsed() < Duration::from_secs(30), "init never started");
+    let at_work = wait_until(Duration::from_secs(30), Duration::from_millis(5), || {
+        if !scratch_of_init().is_empty() {
+            return true;
+        }
         assert!(run.try_wait().unwrap().is_none(), "meander run exited before init was at work");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    // SAFETY: kill(2) of the process group of the child this test started (not
-    // `kill -INT -PGID`, which procps-ng 4.0.2 may take for every process).
-    assert_eq!(unsafe { libc::kill(-(pgid as libc::pid_t), libc::SIGINT) }, 0);
+        false
+    });
+    assert!(at_work, "init never started");
+    signal_group(pgid, SIGINT);
     let st = wait_exit(&mut run, "meander run", Duration::from_secs(60));
     let log = std::fs::read_to_string(root.join("run.log")).unwrap();
     assert!(st.success(), "{st}: {log}");
@@ -747,36 +632,30 @@ fn forward(
 /// refused as stale and dropped.)
 #[test]
 fn a_completing_report_whose_answer_a_coordinator_sigkill_lost_is_counted_once_as_done() {
-    let root = scratch("lost-completion");
-    std::fs::write(
-        root.join("spec.toml"),
-        SPEC.replace("density = [0.1, 0.3]", "density = [0.1]")
-            .replace("seeds = 2", "seeds = 1")
-            .replace("time = 1.2e7", "time = 1e6"),
-    )
-    .unwrap();
-    let dir = init(&root);
-    let mut procs = Procs::default();
-    procs.0.push(serve(&dir, "coordinator-1.log"));
+    let spec = SPEC
+        .replace("density = [0.1, 0.3]", "density = [0.1]")
+        .replace("seeds = 2", "seeds = 1")
+        .replace("time = 1.2e7", "time = 1e6");
+    let dir = init(&scratch("lost-completion"), &spec);
+    let mut procs = vec![serve(&dir, "coordinator-1.log")];
     let url = |dir: &Path| std::fs::read_to_string(dir.join("coordinator.url")).unwrap().trim().to_string();
     let first = url(&dir);
     let (proxy, lost) = LossyProxy::start(first.trim_start_matches("http://").to_string());
     std::fs::write(dir.join("proxy.url"), format!("http://{}\n", proxy.addr)).unwrap();
-    procs.0.push(worker_via(&dir, "a", &dir.join("proxy.url")));
+    procs.push(worker_via(&dir, "a", &dir.join("proxy.url")));
 
     let go = lost.recv_timeout(LIMIT).unwrap_or_else(|_| panic!("no completing report came:\n{}", log_of(&dir, "a")));
-    // SAFETY: SIGKILL to the coordinator this test started (not yet reaped).
-    assert_eq!(unsafe { libc::kill(procs.0[0].id() as libc::pid_t, libc::SIGKILL) }, 0);
-    wait_exit(&mut procs.0[0], "the coordinator", Duration::from_secs(5));
+    signal(procs[0].id(), SIGKILL);
+    wait_exit(&mut procs[0], "the coordinator", Duration::from_secs(5));
     go.send(()).unwrap();
     // The worker retries while no coordinator listens, then reaches a new one.
     std::thread::sleep(Duration::from_millis(1500));
     // (On whichever port: the worker reaches it through the proxy.)
-    procs.0.push(serve(&dir, "coordinator-2.log"));
+    procs.push(serve(&dir, "coordinator-2.log"));
     let second = url(&dir);
     *proxy.upstream.lock().unwrap() = second.trim_start_matches("http://").to_string();
 
-    let st = wait_exit(&mut procs.0[1], "worker a", LIMIT);
+    let st = wait_exit(&mut procs[1], "worker a", LIMIT);
     let log = log_of(&dir, "a");
     assert!(st.success(), "worker a failed ({st}):\n{log}");
     assert!(log.contains("the coordinator answers again"), "the worker never saw the outage:\n{log}");
@@ -858,8 +737,8 @@ fn meander_with_stand_in_workers(root: &Path) -> PathBuf {
     let bin = root.join("bin");
     std::fs::create_dir_all(&bin).unwrap();
     let copy = bin.join("meander");
-    if std::fs::hard_link(meander(), &copy).is_err() {
-        std::fs::copy(meander(), &copy).unwrap();
+    if std::fs::hard_link(support::bin("meander"), &copy).is_err() {
+        std::fs::copy(support::bin("meander"), &copy).unwrap();
     }
     let worker = bin.join("meander-worker");
     std::fs::write(&worker, STAND_IN_WORKER).unwrap();
@@ -882,31 +761,31 @@ fn unix_now() -> f64 {
 /// tasks, run exits while the task is held.
 #[test]
 fn meander_run_waits_for_a_running_task_and_ends_soon_after_the_last_one_fails() {
-    let root = scratch("run-polling");
-    std::fs::write(root.join("spec.toml"), SPEC.replace("[run]", "[run]\nmax_attempts = 1")).unwrap();
+    let root = scratch_with_spec("run-polling", &SPEC.replace("[run]", "[run]\nmax_attempts = 1"));
     let dir = root.join("campaign");
     let bin = meander_with_stand_in_workers(&root);
-    let mut procs = Procs::default();
-    procs.0.push(start_run_of(&bin, &root, &dir, 2));
+    let mut run = start_run_of(&bin, &root, &dir, 2);
     let run_log = || std::fs::read_to_string(root.join("run.log")).unwrap_or_default();
     let logs = || {
         let worker = |i| std::fs::read_to_string(dir.join(format!("logs/worker-{i}.log"))).unwrap_or_default();
         format!("{}\nworker 0:\n{}\nworker 1:\n{}", run_log(), worker(0), worker(1))
     };
     let held = dir.join("held.json");
-    let start = Instant::now();
-    while !held.exists() {
-        if let Some(st) = procs.0[0].try_wait().unwrap() {
+    let ended = wait_until(LIMIT, POLL, || {
+        if held.exists() {
+            return true;
+        }
+        if let Some(st) = run.try_wait().unwrap() {
             panic!("meander run exited ({st}) while a task was still running:\n{}", logs());
         }
-        assert!(start.elapsed() < LIMIT, "the held task never ended:\n{}", logs());
-        std::thread::sleep(Duration::from_millis(20));
-    }
+        false
+    });
+    assert!(ended, "the held task never ended:\n{}", logs());
     let held: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&held).unwrap()).unwrap();
     let one_running = serde_json::json!({"queued": 0, "running": 1, "done": 0, "failed": 3});
     assert_eq!(held["seen"], one_running, "the case under test did not happen:\n{}", logs());
     assert_eq!(held["last"], one_running);
-    let st = wait_exit(&mut procs.0[0], "meander run", LIMIT);
+    let st = wait_exit(&mut run, "meander run", LIMIT);
     let after = unix_now() - held["ended_at"].as_f64().unwrap();
     let log = run_log();
     assert_eq!(st.code(), Some(1), "tasks failed for good, so meander run fails ({st}):\n{}", logs());
@@ -935,12 +814,10 @@ fn meander_run_waits_for_a_running_task_and_ends_soon_after_the_last_one_fails()
 /// where the results are and the command that prints them, which works.
 #[test]
 fn meander_run_ends_when_every_task_is_done_and_says_how_to_get_the_results() {
-    let root = scratch("run-done");
-    std::fs::write(root.join("spec.toml"), SPEC.replace("time = 1.2e7", "time = 1e6")).unwrap();
+    let root = scratch_with_spec("run-done", &SPEC.replace("time = 1.2e7", "time = 1e6"));
     let dir = root.join("campaign");
-    let mut procs = Procs::default();
-    procs.0.push(start_run(&root, &dir, 2));
-    let st = wait_exit(&mut procs.0[0], "meander run", LIMIT);
+    let mut run = start_run(&root, &dir, 2);
+    let st = wait_exit(&mut run, "meander run", LIMIT);
     let log = std::fs::read_to_string(root.join("run.log")).unwrap();
     assert!(st.success(), "meander run failed ({st}):\n{log}");
     assert_eq!(status_done(&dir), (4, 4));
@@ -956,7 +833,7 @@ fn meander_run_ends_when_every_task_is_done_and_says_how_to_get_the_results() {
     assert!(!log.contains("failed: see"), "{log}");
     // The command it printed, as printed (the folder has no spaces).
     let args: Vec<&str> = command.split_whitespace().skip(1).collect();
-    let out = run_ok(Command::new(meander()).args(&args));
+    let out = run_ok(meander_command().args(&args));
     let csv = String::from_utf8(out.stdout).unwrap();
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
     // Two points, each with EA and TA rows.

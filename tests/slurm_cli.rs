@@ -4,11 +4,12 @@
 //! database and shown by `meander status`, and the clear errors.
 //!
 //! After an intended change of the script, regenerate the golden files with
-//! `UPDATE_GOLDEN=1 cargo test --release -p tests --test slurm_cli` and review
-//! the diff.
+//! `UPDATE_GOLDEN=1 cargo test --release -p tests --test slurm_cli` and review the
+//! diff.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use support::{Scratch, meander_command};
 
 const SPEC: &str = r#"
 name = "slurm-cli"
@@ -24,20 +25,17 @@ tracers_per_task = 1
 "#;
 
 struct Env {
-    root: PathBuf,
+    root: Scratch,
     dir: PathBuf,
     fake_bin: PathBuf,
 }
 
 impl Env {
     fn new(tag: &str) -> Env {
-        let root = std::env::temp_dir().join(format!("meander-slurm-cli-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
-        std::fs::create_dir_all(&root).expect("temp dir");
+        let root = Scratch::with_spec(tag, SPEC);
         let fake_bin = root.join("fake-bin");
         std::fs::create_dir_all(&fake_bin).expect("fake bin");
         let env = Env { dir: root.join("campaign"), fake_bin, root };
-        std::fs::write(env.root.join("spec.toml"), SPEC).expect("spec");
         env.fake("scontrol", &format!(
             "#!/bin/bash\nif [ \"$1 $2\" = \"show config\" ]; then\n  echo 'Configuration data as of 2026-01-01T00:00:00'\n  echo 'MaxArraySize            = '\"$(< {}/max-array)\"\n  echo 'MaxJobCount             = 10000'\n  exit 0\nfi\nexit 1\n",
             env.root.display()
@@ -70,18 +68,13 @@ impl Env {
     /// `meander` with the fake SLURM programs first on PATH.
     fn command(&self) -> Command {
         let path = format!("{}:{}", self.fake_bin.display(), std::env::var("PATH").unwrap_or_default());
-        let mut c = Command::new(support::bin("meander"));
+        let mut c = meander_command();
         c.env("PATH", path);
         c
     }
 
     fn meander(&self, args: &[&str]) -> (i32, String, String) {
-        let out = self.command().args(args).output().expect("run meander");
-        (
-            out.status.code().unwrap_or(-1),
-            String::from_utf8_lossy(&out.stdout).into_owned(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
+        support::output_of(self.command().args(args))
     }
 
     /// Runs `meander` with the words of `line`, `@D` standing for the campaign folder.
@@ -98,8 +91,7 @@ impl Env {
     }
 
     fn init(&self) {
-        let (code, _, err) = self.meander(&["init", self.root.join("spec.toml").to_str().unwrap(), "--dir", self.d()]);
-        assert_eq!(code, 0, "init: {err}");
+        support::init_from(&self.root.join("spec.toml"), &self.dir);
     }
 
     /// The (queued, running) task counts that `meander slurm autoscale --dir dir`
@@ -151,12 +143,6 @@ impl Env {
     }
 }
 
-impl Drop for Env {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.root);
-    }
-}
-
 /// Replaces this run's absolute paths with placeholders.
 fn normalise(script: &str, dir: &Path) -> String {
     let bin = support::bin("meander");
@@ -166,33 +152,10 @@ fn normalise(script: &str, dir: &Path) -> String {
     script.replace(dir.to_str().expect("utf-8"), "@CAMPAIGN@").replace(&bin_dir, "@BIN@")
 }
 
+/// Checks `actual` against `golden/<name>` of this crate.
 fn check_golden(name: &str, actual: &str) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden").join(name);
-    if std::env::var("UPDATE_GOLDEN").as_deref() == Ok("1") {
-        std::fs::create_dir_all(path.parent().expect("parent")).expect("golden dir");
-        std::fs::write(&path, actual).expect("write golden");
-        eprintln!("updated {}", path.display());
-        return;
-    }
-    let expected = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e} (create it with UPDATE_GOLDEN=1)", path.display()));
-    if expected != actual {
-        let diff: Vec<String> = expected
-            .lines()
-            .zip(actual.lines())
-            .enumerate()
-            .filter(|(_, (e, a))| e != a)
-            .map(|(i, (e, a))| format!("line {}:\n- {e}\n+ {a}", i + 1))
-            .collect();
-        panic!(
-            "{} differs from what `meander slurm submit --dry-run` printed:\n{}\n(lines: {} golden, {} printed)\n\
-             If the change is intended: UPDATE_GOLDEN=1 cargo test --release -p tests --test slurm_cli",
-            path.display(),
-            diff.join("\n"),
-            expected.lines().count(),
-            actual.lines().count()
-        );
-    }
+    support::check_golden(&path, actual, "UPDATE_GOLDEN=1 cargo test --release -p tests --test slurm_cli");
 }
 
 #[test]
@@ -333,11 +296,7 @@ fn clear_errors() {
     let _server = support::Server::start(&env.dir, &["--bind", "127.0.0.1:0"]);
     std::fs::remove_file(env.fake_bin.join("sbatch")).expect("rm sbatch");
     let path_without_sbatch = format!("{}:/usr/bin/nonexistent", env.fake_bin.display());
-    let out = Command::new(support::bin("meander"))
-        .args(args(env.d()))
-        .env("PATH", path_without_sbatch)
-        .output()
-        .expect("run");
+    let out = meander_command().args(args(env.d())).env("PATH", path_without_sbatch).output().expect("run");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("sbatch not found: is SLURM installed and on PATH?"), "{err}");

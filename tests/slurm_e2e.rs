@@ -13,37 +13,23 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, OnceLock};
+use std::process::{Command, Stdio};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
+use support::{Guard, Scratch, Stop, bin, meander, meander_ok, results_json, status_json, wait_for};
 
 static TURN: Mutex<()> = Mutex::new(());
 
-fn enabled(test: &str) -> bool {
-    if std::env::var("MEANDER_SLURM_TESTS").as_deref() == Ok("1") {
-        return true;
-    }
-    eprintln!("skipping {test}: set MEANDER_SLURM_TESTS=1 with a SLURM running (.ci/slurm-up.sh)");
-    false
-}
+/// How often the tests look at the campaign (each look is a `meander status`).
+const POLL: Duration = Duration::from_millis(500);
 
-fn meander_bin() -> PathBuf {
-    support::bin("meander")
-}
+/// How long a background process has to stop cleanly on SIGTERM at the end.
+const GRACE: Duration = Duration::from_secs(10);
 
-fn worker_bin() -> PathBuf {
-    let w = meander_bin().with_file_name("meander-worker");
-    assert!(w.exists(), "{} is missing: cargo build --release --workspace first", w.display());
-    w
-}
-
-fn meander(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(meander_bin()).args(args).output().expect("run meander");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+/// `test`'s turn on the SLURM node, or None (the test is skipped) without
+/// `MEANDER_SLURM_TESTS=1`.
+fn take_turn(test: &str) -> Option<MutexGuard<'static, ()>> {
+    support::slurm_tests_enabled(test).then(|| TURN.lock().unwrap_or_else(|e| e.into_inner()))
 }
 
 /// `meander` with the words of `line` (no word has spaces here).
@@ -51,79 +37,17 @@ fn meander_words(line: &str) -> String {
     meander_ok(&line.split_whitespace().collect::<Vec<_>>())
 }
 
-fn meander_ok(args: &[&str]) -> String {
-    let (code, out, err) = meander(args);
-    assert_eq!(code, 0, "meander {}: {err}", args.join(" "));
-    out
-}
-
-/// A scratch folder with the spec; removed at the end, unless the test failed.
-struct Scratch {
-    root: PathBuf,
-}
-
-impl Scratch {
-    fn new(tag: &str, spec: &str) -> Scratch {
-        let root = std::env::temp_dir().join(format!("meander-slurm-e2e-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
-        std::fs::create_dir_all(&root).expect("scratch");
-        std::fs::write(root.join("spec.toml"), spec).expect("spec");
-        Scratch { root }
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.root.join(name)
-    }
-    fn s(&self, name: &str) -> String {
-        self.path(name).to_str().expect("utf-8").to_owned()
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.root);
-        } else {
-            eprintln!("kept {} for inspection", self.root.display());
-        }
-    }
-}
-
-/// A background process, stopped with TERM (then KILL) when dropped.
-struct Bg(Child);
-
-impl Bg {
-    fn spawn(args: &[&str], log: &Path) -> Bg {
-        let f = std::fs::File::create(log).expect("log");
-        let child = Command::new(meander_bin())
-            .args(args)
-            .stdout(f.try_clone().expect("log"))
-            .stderr(f)
-            .stdin(Stdio::null())
-            .spawn()
-            .expect("spawn meander");
-        Bg(child)
-    }
-    fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        self.0.try_wait().ok().flatten()
-    }
-}
-
-impl Drop for Bg {
-    fn drop(&mut self) {
-        if self.exited().is_some() {
-            return;
-        }
-        let _ = Command::new("kill").arg("-TERM").arg(self.0.id().to_string()).status();
-        let t = Instant::now();
-        while t.elapsed() < Duration::from_secs(10) {
-            if self.exited().is_some() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+/// `meander ARGS` in the background, its output in `log`; SIGTERMed when dropped.
+fn background(args: &[&str], log: &Path) -> Guard {
+    let f = std::fs::File::create(log).expect("log");
+    let child = Command::new(bin("meander"))
+        .args(args)
+        .stdout(f.try_clone().expect("log"))
+        .stderr(f)
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn meander");
+    Guard::new(child, Stop::Term(GRACE))
 }
 
 /// Cancels the campaign's recorded jobs when dropped (a failed test leaves none queued).
@@ -142,14 +66,9 @@ impl Drop for CancelJobs {
     }
 }
 
-fn status(dir: &Path) -> Value {
-    let out = meander_ok(&["status", "--dir", dir.to_str().expect("utf-8"), "--json"]);
-    serde_json::from_str(&out).expect("status JSON")
-}
-
 /// `(job_id, state)` of every recorded job element, from `meander status --json`.
 fn slurm_jobs(dir: &Path) -> Vec<(String, String)> {
-    let v = status(dir);
+    let v = status_json(dir);
     v["slurm_jobs"]
         .as_array()
         .map(|a| {
@@ -160,46 +79,34 @@ fn slurm_jobs(dir: &Path) -> Vec<(String, String)> {
         .unwrap_or_default()
 }
 
-fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !ok() {
-        assert!(t.elapsed() < timeout, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(500));
-    }
-    eprintln!("{what}: after {:.1} s", t.elapsed().as_secs_f64());
-}
-
 fn all_done(dir: &Path) -> bool {
-    let t = &status(dir)["tasks"];
+    let t = &status_json(dir)["tasks"];
     t["queued"] == 0 && t["running"] == 0 && t["failed"] == 0 && t["done"].as_u64().unwrap_or(0) > 0
 }
 
 /// The reference: `meander run` on the same spec, on this machine, started in the
 /// background (it runs while the SLURM campaign does: the bits do not depend on it).
 fn start_reference(s: &Scratch) -> std::thread::JoinHandle<String> {
-    let (spec, dir) = (s.s("spec.toml"), s.s("reference"));
+    let (spec, dir) = (s.str("spec.toml"), s.join("reference"));
     std::thread::spawn(move || {
         let t = Instant::now();
-        let (code, _, err) = meander(&["run", &spec, "--workers", "2", "--dir", &dir]);
+        let (code, _, err) = meander(&["run", &spec, "--workers", "2", "--dir", dir.to_str().expect("utf-8")]);
         assert_eq!(code, 0, "meander run: {err}");
         eprintln!("meander run (reference): {:.1} s", t.elapsed().as_secs_f64());
-        meander_ok(&["results", "--dir", &dir, "--format", "json"])
+        results_json(&dir)
     })
 }
 
 /// Init and serve the SLURM campaign; returns the coordinator.
-fn serve(s: &Scratch) -> Bg {
-    meander_ok(&["init", &s.s("spec.toml"), "--dir", &s.s("campaign")]);
-    let bg = Bg::spawn(
-        &["serve", "--dir", &s.s("campaign"), "--lease-timeout", "10s", "--heartbeat", "2s"],
-        &s.path("serve.log"),
-    );
-    wait_for("coordinator.url", Duration::from_secs(20), || s.path("campaign/coordinator.url").exists());
-    bg
+fn serve(s: &Scratch) -> Guard {
+    let campaign = s.join("campaign");
+    support::init_from(&s.join("spec.toml"), &campaign);
+    let args = ["--lease-timeout", "10s", "--heartbeat", "2s"];
+    Guard::new(support::serve_logged(&campaign, &args, &s.join("serve.log")), Stop::Term(GRACE))
 }
 
 fn assert_same_results(s: &Scratch, reference: &str) {
-    let got = meander_ok(&["results", "--dir", &s.s("campaign"), "--format", "json"]);
+    let got = results_json(&s.join("campaign"));
     let v: Value = serde_json::from_str(&got).expect("results JSON");
     assert!(v["points"].as_array().is_some_and(|p| !p.is_empty()), "{got}");
     assert!(got == reference, "the SLURM campaign's results differ from meander run's:\n{got}\nvs\n{reference}");
@@ -208,7 +115,7 @@ fn assert_same_results(s: &Scratch, reference: &str) {
 /// Every worker log of the campaign, concatenated.
 fn worker_logs(s: &Scratch) -> String {
     let mut text = String::new();
-    if let Ok(rd) = std::fs::read_dir(s.path("campaign/slurm-logs")) {
+    if let Ok(rd) = std::fs::read_dir(s.join("campaign/slurm-logs")) {
         let mut paths: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
         paths.sort();
         for p in paths {
@@ -257,18 +164,18 @@ fn time_units_per_second() -> f64 {
 /// served; its jobs are cancelled and the coordinator stopped when this is dropped.
 struct Setup {
     _cancel: CancelJobs,
-    _serve: Bg,
+    _serve: Guard,
     reference: Mutex<Option<std::thread::JoinHandle<String>>>,
     s: Scratch,
 }
 
 impl Setup {
     fn new(tag: &str, seconds: f64) -> Setup {
-        worker_bin();
-        let s = Scratch::new(tag, &spec(&format!("e2e-{tag}"), time_for_seconds(seconds), 2));
+        bin("meander-worker");
+        let s = Scratch::with_spec(tag, &spec(&format!("e2e-{tag}"), time_for_seconds(seconds), 2));
         let reference = Mutex::new(Some(start_reference(&s)));
         let serve = serve(&s);
-        Setup { _cancel: CancelJobs(s.path("campaign")), _serve: serve, reference, s }
+        Setup { _cancel: CancelJobs(s.join("campaign")), _serve: serve, reference, s }
     }
 
     /// Waits for the reference run and compares the results with it.
@@ -282,37 +189,33 @@ impl Setup {
     fn submit_two(&self) -> String {
         meander_words(&format!(
             "slurm submit --dir {} --jobs 2 --time 00:05:00 --cpus-per-task 1 --signal-lead 60",
-            self.s.s("campaign")
+            self.s.str("campaign")
         ))
     }
 }
 
 #[test]
 fn a_campaign_through_slurm_array_jobs_equals_meander_run() {
-    if !enabled("a_campaign_through_slurm_array_jobs_equals_meander_run") {
-        return;
-    }
-    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_turn) = take_turn("a_campaign_through_slurm_array_jobs_equals_meander_run") else { return };
     let run = Setup::new("basic", 2.0);
     let s = &run.s;
     let out = run.submit_two();
     let ids: Vec<&str> = out.lines().collect();
     assert_eq!(ids.len(), 1, "one array job: {out}");
-    wait_for("the campaign to complete", Duration::from_secs(90), || all_done(&s.path("campaign")));
+    wait_for("the campaign to complete", Duration::from_secs(90), POLL, || all_done(&s.join("campaign")));
     let logs = worker_logs(s);
     assert!(logs.contains("meander-worker"), "the array elements ran the worker:\n{logs}");
     run.assert_same_results();
-    let jobs = slurm_jobs(&s.path("campaign"));
+    let jobs = slurm_jobs(&s.join("campaign"));
     assert!(jobs.iter().all(|(id, _)| id.starts_with(ids[0])), "{jobs:?}");
     assert!(!jobs.is_empty(), "meander status shows the SLURM jobs");
 }
 
 #[test]
 fn a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere() {
-    if !enabled("a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere") {
+    let Some(_turn) = take_turn("a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere") else {
         return;
-    }
-    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    };
     // Two tasks of ~30 s of work each, in jobs of one minute told to stop 30 s (SLURM:
     // up to a minute) before the end: no job can finish a task, so each task is
     // checkpointed on the signal and resumed by a later job. The autoscaler keeps two
@@ -321,18 +224,21 @@ fn a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere() 
     let s = &run.s;
     // The worker's default --walltime-margin (120 s) is longer than these jobs: the
     // signal must do the stopping here, so the margin is shortened.
-    let wrapper = s.path("worker-wrapper.sh");
-    std::fs::write(&wrapper, format!("#!/bin/bash\nexec {} --walltime-margin 5s \"$@\"\n", worker_bin().display()))
-        .expect("wrapper");
+    let wrapper = s.join("worker-wrapper.sh");
+    std::fs::write(
+        &wrapper,
+        format!("#!/bin/bash\nexec {} --walltime-margin 5s \"$@\"\n", bin("meander-worker").display()),
+    )
+    .expect("wrapper");
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).expect("chmod");
     // exec keeps the pid, so the script's signal forwarding reaches the worker.
-    let mut autoscale = Bg::spawn(
+    let mut autoscale = background(
         &[
             "slurm",
             "autoscale",
             "--dir",
-            &s.s("campaign"),
+            &s.str("campaign"),
             "--max-jobs",
             "2",
             "--time",
@@ -348,47 +254,44 @@ fn a_job_stopped_by_its_time_limit_checkpoints_and_its_task_resumes_elsewhere() 
             "--worker",
             wrapper.to_str().expect("utf-8"),
         ],
-        &s.path("autoscale.log"),
+        &s.join("autoscale.log"),
     );
-    wait_for("the campaign to complete", Duration::from_secs(200), || all_done(&s.path("campaign")));
-    wait_for("the autoscaler to stop", Duration::from_secs(20), || autoscale.exited().is_some());
+    wait_for("the campaign to complete", Duration::from_secs(200), POLL, || all_done(&s.join("campaign")));
+    wait_for("the autoscaler to stop", Duration::from_secs(20), POLL, || autoscale.try_wait().ok().flatten().is_some());
     let logs = worker_logs(s);
     let released = logs.matches("and released").count();
     let resumed = logs.matches("from its checkpoint").count();
     eprintln!("{released} checkpoint-and-release(s), {resumed} resume(s)");
     assert!(released >= 1, "no worker checkpointed on the signal:\n{logs}");
     assert!(resumed >= 1, "no task resumed from a checkpoint in another job:\n{logs}");
-    let jobs = slurm_jobs(&s.path("campaign"));
+    let jobs = slurm_jobs(&s.join("campaign"));
     assert!(jobs.len() > 2, "more than the first two jobs ran: {jobs:?}");
     assert!(!jobs.iter().any(|(_, st)| st == "FAILED"), "{jobs:?}");
-    let auto_log = std::fs::read_to_string(s.path("autoscale.log")).unwrap_or_default();
+    let auto_log = std::fs::read_to_string(s.join("autoscale.log")).unwrap_or_default();
     assert!(auto_log.contains("the campaign is done"), "{auto_log}");
     run.assert_same_results();
 }
 
 #[test]
 fn scancel_of_a_running_element_loses_nothing() {
-    if !enabled("scancel_of_a_running_element_loses_nothing") {
-        return;
-    }
-    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_turn) = take_turn("scancel_of_a_running_element_loses_nothing") else { return };
     let run = Setup::new("scancel", 12.0);
     let s = &run.s;
     let out = run.submit_two();
     let job = out.trim().to_owned();
-    let dir = s.path("campaign");
-    wait_for("both tasks to be running", Duration::from_secs(60), || status(&dir)["tasks"]["running"] == 2);
+    let dir = s.join("campaign");
+    wait_for("both tasks to be running", Duration::from_secs(60), POLL, || status_json(&dir)["tasks"]["running"] == 2);
     // Past its first checkpoint (every 2 s), and less than half way, so that the
     // signal lands mid-task however fast the core. (A fixed 4 s wait on a 6 s task
     // let a faster core finish the task before SLURM's SIGTERM reached it.)
     let element = format!("{job}_0");
     let element_log = dir.join(format!("slurm-logs/worker-{element}.out"));
-    wait_for("element 0's first checkpoint below half way", Duration::from_secs(60), || {
+    wait_for("element 0's first checkpoint below half way", Duration::from_secs(60), POLL, || {
         support::shows_progress_below_half(&std::fs::read_to_string(&element_log).unwrap_or_default())
     });
     let ok = Command::new("scancel").arg(&element).status().expect("scancel");
     assert!(ok.success());
-    wait_for("the campaign to complete", Duration::from_secs(120), || all_done(&dir));
+    wait_for("the campaign to complete", Duration::from_secs(120), POLL, || all_done(&dir));
     let jobs = slurm_jobs(&dir);
     assert!(jobs.iter().any(|(id, st)| *id == element && st == "CANCELLED"), "{jobs:?}");
     let logs = worker_logs(s);

@@ -22,10 +22,7 @@ fn qemu() -> Option<&'static str> {
 }
 
 fn binaries() -> [(PathBuf, &'static str); 2] {
-    let meander = support::bin("meander");
-    let worker = meander.with_file_name("meander-worker");
-    assert!(worker.exists(), "{} is missing: build the workspace", worker.display());
-    [(meander, "meander"), (worker, "meander-worker")]
+    ["meander", "meander-worker"].map(|name| (support::bin(name), name))
 }
 
 /// Runs `binary --version` on an emulated CPU: (exit code, or -signal; stderr).

@@ -3,25 +3,9 @@
 
 use serde_json::{Value, json};
 use sim_core::{Geometry, Params, Radius, Rule};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn meander() -> Command {
-    Command::new(support::bin("meander"))
-}
-
-fn run_ok(cmd: &mut Command) -> Output {
-    let out = cmd.output().expect("cannot start meander");
-    assert!(out.status.success(), "meander failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
-    out
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("meander-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use std::path::Path;
+use std::process::Command;
+use support::{Scratch, meander_command, run_ok};
 
 fn params(density: f64, radius: f64, time: f64) -> Params {
     Params {
@@ -106,7 +90,8 @@ fn chromium_dom(index: &Path) -> Option<String> {
     // One profile per run: two tests may render at once, and Chromium hands its URL
     // to a live instance that holds the profile instead of loading it.
     static PROFILES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let profile = tmp_dir(&format!("chromium-profile-{}", PROFILES.fetch_add(1, std::sync::atomic::Ordering::SeqCst)));
+    let profile =
+        Scratch::new(&format!("chromium-profile-{}", PROFILES.fetch_add(1, std::sync::atomic::Ordering::SeqCst)));
     let index = index.canonicalize().unwrap();
     let out = Command::new(exe)
         .args([
@@ -124,7 +109,7 @@ fn chromium_dom(index: &Path) -> Option<String> {
         .arg(format!("file://{}", index.display()))
         .output()
         .expect("cannot run chromium");
-    let _ = std::fs::remove_dir_all(&profile);
+    drop(profile);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "chromium failed: {stderr}");
     let bad: Vec<&str> = stderr.lines().filter(|l| l.contains("Uncaught") || l.contains(":CONSOLE")).collect();
@@ -237,14 +222,16 @@ fn text_right(t: &(f64, f64, String, String), size: f64) -> f64 {
 
 #[test]
 fn report_renders_every_figure_from_a_small_campaign() {
-    let dir = tmp_dir("report");
+    let dir = Scratch::new("report");
     let (results, tasks) = synthetic_campaign(&[0.5, 2.0]);
     let rfile = dir.join("results.json");
     let tfile = dir.join("tasks.json");
     std::fs::write(&rfile, results.to_string()).unwrap();
     std::fs::write(&tfile, tasks.to_string()).unwrap();
     let out = dir.join("out");
-    run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out));
+    run_ok(
+        meander_command().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out),
+    );
 
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["schema"], "meander.report/1");
@@ -343,7 +330,6 @@ fn report_renders_every_figure_from_a_small_campaign() {
         assert_eq!(dom.matches("<svg").count(), drawn);
         assert!(dom.contains("id=\"points\""));
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A results document of an unfinished campaign: at R = 1, n* = 0.2 has its 2 tasks
@@ -370,15 +356,16 @@ fn unfinished_campaign() -> (Value, Value) {
 
 #[test]
 fn report_of_an_unfinished_campaign_says_so_and_marks_partial_data() {
-    let dir = tmp_dir("report-unfinished");
+    let dir = Scratch::new("report-unfinished");
     let (results, tasks) = unfinished_campaign();
     let rfile = dir.join("results.json");
     let tfile = dir.join("tasks.json");
     std::fs::write(&rfile, results.to_string()).unwrap();
     std::fs::write(&tfile, tasks.to_string()).unwrap();
     let out = dir.join("out");
-    let run =
-        run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out));
+    let run = run_ok(
+        meander_command().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out),
+    );
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("report: unfinished results: 2 tasks done"), "{stderr}");
     assert!(stderr.contains("1 of 3 grid points has no results yet"), "{stderr}");
@@ -432,23 +419,18 @@ fn report_of_an_unfinished_campaign_says_so_and_marks_partial_data() {
         assert!(dom.contains("id=\"unfinished\""), "the notice is not in the page Chromium renders");
         assert!(dom.contains("no results yet"));
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn report_of_a_campaign_folder_counts_its_tasks() {
     // A campaign just made by `meander init`: nothing done, every point without results.
-    let dir = tmp_dir("report-fresh");
-    let spec = dir.join("spec.toml");
-    std::fs::write(
-        &spec,
+    let dir = Scratch::new("report-fresh");
+    let camp = support::init(
+        &dir,
         "name = 'fresh'\nrule = 'wall-follow'\ntime = 1000\nbox = 'infinite'\n[grid]\ndensity = [0.2, 0.3]\nradius = [1.0]\nseeds = 3\n[run]\ntracers_per_task = 2\n",
-    )
-    .unwrap();
-    let camp = dir.join("camp");
-    run_ok(meander().arg("init").arg(&spec).arg("--dir").arg(&camp));
+    );
     let out = dir.join("out");
-    let run = run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
+    let run = run_ok(meander_command().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(
         stderr.contains("report: unfinished campaign: 0 of 6 tasks done; 2 of 2 grid points have no results yet"),
@@ -460,7 +442,6 @@ fn report_of_a_campaign_folder_counts_its_tasks() {
     let csv = std::fs::read_to_string(out.join("points.csv")).unwrap();
     assert!(csv.lines().nth(1).unwrap().starts_with("0.2,1,1.2279"), "{csv}");
     assert!(csv.contains(",0,3,false,0,"), "tasks_done, tasks_total, partial, tracers: {csv}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -468,7 +449,7 @@ fn tasks_csv_says_whether_each_rows_grid_point_is_complete() {
     // A finished campaign, then extended by a second seed: each point has its first
     // task done and its second queued, so its rows (the finished tasks') are final
     // but the point is not complete. No task is partial, so nothing else says so.
-    let dir = tmp_dir("report-tasks-complete");
+    let dir = Scratch::new("report-tasks-complete");
     let spec = |seeds: u32| {
         format!(
             "name = 'complete'\nrule = 'wall-follow'\ntime = 200\nbox = 'infinite'\n[grid]\ndensity = [0.2, 0.3]\n\
@@ -479,21 +460,20 @@ fn tasks_csv_says_whether_each_rows_grid_point_is_complete() {
     std::fs::write(&one, spec(1)).unwrap();
     std::fs::write(&two, spec(2)).unwrap();
     let camp = dir.join("camp");
-    run_ok(meander().arg("run").arg(&one).args(["--workers", "1", "--dir"]).arg(&camp));
+    run_ok(meander_command().arg("run").arg(&one).args(["--workers", "1", "--dir"]).arg(&camp));
     let last_column = |out: &Path| -> Vec<String> {
         let text = std::fs::read_to_string(out.join("tasks.csv")).unwrap();
         text.lines().map(|l| l.rsplit(',').next().unwrap().to_string()).collect()
     };
     let out = dir.join("finished");
-    run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
+    run_ok(meander_command().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
     assert_eq!(last_column(&out), ["point_complete", "true", "true"]);
-    run_ok(meander().args(["init"]).arg(&two).arg("--dir").arg(&camp).arg("--extend"));
+    run_ok(meander_command().args(["init"]).arg(&two).arg("--dir").arg(&camp).arg("--extend"));
     let out = dir.join("extended");
-    run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
+    run_ok(meander_command().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&out));
     assert_eq!(last_column(&out), ["point_complete", "false", "false"]);
     let points = std::fs::read_to_string(out.join("points.csv")).unwrap();
     assert_eq!(points.matches(",1,2,false,").count(), 2, "tasks_done, tasks_total, partial: {points}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -501,18 +481,16 @@ fn a_report_from_exported_files_draws_what_the_campaign_folder_draws() {
     // `meander results --format json` and `--format task-curves` carry what the
     // report needs from a campaign (the per-task curves were in no file a command
     // wrote): the mobile-task figures and the per-task table come out the same.
-    let dir = tmp_dir("report-exported");
-    let spec = dir.join("spec.toml");
-    std::fs::write(
-        &spec,
+    let dir = Scratch::with_spec(
+        "report-exported",
         "name = 'exported'\nrule = 'wall-follow'\ntime = 300\nbox = 'infinite'\n[grid]\ndensity = [0.2, 0.3]\n\
          radius = [1.0]\nseeds = 2\n[run]\ntracers_per_task = 2\ncheckpoint_every = '1s'\n",
-    )
-    .unwrap();
+    );
+    let spec = dir.join("spec.toml");
     let camp = dir.join("camp");
-    run_ok(meander().arg("run").arg(&spec).args(["--workers", "1", "--dir"]).arg(&camp));
+    run_ok(meander_command().arg("run").arg(&spec).args(["--workers", "1", "--dir"]).arg(&camp));
     let export = |format: &str, file: &Path| {
-        let out = run_ok(meander().args(["results", "--format", format, "--dir"]).arg(&camp));
+        let out = run_ok(meander_command().args(["results", "--format", format, "--dir"]).arg(&camp));
         std::fs::write(file, &out.stdout).unwrap();
         serde_json::from_slice::<Value>(&out.stdout).unwrap()
     };
@@ -523,10 +501,17 @@ fn a_report_from_exported_files_draws_what_the_campaign_folder_draws() {
     assert_eq!(tasks["tasks"].as_array().map(Vec::len), Some(4), "{tasks}");
     assert_eq!(tasks["points"].as_array().map(Vec::len), Some(2), "{tasks}");
     let from_dir = dir.join("from-dir");
-    run_ok(meander().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&from_dir));
+    run_ok(meander_command().arg("report").arg("--dir").arg(&camp).arg("--out").arg(&from_dir));
     let from_files = dir.join("from-files");
     run_ok(
-        meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&from_files),
+        meander_command()
+            .arg("report")
+            .arg("--results")
+            .arg(&rfile)
+            .arg("--tasks")
+            .arg(&tfile)
+            .arg("--out")
+            .arg(&from_files),
     );
     let read = |out: &Path, name: &str| std::fs::read_to_string(out.join(name)).unwrap();
     for figure in ["fig6b_msd_mobile_R1.svg", "fig6b_gamma_inf_R1.svg"] {
@@ -539,17 +524,16 @@ fn a_report_from_exported_files_draws_what_the_campaign_folder_draws() {
     };
     assert_eq!(rows(&from_dir), rows(&from_files));
     assert_eq!(rows(&from_dir).len(), 5);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn report_skips_the_map_for_a_single_radius() {
-    let dir = tmp_dir("report-single");
+    let dir = Scratch::new("report-single");
     let (results, _) = synthetic_campaign(&[1.0]);
     let rfile = dir.join("results.json");
     std::fs::write(&rfile, results.to_string()).unwrap();
     let out = dir.join("out");
-    run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--out").arg(&out));
+    run_ok(meander_command().arg("report").arg("--results").arg(&rfile).arg("--out").arg(&out));
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let map = summary["figures"].as_array().unwrap().iter().find(|f| f["id"] == "fig3_diffusivity_map").unwrap();
     assert!(map["files"].is_null());
@@ -558,19 +542,19 @@ fn report_skips_the_map_for_a_single_radius() {
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
     assert!(html.contains("Skipped: the grid has 3 densities and 1 radii"));
     assert!(out.join("fig5_msd_R1.png").exists());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn report_refuses_a_wrong_schema_and_explains_dir_failures() {
-    let dir = tmp_dir("report-bad");
+    let dir = Scratch::new("report-bad");
     let f = dir.join("r.json");
     std::fs::write(&f, r#"{"schema":"meander.simulate/1","campaign":"x","points":[]}"#).unwrap();
-    let out = meander().arg("report").arg("--results").arg(&f).arg("--out").arg(dir.join("o")).output().unwrap();
+    let out =
+        meander_command().arg("report").arg("--results").arg(&f).arg("--out").arg(dir.join("o")).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("meander.results/1"));
     // --dir reads the campaign database; a folder without one is named in the error.
-    let out = meander()
+    let out = meander_command()
         .arg("report")
         .arg("--dir")
         .arg(dir.join("no-such-campaign"))
@@ -581,7 +565,6 @@ fn report_refuses_a_wrong_schema_and_explains_dir_failures() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no-such-campaign") && err.contains("meander init"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn kept_points(stderr: &str) -> usize {
@@ -591,11 +574,11 @@ fn kept_points(stderr: &str) -> usize {
 
 #[test]
 fn trajectory_draws_a_bounded_file_for_a_long_path() {
-    let dir = tmp_dir("trajectory");
+    let dir = Scratch::new("trajectory");
     for ext in ["svg", "png"] {
         let f = dir.join(format!("path.{ext}"));
         let out = run_ok(
-            meander()
+            meander_command()
                 .args(["trajectory", "--rule", "wall-follow", "--density", "0.25"])
                 .args(["--radius", "1", "--time", "200000", "--seed", "3", "--out"])
                 .arg(&f),
@@ -621,14 +604,13 @@ fn trajectory_draws_a_bounded_file_for_a_long_path() {
     // A short path keeps every sampled point (no decimation needed) and is small.
     let f = dir.join("short.svg");
     let out = run_ok(
-        meander()
+        meander_command()
             .args(["trajectory", "--rule", "specular", "--density", "0.1"])
             .args(["--radius", "inf", "--time", "200", "--seed", "1", "--out"])
             .arg(&f),
     );
     assert!(kept_points(&String::from_utf8_lossy(&out.stderr)) >= 2);
     assert!(std::fs::metadata(&f).unwrap().len() < 500_000);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The points of an SVG `<polyline>`.
@@ -662,11 +644,11 @@ fn a_png_trajectory_draws_its_thick_wall_lines_where_the_svg_does() {
     // every wall-coloured pixel of the PNG must lie within a few pixels of a wall
     // line of the SVG (half the width, 1.5, times sqrt(2) at a 90 degree corner,
     // plus rounding).
-    let dir = tmp_dir("trajectory-png");
+    let dir = Scratch::new("trajectory-png");
     let draw = |name: &str| {
         let f = dir.join(name);
         run_ok(
-            meander()
+            meander_command()
                 .args(["trajectory", "--rule", "wall-follow", "--density", "0.25", "--radius", "1"])
                 .args(["--time", "20000", "--seed", "3", "--out"])
                 .arg(&f),
@@ -713,11 +695,10 @@ fn a_png_trajectory_draws_its_thick_wall_lines_where_the_svg_does() {
         stray.len(),
         &stray[..stray.len().min(10)]
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn percolation_json(args: &[&str]) -> Value {
-    let out = run_ok(meander().arg("percolation").args(args).args(["--format", "json"]));
+    let out = run_ok(meander_command().arg("percolation").args(args).args(["--format", "json"]));
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -741,14 +722,14 @@ fn percolation_small_run_is_sane_and_has_the_schema() {
     let w = percolation_json(&["--sizes", "8,12,16", "--samples", "300", "--seed", "5", "--threads", "1"]);
     assert_eq!(v["n_c"], w["n_c"]);
     // Bad input: a clear refusal.
-    let out = meander().args(["percolation", "--sizes", "8,12"]).output().unwrap();
+    let out = meander_command().args(["percolation", "--sizes", "8,12"]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("at least 3"));
 }
 
 #[test]
 fn percolation_table_gives_units_and_each_value_to_its_errors_digits() {
-    let out = run_ok(meander().args(["percolation", "--sizes", "8,12,16", "--samples", "300", "--seed", "5"]));
+    let out = run_ok(meander_command().args(["percolation", "--sizes", "8,12,16", "--samples", "300", "--seed", "5"]));
     let table = String::from_utf8_lossy(&out.stdout);
     let json = percolation_json(&["--sizes", "8,12,16", "--samples", "300", "--seed", "5"]);
     // The criterion in the flag's words (it was Rust's `Horizontal`), the units.
@@ -778,7 +759,7 @@ fn percolation_table_gives_units_and_each_value_to_its_errors_digits() {
     let d = pairs[3].1.split_once('.').map_or(0, |(_, f)| f.len());
     assert_eq!(n_c, format!("n*_c = {x:.d$} ± {e:.d$}"), "{table}");
     // The help says what the numbers are, and in which units.
-    let help = run_ok(meander().args(["percolation", "--help"]));
+    let help = run_ok(meander_command().args(["percolation", "--help"]));
     let help = String::from_utf8_lossy(&help.stdout);
     for said in ["in disc radii", "discs per", "unit area", "(horizontal)", "wraps around the box"] {
         assert!(help.contains(said), "--help does not say {said:?}:\n{help}");

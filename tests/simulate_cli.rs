@@ -1,16 +1,8 @@
 //! `meander simulate` as outside scripts see it: the JSON contract of DESIGN.md,
 //! the same bits on any `--threads`, and one-line refusals of bad input.
 
-use std::process::{Command, Stdio};
-
-fn meander(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(support::bin("meander")).args(args).output().expect("run meander");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use std::process::Stdio;
+use support::{meander, meander_command};
 
 const BASE: &[&str] = &[
     "simulate",
@@ -112,7 +104,7 @@ fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
     let time = args.iter().position(|a| *a == "--time").unwrap() + 1;
     args[time] = "2e5";
     for format in ["table", "json"] {
-        let mut child = Command::new(support::bin("meander"))
+        let mut child = meander_command()
             .args(&args)
             .args(["--format", format])
             .stdout(Stdio::piped())
@@ -127,7 +119,7 @@ fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
     }
     // A write that fails otherwise (here /dev/full: no space) is an error, in one line.
     let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
-    let out = Command::new(support::bin("meander")).args(BASE).stdout(full).output().unwrap();
+    let out = meander_command().args(BASE).stdout(full).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");

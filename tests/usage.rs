@@ -3,7 +3,7 @@
 //! given (2) from a failure (1), and a refused spec says where it is wrong
 //! (`spec.toml:LINE:COLUMN: ...`).
 
-use support::{SPEC, meander, scratch, write};
+use support::{SPEC, Scratch, meander, write};
 
 /// `meander simulate` with `flag value` in place of (or added to) a valid line.
 fn simulate_with(flag: &str, value: &str) -> (i32, String, String) {
@@ -48,7 +48,7 @@ fn a_value_that_starts_with_a_minus_is_refused_by_its_own_flag() {
     let (code, _, err) = meander(&["percolation", "--sizes", "-1e3,16,32"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--sizes: box side -1e3 is invalid"), "{err}");
-    let dir = scratch("usage-trajectory");
+    let dir = Scratch::new("usage-trajectory");
     let svg = dir.join("path.svg");
     let line = format!(
         "trajectory --rule specular --density 0.1 --radius -infinity --time 10 --seed 1 --out {}",
@@ -58,12 +58,11 @@ fn a_value_that_starts_with_a_minus_is_refused_by_its_own_flag() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("invalid radius = -inf"), "{err}");
     assert!(!svg.exists());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn the_exit_status_tells_a_refusal_from_a_failure() {
-    let dir = scratch("usage-status");
+    let dir = Scratch::new("usage-status");
     let d = dir.to_str().unwrap();
     // 2: the command line or its input, refused before anything is done.
     let refusals: Vec<(Vec<String>, &str)> = vec![
@@ -102,12 +101,11 @@ fn the_exit_status_tells_a_refusal_from_a_failure() {
     let (code, _, err) = meander(&["report", "--results", &format!("{d}/missing.json"), "--out", &format!("{d}/out")]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("cannot read"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_refused_spec_says_its_file_line_and_column() {
-    let dir = scratch("usage-spec");
+    let dir = Scratch::new("usage-spec");
     // SPEC starts with an empty line: `seeds   = 2` is line 9, its value at column 11.
     let bad = write(&dir.join("bad.toml"), &SPEC.replace("seeds   = 2", "seeds   = \"two\""));
     let camp = dir.join("camp");
@@ -123,5 +121,4 @@ fn a_refused_spec_says_its_file_line_and_column() {
     let (code, _, err) = meander(&["init", &neg, "--dir", camp.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
     assert_eq!(err.trim(), format!("error: {neg}:4:8: campaign spec: `time`: must be a positive number"));
-    let _ = std::fs::remove_dir_all(&dir);
 }

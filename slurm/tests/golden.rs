@@ -5,57 +5,12 @@
 use slurm::{
     CoordinatorJobSpec, JobResources, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script,
 };
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn golden_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name)
-}
-
-/// A line-by-line report of how `actual` differs from `expected`.
-fn diff(expected: &str, actual: &str) -> String {
-    let (e, a): (Vec<&str>, Vec<&str>) = (expected.lines().collect(), actual.lines().collect());
-    let mut out = String::new();
-    for i in 0..e.len().max(a.len()) {
-        match (e.get(i), a.get(i)) {
-            (Some(x), Some(y)) if x == y => {}
-            (x, y) => {
-                out.push_str(&format!("line {}:\n", i + 1));
-                if let Some(x) = x {
-                    out.push_str(&format!("  - {x}\n"));
-                }
-                if let Some(y) = y {
-                    out.push_str(&format!("  + {y}\n"));
-                }
-            }
-        }
-    }
-    if out.is_empty() {
-        out.push_str("(the lines are equal: the difference is in line endings or a final newline)\n");
-    }
-    out
-}
-
+/// Checks `actual` against `tests/golden/<name>` of this crate.
 fn check_golden(name: &str, actual: &str) {
-    let path = golden_path(name);
-    if std::env::var("UPDATE_GOLDEN").as_deref() == Ok("1") {
-        if let Err(e) = std::fs::write(&path, actual) {
-            panic!("cannot write {}: {e}", path.display());
-        }
-        eprintln!("updated {}", path.display());
-        return;
-    }
-    let expected = match std::fs::read_to_string(&path) {
-        Ok(s) => s,
-        Err(e) => panic!("cannot read {}: {e} (create it with UPDATE_GOLDEN=1)", path.display()),
-    };
-    if expected != actual {
-        panic!(
-            "{} differs from the rendered script (- golden, + rendered):\n{}\n\
-             If the change is intended: UPDATE_GOLDEN=1 cargo test -p slurm --test golden",
-            path.display(),
-            diff(&expected, actual)
-        );
-    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name);
+    support::check_golden(&path, actual, "UPDATE_GOLDEN=1 cargo test -p slurm --test golden");
 }
 
 fn limit(s: &str) -> TimeLimit {
@@ -109,10 +64,4 @@ fn coordinator_script_matches_golden_file() {
         Ok(script) => check_golden("coordinator.sbatch", &script),
         Err(e) => panic!("{e}"),
     }
-}
-
-#[test]
-fn diff_reports_changed_lines() {
-    let d = diff("a\nb\nc\n", "a\nB\nc\nd\n");
-    assert_eq!(d, "line 2:\n  - b\n  + B\nline 4:\n  + d\n");
 }

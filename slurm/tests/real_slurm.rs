@@ -11,16 +11,9 @@ use slurm::{
 };
 use std::fs;
 use std::os::unix::fs::PermissionsExt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-
-fn enabled() -> bool {
-    let on = std::env::var("MEANDER_SLURM_TESTS").as_deref() == Ok("1");
-    if !on {
-        eprintln!("skipped: set MEANDER_SLURM_TESTS=1 to run against a real SLURM");
-    }
-    on
-}
+use support::{Scratch, slurm_tests_enabled};
 
 /// A fake meander-worker: records its arguments and environment per array element,
 /// and on USR1 or TERM records the signal and exits 0 (as a worker that checkpointed
@@ -39,9 +32,8 @@ fn now() -> i64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0)
 }
 
-fn setup(name: &str, seconds: u32) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("meander slurm it {}-{name}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
+fn setup(name: &str, seconds: u32) -> Scratch {
+    let dir = Scratch::new(&format!("slurm it {name}"));
     for sub in ["out", "slurm-logs"] {
         fs::create_dir_all(dir.join(sub)).unwrap_or_else(|e| panic!("mkdir: {e}"));
     }
@@ -84,20 +76,10 @@ fn wait_done(cli: &SlurmCli, job: u64, timeout: Duration) -> Vec<JobState> {
     }
 }
 
-fn wait_file(path: &Path, timeout: Duration) {
-    let start = Instant::now();
-    while !path.exists() {
-        if start.elapsed() > timeout {
-            panic!("{} never appeared", path.display());
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
-}
-
 #[test]
 #[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
 fn array_of_worker_scripts_runs_to_completion() {
-    if !enabled() {
+    if !slurm_tests_enabled("array_of_worker_scripts_runs_to_completion") {
         return;
     }
     let cli = SlurmCli::new();
@@ -153,20 +135,22 @@ fn array_of_worker_scripts_runs_to_completion() {
         Ok(entries) => assert!(entries.iter().all(|e| e.state.is_finished())),
         Err(e) => panic!("sacct: {e}"),
     }
-    let _ = fs::remove_dir_all(&dir);
 }
 
 #[test]
 #[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
 fn scancel_of_a_running_element_signals_the_worker() {
-    if !enabled() {
+    if !slurm_tests_enabled("scancel_of_a_running_element_signals_the_worker") {
         return;
     }
     let cli = SlurmCli::new();
     let dir = setup("scancel", 60);
     let script = render_worker_script(&spec(&dir, "00:05:00", 60, 1), (0, 0)).unwrap_or_else(|e| panic!("{e}"));
     let job = cli.submit(&script).unwrap_or_else(|e| panic!("sbatch: {e}"));
-    wait_file(&dir.join(format!("out/{}_0.args", job.job_id)), Duration::from_secs(60));
+    let args = dir.join(format!("out/{}_0.args", job.job_id));
+    support::wait_for(&args.display().to_string(), Duration::from_secs(60), Duration::from_millis(200), || {
+        args.exists()
+    });
     let running = cli.squeue(&[job.job_id]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(running.first().map(|e| &e.state), Some(&JobState::Running));
     cli.scancel(&[slurm::JobRef::task(job.job_id, 0)]).unwrap_or_else(|e| panic!("scancel: {e}"));
@@ -176,13 +160,12 @@ fn scancel_of_a_running_element_signals_the_worker() {
     let signals = fs::read_to_string(dir.join(format!("out/{}_0.signal", job.job_id)))
         .unwrap_or_else(|e| panic!("the worker saw no signal: {e}"));
     eprintln!("scancel: the worker saw {signals:?}");
-    let _ = fs::remove_dir_all(&dir);
 }
 
 #[test]
 #[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
 fn the_pre_timeout_signal_reaches_the_worker_before_the_limit() {
-    if !enabled() {
+    if !slurm_tests_enabled("the_pre_timeout_signal_reaches_the_worker_before_the_limit") {
         return;
     }
     let cli = SlurmCli::new();
@@ -211,13 +194,12 @@ fn the_pre_timeout_signal_reaches_the_worker_before_the_limit() {
     }
     assert_eq!(infos.first().map(|i| &i.state), Some(&JobState::Completed), "{said}");
     assert!(took < 60, "took {took} s");
-    let _ = fs::remove_dir_all(&dir);
 }
 
 #[test]
 #[ignore = "needs a real SLURM: MEANDER_SLURM_TESTS=1 ... -- --ignored"]
 fn an_index_at_max_array_size_is_refused_with_slurms_message() {
-    if !enabled() {
+    if !slurm_tests_enabled("an_index_at_max_array_size_is_refused_with_slurms_message") {
         return;
     }
     let cli = SlurmCli::new();
@@ -232,5 +214,4 @@ fn an_index_at_max_array_size_is_refused_with_slurms_message() {
         }
         other => panic!("expected a refusal, got {other:?}"),
     }
-    let _ = fs::remove_dir_all(&dir);
 }

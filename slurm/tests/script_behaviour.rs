@@ -5,9 +5,11 @@
 use slurm::{CoordinatorJobSpec, TimeLimit, WorkerJobSpec, render_coordinator_script, render_worker_script};
 use std::fs;
 use std::os::unix::fs::PermissionsExt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+use support::libc::{SIGTERM, SIGUSR1};
+use support::{Scratch, write};
 
 const FAKE: &str = r#"#!/bin/bash
 here=$(dirname "$0")
@@ -22,14 +24,8 @@ exit 0
 "#;
 
 /// A fresh folder with spaces and a quote in its name, holding an executable `prog`.
-fn setup(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("meander slurm 'it''s' {}-{name}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    let write = |p: &Path, text: &str| {
-        if let Err(e) = fs::write(p, text) {
-            panic!("write {}: {e}", p.display());
-        }
-    };
+fn setup(name: &str) -> Scratch {
+    let dir = Scratch::new(&format!("slurm 'it''s' {name}"));
     if let Err(e) = fs::create_dir_all(dir.join("bin")) {
         panic!("mkdir {}: {e}", dir.display());
     }
@@ -82,62 +78,33 @@ fn spawn(dir: &Path, script: &str, mode: &str, slurm_job: bool) -> Child {
     cmd.spawn().unwrap_or_else(|e| panic!("bash: {e}"))
 }
 
-fn wait_for(path: &Path) {
-    let start = Instant::now();
-    while !path.exists() {
-        if start.elapsed() > Duration::from_secs(10) {
-            panic!("{} never appeared", path.display());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+/// Waits until the fake program has started.
+fn wait_started(dir: &Path) {
+    let started = dir.join("started");
+    support::wait_for(&started.display().to_string(), Duration::from_secs(10), Duration::from_millis(20), || {
+        started.exists()
+    });
 }
 
+/// The script's exit status, once it has exited (within 20 s).
 fn finish(mut child: Child) -> i32 {
-    let start = Instant::now();
-    loop {
-        match child.try_wait() {
-            Ok(Some(status)) => return status.code().unwrap_or(-1),
-            Ok(None) if start.elapsed() > Duration::from_secs(20) => {
-                let _ = child.kill();
-                panic!("script did not exit");
-            }
-            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-            Err(e) => panic!("wait: {e}"),
-        }
-    }
+    support::wait_exit(&mut child, "the script", Duration::from_secs(20)).code().unwrap_or(-1)
 }
 
 /// Waits until bash has a handler for SIGUSR1 and SIGTERM (their bits in
 /// /proc/PID/status's SigCgt mask): the script has set its trap.
 fn wait_for_trap(child: &Child) {
-    let bits = (1u64 << (libc_signal::USR1 - 1)) | (1u64 << (libc_signal::TERM - 1));
+    let bits = (1u64 << (SIGUSR1 - 1)) | (1u64 << (SIGTERM - 1));
     let status = format!("/proc/{}/status", child.id());
-    let start = Instant::now();
-    loop {
+    let trapped = || {
         let caught = fs::read_to_string(&status)
             .ok()
             .and_then(|t| t.lines().find_map(|l| l.strip_prefix("SigCgt:").map(|m| m.trim().to_owned())))
             .and_then(|m| u64::from_str_radix(&m, 16).ok())
             .unwrap_or(0);
-        if caught & bits == bits {
-            return;
-        }
-        if start.elapsed() > Duration::from_secs(10) {
-            panic!("the script never trapped USR1 and TERM (SigCgt {caught:x})");
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-/// Linux's numbers of the two signals the scripts trap.
-mod libc_signal {
-    pub const USR1: u32 = 10;
-    pub const TERM: u32 = 15;
-}
-
-fn signal(child: &Child, sig: &str) {
-    let ok = Command::new("kill").arg(format!("-{sig}")).arg(child.id().to_string()).status().map(|s| s.success());
-    assert_eq!(ok.ok(), Some(true), "kill -{sig}");
+        caught & bits == bits
+    };
+    support::wait_for("the script to trap USR1 and TERM", Duration::from_secs(10), Duration::from_millis(5), trapped);
 }
 
 fn read(path: &Path) -> String {
@@ -157,31 +124,28 @@ fn worker_gets_its_arguments_and_its_exit_status_is_kept() {
     assert_eq!(read(&dir.join("args")), expected);
     // MEANDER_SLURM_SIGNAL_LEAD, then MEANDER_SLURM_JOB_END from the (fake) squeue.
     assert_eq!(read(&dir.join("env")), "120\n1797206399\n");
-    let _ = fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn usr1_to_the_batch_shell_reaches_the_worker() {
     let dir = setup("usr1");
     let child = spawn(&dir, &worker_script(&dir), "wait", false);
-    wait_for(&dir.join("started"));
-    signal(&child, "USR1");
+    wait_started(&dir);
+    support::signal(child.id(), SIGUSR1);
     assert_eq!(finish(child), 3);
     assert_eq!(read(&dir.join("signal")), "usr1\n");
     // Outside a job there is no end-time hint.
     assert_eq!(read(&dir.join("env")), "120\n\n");
-    let _ = fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn term_to_the_batch_shell_reaches_the_worker_as_usr1() {
     let dir = setup("term");
     let child = spawn(&dir, &worker_script(&dir), "wait", false);
-    wait_for(&dir.join("started"));
-    signal(&child, "TERM");
+    wait_started(&dir);
+    support::signal(child.id(), SIGTERM);
     assert_eq!(finish(child), 3);
     assert_eq!(read(&dir.join("signal")), "usr1\n");
-    let _ = fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -191,13 +155,12 @@ fn coordinator_gets_term_and_its_arguments() {
     let spec = CoordinatorJobSpec::for_campaign(&dir, dir.join("prog"), limit);
     let script = render_coordinator_script(&spec).unwrap_or_else(|e| panic!("{e}"));
     let child = spawn(&dir, &script, "wait", false);
-    wait_for(&dir.join("started"));
-    signal(&child, "USR1");
+    wait_started(&dir);
+    support::signal(child.id(), SIGUSR1);
     assert_eq!(finish(child), 4);
     assert_eq!(read(&dir.join("signal")), "term\n");
     let expected = format!("serve\n--dir\n{}\n--bind\n0.0.0.0:0\n", dir.display());
     assert_eq!(read(&dir.join("args")), expected);
-    let _ = fs::remove_dir_all(&dir);
 }
 
 /// SLURM may send the pre-timeout signal as the job starts (and scancel may come while
@@ -207,22 +170,21 @@ fn coordinator_gets_term_and_its_arguments() {
 /// trap was there while the script waited.)
 #[test]
 fn a_signal_before_the_worker_starts_ends_the_script_cleanly_without_it() {
-    for sig in ["USR1", "TERM"] {
-        let dir = setup(&format!("early-{sig}"));
+    for (sig, name) in [(SIGUSR1, "USR1"), (SIGTERM, "TERM")] {
+        let dir = setup(&format!("early-{name}"));
         // No URL yet: the script waits for one.
         if let Err(e) = fs::write(dir.join("coordinator.url"), "") {
             panic!("write: {e}");
         }
         let child = spawn(&dir, &worker_script(&dir), "wait", true);
         wait_for_trap(&child);
-        signal(&child, sig);
-        assert_eq!(finish(child), 0, "{sig}: {}", read(&dir.join("script.err")));
-        assert!(!dir.join("started").exists(), "{sig}: the worker was started");
+        support::signal(child.id(), sig);
+        assert_eq!(finish(child), 0, "{name}: {}", read(&dir.join("script.err")));
+        assert!(!dir.join("started").exists(), "{name}: the worker was started");
         let said = read(&dir.join("script.err"));
         assert!(
             said.contains("told to stop (USR1 or TERM) before the worker started; not starting it"),
-            "{sig}: {said}"
+            "{name}: {said}"
         );
-        let _ = fs::remove_dir_all(&dir);
     }
 }

@@ -4,19 +4,18 @@
 //! 60 s).
 
 use std::net::TcpListener;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use support::Scratch;
 
 const PROXY_VARS: [&str; 8] =
     ["ALL_PROXY", "all_proxy", "HTTP_PROXY", "http_proxy", "HTTPS_PROXY", "https_proxy", "NO_PROXY", "no_proxy"];
 
 /// A fresh folder with a token file (mode 0600).
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> Scratch {
     use std::os::unix::fs::PermissionsExt;
-    let dir = std::env::temp_dir().join(format!("meander-worker-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = Scratch::new(name);
     let token = dir.join("token");
     std::fs::write(&token, "test-token\n").unwrap();
     std::fs::set_permissions(&token, std::fs::Permissions::from_mode(0o600)).unwrap();
@@ -36,17 +35,8 @@ fn worker(dir: &Path, args: &[&str]) -> Child {
 /// Waits for `child` until `deadline`; kills it if it is still running then.
 /// Returns (exit code, stderr, when it ended), or None for a kill.
 fn finish(mut child: Child, started: Instant, deadline: Duration) -> (Option<i32>, String, Duration) {
-    let code = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status.code();
-        }
-        if started.elapsed() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = support::exit_within(&mut child, deadline.saturating_sub(started.elapsed()));
+    let code = status.and_then(|s| s.code());
     let elapsed = started.elapsed();
     let mut err = String::new();
     use std::io::Read;
@@ -83,7 +73,6 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
             "--server {url}: {err}"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A negative number given to a flag reaches that flag's own check, which names the
@@ -112,7 +101,6 @@ fn a_negative_value_is_refused_by_its_flag() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(want) && !err.contains("unexpected argument"), "{args:?}: {err}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A --server-file whose content can never work is refused at start too; a missing
@@ -144,7 +132,6 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
     assert!(elapsed >= Duration::from_secs(2), "gave up after {elapsed:?}, before the 2 s limit:\n{err}");
     assert!(err.contains("cannot read the server URL from") && err.contains("retrying in"), "{err}");
     assert!(err.contains("has been unreachable for") && err.contains("(limit --unreachable-timeout 2 s)"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A coordinator that accepts the connection (the kernel does, from the listen
@@ -164,5 +151,4 @@ fn a_coordinator_that_never_answers_is_given_up_on_within_the_unreachable_timeou
     assert!(elapsed >= Duration::from_millis(2900), "gave up after {elapsed:?}, before the 3 s limit:\n{err}");
     assert!(err.contains("(limit --unreachable-timeout 3 s) while trying to lease a task"), "{err}");
     assert!(err.contains("timeout"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

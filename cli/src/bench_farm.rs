@@ -305,6 +305,25 @@ async fn drive(
         .collect();
     let client_cpu = process_cpu(std::process::id()).unwrap_or(0.0) - self0;
     lat.sort_unstable();
+    print_summary(a, &ctx, &lat, errors, Cpu { wall, server: server_cpu, client: client_cpu, threads })?;
+    if ctx.refused.load(Ordering::Relaxed) > 0 || errors > 0 {
+        bail!("some reports were refused or workers failed");
+    }
+    Ok(())
+}
+
+/// The wall time of the load and the CPU seconds spent meanwhile.
+struct Cpu {
+    wall: f64,
+    server: f64,
+    client: f64,
+    /// The coordinator's threads, "name N s".
+    threads: Vec<String>,
+}
+
+/// The load test's result lines.
+fn print_summary(a: &BenchFarmArgs, ctx: &Ctx, lat: &[u32], errors: usize, cpu: Cpu) -> Result<()> {
+    let Cpu { wall, server: server_cpu, client: client_cpu, threads } = cpu;
     let reports = ctx.reports.load(Ordering::Relaxed);
     let per_report_ms = server_cpu / reports.max(1) as f64 * 1000.0;
     outln!(
@@ -322,10 +341,10 @@ async fn drive(
     );
     outln!(
         "report latency ms: p50 {:.2}  p90 {:.2}  p99 {:.2}  max {:.2}",
-        percentile(&lat, 0.5),
-        percentile(&lat, 0.9),
-        percentile(&lat, 0.99),
-        percentile(&lat, 1.0)
+        percentile(lat, 0.5),
+        percentile(lat, 0.9),
+        percentile(lat, 0.99),
+        percentile(lat, 1.0)
     );
     outln!(
         "coordinator CPU {server_cpu:.2} s ({per_report_ms:.3} ms per report); load generator CPU {client_cpu:.2} s"
@@ -335,8 +354,5 @@ async fn drive(
         "at one report per task per 60 s of one worker core, the coordinator's CPU is {:.4}% of the workers'",
         per_report_ms / 60_000.0 * 100.0
     );
-    if ctx.refused.load(Ordering::Relaxed) > 0 || errors > 0 {
-        bail!("some reports were refused or workers failed");
-    }
     Ok(())
 }

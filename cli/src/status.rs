@@ -28,7 +28,7 @@ pub fn run(a: StatusArgs) -> Result<()> {
         let access = CampaignAccess::for_folder(&a.dir)?;
         (access.status_doc()?, access.recorded_jobs()?)
     };
-    let slurm = crate::slurm::status_section(&recorded);
+    let slurm = slurm::job_status::status_section(&recorded);
     if let Some((jobs, err)) = &slurm {
         if let Some(e) = err {
             eprintln!("meander status: cannot ask SLURM for job states: {e}");
@@ -77,7 +77,7 @@ pub fn run(a: StatusArgs) -> Result<()> {
         );
     }
     if let Some((jobs, err)) = &slurm {
-        for line in crate::slurm::status_lines(jobs, err.as_deref()) {
+        for line in slurm::job_status::status_lines(jobs, err.as_deref()) {
             outln!("{line}");
         }
     }

@@ -3,12 +3,19 @@
 #
 # Cancels every job first (killing slurmd with jobs running leaves their slurmstepd
 # behind), then stops slurmd, slurmctld and munged, each by the PID it was started with.
-# Idempotent: does nothing for daemons that are not running.
+# Idempotent: does nothing for daemons that are not running. Does nothing at all unless
+# /etc/slurm/slurm.conf is the one .ci/slurm-up.sh wrote (its marker line): on a real
+# cluster's node it cancels no job and stops no daemon.
 set -euo pipefail
 
 DIR="${MEANDER_SLURM_DIR:-/var/tmp/meander-slurm}"
 
 log() { printf 'slurm-down: %s\n' "$*" >&2; }
+
+if ! grep -qxF '# Written by meander .ci/slurm-up.sh: a one-node cluster for tests.' /etc/slurm/slurm.conf 2>/dev/null; then
+    log "/etc/slurm/slurm.conf is not the one .ci/slurm-up.sh wrote: nothing to stop"
+    exit 0
+fi
 
 # stop PIDFILE COMM: TERM the process the PID file names (if it is COMM), wait, KILL.
 stop() {

@@ -2,7 +2,11 @@
 # Bring up a real one-node SLURM cluster on this machine (Debian 12, root, no systemd).
 #
 # Idempotent: running it again when the cluster is up only checks that the node is idle.
+# Safe on a real cluster's node: it never touches a SLURM configuration it did not
+# write (its own carries the marker line below). Finding one, it says so, changes
+# nothing and exits with status 3, on which .ci/test skips the SLURM tests.
 # What it does (see shared/notes/slurm-single-node.md for the why of each step):
+#   0. refuse (status 3) when a slurm.conf without the marker exists;
 #   1. apt-get install slurm-wlm + munge if sbatch is missing;
 #   2. create the munge key if missing, start munged as the munge user;
 #   3. write /etc/slurm/slurm.conf for this host (node line from `slurmd -C`);
@@ -21,6 +25,16 @@ log() { printf 'slurm-up: %s\n' "$*" >&2; }
 die() { log "ERROR: $*"; exit 1; }
 
 [ "$(id -u)" -eq 0 ] || die "must run as root"
+
+# 0. A configuration this script did not write is a real cluster's: leave it alone.
+MARKER='# Written by meander .ci/slurm-up.sh'
+for conf in "$CONF" /etc/slurm-llnl/slurm.conf ${SLURM_CONF:+"$SLURM_CONF"}; do
+    if [ -e "$conf" ] && ! grep -qxF "$MARKER: a one-node cluster for tests." "$conf"; then
+        log "$conf was not written by this script (no marker line '$MARKER ...'): this looks like a real"
+        log "cluster's node, so nothing was changed and no daemon started; the SLURM tests are skipped"
+        exit 3
+    fi
+done
 
 # A PID file names a live process whose command is $2.
 alive() {
@@ -91,7 +105,7 @@ NODE_NAME=${NODE_NAME#NodeName=}
 # CR_CPU, not CR_Core: on a VM whose two CPUs are one core's two threads, CR_Core gives
 # each one-CPU job the whole core, and the tests that need two jobs at once wait forever.
 NEW_CONF=$(cat <<EOF
-# Written by meander .ci/slurm-up.sh: a one-node cluster for tests.
+${MARKER}: a one-node cluster for tests.
 ClusterName=meander-ci
 SlurmctldHost=${HOST}(127.0.0.1)
 SlurmUser=root

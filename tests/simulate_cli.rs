@@ -161,7 +161,7 @@ fn delta_max_frac_given_with_the_specular_rule_is_warned_about() {
     // Given explicitly, even at its default value (the warning compared the value
     // with 0.9, so `--delta-max-frac 0.9` was silent); not when left out, nor with
     // wall-follow, whose flag it is.
-    let warning = "warning: --delta-max-frac has no effect with --rule specular";
+    let warning = "WARN simulate: --delta-max-frac has no effect with --rule specular";
     let line = |rule: &str, extra: &[&str]| {
         let mut args = vec!["simulate", "--rule", rule, "--density", "0.1", "--radius", "2", "--time", "50"];
         args.extend(["--tracers", "1", "--seed", "3"]);
@@ -188,7 +188,7 @@ fn delta_max_frac_given_with_the_specular_rule_is_warned_about() {
     let (code, _, err) = meander(&line.split(' ').collect::<Vec<_>>());
     let _ = std::fs::remove_file(&svg);
     assert_eq!(code, 0, "{err}");
-    assert!(err.contains("meander trajectory: warning: --delta-max-frac has no effect"), "{err}");
+    assert!(err.contains("WARN trajectory: --delta-max-frac has no effect"), "{err}");
 }
 
 #[test]
@@ -277,7 +277,7 @@ fn bench_measures_the_four_configurations_and_names_the_build() {
     // on stderr, naming each configuration, after the table.
     let (code, table, err) = meander(&["bench", "--events", "4000", "--tracers", "2", "--time", "1e4"]);
     assert_eq!(code, 0);
-    let warning = err.lines().find(|l| l.starts_with("meander bench: warning: timed for less than 0.5 s"));
+    let warning = err.lines().find(|l| l.contains("WARN bench: timed for less than 0.5 s"));
     assert!(
         warning.is_some_and(|w| w.contains("wall-follow n*=0.3 R=1 (")
             && w.contains("specular n*=0.005 R=inf (")

@@ -125,7 +125,7 @@ impl Env {
                 break None;
             }
             seen.push_str(&line);
-            if let Some(rest) = line.strip_prefix("meander slurm autoscale: ") {
+            if let Some((_, rest)) = line.split_once(" slurm autoscale: ") {
                 let w: Vec<&str> = rest.split_whitespace().collect();
                 break match (w.first(), w.get(1), w.get(2), w.get(3)) {
                     (Some(q), Some(&"queued,"), Some(r), Some(&"running")) => q.parse().ok().zip(r.parse().ok()),

@@ -2,7 +2,7 @@
 //! configurations BENCHMARKS.md reports, plus memory per tracer and the scaling
 //! over cores. A measurement, not a test: it asserts nothing.
 
-use crate::output::outln;
+use crate::output::{Format, outln};
 use anyhow::Result;
 use clap::Args;
 use host::{refuse, refused};
@@ -21,9 +21,10 @@ pub struct BenchArgs {
     /// Simulated time per tracer (long, as in a real campaign: it sets the lag grid).
     #[arg(long, default_value_t = 1e10)]
     pub time: f64,
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    pub json: bool,
+    /// `table`, `json` (an array of rows) or `csv` [default: table]. (`--json` is the
+    /// deprecated spelling of `--format json`.)
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
 }
 
 #[derive(Serialize)]
@@ -146,10 +147,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
             build: sim_core::cpu::build_level(),
         });
     }
-    if args.json {
-        outln!("{}", serde_json::to_string_pretty(&rows)?);
-    } else {
-        print_table(&rows)?;
+    match Format::resolve(args.format, Format::Table) {
+        Format::Json => outln!("{}", serde_json::to_string_pretty(&rows)?),
+        Format::Csv => print_csv(&rows)?,
+        Format::Table => print_table(&rows)?,
     }
     let short: Vec<String> = rows
         .iter()
@@ -159,10 +160,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if !short.is_empty() {
         // Timer resolution, cold caches and the other core's load weigh on a short
         // loop (its scaling can even come out above 100 %).
-        eprintln!(
-            "meander bench: warning: timed for less than {TRUSTED_SECONDS} s on one core, too short to trust: {}; \
-             give more --events",
+        tracing::warn!(
+            "timed for less than {TRUSTED_SECONDS} s on one core, too short to trust: {}; give more --events",
             short.join(", ")
+        );
+    }
+    Ok(())
+}
+
+fn print_csv(rows: &[Row]) -> Result<()> {
+    outln!(
+        "rule,density,radius,events,simulated_time,seconds,events_per_second,ns_per_event,tracer_bytes,cache_bytes,\
+         checkpoint_bytes,cores,scaling_efficiency,build"
+    );
+    for r in rows {
+        outln!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.rule,
+            r.density,
+            r.radius,
+            r.events,
+            r.simulated_time,
+            r.seconds,
+            r.events_per_second,
+            crate::output::csv_number(Some(r.ns_per_event)),
+            r.tracer_bytes,
+            r.cache_bytes,
+            r.checkpoint_bytes,
+            r.cores,
+            crate::output::csv_number(Some(r.scaling_efficiency)),
+            r.build
         );
     }
     Ok(())

@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args, Debug)]
 pub struct BenchFarmArgs {
     /// Simulated workers (concurrent HTTP clients).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(short, long, default_value_t = 1000)]
     pub workers: u32,
     /// Tasks in the scratch campaign.
     #[arg(long, default_value_t = 4000)]
@@ -119,7 +119,7 @@ async fn worker(ctx: Arc<Ctx>, id: u32) -> Result<Vec<u32>> {
                 ctx.reports.fetch_add(1, Ordering::Relaxed);
             } else {
                 ctx.refused.fetch_add(1, Ordering::Relaxed);
-                eprintln!("bench-farm: report refused ({}): {}", a.status, String::from_utf8_lossy(&a.body));
+                tracing::warn!("report refused ({}): {}", a.status, String::from_utf8_lossy(&a.body));
                 break;
             }
             if done {
@@ -130,32 +130,18 @@ async fn worker(ctx: Arc<Ctx>, id: u32) -> Result<Vec<u32>> {
     Ok(lat)
 }
 
-/// CPU seconds (user + system) of a process, from /proc.
+/// CPU seconds (user + system) of a process so far (0 where the OS does not say).
 fn process_cpu(pid: u32) -> Option<f64> {
-    Some(stat_cpu(&format!("/proc/{pid}/stat"))?.1)
-}
-
-/// The name and CPU seconds (user + system) in a /proc `stat` file.
-fn stat_cpu(path: &str) -> Option<(String, f64)> {
-    let stat = std::fs::read_to_string(path).ok()?;
-    let (open, close) = (stat.find('(')?, stat.rfind(')')?);
-    let name = stat.get(open + 1..close)?.to_string();
-    let f: Vec<&str> = stat.get(close + 1..)?.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
-    Some((name, ticks / hz))
-}
-
-/// CPU seconds of a process's threads, summed by thread name.
-fn threads_cpu(pid: u32) -> std::collections::BTreeMap<String, f64> {
-    let mut by_name = std::collections::BTreeMap::new();
-    for task in std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten().flatten() {
-        if let Some((name, cpu)) = stat_cpu(&format!("{}/stat", task.path().display())) {
-            *by_name.entry(name).or_insert(0.0) += cpu;
-        }
+    if pid == std::process::id() {
+        return Some(host::platform::own_cpu_seconds());
     }
-    by_name
+    host::platform::process_cpu_seconds(pid)
+}
+
+/// CPU seconds of a process's threads, summed by thread name (empty where the OS
+/// does not say).
+fn threads_cpu(pid: u32) -> std::collections::BTreeMap<String, f64> {
+    host::platform::thread_cpu_seconds(pid)
 }
 
 fn percentile(sorted: &[u32], p: f64) -> f64 {
@@ -204,8 +190,7 @@ pub fn run(a: BenchFarmArgs) -> Result<()> {
     let pid = child.id();
     let prepared = prepare(&spec, a.reports_per_task)?;
     let result = rt.block_on(drive(&a, url, token, pid, prepared));
-    // SAFETY: SIGTERM to the child we started.
-    unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+    host::platform::send_signal(pid, host::platform::Signal::Term);
     let _ = child.wait();
     // Its last line tells how the writes were grouped into transactions.
     let mut rest = String::new();
@@ -292,7 +277,7 @@ async fn drive(
             Err(e) => {
                 errors += 1;
                 if errors <= 3 {
-                    eprintln!("bench-farm: a worker stopped: {e:#}");
+                    tracing::warn!("a simulated worker stopped: {e:#}");
                 }
             }
         }

@@ -11,7 +11,7 @@ pub struct InitArgs {
     /// The campaign spec (TOML).
     pub spec: PathBuf,
     /// The campaign folder to create (or check, or extend).
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: PathBuf,
     /// Allow adding seeds or grid points to an existing campaign.
     #[arg(long)]

@@ -10,6 +10,7 @@ mod bench_farm;
 mod init;
 mod output;
 mod percolation;
+mod provenance;
 mod report;
 mod results;
 mod retry;
@@ -18,7 +19,9 @@ mod serve;
 mod simulate;
 mod slurm;
 mod status;
+mod stop;
 mod trajectory;
+mod wait;
 
 use host::refusal;
 
@@ -34,6 +37,8 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    log: host::log::LogArgs,
 }
 
 #[derive(Subcommand, Debug)]
@@ -58,6 +63,20 @@ enum Command {
     Run(run::RunArgs),
     /// Queue a campaign's failed tasks again (attempts reset, checkpoints kept).
     Retry(retry::RetryArgs),
+    /// Stop the coordinator that serves a campaign (wherever it runs), and wait until it is gone.
+    ///
+    /// By default it drains, as on SIGUSR2: it leases nothing more, waits (at most 30 s)
+    /// for the running leases' last reports and releases, and exits; `--now` stops it at
+    /// once, as SIGTERM does (the workers' leases then wait out their timeout). Exit
+    /// status 0 once it is gone; 1 with the reason (no campaign, no coordinator, it did
+    /// not stop in time).
+    Stop(stop::StopArgs),
+    /// Block until a campaign is done (no task queued or running).
+    ///
+    /// Exit status 0 if every task is done; 1 if any failed (listing where), or if no
+    /// coordinator serves the campaign and no coordinator job of it is queued or running
+    /// (nothing would finish it); 3 if `--timeout` passed first.
+    Wait(wait::WaitArgs),
     /// Run a campaign's workers (and, if need be, its coordinator) as SLURM jobs.
     Slurm(slurm::SlurmArgs),
     /// Figures, fits and states of a campaign's results (the paper's Figs. 3-7).
@@ -78,6 +97,9 @@ enum Command {
 impl Command {
     /// The name this process gives itself in log lines.
     fn process_name(&self) -> &'static str {
+        if let Command::Slurm(a) = self {
+            return a.command.process_name();
+        }
         match self {
             Command::Simulate(_) => "simulate",
             Command::Bench(_) => "bench",
@@ -88,6 +110,8 @@ impl Command {
             Command::BenchFarm(_) => "bench-farm",
             Command::Run(_) => "run",
             Command::Retry(_) => "retry",
+            Command::Stop(_) => "stop",
+            Command::Wait(_) => "wait",
             Command::Slurm(_) => "slurm",
             Command::Report(_) => "report",
             Command::Trajectory(_) => "trajectory",
@@ -114,21 +138,57 @@ fn help_hint() -> String {
     }
 }
 
-/// clap's error as one line: its first line, with the indented list that follows it
-/// (the missing arguments, for one) joined on, without the usage block.
-fn one_line(text: &str) -> String {
-    let mut lines = text.lines();
-    let mut line = lines.next().unwrap_or("invalid arguments").trim_end().to_string();
-    let listed: Vec<&str> =
-        lines.take_while(|l| l.starts_with("  ")).map(str::trim).filter(|l| !l.is_empty()).collect();
-    if !listed.is_empty() {
-        if !line.ends_with(':') {
-            line.push(':');
+/// The flag spellings kept for one release after their rename (each use is warned of).
+const RENAMED: &[host::argv::Renamed] = &[
+    host::argv::Renamed { path: &["status"], old: "--json", new: &["--format", "json"] },
+    host::argv::Renamed { path: &["bench"], old: "--json", new: &["--format", "json"] },
+    host::argv::Renamed { path: &["slurm", "submit"], old: "--jobs", new: &["--workers"] },
+    host::argv::Renamed { path: &["slurm", "autoscale"], old: "--max-jobs", new: &["--workers"] },
+];
+
+/// The build that writes every document's provenance.
+pub const BUILD: schemas::Build =
+    schemas::Build { version: env!("CARGO_PKG_VERSION"), git_commit: env!("MEANDER_GIT_COMMIT") };
+
+/// The command line, parsed: the command and the deprecated spellings it used; or,
+/// when there is nothing to run (help, a version, a usage error, said here), the
+/// exit status.
+fn parse_command_line() -> Result<(Cli, Vec<String>), ExitCode> {
+    let mut cmd = command_line();
+    cmd.build();
+    let prepared = host::argv::prepare(&cmd, std::env::args_os().collect(), RENAMED);
+    let matches = cmd.try_get_matches_from_mut(prepared.args);
+    match matches.and_then(|m| Ok((Cli::from_arg_matches(&m)?, m))) {
+        Ok((mut cli, m)) => {
+            // Whether --delta-max-frac was written out (its default is a value too).
+            let given = |id| {
+                m.subcommand().is_some_and(|(_, s)| s.value_source(id) == Some(clap::parser::ValueSource::CommandLine))
+            };
+            match &mut cli.command {
+                Command::Simulate(a) => a.delta_max_frac_given = given("delta_max_frac"),
+                Command::Trajectory(a) => a.delta_max_frac_given = given("delta_max_frac"),
+                _ => {}
+            }
+            Ok((cli, prepared.deprecated))
         }
-        line.push(' ');
-        line.push_str(&listed.join(", "));
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
+                let _ = e.print();
+                return Err(ExitCode::SUCCESS);
+            }
+            // One line: what was wrong, and where to look.
+            let text = e.render().to_string();
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "{} ({})", host::argv::one_line(&text), help_hint());
+            Err(ExitCode::from(refusal::USAGE))
+        }
     }
-    line
 }
 
 fn main() -> ExitCode {
@@ -140,42 +200,16 @@ fn main() -> ExitCode {
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
         return ExitCode::from(refusal::FAILED);
     }
-    let mut cmd = command_line();
-    cmd.build();
-    let args = host::argv::join_hyphen_numbers(&cmd, std::env::args_os().collect());
-    let matches = cmd.try_get_matches_from_mut(args);
-    let cli = match matches.and_then(|m| Ok((Cli::from_arg_matches(&m)?, m))) {
-        Ok((mut cli, m)) => {
-            // Whether --delta-max-frac was written out (its default is a value too).
-            let given = |id| {
-                m.subcommand().is_some_and(|(_, s)| s.value_source(id) == Some(clap::parser::ValueSource::CommandLine))
-            };
-            match &mut cli.command {
-                Command::Simulate(a) => a.delta_max_frac_given = given("delta_max_frac"),
-                Command::Trajectory(a) => a.delta_max_frac_given = given("delta_max_frac"),
-                _ => {}
-            }
-            cli
-        }
-        Err(e) => {
-            use clap::error::ErrorKind;
-            if matches!(
-                e.kind(),
-                ErrorKind::DisplayHelp
-                    | ErrorKind::DisplayVersion
-                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
-            ) {
-                let _ = e.print();
-                return ExitCode::SUCCESS;
-            }
-            // One line: what was wrong, and where to look.
-            let text = e.render().to_string();
-            use std::io::Write;
-            let _ = writeln!(std::io::stderr(), "{} ({})", one_line(&text), help_hint());
-            return ExitCode::from(refusal::USAGE);
-        }
+    host::platform::watch_lifeline();
+    let (cli, deprecated) = match parse_command_line() {
+        Ok(parsed) => parsed,
+        Err(code) => return code,
     };
-    let _ = host::log::init(cli.command.process_name(), host::log::LogFormat::Text, None);
+    cli.log.init(cli.command.process_name());
+    for warning in &deprecated {
+        tracing::warn!("{warning}");
+    }
+    let log = cli.log.clone();
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Bench(a) => bench::run(a),
@@ -184,8 +218,10 @@ fn main() -> ExitCode {
         Command::Status(a) => status::run(a),
         Command::Results(a) => results::run(a),
         Command::BenchFarm(a) => bench_farm::run(a),
-        Command::Run(a) => run::run(a),
+        Command::Run(a) => run::run(a, &log),
         Command::Retry(a) => retry::run(a),
+        Command::Stop(a) => stop::run(a),
+        Command::Wait(a) => wait::run(a),
         Command::Slurm(a) => slurm::run(a),
         Command::Report(a) => report::run(a),
         Command::Trajectory(a) => trajectory::run(a),

@@ -2,9 +2,37 @@
 //! ends the command quietly with status 0, as SIGPIPE ends a C tool (Rust ignores
 //! SIGPIPE, so the write fails instead, and `println!` would panic); any other write
 //! error, such as a full disk behind a redirection, is an error that names stdout.
+//!
+//! Every command that prints data takes `--format json|csv|table` ([`Format`]): a
+//! table on a terminal unless told otherwise, and, piped, what the command has always
+//! printed there ([`Format::resolve`]).
 
 use std::fmt;
 use std::io::{self, Write};
+
+/// How a command prints its data.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// Aligned columns for people.
+    Table,
+    /// One JSON document (with its `schema` and `provenance`).
+    Json,
+    /// Comma-separated rows with a header line, for spreadsheets and pipes.
+    Csv,
+}
+
+impl Format {
+    /// `given`, else a table when stdout is a terminal, else `piped`.
+    pub fn resolve(given: Option<Format>, piped: Format) -> Format {
+        use std::io::IsTerminal;
+        given.unwrap_or(if io::stdout().is_terminal() { Format::Table } else { piped })
+    }
+}
+
+/// A number for a CSV cell: empty when it is missing or not finite.
+pub fn csv_number(v: Option<f64>) -> String {
+    v.filter(|x| x.is_finite()).map(|x| x.to_string()).unwrap_or_default()
+}
 
 /// Stdout's reader went away; `main` ends quietly on it.
 #[derive(Debug, thiserror::Error)]

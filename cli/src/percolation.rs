@@ -8,9 +8,9 @@
 //!    "samples", "seed", "wrapping", "nu", "amplitude", "amplitude_err", "chi2", "dof",
 //!    "per_size": [ { "l", "samples", "n_l", "n_l_err", "n_mean", "n_mean_err", "width",
 //!    "n_median", "curve": [..] } ], "meandering": [ { "radius", "n_m", "n_m_err" } ],
-//!    "wall_seconds" }`.
+//!    "wall_seconds", "provenance" }`. `--format csv` prints the per-size estimates.
 
-use crate::output::outln;
+use crate::output::{Format, outln};
 use analysis::N_C as N_C_REFERENCE;
 use analysis::percolation::{self, PercolationConfig, SizeEstimate, Wrapping};
 use anyhow::Result;
@@ -44,9 +44,10 @@ pub struct PercolationArgs {
     /// around the box along x (horizontal), or along x or y (either).
     #[arg(long, default_value = "horizontal", value_parser = ["horizontal", "either"])]
     pub wrapping: String,
-    /// Output format.
-    #[arg(long, default_value = "table", value_parser = ["json", "table"])]
-    pub format: String,
+    /// `table` (the default), `json` (`meander.percolation/1`) or `csv` (one row per
+    /// box side).
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
 }
 
 #[derive(Serialize)]
@@ -76,6 +77,7 @@ struct PercolationJson<'a> {
     per_size: &'a [SizeEstimate],
     meandering: Vec<MeanderJson>,
     wall_seconds: f64,
+    provenance: schemas::Provenance,
 }
 
 pub fn run(args: PercolationArgs) -> Result<()> {
@@ -124,12 +126,29 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         per_size: &res.sizes,
         meandering: line.iter().map(|m| MeanderJson { radius: m.r, n_m: m.n_m, n_m_err: m.n_m_err }).collect(),
         wall_seconds: wall,
+        provenance: schemas::Provenance { seed: Some(cfg.seed), ..schemas::Provenance::of_build(crate::BUILD) },
     };
-    if args.format == "json" {
-        outln!("{}", serde_json::to_string(&out)?);
-        return Ok(());
+    match Format::resolve(args.format, Format::Table) {
+        Format::Json => outln!("{}", serde_json::to_string(&out)?),
+        Format::Csv => {
+            outln!("l,samples,n_l,n_l_err,n_mean,n_mean_err,width,n_median");
+            for s in &res.sizes {
+                outln!(
+                    "{},{},{},{},{},{},{},{}",
+                    s.l,
+                    s.samples,
+                    s.n_l,
+                    s.n_l_err,
+                    s.n_mean,
+                    s.n_mean_err,
+                    s.width,
+                    s.n_median
+                );
+            }
+        }
+        Format::Table => print_table(&cfg, &res, &line, wall)?,
     }
-    print_table(&cfg, &res, &line, wall)
+    Ok(())
 }
 
 /// Decimal places that give `err` two significant digits (after rounding, so 0.0996

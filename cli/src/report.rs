@@ -13,9 +13,10 @@ use std::path::{Path, PathBuf};
 pub struct ReportArgs {
     /// Campaign folder: its results and per-task curves, read from its database
     /// read-only (also beside a running coordinator: run it on that host).
-    #[arg(long, conflicts_with = "results", required_unless_present = "results")]
+    #[arg(short, long, env = "MEANDER_DIR", required_unless_present = "results")]
     pub dir: Option<PathBuf>,
-    /// A `meander.results/1` JSON file instead of a campaign folder.
+    /// A `meander.results/1` JSON file instead of a campaign folder (it wins over
+    /// `--dir` and MEANDER_DIR).
     #[arg(long)]
     pub results: Option<PathBuf>,
     /// Optional `meander.task-curves/1` JSON: per-task TA curves and per-point
@@ -38,7 +39,11 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     let mut input = match (&args.dir, &args.results) {
         (_, Some(f)) => ReportInput::new(input::load_results_file(f)?),
-        (Some(d), None) => load_campaign_results(d)?,
+        (Some(d), None) => {
+            let mut input = load_campaign_results(d)?;
+            input.results.provenance = Some(crate::provenance::of_folder(d, &input.results.campaign));
+            input
+        }
         (None, None) => refuse!("give --dir D or --results FILE"),
     };
     if let Some(t) = &args.tasks {
@@ -48,10 +53,10 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let out = report::write_report(&input, &args.out, &ex)?;
     let drawn = out.figures.iter().filter(|f| f.files.is_some()).count();
     if let Some(n) = out.progress.notice() {
-        eprintln!("report: {n}");
+        tracing::warn!("{n}");
     }
-    eprintln!(
-        "report: {} grid points, {drawn} figures ({} skipped), {}",
+    tracing::info!(
+        "{} grid points, {drawn} figures ({} skipped), {}",
         out.points.len(),
         out.figures.len() - drawn,
         out.index.display()

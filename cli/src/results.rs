@@ -1,13 +1,16 @@
-//! `meander results`: a campaign's merged MSD per grid point as CSV or JSON
+//! `meander results`: a campaign's merged MSD per grid point as a table, CSV or JSON
 //! ([`schemas::ResultsDoc`]), or each task's TA MSD for `meander report --tasks`.
 
-use crate::output::outln;
+use crate::output::{csv_number, outln};
 use anyhow::{Result, bail};
 use coordinator::access::CampaignAccess;
+use schemas::ResultsDoc;
 use std::path::PathBuf;
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultsFormat {
+    /// Merged EA and TA MSD per grid point, one aligned line per lag.
+    Table,
     /// Merged EA and TA MSD per grid point, one row per lag.
     Csv,
     /// The `meander.results/1` document.
@@ -20,51 +23,72 @@ pub enum ResultsFormat {
 #[derive(clap::Args, Debug)]
 pub struct ResultsArgs {
     /// The campaign folder.
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: PathBuf,
-    #[arg(long, value_enum, default_value = "csv")]
-    pub format: ResultsFormat,
+    /// What to print [default: table on a terminal, else csv].
+    #[arg(long, value_enum)]
+    pub format: Option<ResultsFormat>,
 }
 
 pub fn run(a: ResultsArgs) -> Result<()> {
-    let points = match a.format {
+    use std::io::IsTerminal;
+    let format =
+        a.format.unwrap_or(if std::io::stdout().is_terminal() { ResultsFormat::Table } else { ResultsFormat::Csv });
+    let points = match format {
         ResultsFormat::TaskCurves => {
-            let input = crate::report::load_campaign_results(&a.dir)?;
+            let mut input = crate::report::load_campaign_results(&a.dir)?;
+            input.results.provenance = Some(crate::provenance::of_folder(&a.dir, &input.results.campaign));
             outln!("{}", serde_json::to_string(&report::input::task_curves_doc(&input))?);
             input.results.points.len()
         }
         ResultsFormat::Json => {
-            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
+            let mut doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
+            doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
             outln!("{}", serde_json::to_string(&doc)?);
             doc.points.len()
         }
         ResultsFormat::Csv => {
             let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            let f = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
-            outln!("density,radius,kind,t,count,msd,msd_err,alpha2,tasks_done,tracers");
-            for p in &doc.points {
-                for (kind, rows) in [("ea", &p.ea), ("ta", &p.ta)] {
-                    for r in rows.iter() {
-                        outln!(
-                            "{},{},{kind},{},{},{},{},{},{},{}",
-                            p.density,
-                            p.radius,
-                            r.t,
-                            r.count,
-                            if r.msd.is_finite() { r.msd.to_string() } else { String::new() },
-                            f(r.msd_err),
-                            f(r.alpha2),
-                            p.tasks_done,
-                            p.tracers
-                        );
-                    }
-                }
-            }
+            print_rows(&doc, false)?;
+            doc.points.len()
+        }
+        ResultsFormat::Table => {
+            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
+            print_rows(&doc, true)?;
             doc.points.len()
         }
     };
     if points == 0 {
         bail!("the campaign has no grid points");
+    }
+    Ok(())
+}
+
+/// One line per grid point, kind (ea, ta) and lag: CSV, or the same columns aligned.
+fn print_rows(doc: &ResultsDoc, aligned: bool) -> Result<()> {
+    let header = ["density", "radius", "kind", "t", "count", "msd", "msd_err", "alpha2", "tasks_done", "tracers"];
+    let line = |cells: &[String]| {
+        if aligned { cells.iter().map(|c| format!("{c:>12}")).collect::<Vec<_>>().join(" ") } else { cells.join(",") }
+    };
+    outln!("{}", line(&header.map(String::from)));
+    for p in &doc.points {
+        for (kind, rows) in [("ea", &p.ea), ("ta", &p.ta)] {
+            for r in rows.iter() {
+                let cells = [
+                    p.density.to_string(),
+                    p.radius.to_string(),
+                    kind.to_string(),
+                    r.t.to_string(),
+                    r.count.to_string(),
+                    csv_number(Some(r.msd)),
+                    csv_number(r.msd_err),
+                    csv_number(r.alpha2),
+                    p.tasks_done.to_string(),
+                    p.tracers.to_string(),
+                ];
+                outln!("{}", line(&cells));
+            }
+        }
     }
     Ok(())
 }

@@ -16,7 +16,7 @@ use std::path::PathBuf;
 #[derive(clap::Args, Debug)]
 pub struct RetryArgs {
     /// The campaign folder.
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: PathBuf,
     /// Also forget the failed tasks' checkpoints and partial results, so that they
     /// run again from t = 0: for a task whose stored checkpoint cannot be resumed

@@ -5,13 +5,17 @@
 //! Running the same command again resumes.
 //!
 //! Everything runs as child processes, each in its own process group so that Ctrl-C
-//! reaches this process only and the shutdown happens in order. [`run`] reads as its
+//! reaches this process only and the shutdown happens in order. The progress bar
+//! (or, without a terminal, a progress line every 10 s) and the closing lines are
+//! for people, on stderr; what goes wrong on the way is logged. [`run`] reads as its
 //! steps: [`make_or_resume`], [`start_coordinator`], [`start_workers`],
 //! [`watch_progress`], [`stop_all`], [`say_outcome`].
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use coordinator::client::CoordinatorClient;
+use host::log::LogArgs;
+use host::platform::{Lifeline, Signal};
 use host::{refuse, refused};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Deserialize;
@@ -27,17 +31,18 @@ pub struct RunArgs {
     /// The campaign spec (TOML).
     pub spec: PathBuf,
     /// Local worker processes (default: one per core).
-    #[arg(long)]
+    #[arg(short, long)]
     pub workers: Option<usize>,
     /// Simulation threads per worker.
     #[arg(long, default_value_t = 1)]
     pub threads_per_worker: usize,
     /// The campaign folder (default: ./runs/<campaign name>).
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: Option<PathBuf>,
-    /// The coordinator's lease timeout (passed to `meander serve`).
-    #[arg(long)]
-    pub lease_timeout: Option<String>,
+    /// The coordinator's lease timeout (passed to `meander serve`; a duration: 90,
+    /// 90s, 5m, 2h, 1d) [default: 30s].
+    #[arg(long, value_parser = schemas::duration::parse)]
+    pub lease_timeout: Option<std::time::Duration>,
 }
 
 /// The parts of `meander.status/1` the progress bar shows.
@@ -81,6 +86,8 @@ const STATUS_LINE_EVERY: Duration = Duration::from_secs(10);
 /// What the run was asked for, checked before anything is created.
 struct Plan {
     args: RunArgs,
+    /// This run's log flags, which its coordinator and workers are given too.
+    log: LogArgs,
     spec: schemas::CampaignSpec,
     dir: PathBuf,
     workers: usize,
@@ -93,7 +100,7 @@ impl Plan {
     /// Reads the spec as `meander init` will (so that a bad one is refused in init's
     /// words, with its line and column) and checks every flag as `meander serve`
     /// will, before anything is created.
-    fn check(args: RunArgs) -> Result<Plan> {
+    fn check(args: RunArgs, log: &LogArgs) -> Result<Plan> {
         let spec = coordinator::campaign::read_spec(&args.spec)?;
         let dir = match &args.dir {
             Some(d) => d.clone(),
@@ -109,11 +116,14 @@ impl Plan {
             );
         }
         schemas::check_threads("--threads-per-worker", args.threads_per_worker).map_err(refused)?;
-        let lease_timeout = args.lease_timeout.as_deref().unwrap_or(coordinator::server::DEFAULT_LEASE_TIMEOUT);
+        let lease_timeout = match args.lease_timeout {
+            Some(t) => t,
+            None => schemas::duration::parse(coordinator::server::DEFAULT_LEASE_TIMEOUT).map_err(anyhow::Error::new)?,
+        };
         let lease_timeout_ms = coordinator::server::check_timeouts(lease_timeout, None)?.0;
         let meander = std::env::current_exe().context("cannot find the meander executable")?;
         let worker_bin = sibling_binary("meander-worker")?;
-        Ok(Plan { args, spec, dir, workers, lease_timeout_ms, meander, worker_bin })
+        Ok(Plan { args, log: log.clone(), spec, dir, workers, lease_timeout_ms, meander, worker_bin })
     }
 
     fn url_file(&self) -> PathBuf {
@@ -132,8 +142,11 @@ fn default_dir(name: &str) -> Result<PathBuf> {
     Ok(PathBuf::from("runs").join(name))
 }
 
-pub fn run(a: RunArgs) -> Result<()> {
-    let plan = Plan::check(a)?;
+pub fn run(a: RunArgs, log: &LogArgs) -> Result<()> {
+    let plan = Plan::check(a, log)?;
+    // The children's lifelines where the OS cannot signal them of this process's
+    // death ([`host::platform::dies_with_parent`]): kept until the end.
+    let mut lifelines = Vec::new();
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone())?;
@@ -147,13 +160,13 @@ pub fn run(a: RunArgs) -> Result<()> {
         return Ok(());
     }
     let started = Instant::now();
-    let Some((mut coordinator, http)) = start_coordinator(&plan, &stop)? else {
+    let Some((mut coordinator, http)) = start_coordinator(&plan, &stop, &mut lifelines)? else {
         eprintln!(
             "stopped before the coordinator was ready (it is stopped again). Run the same command again to resume."
         );
         return Ok(());
     };
-    let mut workers = start_workers(&plan, &mut coordinator)?;
+    let mut workers = start_workers(&plan, &mut coordinator, &mut lifelines)?;
     eprintln!(
         "campaign {} in {}: coordinator {}, {} worker(s) (logs in {}/logs)",
         plan.spec.name,
@@ -168,6 +181,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         _ => Duration::from_secs(30),
     };
     stop_all(&mut workers, &mut coordinator, !matches!(outcome, Outcome::Done), grace);
+    drop(lifelines);
     say_outcome(&plan, outcome, counts, started.elapsed())
 }
 
@@ -213,17 +227,22 @@ fn make_or_resume(plan: &Plan) -> Result<()> {
 /// coordinator that no longer runs is removed first, so that the one started now is
 /// waited for, not the old address; one that another coordinator, still serving,
 /// wrote is kept, and the one started here says that the folder is taken.
-fn start_coordinator(plan: &Plan, stop: &AtomicBool) -> Result<Option<(Child, CoordinatorClient)>> {
+fn start_coordinator(
+    plan: &Plan,
+    stop: &AtomicBool,
+    lifelines: &mut Vec<Lifeline>,
+) -> Result<Option<(Child, CoordinatorClient)>> {
     let dir = &plan.dir;
     if !coordinator::folder::lock_is_held(dir) {
         let _ = std::fs::remove_file(plan.url_file());
     }
     let mut serve = Command::new(&plan.meander);
-    serve.arg("serve").arg("--dir").arg(dir).args(["--bind", "127.0.0.1:0"]);
-    if let Some(t) = &plan.args.lease_timeout {
-        serve.args(["--lease-timeout", t]);
+    serve.arg("serve").arg("--dir").arg(dir).args(["--bind", "127.0.0.1:0"]).args(plan.log.to_args());
+    if let Some(t) = plan.args.lease_timeout {
+        serve.args(["--lease-timeout", &format!("{}ms", t.as_millis())]);
     }
-    let mut coordinator = dies_with_parent(&mut serve, libc::SIGUSR2)
+    lifelines.extend(dies_with_parent(&mut serve, Signal::Usr2)?);
+    let mut coordinator = serve
         .stdin(Stdio::null())
         .stdout(log_file(dir, "coordinator.log")?)
         .stderr(log_file(dir, "coordinator.log")?)
@@ -291,8 +310,8 @@ fn wait_until_ready(
             );
         }
         if started.elapsed() > Duration::from_secs(30) && !told_slow {
-            eprintln!(
-                "meander run: the coordinator has not started after 30 s; waiting (at most {} s; its log: \
+            tracing::warn!(
+                "the coordinator has not started after 30 s; waiting (at most {} s; its log: \
                  {}/logs/coordinator.log)",
                 limit.as_secs(),
                 plan.dir.display()
@@ -306,15 +325,18 @@ fn wait_until_ready(
 /// Step 3: the workers, each logging to `logs/worker-I.log`. If one cannot be
 /// started, nothing is left running: the workers started so far, then the
 /// coordinator, are stopped.
-fn start_workers(plan: &Plan, coordinator: &mut Child) -> Result<Vec<Option<Child>>> {
-    let spawn_worker = |i: usize| -> Result<Child> {
-        dies_with_parent(&mut Command::new(&plan.worker_bin), libc::SIGTERM)
+fn start_workers(plan: &Plan, coordinator: &mut Child, lifelines: &mut Vec<Lifeline>) -> Result<Vec<Option<Child>>> {
+    let mut spawn_worker = |i: usize| -> Result<Child> {
+        let mut worker = Command::new(&plan.worker_bin);
+        lifelines.extend(dies_with_parent(&mut worker, Signal::Term)?);
+        worker
             .arg("--server-file")
             .arg(plan.url_file())
             .arg("--token-file")
             .arg(plan.dir.join(coordinator::folder::TOKEN_FILE))
             .args(["--threads", &plan.args.threads_per_worker.to_string()])
             .args(["--max-idle", "never", "--name", &format!("local-{i}")])
+            .args(plan.log.to_args())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(log_file(&plan.dir, &format!("worker-{i}.log"))?)
@@ -579,12 +601,12 @@ fn stop_all(children: &mut [Option<Child>], coordinator: &mut Child, terminate_w
     for c in children.iter_mut().flatten() {
         let left = end.saturating_duration_since(Instant::now());
         if !wait_or_kill_after_term(c, left) {
-            eprintln!("a worker did not stop within {} s and was killed", grace.as_secs());
+            tracing::warn!("a worker did not stop within {} s and was killed", grace.as_secs());
         }
     }
     terminate(coordinator);
     if !wait_or_kill(coordinator, Duration::from_secs(15)) {
-        eprintln!("the coordinator did not stop within 15 s and was killed");
+        tracing::warn!("the coordinator did not stop within 15 s and was killed");
     }
 }
 
@@ -643,32 +665,14 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
 /// (finish the slice, report, release, exit); the coordinator SIGUSR2, on which it
 /// leases nothing more and keeps serving until the leases it granted have ended or
 /// [`coordinator::server::DRAIN_LIMIT`] has passed, so that the workers' last report
-/// and release reach it. Linux sends it when the thread that spawned the child
-/// exits: every child is spawned from the main thread, which lives as long as the run.
-fn dies_with_parent(cmd: &mut Command, signal: libc::c_int) -> &mut Command {
-    let parent = std::process::id() as libc::pid_t;
-    // SAFETY: the closure runs in the child between fork and exec and only makes
-    // async-signal-safe calls (prctl, getppid, raise).
-    unsafe {
-        cmd.pre_exec(move || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, signal) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            // The parent died before the prctl: nobody will send the signal. (Raised
-            // before the exec, SIGUSR2 ends the coordinator, which has served nothing.)
-            if libc::getppid() != parent {
-                libc::raise(signal);
-            }
-            Ok(())
-        })
-    }
+/// and release reach it. Every child is spawned from the main thread, which lives as
+/// long as the run (Linux signals a child when the thread that spawned it exits).
+fn dies_with_parent(cmd: &mut Command, signal: Signal) -> Result<Option<Lifeline>> {
+    host::platform::dies_with_parent(cmd, signal).context("cannot tie a child's life to this process's")
 }
 
 fn terminate(child: &Child) {
-    // SAFETY: kill(2) with a pid we spawned and still own (not yet reaped).
-    unsafe {
-        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
-    }
+    host::platform::send_signal(child.id(), Signal::Term);
 }
 
 /// Waits for `child` up to `limit`, then kills it. True if it exited by itself.

@@ -1,7 +1,8 @@
 //! `meander simulate`: one process, no coordinator. Runs independent tracers on a
-//! rayon pool and prints the DESIGN.md contract (`--format json`) or a table.
+//! rayon pool and prints the DESIGN.md contract (`--format json`, with a
+//! `provenance` object), a table or CSV rows.
 
-use crate::output::outln;
+use crate::output::{Format, csv_number, outln};
 use anyhow::{Context, Result};
 use clap::Args;
 use host::{refuse, refused};
@@ -49,9 +50,10 @@ pub struct SimulateArgs {
     /// Run each tracer for T0 before measuring.
     #[arg(long, default_value_t = 0.0)]
     pub equilibrate: f64,
-    /// Output format.
-    #[arg(long, default_value = "json", value_parser = ["json", "table"])]
-    pub format: String,
+    /// What to print: `json` (DESIGN.md's `meander.simulate/1`), `table`, or `csv`
+    /// (one row per kind, ea or ta, and lag) [default: table on a terminal, else json].
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
 }
 
 fn parse_rule(s: &str) -> Result<Rule, String> {
@@ -104,27 +106,22 @@ struct JsonOutput<'a> {
     events: u64,
     wall_seconds: f64,
     events_per_second: f64,
+    provenance: schemas::Provenance,
 }
 
 /// The most tracers of one `meander simulate`.
 const MAX_TRACERS: u64 = 1_000_000;
 
-/// Half of this machine's memory (MemTotal of /proc/meminfo), or 8 GB where that
-/// cannot be read.
+/// Half of this machine's memory, or 8 GB where that cannot be read.
 fn memory_budget() -> f64 {
-    let total_kb = std::fs::read_to_string("/proc/meminfo").ok().and_then(|m| {
-        m.lines().find_map(|l| l.strip_prefix("MemTotal:")?.trim().strip_suffix("kB")?.trim().parse::<f64>().ok())
-    });
-    total_kb.map_or(8e9, |kb| 0.5 * kb * 1024.0)
+    host::platform::total_memory_bytes().map_or(8e9, |b| 0.5 * b as f64)
 }
 
 /// Says that `--delta-max-frac`, when given, has no effect with the specular rule
 /// (whatever its value: the default written out too).
-pub fn warn_if_ignored(command: &str, rule: Rule, delta_max_frac_given: bool) {
+pub fn warn_if_ignored(rule: Rule, delta_max_frac_given: bool) {
     if rule == Rule::Specular && delta_max_frac_given {
-        eprintln!(
-            "meander {command}: warning: --delta-max-frac has no effect with --rule specular (it is wall-follow's)"
-        );
+        tracing::warn!("--delta-max-frac has no effect with --rule specular (it is wall-follow's)");
     }
 }
 
@@ -139,39 +136,19 @@ pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 }
 
 pub fn run(args: SimulateArgs) -> Result<()> {
-    if args.tracers == 0 {
-        refuse!("--tracers must be at least 1");
-    }
-    if args.tracers > MAX_TRACERS {
-        refuse!(
-            "--tracers {}: at most {MAX_TRACERS} in one process; run more as a campaign (meander run)",
-            args.tracers
-        );
-    }
-    let params = args.params();
-    params.validate().map_err(refused)?;
-    warn_if_ignored("simulate", params.rule, args.delta_max_frac_given);
-    // Every tracer's result stays in memory until the ensemble is combined, and its
-    // size grows with the lags (--lags-per-decade, --time): refused before the run
-    // rather than swapping or killed by the OOM killer after it.
-    let per_tracer = sim_core::TracerResult::bytes_for(&params) as f64;
-    let needed = per_tracer * args.tracers as f64;
-    let budget = memory_budget();
-    if needed > budget {
-        refuse!(
-            "--tracers {} would keep {:.1} GB of results in memory ({:.0} kB per tracer at these lags), more than \
-             half of this machine's {:.1} GB: use fewer tracers or --lags-per-decade, or run a campaign (meander run)",
-            args.tracers,
-            needed / 1e9,
-            per_tracer / 1e3,
-            2.0 * budget / 1e9
-        );
-    }
-    let pool = thread_pool(args.threads)?;
+    let (params, pool) = check(&args)?;
     let started = Instant::now();
     // Valid parameters leave one refusal: no void to start in (lower the density).
     let result = pool.install(|| sim_core::simulate(&params, args.tracers, args.seed)).map_err(refused)?;
     let wall = started.elapsed().as_secs_f64();
+    let provenance = schemas::Provenance {
+        rule: Some(params.rule.name().to_string()),
+        time: Some(params.time),
+        geometry: Some(params.geometry),
+        seed: Some(args.seed),
+        lags_per_decade: Some(params.lags_per_decade),
+        ..schemas::Provenance::of_build(crate::BUILD)
+    };
     let out = JsonOutput {
         schema: "meander.simulate/1",
         params: JsonParams {
@@ -192,11 +169,63 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         events: result.events,
         wall_seconds: wall,
         events_per_second: result.events as f64 / wall.max(1e-9),
+        provenance,
     };
-    if args.format == "json" {
-        outln!("{}", serde_json::to_string(&out)?);
-    } else {
-        print_table(&out)?;
+    match Format::resolve(args.format, Format::Json) {
+        Format::Json => outln!("{}", serde_json::to_string(&out)?),
+        Format::Table => print_table(&out)?,
+        Format::Csv => print_csv(&out)?,
+    }
+    Ok(())
+}
+
+/// The flags checked (a run that would not fit in memory refused before it starts),
+/// and the thread pool they ask for.
+fn check(args: &SimulateArgs) -> Result<(Params, rayon::ThreadPool)> {
+    if args.tracers == 0 {
+        refuse!("--tracers must be at least 1");
+    }
+    if args.tracers > MAX_TRACERS {
+        refuse!(
+            "--tracers {}: at most {MAX_TRACERS} in one process; run more as a campaign (meander run)",
+            args.tracers
+        );
+    }
+    let params = args.params();
+    params.validate().map_err(refused)?;
+    warn_if_ignored(params.rule, args.delta_max_frac_given);
+    // Every tracer's result stays in memory until the ensemble is combined, and its
+    // size grows with the lags (--lags-per-decade, --time): refused before the run
+    // rather than swapping or killed by the OOM killer after it.
+    let per_tracer = sim_core::TracerResult::bytes_for(&params) as f64;
+    let needed = per_tracer * args.tracers as f64;
+    let budget = memory_budget();
+    if needed > budget {
+        refuse!(
+            "--tracers {} would keep {:.1} GB of results in memory ({:.0} kB per tracer at these lags), more than \
+             half of this machine's {:.1} GB: use fewer tracers or --lags-per-decade, or run a campaign (meander run)",
+            args.tracers,
+            needed / 1e9,
+            per_tracer / 1e3,
+            2.0 * budget / 1e9
+        );
+    }
+    Ok((params, thread_pool(args.threads)?))
+}
+
+fn print_csv(o: &JsonOutput<'_>) -> Result<()> {
+    outln!("kind,t,count,msd,msd_err,alpha2");
+    for (kind, rows) in [("ea", o.ea), ("ta", o.ta)] {
+        for r in rows {
+            outln!(
+                "{kind},{},{},{},{},{}",
+                r.t,
+                r.count,
+                csv_number(Some(r.msd)),
+                csv_number(r.msd_err),
+                csv_number(r.alpha2)
+            );
+        }
     }
     Ok(())
 }

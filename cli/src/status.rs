@@ -2,19 +2,22 @@
 //! API while one serves it, else read-only from its database
 //! ([`coordinator::access`]), with its SLURM jobs' states.
 
-use crate::output::outln;
+use crate::output::{Format, csv_number, outln};
 use anyhow::Result;
 use coordinator::access::CampaignAccess;
+use schemas::StatusDoc;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct StatusArgs {
     /// The campaign folder.
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: PathBuf,
-    /// Print the `meander.status/1` JSON document instead of a table.
-    #[arg(long)]
-    pub json: bool,
+    /// `table` (the default): the task counts and one line per grid point, then the
+    /// SLURM jobs; `json`: the `meander.status/1` document; `csv`: one row per grid
+    /// point. (`--json` is the deprecated spelling of `--format json`.)
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -31,14 +34,43 @@ pub fn run(a: StatusArgs) -> Result<()> {
     let slurm = slurm::job_status::status_section(&recorded);
     if let Some((jobs, err)) = &slurm {
         if let Some(e) = err {
-            eprintln!("meander status: cannot ask SLURM for job states: {e}");
+            tracing::warn!("cannot ask SLURM for job states: {e}");
         }
         doc.slurm_jobs = Some(jobs.clone());
     }
-    if a.json {
-        outln!("{}", serde_json::to_string_pretty(&doc)?);
-        return Ok(());
+    match Format::resolve(a.format, Format::Table) {
+        Format::Json => {
+            doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
+            outln!("{}", serde_json::to_string_pretty(&doc)?);
+        }
+        Format::Csv => print_csv(&doc)?,
+        Format::Table => print_table(&doc, slurm.as_ref())?,
     }
+    Ok(())
+}
+
+fn print_csv(doc: &StatusDoc) -> Result<()> {
+    outln!("density,radius,queued,running,done,failed,simulated_time,d_estimate,d_err");
+    for p in &doc.points {
+        outln!(
+            "{},{},{},{},{},{},{},{},{}",
+            p.density,
+            p.radius,
+            p.queued,
+            p.running,
+            p.done,
+            p.failed,
+            p.simulated_time,
+            csv_number(p.d_estimate),
+            csv_number(p.d_err)
+        );
+    }
+    Ok(())
+}
+
+type SlurmSection = (Vec<schemas::SlurmJobStatus>, Option<String>);
+
+fn print_table(doc: &StatusDoc, slurm: Option<&SlurmSection>) -> Result<()> {
     let t = doc.tasks;
     let all = t.queued + t.running + t.done + t.failed;
     outln!(
@@ -76,7 +108,7 @@ pub fn run(a: StatusArgs) -> Result<()> {
             opt(p.d_err)
         );
     }
-    if let Some((jobs, err)) = &slurm {
+    if let Some((jobs, err)) = slurm {
         for line in slurm::job_status::status_lines(jobs, err.as_deref()) {
             outln!("{line}");
         }

@@ -73,7 +73,7 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
         lags_per_decade: 10,
     };
     params.validate().map_err(refused)?;
-    crate::simulate::warn_if_ignored("trajectory", params.rule, args.delta_max_frac_given);
+    crate::simulate::warn_if_ignored(params.rule, args.delta_max_frac_given);
     let title = |collisions: u64| {
         format!(
             "{} n* = {} R = {} T = {} seed {}: {collisions} collisions",
@@ -86,8 +86,8 @@ pub fn run(args: TrajectoryArgs) -> Result<()> {
     };
     let limits = Limits { max_points: args.max_points, max_discs: args.max_discs, size: args.size };
     let d = trajectory::draw(params, simulation_seeds(args.seed, args.tracer), limits, title, &args.out)?;
-    eprintln!(
-        "trajectory: {} segments, {} points kept (tolerance {:.3e}), {} discs drawn{}, {} collisions, wrote {}",
+    tracing::info!(
+        "{} segments, {} points kept (tolerance {:.3e}), {} discs drawn{}, {} collisions, wrote {}",
         d.segments,
         d.points,
         d.tolerance,

@@ -58,9 +58,9 @@ impl CampaignAccess {
                 );
             }
             if !told && folder::gate_is_closed(dir) {
-                eprintln!(
-                    "meander: a coordinator is about to start on {} once other commands reading campaign.db are \
-                     done: waiting for it (at most {} s)",
+                tracing::info!(
+                    "a coordinator is about to start on {} once other commands reading campaign.db are done: \
+                     waiting for it (at most {} s)",
                     dir.display(),
                     limit.as_secs()
                 );
@@ -273,6 +273,7 @@ mod tests {
             events: 0,
             points: Vec::new(),
             slurm_jobs: None,
+            provenance: None,
         };
         let (url, serve) = old_coordinator(serde_json::to_string(&doc).expect("json"), 2);
         let access = CampaignAccess::Coordinator(CoordinatorClient::new(&url, "t"));

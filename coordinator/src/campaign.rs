@@ -125,7 +125,7 @@ fn remove_abandoned_builds(parent: &Path, prefix: &str, host: &str) {
             continue;
         };
         if !host::platform::process_alive(pid) && std::fs::remove_dir_all(entry.path()).is_ok() {
-            eprintln!("meander init: removed {}, left by an init that was stopped", entry.path().display());
+            tracing::info!("removed {}, left by an init that was stopped", entry.path().display());
         }
     }
 }

@@ -113,8 +113,8 @@ impl CoordinatorClient {
                 ),
                 _ => {
                     if !told {
-                        eprintln!(
-                            "meander: waiting (at most {} s) for the process holding {} to answer or finish",
+                        tracing::info!(
+                            "waiting (at most {} s) for the process holding {} to answer or finish",
                             LOCK_HOLDER_WAIT.as_secs(),
                             dir.join(folder::LOCK_FILE).display()
                         );

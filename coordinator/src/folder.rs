@@ -106,8 +106,8 @@ pub fn lock(dir: &Path) -> Result<FolderLock> {
             match open_lock_file(&dir.join(GATE_FILE)) {
                 Ok(g) => gate = Some(g).filter(|g| try_flock(g, libc::LOCK_EX).unwrap_or(false)),
                 Err(e) => {
-                    eprintln!(
-                        "meander: warning: cannot open {} ({e}): new readers are not kept out while this waits",
+                    tracing::warn!(
+                        "cannot open {} ({e}): new readers are not kept out while this waits",
                         dir.join(GATE_FILE).display()
                     );
                     gate_unusable = true;
@@ -125,8 +125,8 @@ pub fn lock(dir: &Path) -> Result<FolderLock> {
             );
         }
         if !told && started.elapsed() >= Duration::from_secs(1) {
-            eprintln!(
-                "meander: waiting (at most {} s) for commands reading campaign.db in {} to finish",
+            tracing::info!(
+                "waiting (at most {} s) for commands reading campaign.db in {} to finish",
                 READERS_WAIT.as_secs(),
                 dir.display()
             );
@@ -189,7 +189,7 @@ pub fn lock_shared(dir: &Path) -> Result<Option<FolderLock>> {
     let path = dir.join(LOCK_FILE);
     let not_allowed = |e: &std::io::Error| matches!(e.raw_os_error(), Some(libc::EACCES | libc::EPERM | libc::EROFS));
     let unlocked = |why: &dyn std::fmt::Display| {
-        eprintln!("meander: warning: cannot lock {} ({why}); reading campaign.db without it", path.display());
+        tracing::warn!("cannot lock {} ({why}); reading campaign.db without it", path.display());
         Ok(Some(FolderLock(None)))
     };
     let f = match open_lock_file(&path) {

@@ -81,7 +81,15 @@ pub fn status_doc(campaign: String, points: &[GridPoint], rows: &[TaskRow], even
             }
         })
         .collect();
-    StatusDoc { schema: StatusDoc::SCHEMA.to_string(), campaign, tasks, events, points, slurm_jobs: None }
+    StatusDoc {
+        schema: StatusDoc::SCHEMA.to_string(),
+        campaign,
+        tasks,
+        events,
+        points,
+        slurm_jobs: None,
+        provenance: None,
+    }
 }
 
 /// Each task's latest snapshot, parsed, with the task's id, grid point and state.
@@ -125,7 +133,7 @@ pub fn results_doc(campaign: String, points: &[GridPoint], rows: Vec<TaskRow>) -
             }
         })
         .collect();
-    Ok(ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign, points })
+    Ok(ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign, points, provenance: None })
 }
 
 /// Each task's TA curve (its latest snapshot, as one group) and, per grid point,

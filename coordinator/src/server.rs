@@ -20,7 +20,7 @@ use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use host::{refuse, refused};
+use host::refuse;
 use http_body_util::BodyExt;
 use schemas::{
     CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
@@ -66,6 +66,8 @@ struct Shared {
     tasks: Vec<(u32, u32)>,
     heartbeat_ms: u64,
     lease_timeout_ms: u64,
+    /// `POST /v1/stop`'s way to the stop of [`serve`]: drain first, or not.
+    stop: mpsc::Sender<bool>,
 }
 
 impl Shared {
@@ -400,6 +402,15 @@ async fn record_slurm_job(State(s): State<Arc<Shared>>, headers: HeaderMap, body
     }
 }
 
+/// `POST /v1/stop`: the same stop as SIGUSR2 (`drain`) or SIGTERM, asked over the
+/// API by `meander stop`, which may run on another host than the coordinator.
+async fn stop(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let req: schemas::StopRequest = parse(&s, &headers, body).await?;
+    // A stop already asked for (the channel full) is the same stop.
+    let _ = s.stop.try_send(req.drain);
+    Ok(ok(&OkResponse { ok: true }))
+}
+
 async fn not_found() -> ApiError {
     ApiError(StatusCode::NOT_FOUND, "no such route (see schemas::wire for the API)".into())
 }
@@ -416,6 +427,7 @@ fn router(s: Arc<Shared>) -> Router {
         .route("/v1/task-counts", get(task_counts))
         .route("/v1/results", get(results))
         .route("/v1/slurm-jobs", get(slurm_jobs).post(record_slurm_job))
+        .route("/v1/stop", post(stop))
         .fallback(not_found)
         .with_state(s)
 }
@@ -505,7 +517,7 @@ async fn expiry_tick(jobs: mpsc::Sender<Job>) {
 /// SIGTERM and SIGINT, caught from the moment they are registered: before the
 /// coordinator writes its pid and says where it listens, so that a stop sent as soon
 /// as those are known (by a script, a test) is a clean stop, not the signal's
-/// default action (which it was when they were registered once serving began).
+/// default action.
 struct StopSignals {
     term: tokio::signal::unix::Signal,
     int: tokio::signal::unix::Signal,
@@ -529,17 +541,58 @@ impl StopSignals {
     }
 }
 
+/// What stops a serving coordinator: SIGTERM or SIGINT, SIGUSR2, `POST /v1/stop`.
+struct Stops {
+    signals: StopSignals,
+    usr2: tokio::signal::unix::Signal,
+    /// `POST /v1/stop`'s: drain first, or not.
+    requests: mpsc::Receiver<bool>,
+}
+
+/// Until the coordinator is to stop, drained first when so asked ([`drain`]; a stop
+/// at once meanwhile cuts the drain short), and then with nothing leased any more: a
+/// lease granted to a request that is still arriving could be lost with it (cut
+/// after STOP_WAIT), and would then cost its task a lease timeout and an attempt.
+async fn until_stopped(mut stop: Stops, jobs: mpsc::Sender<Job>) {
+    let stop_now = stop.signals.recv();
+    tokio::pin!(stop_now);
+    let why = tokio::select! {
+        _ = &mut stop_now => None,
+        _ = stop.usr2.recv() => Some("SIGUSR2"),
+        asked = stop.requests.recv() => match asked {
+            Some(true) => Some("meander stop"),
+            _ => {
+                tracing::info!("meander stop --now: stopping");
+                None
+            }
+        },
+        // Without its writer the coordinator can only answer 503: stop.
+        _ = jobs.closed() => {
+            tracing::error!("the writer stopped");
+            None
+        }
+    };
+    if let Some(why) = why {
+        tokio::select! {
+            _ = drain(&jobs, why) => {},
+            _ = &mut stop_now => {},
+            Some(false) = stop.requests.recv() => tracing::info!("meander stop --now: stopping"),
+        }
+    }
+    let _ = jobs.send(Job::Do(Request::Drain, None)).await;
+}
+
 /// The longest a draining coordinator (SIGUSR2) waits for the leases it granted.
 /// A stopping worker gives each of its last calls (report, release) at most 20 s.
 pub const DRAIN_LIMIT: Duration = Duration::from_secs(30);
 
 /// On SIGUSR2 (`meander run` makes it its coordinator's parent-death signal, while
-/// its workers get SIGTERM at the same moment): leases nothing more, and serves
-/// reports and releases until every lease this coordinator granted has ended
-/// (released, done, failed or expired) or [`DRAIN_LIMIT`] has passed. Without it
-/// the workers' last report and release found the coordinator gone, and each of
-/// their leases later expired and cost its task an attempt.
-async fn drain(jobs: &mpsc::Sender<Job>) {
+/// its workers get SIGTERM at the same moment) or `meander stop`, said in the log as
+/// `why`: leases nothing more, and serves reports and releases until every lease
+/// this coordinator granted has ended (released, done, failed or expired) or
+/// [`DRAIN_LIMIT`] has passed, so that the workers' last report and release reach it
+/// (a lease they could not release would expire later and cost its task an attempt).
+async fn drain(jobs: &mpsc::Sender<Job>, why: &str) {
     let started = tokio::time::Instant::now();
     let mut said = false;
     loop {
@@ -554,12 +607,14 @@ async fn drain(jobs: &mpsc::Sender<Job>) {
         if running == 0 {
             if said {
                 tracing::info!("every lease granted since the start has ended: stopping");
+            } else {
+                tracing::info!("{why}: no lease is running: stopping");
             }
             return;
         }
         if !said {
             tracing::info!(
-                "SIGUSR2: leasing nothing more; waiting (at most {} s) for the {running} task(s) leased since the \
+                "{why}: leasing nothing more; waiting (at most {} s) for the {running} task(s) leased since the \
                  start to be reported and released",
                 DRAIN_LIMIT.as_secs()
             );
@@ -596,13 +651,10 @@ pub const DEFAULT_LEASE_TIMEOUT: &str = "30s";
 
 /// Checks `--lease-timeout` and `--heartbeat` (also for `meander run`, before it
 /// creates anything); returns them in ms.
-pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u64, u64)> {
-    let lease_timeout_ms =
-        schemas::duration::parse_ms(lease_timeout).map_err(|e| refused(format!("--lease-timeout: {e}")))?;
-    let heartbeat_ms = match heartbeat {
-        Some(h) => schemas::duration::parse_ms(h).map_err(|e| refused(format!("--heartbeat: {e}")))?,
-        None => (lease_timeout_ms / 3).min(5000),
-    };
+pub fn check_timeouts(lease_timeout: Duration, heartbeat: Option<Duration>) -> Result<(u64, u64)> {
+    let ms = |d: Duration| u64::try_from(d.as_millis()).unwrap_or(u64::MAX);
+    let lease_timeout_ms = ms(lease_timeout);
+    let heartbeat_ms = heartbeat.map_or((lease_timeout_ms / 3).min(5000), ms);
     if lease_timeout_ms < 1000 {
         refuse!("--lease-timeout: at least 1s");
     }
@@ -610,13 +662,14 @@ pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u
         refuse!("--heartbeat: must be longer than 0");
     }
     if heartbeat_ms >= lease_timeout_ms {
-        refuse!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout})");
+        refuse!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout:?})");
     }
     Ok((lease_timeout_ms, heartbeat_ms))
 }
 
-/// Serves the campaign until a signal stops it: SIGTERM or SIGINT at once,
-/// SIGUSR2 once the leases granted since the start have ended.
+/// Serves the campaign until it is stopped: by SIGTERM, SIGINT or `POST /v1/stop`
+/// with `drain: false` at once; by SIGUSR2 or `POST /v1/stop` with `drain: true`
+/// once the leases granted since the start have ended.
 pub fn run(cfg: ServeConfig) -> Result<()> {
     host::platform::raise_open_files_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
@@ -629,7 +682,7 @@ async fn serve(a: ServeConfig) -> Result<()> {
     let db_path = dir.join(queue::DB_FILE);
     // Registered first, so that `meander run`'s death during the start-up is a
     // drain (of nothing yet) and not the signal's default action.
-    let mut usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())
+    let usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())
         .context("cannot handle SIGUSR2")?;
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
@@ -670,6 +723,7 @@ async fn serve(a: ServeConfig) -> Result<()> {
     // expire its lease; the expiry tick makes gaps of ~1 s normal.
     let allowed_gap_ms = lease_timeout_ms.saturating_sub(heartbeat_ms).clamp(1_500, 5_000);
     let writer = writer::spawn(core, conn, queue, allowed_gap_ms).context("cannot start the writer thread")?;
+    let (stop_asked, stop_requests) = mpsc::channel::<bool>(1);
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
         reader: Mutex::new(queue::open_ro(&db_path).await?),
@@ -679,10 +733,11 @@ async fn serve(a: ServeConfig) -> Result<()> {
         tasks,
         heartbeat_ms,
         lease_timeout_ms,
+        stop: stop_asked,
     });
     // Not before: a Ctrl-C while the start-up waits (for the folder's lock, say)
     // should still end it at once.
-    let mut stop_signals = StopSignals::register()?;
+    let stop_signals = StopSignals::register()?;
     folder::write_atomic(&dir.join(folder::PID_FILE), format!("{}\n", std::process::id()).as_bytes())?;
     folder::write_atomic(&dir.join(folder::URL_FILE), format!("{url}\n").as_bytes())?;
     say(format_args!(
@@ -690,26 +745,8 @@ async fn serve(a: ServeConfig) -> Result<()> {
         shared.spec.name, counts.done, counts.running, counts.queued, counts.failed
     ));
     let tick = tokio::spawn(expiry_tick(jobs.clone()));
-    let stop_jobs = jobs.clone();
-    serve_http(listener, router(shared), async move {
-        let stop_now = stop_signals.recv();
-        tokio::pin!(stop_now);
-        tokio::select! {
-            _ = &mut stop_now => {},
-            _ = usr2.recv() => tokio::select! {
-                _ = drain(&stop_jobs) => {},
-                // SIGTERM or SIGINT meanwhile: at once.
-                _ = &mut stop_now => {},
-            },
-            // Without its writer the coordinator can only answer 503: stop.
-            _ = stop_jobs.closed() => tracing::error!("the writer stopped"),
-        }
-        // Nothing is leased once the stop has begun: a lease granted to a request that
-        // is still arriving could be lost with it (cut after STOP_WAIT), and would
-        // then cost its task a lease timeout and an attempt.
-        let _ = stop_jobs.send(Job::Do(Request::Drain, None)).await;
-    })
-    .await;
+    let stop = Stops { signals: stop_signals, usr2, requests: stop_requests };
+    serve_http(listener, router(shared), until_stopped(stop, jobs.clone())).await;
     tick.abort();
     let _ = tick.await;
     // Every handler has answered, or been given up on after STOP_WAIT (it can only

@@ -15,4 +15,4 @@ pub mod platform;
 pub mod refusal;
 pub mod token;
 
-pub use refusal::{FAILED, Refused, USAGE, exit_status, refused};
+pub use refusal::{FAILED, Refused, TIMED_OUT, TimedOut, USAGE, exit_status, refused};

@@ -30,8 +30,52 @@ pub const DEFAULT_LEVEL: &str = "info";
 /// Why logging could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
-    #[error("--log-level {0:?}: not a level or filter (use error, warn, info, debug, trace, or RUST_LOG's syntax)")]
+    #[error("{0:?} is not a level or filter: use error, warn, info, debug, trace, or RUST_LOG's syntax")]
     BadFilter(String),
+}
+
+/// The log flags of every meander process (`meander` takes them before or after its
+/// subcommand).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct LogArgs {
+    /// Which log lines to write: error, warn, info, debug or trace, or a filter in
+    /// RUST_LOG's syntax (`info,coordinator=debug`). Overrides RUST_LOG [default:
+    /// RUST_LOG, else info].
+    #[arg(long, global = true, value_name = "LEVEL", value_parser = check_level)]
+    pub log_level: Option<String>,
+    /// Log lines as text (timestamp, level, process, message) or as one JSON object
+    /// per line, for log collectors.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+impl LogArgs {
+    /// Starts logging for this process with these flags ([`init`]).
+    pub fn init(&self, process: impl Into<String>) {
+        // The level was checked when the flags were parsed.
+        let _ = init(process, self.log_format, self.log_level.as_deref());
+    }
+
+    /// These flags as a child process of meander takes them, so that it logs alike.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut args = Vec::new();
+        if let Some(level) = &self.log_level {
+            args.extend(["--log-level".to_string(), level.clone()]);
+        }
+        if self.log_format == LogFormat::Json {
+            args.extend(["--log-format".to_string(), "json".to_string()]);
+        }
+        args
+    }
+}
+
+/// A `--log-level` value, if it is a level, or a filter with targets (a bare word
+/// would be read as a target and silence everything else).
+fn check_level(text: &str) -> Result<String, LogError> {
+    let levels = ["off", "error", "warn", "info", "debug", "trace"];
+    let is_level = levels.contains(&text.trim().to_ascii_lowercase().as_str());
+    let is_filter = text.contains(['=', ',']) && tracing_subscriber::EnvFilter::try_new(text).is_ok();
+    if is_level || is_filter { Ok(text.to_string()) } else { Err(LogError::BadFilter(text.into())) }
 }
 
 /// Starts logging for this process, named `process` in every line. `level` (a
@@ -167,6 +211,17 @@ mod tests {
         let (time, rest) = line.split_once(' ').unwrap();
         assert!(time.len() >= 20 && time.ends_with('Z') && time.as_bytes()[10] == b'T', "{line}");
         assert_eq!(rest.trim_start(), "WARN worker[w1]: lease expired task=3\n");
+    }
+
+    #[test]
+    fn a_bad_level_is_refused_saying_what_is_accepted() {
+        assert_eq!(check_level("debug").ok().as_deref(), Some("debug"));
+        assert_eq!(check_level("info,coordinator=debug").ok().as_deref(), Some("info,coordinator=debug"));
+        assert!(check_level("info=loud").is_err() && check_level("chatty").is_err());
+        let e = check_level("loud").expect_err("not a level").to_string();
+        assert!(e.starts_with("\"loud\" is not a level or filter: use error, warn"), "{e}");
+        let args = LogArgs { log_level: Some("warn".into()), log_format: LogFormat::Json };
+        assert_eq!(args.to_args(), ["--log-level", "warn", "--log-format", "json"]);
     }
 
     #[test]

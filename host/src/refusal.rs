@@ -4,7 +4,7 @@
 //! spec that does not parse or validate or differs from the campaign's, a folder
 //! that holds no campaign), before anything was run or changed; 1 when it failed
 //! otherwise (files, the database, the network, a coordinator, SLURM, a worker,
-//! this CPU).
+//! this CPU); 3 when a wait with a time limit (`meander wait --timeout`) ran out.
 //!
 //! clap's own errors are usage errors; a refusal found after parsing is marked by
 //! wrapping it in [`Refused`] ([`refused`], [`refuse!`](crate::refuse)), which
@@ -31,14 +31,27 @@ macro_rules! refuse {
     };
 }
 
+/// A wait that ran out of time: exit status 3.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct TimedOut(pub String);
+
 /// Exit status 2 for a usage error: the command line or its input was refused.
 pub const USAGE: u8 = 2;
 /// Exit status 1: the command failed once it was accepted (or could not run here).
 pub const FAILED: u8 = 1;
+/// Exit status 3: a wait's time limit passed first ([`TimedOut`]).
+pub const TIMED_OUT: u8 = 3;
 
 /// The exit status of a command that ended with `e`.
 pub fn exit_status(e: &anyhow::Error) -> u8 {
-    if e.chain().any(|c| c.is::<Refused>()) { USAGE } else { FAILED }
+    if e.chain().any(|c| c.is::<Refused>()) {
+        USAGE
+    } else if e.chain().any(|c| c.is::<TimedOut>()) {
+        TIMED_OUT
+    } else {
+        FAILED
+    }
 }
 
 #[cfg(test)]
@@ -59,5 +72,7 @@ mod tests {
         let f = || -> anyhow::Result<()> { crate::refuse!("--jobs {}: at least 1", 0) };
         let e = f().expect_err("refused");
         assert_eq!((exit_status(&e), e.to_string()), (USAGE, "--jobs 0: at least 1".to_string()));
+        let late = anyhow::Error::new(TimedOut("not done after 5 s".into())).context("meander wait");
+        assert_eq!(exit_status(&late), TIMED_OUT);
     }
 }

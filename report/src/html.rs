@@ -139,3 +139,13 @@ tr.nodata td {{ color: #888; }}
     h.push_str("</body></html>\n");
     Ok(h)
 }
+
+/// `page` with a line saying what produced its results, before its end.
+pub fn with_provenance(page: String, provenance: Option<&schemas::Provenance>) -> String {
+    let Some(p) = provenance else { return page };
+    let line = format!("<p class=\"provenance\">Source: {}.</p>\n</body></html>\n", esc(&p.line()));
+    match page.rfind("</body></html>") {
+        Some(at) => format!("{}{line}", &page[..at]),
+        None => page + &line,
+    }
+}

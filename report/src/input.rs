@@ -12,7 +12,12 @@ use std::path::Path;
 /// The per-task part of `input`, as `meander results --format task-curves` writes
 /// it, so that `meander report --results R --tasks T` draws what `--dir` draws.
 pub fn task_curves_doc(input: &ReportInput) -> TaskCurvesDoc {
-    TaskCurvesDoc { schema: TaskCurvesDoc::SCHEMA.into(), tasks: input.tasks.clone(), points: input.extras.clone() }
+    TaskCurvesDoc {
+        schema: TaskCurvesDoc::SCHEMA.into(),
+        tasks: input.tasks.clone(),
+        points: input.extras.clone(),
+        provenance: input.results.provenance.clone(),
+    }
 }
 
 /// How many tasks a grid point has in all (known when the report reads a campaign

@@ -44,7 +44,13 @@ pub struct ReportOutput {
 pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<ReportOutput> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let points = analyse::analyse(input);
-    let figures = figures::all_figures(out, &points, ex)?;
+    let mut figures = figures::all_figures(out, &points, ex)?;
+    let provenance = input.results.provenance.clone();
+    if let Some(p) = &provenance {
+        for f in &mut figures {
+            f.caption.push_str(&format!(" Source: {}.", p.line()));
+        }
+    }
     let progress = Progress::of(&points);
     let summary = ReportSummary {
         schema: ReportSummary::SCHEMA.into(),
@@ -59,9 +65,10 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
         progress,
         figures,
         points,
+        provenance,
     };
     write(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
-    let ReportSummary { points, figures, progress, .. } = summary;
+    let ReportSummary { points, figures, progress, provenance, .. } = summary;
     write(out, "points.csv", &csv::points_csv(&points))?;
     write(out, "curves.csv", &csv::curves_csv(&points))?;
     let has_tasks = points.iter().any(|p| p.subsets.is_some());
@@ -69,6 +76,7 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
         write(out, "tasks.csv", &csv::tasks_csv(&points))?;
     }
     let page = html::index_html(&input.results.campaign, &points, &figures, ex, has_tasks, &progress)?;
+    let page = html::with_provenance(page, provenance.as_ref());
     write(out, "index.html", &page)?;
     Ok(ReportOutput { points, figures, progress, index: out.join("index.html") })
 }

@@ -1,7 +1,12 @@
 //! The one grammar of durations, for every flag and spec field that takes one:
 //! a number of seconds (`90`), or a number with a unit (`500ms`, `90s`, `5m`,
 //! `2h`, `1d`; fractions allowed, `1.5h`). Where a walltime is meant, SLURM's clock
-//! forms too: `D-HH:MM:SS`, `D-HH:MM`, `D-HH`, `HH:MM:SS` and `MM:SS`.
+//! forms too: `D-HH:MM:SS`, `D-HH:MM`, `D-HH`, `HH:MM:SS` and `MM:SS`; where a wait
+//! may be endless, `never`.
+//!
+//! The parsers are what clap's `value_parser` takes, so that a refused flag reads
+//! `invalid value 'X' for '--flag <FLAG>': "X" is not a duration: use ...`, the
+//! same for every flag.
 
 use std::time::Duration;
 
@@ -14,13 +19,14 @@ const ACCEPTED: &str = "use seconds (90) or a number with a unit: 500ms, 90s, 5m
 
 /// A text that is not a duration.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("{text:?} is not a {what}{}: {ACCEPTED}{}", detail_text(.detail), if *.walltime { ", or SLURM's D-HH:MM:SS or HH:MM:SS" } else { "" })]
+#[error("{text:?} is not a {what}{}: {ACCEPTED}{}{}", detail_text(.detail), if *.walltime { ", or SLURM's D-HH:MM:SS or HH:MM:SS" } else { "" }, if *.never { ", or never" } else { "" })]
 pub struct DurationError {
     pub text: String,
     /// Why, where there is more to say than that it is not one (a field out of range).
     pub detail: Option<String>,
     what: &'static str,
     walltime: bool,
+    never: bool,
 }
 
 fn detail_text(d: &Option<String>) -> String {
@@ -29,16 +35,24 @@ fn detail_text(d: &Option<String>) -> String {
 
 impl DurationError {
     fn duration(text: &str, detail: Option<String>) -> DurationError {
-        DurationError { text: text.to_string(), detail, what: "duration", walltime: false }
+        DurationError { text: text.to_string(), detail, what: "duration", walltime: false, never: false }
     }
     fn walltime(text: &str, detail: Option<String>) -> DurationError {
-        DurationError { text: text.to_string(), detail, what: "walltime", walltime: true }
+        DurationError { text: text.to_string(), detail, what: "walltime", walltime: true, never: false }
     }
 }
 
 /// A duration: seconds, or a number with a unit.
 pub fn parse(text: &str) -> Result<Duration, DurationError> {
     parse_units(text).map_err(|detail| DurationError::duration(text, detail))
+}
+
+/// A duration, or `never` ([`Duration::MAX`]): for a wait that may be endless.
+pub fn parse_or_never(text: &str) -> Result<Duration, DurationError> {
+    if text.trim() == "never" {
+        return Ok(Duration::MAX);
+    }
+    parse(text).map_err(|e| DurationError { never: true, ..e })
 }
 
 /// A walltime: anything [`parse`] takes, or one of SLURM's clock forms.
@@ -163,5 +177,8 @@ mod tests {
             assert!(e.ends_with(", or SLURM's D-HH:MM:SS or HH:MM:SS"), "{e}");
         }
         assert!(parse_walltime("1:75:00").unwrap_err().to_string().contains("(minutes must be below 60)"));
+        assert_eq!(parse_or_never("never"), Ok(Duration::MAX));
+        assert_eq!(parse_or_never("90"), Ok(Duration::from_secs(90)));
+        assert!(parse_or_never("forever").unwrap_err().to_string().ends_with("2h, 1d, or never"));
     }
 }

@@ -6,7 +6,7 @@
 //! ([`wire`]); the merged results and per-task curves ([`results`]); the status
 //! and task counts ([`status`]); the SLURM job records ([`slurm_jobs`]); what
 //! `simulate`, `percolation` and `report` write ([`simulate`], [`percolation`],
-//! [`report`]). Outside scripts parse these; changing one means bumping its
+//! [`report`]); and the `provenance` object each of them carries ([`provenance`]). Outside scripts parse these; changing one means bumping its
 //! schema string.
 //!
 //! It may not do I/O or know how a document travels (HTTP, files, SQL): it says
@@ -24,6 +24,7 @@
 
 pub mod duration;
 pub mod percolation;
+pub mod provenance;
 pub mod report;
 pub mod results;
 pub mod simulate;
@@ -32,6 +33,7 @@ pub mod spec;
 pub mod status;
 pub mod wire;
 
+pub use provenance::{Build, Provenance};
 pub use results::{PointExtra, ResultPoint, ResultsDoc, TaskCurve, TaskCurvesDoc};
 pub use slurm_jobs::{RecordedJob, SlurmJobRecord, SlurmJobStatus};
 pub use status::{PointStatus, StatusDoc, TaskCounts};

@@ -199,6 +199,9 @@ pub struct ReportSummary {
     pub progress: Progress,
     pub figures: Vec<Figure>,
     pub points: Vec<PointReport>,
+    /// What produced the results behind the report (when they say).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::Provenance>,
 }
 
 impl ReportSummary {

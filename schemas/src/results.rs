@@ -13,6 +13,9 @@ pub struct ResultsDoc {
     pub campaign: String,
     /// Sorted by (radius, density).
     pub points: Vec<ResultPoint>,
+    /// What produced the document (added by the command that prints or writes it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::Provenance>,
 }
 
 impl ResultsDoc {
@@ -60,6 +63,9 @@ pub struct TaskCurvesDoc {
     pub tasks: Vec<TaskCurve>,
     #[serde(default)]
     pub points: Vec<PointExtra>,
+    /// What produced the document.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::Provenance>,
 }
 
 impl TaskCurvesDoc {

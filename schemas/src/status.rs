@@ -59,6 +59,9 @@ pub struct StatusDoc {
     /// The campaign's SLURM jobs and their states (only when it has any).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slurm_jobs: Option<Vec<SlurmJobStatus>>,
+    /// What produced the document (added by the command that prints it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::Provenance>,
 }
 
 impl StatusDoc {

@@ -19,6 +19,8 @@
 //! - `GET /v1/slurm-jobs` -> `[{job_id, kind, array_size}]`, the recorded SLURM jobs,
 //!   oldest first; `POST /v1/slurm-jobs` records one that `meander slurm` submitted
 //!   (200 [`OkResponse`], 400 for an unknown kind).
+//! - `POST /v1/stop` [`StopRequest`] -> 200 [`OkResponse`]: the coordinator stops
+//!   (drained first, or at once), as on SIGUSR2 or SIGTERM (`meander stop`).
 //! - Errors: [`ErrorResponse`] with 400 (bad JSON, schema mismatch, a checkpoint
 //!   that is not this task's or is damaged), 401 (token), 404, 409, 413 (body over
 //!   [`MAX_BODY_BYTES`]).
@@ -404,6 +406,15 @@ pub struct FailRequest {
     pub lease_id: String,
     pub task_id: u64,
     pub reason: String,
+}
+
+/// `POST /v1/stop`: what `meander stop` asks of the coordinator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StopRequest {
+    /// Drain first (lease nothing more, wait for the running leases' last reports
+    /// and releases), as on SIGUSR2; false: stop at once, as on SIGTERM.
+    pub drain: bool,
 }
 
 /// The body of 200 answers to release and fail.

@@ -57,7 +57,7 @@ impl Decision {
             Decision::Finished => "no task queued or running: stopping".into(),
             Decision::Submit { workers: 1 } => "submitting 1 worker".into(),
             Decision::Submit { workers } => format!("submitting {workers} workers"),
-            Decision::Wait(WaitReason::Enough) => "enough workers for the tasks left (or --max-jobs); waiting".into(),
+            Decision::Wait(WaitReason::Enough) => "enough workers for the tasks left (or --workers); waiting".into(),
             Decision::Wait(WaitReason::RateLimited) => "--max-submit-rate reached; waiting".into(),
             Decision::Wait(WaitReason::BackingOff { until_ms }) => format!(
                 "backing off after failed submissions or worker jobs, {} s more",

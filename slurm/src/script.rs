@@ -48,9 +48,10 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> ScriptError {
 
 /// A job's time limit, in seconds (at least one).
 ///
-/// Parsed from sbatch's forms (`MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM`,
-/// `D-HH:MM:SS`; a bare number is minutes) or a number with a unit (`90s`, `2h`,
-/// [`schemas::duration`]), rounded up to whole seconds. Serialised as the text [`TimeLimit::to_sbatch`] gives.
+/// Parsed from meander's walltime grammar ([`TimeLimit::parse_walltime`]: a number
+/// of seconds, a number with a unit, or SLURM's clock forms), or as sbatch reads its
+/// `--time` ([`TimeLimit::parse`]: a bare number is minutes), rounded up to whole
+/// seconds. Serialised as the text [`TimeLimit::to_sbatch`] gives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct TimeLimit {
@@ -58,16 +59,25 @@ pub struct TimeLimit {
 }
 
 impl TimeLimit {
-    /// Parses a time limit as given to `sbatch --time`.
+    /// Parses a time limit as given to `sbatch --time`: a bare number is minutes.
     pub fn parse(input: &str) -> Result<Self, ScriptError> {
         let bad = |reason: String| ScriptError::InvalidTimeLimit { input: input.to_owned(), reason };
-        // A bare number is minutes, as sbatch reads it.
-        let seconds = if input.trim().bytes().all(|b| b.is_ascii_digit()) && !input.trim().is_empty() {
-            schemas::duration::clock_seconds(input).map_err(bad)?
-        } else {
-            let d = schemas::duration::parse_walltime(input).map_err(|e| bad(e.to_string()))?;
-            d.as_secs() + u64::from(d.subsec_nanos() > 0)
-        };
+        if input.trim().bytes().all(|b| b.is_ascii_digit()) && !input.trim().is_empty() {
+            return Self::checked(input, schemas::duration::clock_seconds(input).map_err(bad)?);
+        }
+        Self::parse_walltime(input)
+    }
+
+    /// Parses a walltime in meander's grammar ([`schemas::duration::parse_walltime`]):
+    /// a bare number is seconds, as in every meander duration.
+    pub fn parse_walltime(input: &str) -> Result<Self, ScriptError> {
+        let d = schemas::duration::parse_walltime(input)
+            .map_err(|e| ScriptError::InvalidTimeLimit { input: input.to_owned(), reason: e.to_string() })?;
+        Self::checked(input, d.as_secs() + u64::from(d.subsec_nanos() > 0))
+    }
+
+    /// `seconds` as a time limit SLURM can store.
+    fn checked(input: &str, seconds: u64) -> Result<Self, ScriptError> {
         if seconds.div_ceil(60) >= u64::from(u32::MAX) {
             return Err(ScriptError::InvalidTimeLimit {
                 input: input.to_owned(),
@@ -575,6 +585,19 @@ mod tests {
         assert_eq!(secs("30"), 1800, "a bare number is minutes, as sbatch reads it");
         assert_eq!(secs("2h"), 7200);
         assert_eq!(secs("1.5s"), 2, "SLURM counts whole seconds: rounded up");
+    }
+
+    #[test]
+    fn a_walltime_reads_a_bare_number_as_seconds_and_sbatch_as_minutes() {
+        let secs = |t: Result<TimeLimit, ScriptError>| t.map(|t| t.as_seconds());
+        assert_eq!(secs(TimeLimit::parse_walltime("90")), Ok(90));
+        assert_eq!(secs(TimeLimit::parse("90")), Ok(5400));
+        for same in ["90m", "01:30:00", "0-01:30", "1.5h"] {
+            assert_eq!(secs(TimeLimit::parse_walltime(same)), Ok(5400), "{same}");
+            assert_eq!(secs(TimeLimit::parse(same)), Ok(5400), "{same}");
+        }
+        let e = TimeLimit::parse_walltime("soon").unwrap_err().to_string();
+        assert!(e.contains("\"soon\" is not a walltime: use seconds (90)"), "{e}");
     }
 
     #[test]

@@ -32,16 +32,18 @@ struct Args {
     /// Simulation threads (default: SLURM_CPUS_PER_TASK, else all cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// Exit after this long with nothing to lease while tasks still run elsewhere.
-    /// The default, "never", waits for them (a dead worker's task comes back to the
-    /// queue); the worker always exits once the campaign is done.
-    #[arg(long, default_value = "never")]
-    max_idle: String,
-    /// Exit with an error when the coordinator stays unreachable this long.
+    /// Exit after this long with nothing to lease while tasks still run elsewhere
+    /// (a duration: 90, 90s, 5m, 2h, 1d; or never). The default, never, waits for
+    /// them (a dead worker's task comes back to the queue); the worker always exits
+    /// once the campaign is done.
+    #[arg(long, default_value = "never", value_parser = duration::parse_or_never)]
+    max_idle: Duration,
+    /// Exit with an error when the coordinator stays unreachable this long (a
+    /// duration: 90, 90s, 500ms, 5m, 2h, 1d).
     #[arg(long, default_value = "120s", value_parser = duration::parse)]
     unreachable_timeout: Duration,
-    /// In a time-limited job: stop taking work, checkpoint and release this long before
-    /// the job's end (from MEANDER_SLURM_JOB_END, or squeue's time left). Default: the
+    /// In a time-limited job: stop taking work, checkpoint and release this long (a
+    /// duration) before the job's end (from MEANDER_SLURM_JOB_END, or squeue's time left). Default: the
     /// job script's signal lead (MEANDER_SLURM_SIGNAL_LEAD), else 120 s.
     #[arg(long, value_parser = duration::parse)]
     walltime_margin: Option<Duration>,
@@ -51,6 +53,8 @@ struct Args {
     /// Wall time of one slice of simulation between looks at signals and clocks.
     #[arg(long, default_value = "500ms", value_parser = duration::parse, hide = true)]
     slice: Duration,
+    #[command(flatten)]
+    log: host::log::LogArgs,
 }
 
 /// The job's end in unix seconds: MEANDER_SLURM_JOB_END, else squeue's time left.
@@ -80,14 +84,22 @@ fn main() -> ExitCode {
         let _ = std::io::stderr().write_all(sim_core::cpu::REFUSAL.as_bytes());
         return ExitCode::from(host::FAILED);
     }
+    host::platform::watch_lifeline();
     let mut cmd = host::argv::negative_numbers_everywhere(Args::command());
     cmd.build();
     let words = host::argv::join_hyphen_numbers(&cmd, std::env::args_os().collect());
     let args = match cmd.try_get_matches_from_mut(words).and_then(|m| Args::from_arg_matches(&m)) {
         Ok(a) => a,
-        Err(e) => {
+        Err(e) if !e.use_stderr() => {
             let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(host::USAGE) } else { ExitCode::SUCCESS };
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            // One line, as meander says it: what was wrong, and where to look.
+            use std::io::Write;
+            let line = host::argv::one_line(&e.render().to_string());
+            let _ = writeln!(std::io::stderr(), "{line} (see meander-worker --help)");
+            return ExitCode::from(host::USAGE);
         }
     };
     match real_main(args) {
@@ -100,6 +112,8 @@ fn main() -> ExitCode {
 }
 
 fn real_main(args: Args) -> Result<()> {
+    let name = args.name.clone().unwrap_or_else(|| format!("{}-{}", host::platform::hostname(), std::process::id()));
+    args.log.init(format!("worker[{name}]"));
     let ctl = Control::new();
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         // A second TERM/INT ends the process at once.
@@ -107,51 +121,20 @@ fn real_main(args: Args) -> Result<()> {
         signal_hook::flag::register(sig, ctl.stop.clone())?;
     }
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, ctl.stop.clone())?;
-    let name = args.name.clone().unwrap_or_else(|| format!("{}-{}", host::platform::hostname(), std::process::id()));
-    host::log::init(format!("worker[{name}]"), host::log::LogFormat::Text, None)?;
 
     let (token, warning) = host::token::read(&args.token_file)?;
     if let Some(w) = warning {
         tracing::warn!("{w}");
     }
-    let server = match (args.server, args.server_file) {
+    let server = match (args.server.clone(), args.server_file.clone()) {
         (Some(u), _) => Server::Url(u),
         (None, Some(f)) => Server::File(f),
         (None, None) => bail!("give --server URL or --server-file FILE"),
     };
     // A URL that can never work is refused now, not retried for --unreachable-timeout.
     server.check().map_err(refused)?;
-    let env = slurm::SlurmEnv::from_env();
-    let threads = match args.threads {
-        Some(n) => {
-            schemas::check_threads("--threads", n).map_err(refused)?;
-            n
-        }
-        None => env
-            .cpus_per_task
-            .map(|c| c as usize)
-            .filter(|&c| c > 0)
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
-    };
-    let max_idle = match args.max_idle.trim() {
-        "never" | "none" | "inf" => None,
-        s => Some(duration::parse(s).map_err(|e| refused(format!("--max-idle: {e}")))?),
-    };
-    let job_end_unix = job_end();
-    let cfg = Config {
-        name,
-        threads,
-        max_idle,
-        unreachable_timeout: args.unreachable_timeout,
-        job_end_unix,
-        walltime_margin: args.walltime_margin.unwrap_or_else(|| {
-            std::env::var("MEANDER_SLURM_SIGNAL_LEAD")
-                .ok()
-                .and_then(|v| v.trim().parse::<u64>().ok())
-                .map_or(Duration::from_secs(120), Duration::from_secs)
-        }),
-        slice: args.slice.max(Duration::from_millis(10)),
-    };
+    let cfg = config(&args, name)?;
+    let threads = cfg.threads;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .thread_name(|i| format!("sim-{i}"))
@@ -191,4 +174,34 @@ fn real_main(args: Args) -> Result<()> {
         }
         Err(Fatal::Api(e)) => Err(e.into()),
     }
+}
+
+/// The worker's [`Config`] from its flags and its job's environment.
+fn config(args: &Args, name: String) -> Result<Config> {
+    let env = slurm::SlurmEnv::from_env();
+    let threads = match args.threads {
+        Some(n) => {
+            schemas::check_threads("--threads", n).map_err(refused)?;
+            n
+        }
+        None => env
+            .cpus_per_task
+            .map(|c| c as usize)
+            .filter(|&c| c > 0)
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+    };
+    Ok(Config {
+        name,
+        threads,
+        max_idle: (args.max_idle != Duration::MAX).then_some(args.max_idle),
+        unreachable_timeout: args.unreachable_timeout,
+        job_end_unix: job_end(),
+        walltime_margin: args.walltime_margin.unwrap_or_else(|| {
+            std::env::var("MEANDER_SLURM_SIGNAL_LEAD")
+                .ok()
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .map_or(Duration::from_secs(120), Duration::from_secs)
+        }),
+        slice: args.slice.max(Duration::from_millis(10)),
+    })
 }

@@ -63,18 +63,18 @@ pub fn autoscale_step(
         );
         scaler.submitted(queue::now_ms(), result.is_ok());
         if let Err(e) = result {
-            eprintln!("meander slurm autoscale: submission failed ({} in a row): {e:#}", scaler.consecutive_failures());
+            tracing::warn!("submission failed ({} in a row): {e:#}", scaler.consecutive_failures());
         }
     }
-    eprintln!(
-        "meander slurm autoscale: {} queued, {} running task(s); {active} active worker job(s): {}",
+    tracing::info!(
+        "{} queued, {} running task(s); {active} active worker job(s): {}",
         tasks.queued,
         tasks.running,
         decision.describe(queue::now_ms())
     );
     if let Some(why) = no_coordinator {
-        eprintln!(
-            "meander slurm autoscale: {why}: start `meander slurm coordinator --dir {d} --time ...` or `meander serve \
+        tracing::warn!(
+            "{why}: start `meander slurm coordinator --dir {d} --walltime ...` or `meander serve \
              --dir {d}`",
             d = dir.display()
         );
@@ -83,15 +83,14 @@ pub fn autoscale_step(
 }
 
 pub(super) fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<()> {
-    if a.max_jobs == 0 {
-        refuse!("--max-jobs: at least 1");
+    if a.workers == 0 {
+        refuse!("--workers: at least 1");
     }
     if a.max_submit_rate == 0 {
         refuse!("--max-submit-rate: at least 1");
     }
-    let interval = schemas::duration::parse_ms(&a.interval).map_err(|e| refused(format!("--interval: {e}")))?;
-    let max_backoff =
-        schemas::duration::parse_ms(&a.max_backoff).map_err(|e| refused(format!("--max-backoff: {e}")))?;
+    let ms = |d: Duration| u64::try_from(d.as_millis()).unwrap_or(u64::MAX);
+    let (interval, max_backoff) = (ms(a.interval), ms(a.max_backoff));
     let dir = campaign_dir(&a.job.dir)?;
     let worker = match &a.job.worker {
         Some(w) => absolute(w)?,
@@ -100,12 +99,12 @@ pub(super) fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<
     if !worker.exists() {
         bail!("{} does not exist: build it or give --worker PATH", worker.display());
     }
-    let spec = worker_spec(&a.job, &dir, worker, 1);
+    let spec = worker_spec(&a.job, &dir, worker, 1)?;
     render_worker_script(&spec, (0, 0)).map_err(refused)?; // refuse bad options before looping
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
     let max = max_array_size(slurm, false)?;
     let mut scaler = Autoscaler::new(AutoscalePolicy {
-        max_jobs: a.max_jobs,
+        max_jobs: a.workers,
         max_submissions_per_minute: a.max_submit_rate,
         max_array_size: max,
         backoff_initial_ms: interval.max(1000),
@@ -125,7 +124,7 @@ pub(super) fn autoscale(a: &AutoscaleArgs, slurm: &dyn SlurmCommands) -> Result<
             }
             Ok(_) => {}
             // A look that fails (squeue or the database busy) is retried next time.
-            Err(e) => eprintln!("meander slurm autoscale: {e:#}"),
+            Err(e) => tracing::warn!("{e:#}"),
         }
         std::thread::sleep(Duration::from_millis(interval));
     }
@@ -145,7 +144,7 @@ mod tests {
     fn autoscale_step_submits_then_waits_then_finishes() {
         let dir = campaign("autoscale");
         let fake = FakeSlurm { max_array_size: Some(1001), ..Default::default() };
-        let spec = worker_spec(&job_args(&dir), &dir, PathBuf::from("/bin/true"), 1);
+        let spec = worker_spec(&job_args(&dir), &dir, PathBuf::from("/bin/true"), 1).expect("spec");
         let mut scaler = Autoscaler::new(slurm::fake::autoscale_policy(2));
         let rt = runtime().expect("rt");
         let mut seen = HashSet::new();

@@ -1,6 +1,7 @@
-//! `meander slurm submit | coordinator | autoscale`: workers (and the coordinator) as
-//! SLURM jobs, recorded in the campaign database (table `slurm_jobs`, migration 0100)
-//! so that `meander status` shows them and the autoscaler counts them.
+//! `meander slurm submit | coordinator | autoscale | cancel`: workers (and the
+//! coordinator) as SLURM jobs, recorded in the campaign database (table `slurm_jobs`,
+//! migration 0100) so that `meander status` shows them, the autoscaler counts them
+//! and `cancel` finds them.
 //!
 //! This module holds the clap definitions and what the subcommands share; each
 //! subcommand is a module of its own. Everything that talks to SLURM goes through
@@ -8,13 +9,17 @@
 //! autoscaler's decisions are the `slurm` crate's pure state machine.
 
 mod autoscale;
+mod cancel;
 mod submit;
 
 use anyhow::{Context, Result};
 use coordinator::{folder, queue};
+use host::refuse;
+use schemas::duration;
 use schemas::{RecordedJob, SlurmJobRecord};
 use slurm::{JobResources, QueueEntry, SlurmCli, SlurmCommands, TimeLimit, WorkerJobSpec, shell_escape};
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 /// The worker binary's file name, looked for next to `meander`.
 pub const WORKER_BIN: &str = "meander-worker";
@@ -29,21 +34,79 @@ pub struct SlurmArgs {
 pub enum SlurmCommand {
     /// Submit worker array jobs for a campaign (sbatch), recording their ids.
     Submit(SubmitArgs),
-    /// Submit (or print) a job that runs the coordinator (`meander serve`) itself.
+    /// Submit (or print) a job that runs the coordinator (`meander serve`) itself. Its
+    /// walltime should outlive the campaign.
     Coordinator(CoordinatorArgs),
-    /// Keep up to K worker jobs queued while tasks remain; stop when the campaign is done.
+    /// Keep up to N worker jobs queued while tasks remain; stop when the campaign is done.
     Autoscale(AutoscaleArgs),
+    /// Cancel (scancel) the campaign's recorded jobs that are still pending or running,
+    /// and say which: the worker jobs first (they checkpoint and release their tasks),
+    /// then, once those have ended, the coordinator's.
+    Cancel(cancel::CancelArgs),
+}
+
+impl SlurmCommand {
+    /// The name this process gives itself in log lines.
+    pub fn process_name(&self) -> &'static str {
+        match self {
+            SlurmCommand::Submit(_) => "slurm submit",
+            SlurmCommand::Coordinator(_) => "slurm coordinator",
+            SlurmCommand::Autoscale(_) => "slurm autoscale",
+            SlurmCommand::Cancel(_) => "slurm cancel",
+        }
+    }
+}
+
+/// A job's time limit: `--walltime`, or the deprecated `--time`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Walltime {
+    /// Time limit of each job: 90m, 12h, 2d, or SLURM's D-HH:MM:SS, HH:MM:SS or MM:SS
+    /// (a bare number is seconds, as in every meander duration); the sbatch script
+    /// says it as `--time`.
+    #[arg(long, required_unless_present = "time", value_parser = TimeLimit::parse_walltime)]
+    pub walltime: Option<TimeLimit>,
+    /// The deprecated spelling of --walltime, read as sbatch reads its --time (a bare
+    /// number is minutes).
+    #[arg(long, hide = true, conflicts_with = "walltime", value_parser = TimeLimit::parse)]
+    pub time: Option<TimeLimit>,
+}
+
+impl Walltime {
+    /// The time limit given.
+    pub fn limit(&self) -> Result<TimeLimit> {
+        match self.walltime.or(self.time) {
+            Some(t) => Ok(t),
+            None => refuse!("--walltime is required (e.g. --walltime 12h)"),
+        }
+    }
+
+    /// Says that `--time` is deprecated, if it was used.
+    fn warn_if_deprecated(&self) {
+        if self.time.is_some() {
+            tracing::warn!(
+                "--time for a walltime is deprecated and goes in the next release: use --walltime, which reads a \
+                 bare number as seconds (--time reads it as minutes, as sbatch does; its other forms mean the same)"
+            );
+        }
+    }
+}
+
+/// The default `--signal-lead`.
+const DEFAULT_SIGNAL_LEAD: &str = "300";
+
+/// A `--signal-lead` in whole seconds (rounded up), as `#SBATCH --signal` takes it.
+fn lead_seconds(lead: Duration) -> u32 {
+    u32::try_from(lead.as_secs() + u64::from(lead.subsec_nanos() > 0)).unwrap_or(u32::MAX)
 }
 
 /// What a worker job asks SLURM for (shared by `submit` and `autoscale`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct WorkerJobArgs {
     /// The campaign folder (made by `meander init`).
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: PathBuf,
-    /// Time limit of each worker job (HH:MM:SS, D-HH:MM:SS, MM:SS or minutes).
-    #[arg(long)]
-    pub time: TimeLimit,
+    #[command(flatten)]
+    pub walltime: Walltime,
     /// CPUs per worker job (the worker runs that many simulation threads).
     #[arg(long)]
     pub cpus_per_task: u32,
@@ -52,10 +115,10 @@ pub struct WorkerJobArgs {
     pub throttle: Option<u32>,
     #[command(flatten)]
     pub where_: Placement,
-    /// Seconds before the time limit at which the worker is told (USR1) to checkpoint,
-    /// release its task and exit (SLURM may signal up to a minute earlier).
-    #[arg(long, default_value_t = slurm::script::DEFAULT_SIGNAL_LEAD_SECONDS)]
-    pub signal_lead: u32,
+    /// How long before the time limit the worker is told (USR1) to checkpoint, release
+    /// its task and exit (a duration: 300, 5m; SLURM may signal up to a minute earlier).
+    #[arg(long, default_value = DEFAULT_SIGNAL_LEAD, value_parser = duration::parse)]
+    pub signal_lead: Duration,
     /// `--job-name` of the worker jobs.
     #[arg(long, default_value = "meander-worker")]
     pub job_name: String,
@@ -86,9 +149,9 @@ pub struct Placement {
 pub struct SubmitArgs {
     #[command(flatten)]
     pub job: WorkerJobArgs,
-    /// How many workers (array elements) in all.
-    #[arg(long)]
-    pub jobs: u64,
+    /// How many workers (array elements) in all. (`--jobs` is its deprecated spelling.)
+    #[arg(short, long)]
+    pub workers: u64,
     /// Print the sbatch script(s) and submit nothing.
     #[arg(long)]
     pub dry_run: bool,
@@ -97,11 +160,10 @@ pub struct SubmitArgs {
 #[derive(clap::Args, Debug)]
 pub struct CoordinatorArgs {
     /// The campaign folder (made by `meander init`).
-    #[arg(long)]
+    #[arg(short, long, env = "MEANDER_DIR")]
     pub dir: PathBuf,
-    /// Time limit of the coordinator job: it should outlive the campaign.
-    #[arg(long)]
-    pub time: TimeLimit,
+    #[command(flatten)]
+    pub walltime: Walltime,
     #[command(flatten)]
     pub where_: Placement,
     #[arg(long, default_value_t = 1)]
@@ -109,9 +171,9 @@ pub struct CoordinatorArgs {
     /// The port to listen on (0: any free port; the URL goes to D/coordinator.url).
     #[arg(long, default_value_t = 0)]
     pub port: u16,
-    /// Seconds before the time limit at which the coordinator is told (TERM) to stop.
-    #[arg(long, default_value_t = slurm::script::DEFAULT_SIGNAL_LEAD_SECONDS)]
-    pub signal_lead: u32,
+    /// How long before the time limit the coordinator is told (TERM) to stop (a duration).
+    #[arg(long, default_value = DEFAULT_SIGNAL_LEAD, value_parser = duration::parse)]
+    pub signal_lead: Duration,
     /// Print the sbatch script and submit nothing.
     #[arg(long)]
     pub dry_run: bool,
@@ -125,26 +187,38 @@ pub struct AutoscaleArgs {
     #[command(flatten)]
     pub job: WorkerJobArgs,
     /// At most this many worker jobs (array elements) queued or running at once.
-    #[arg(long)]
-    pub max_jobs: u64,
-    /// How often to look at the campaign and the queue.
-    #[arg(long, default_value = "30s")]
-    pub interval: String,
+    /// (`--max-jobs` is its deprecated spelling.)
+    #[arg(short, long)]
+    pub workers: u64,
+    /// How often to look at the campaign and the queue (a duration).
+    #[arg(long, default_value = "30s", value_parser = duration::parse)]
+    pub interval: Duration,
     /// At most this many sbatch calls per minute.
     #[arg(long, default_value_t = 4)]
     pub max_submit_rate: u32,
-    /// The longest back-off after failed submissions (or worker jobs that failed).
-    #[arg(long, default_value = "30m")]
-    pub max_backoff: String,
+    /// The longest back-off after failed submissions (or worker jobs that failed; a
+    /// duration).
+    #[arg(long, default_value = "30m", value_parser = duration::parse)]
+    pub max_backoff: Duration,
 }
 
 pub fn run(a: SlurmArgs) -> Result<()> {
     let cli = SlurmCli::new();
     let stdout = &mut crate::output::Stdout;
     match a.command {
-        SlurmCommand::Submit(s) => submit::submit(&s, &cli, stdout).map(|_| ()),
-        SlurmCommand::Coordinator(c) => submit::coordinator(&c, &cli, stdout).map(|_| ()),
-        SlurmCommand::Autoscale(s) => autoscale::autoscale(&s, &cli),
+        SlurmCommand::Submit(s) => {
+            s.job.walltime.warn_if_deprecated();
+            submit::submit(&s, &cli, stdout).map(|_| ())
+        }
+        SlurmCommand::Coordinator(c) => {
+            c.walltime.warn_if_deprecated();
+            submit::coordinator(&c, &cli, stdout).map(|_| ())
+        }
+        SlurmCommand::Autoscale(s) => {
+            s.job.walltime.warn_if_deprecated();
+            autoscale::autoscale(&s, &cli)
+        }
+        SlurmCommand::Cancel(c) => cancel::cancel(&c, &cli, stdout),
     }
 }
 
@@ -192,7 +266,7 @@ fn job_resources(
     time: TimeLimit,
     where_: &Placement,
     cpus_per_task: u32,
-    signal_lead: u32,
+    signal_lead: Duration,
     extra: &[String],
 ) -> JobResources {
     JobResources {
@@ -200,19 +274,19 @@ fn job_resources(
         account: where_.account.clone(),
         mem: where_.mem.clone(),
         cpus_per_task,
-        signal_lead_seconds: signal_lead,
+        signal_lead_seconds: lead_seconds(signal_lead),
         extra_sbatch_lines: extra_lines(extra),
         ..JobResources::new(name, time)
     }
 }
 
 /// The worker job spec for `total` workers of campaign `dir` (absolute).
-fn worker_spec(job: &WorkerJobArgs, dir: &Path, worker: PathBuf, total: u64) -> WorkerJobSpec {
-    let mut spec = WorkerJobSpec::for_campaign(dir, worker, job.time, total);
+fn worker_spec(job: &WorkerJobArgs, dir: &Path, worker: PathBuf, total: u64) -> Result<WorkerJobSpec> {
+    let time = job.walltime.limit()?;
+    let mut spec = WorkerJobSpec::for_campaign(dir, worker, time, total);
     spec.throttle = job.throttle;
-    spec.resources =
-        job_resources(&job.job_name, job.time, &job.where_, job.cpus_per_task, job.signal_lead, &job.extra);
-    spec
+    spec.resources = job_resources(&job.job_name, time, &job.where_, job.cpus_per_task, job.signal_lead, &job.extra);
+    Ok(spec)
 }
 
 /// The cluster's MaxArraySize; a dry run without SLURM assumes SLURM's default.
@@ -220,8 +294,8 @@ fn max_array_size(slurm: &dyn SlurmCommands, dry_run: bool) -> Result<u64> {
     match slurm.scontrol_show_config() {
         Ok(cfg) => Ok(cfg.max_array_size()?),
         Err(e) if dry_run => {
-            eprintln!(
-                "meander slurm: cannot read MaxArraySize ({e}); assuming SLURM's default {}",
+            tracing::warn!(
+                "cannot read MaxArraySize ({e}); assuming SLURM's default {}",
                 slurm::config::DEFAULT_MAX_ARRAY_SIZE
             );
             Ok(slurm::config::DEFAULT_MAX_ARRAY_SIZE)
@@ -355,11 +429,11 @@ mod tests {
     pub(super) fn job_args(dir: &Path) -> WorkerJobArgs {
         WorkerJobArgs {
             dir: dir.to_path_buf(),
-            time: "00:10:00".parse().expect("time"),
+            walltime: Walltime { walltime: Some("00:10:00".parse().expect("time")), time: None },
             cpus_per_task: 2,
             throttle: None,
             where_: Placement::default(),
-            signal_lead: 60,
+            signal_lead: Duration::from_secs(60),
             job_name: "meander-worker".into(),
             worker: Some(PathBuf::from("/bin/true")),
             extra: Vec::new(),

@@ -47,8 +47,8 @@ fn check_work_and_coordinator(dir: &Path, slurm: &dyn SlurmCommands) -> Result<(
     let why = match coordinator_for_workers(dir, serving, &recorded, slurm) {
         Ok(None) => return Ok(()),
         Ok(Some(job)) => {
-            eprintln!(
-                "meander slurm: coordinator job {} is {} and has not served yet; worker jobs wait up to {} s for a \
+            tracing::info!(
+                "coordinator job {} is {} and has not served yet; worker jobs wait up to {} s for a \
                  missing {}, and retry an earlier coordinator's URL found there for their --unreachable-timeout \
                  (120 s), re-reading the file",
                 job.job,
@@ -62,7 +62,7 @@ fn check_work_and_coordinator(dir: &Path, slurm: &dyn SlurmCommands) -> Result<(
     };
     Err(WouldRefuse(format!(
         "{why}: worker jobs would find no coordinator and fail. Start one first, `meander slurm coordinator --dir \
-         {d} --time ...` (workers submitted while it is queued wait for it) or `meander serve --dir {d} --bind \
+         {d} --walltime ...` (workers submitted while it is queued wait for it) or `meander serve --dir {d} --bind \
          0.0.0.0:PORT` where daemons may run, then submit; nothing was submitted",
         d = dir.display()
     ))
@@ -76,11 +76,11 @@ const MAX_JOBS: u64 = 100_000;
 
 /// `meander slurm submit`: returns the job ids submitted (none for a dry run).
 pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) -> Result<Vec<u64>> {
-    if a.jobs == 0 {
-        refuse!("--jobs: at least 1");
+    if a.workers == 0 {
+        refuse!("--workers: at least 1");
     }
-    if a.jobs > MAX_JOBS {
-        refuse!("--jobs {}: at most {MAX_JOBS} per submission (each job runs tasks until none is left)", a.jobs);
+    if a.workers > MAX_JOBS {
+        refuse!("--workers {}: at most {MAX_JOBS} per submission (each job runs tasks until none is left)", a.workers);
     }
     let dir = campaign_dir(&a.job.dir)?;
     let worker = match &a.job.worker {
@@ -93,14 +93,14 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
             worker.display()
         );
         if a.dry_run {
-            eprintln!("meander slurm: warning: {msg}");
+            tracing::warn!("{msg}");
         } else {
             bail!(msg);
         }
     }
-    let spec = worker_spec(&a.job, &dir, worker, a.jobs);
+    let spec = worker_spec(&a.job, &dir, worker, a.workers)?;
     let max = max_array_size(slurm, a.dry_run)?;
-    let ranges = split_array(a.jobs, max)?;
+    let ranges = split_array(a.workers, max)?;
     // Rendered first: a bad option is refused as given before the campaign is asked.
     let scripts: Vec<(u64, String)> = ranges
         .iter()
@@ -111,7 +111,7 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
         // A dry run shows the script a submission would queue, and what would stop
         // it; a campaign that cannot be read stops it as it would a submission.
         Err(e) if a.dry_run && e.is::<WouldRefuse>() => {
-            eprintln!("meander slurm: warning: {e:#} (the script follows all the same: this is a dry run)")
+            tracing::warn!("{e:#} (the script follows all the same: this is a dry run)")
         }
         Err(e) => return Err(e),
     }
@@ -125,7 +125,7 @@ pub fn submit(a: &SubmitArgs, slurm: &dyn SlurmCommands, out: &mut dyn Write) ->
         return Ok(Vec::new());
     }
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
-    submit_scripts(&dir, slurm, &scripts, a.job.time, "submit", out)
+    submit_scripts(&dir, slurm, &scripts, spec.resources.time_limit, "submit", out)
 }
 
 /// Submits the scripts in order, recording each job as soon as sbatch gives its id
@@ -166,7 +166,7 @@ pub(super) fn submit_scripts(
         access
             .record_job(&job_record(&job, "worker", *n, by, time_limit, script))
             .with_context(|| format!("job {} was submitted but could not be recorded", job.job_id))?;
-        eprintln!("meander slurm: submitted array job {} ({n} workers)", job.job_id);
+        tracing::info!("submitted array job {} ({n} workers)", job.job_id);
         writeln!(out, "{}", job.job_id)?;
         ids.push(job.job_id);
     }
@@ -178,9 +178,10 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
     let dir = campaign_dir(&a.dir)?;
     let exe = std::env::current_exe().context("cannot find the meander executable")?;
     let exe = exe.canonicalize().unwrap_or(exe);
-    let mut spec = CoordinatorJobSpec::for_campaign(&dir, exe, a.time);
+    let time = a.walltime.limit()?;
+    let mut spec = CoordinatorJobSpec::for_campaign(&dir, exe, time);
     let name = spec.resources.job_name.clone();
-    spec.resources = job_resources(&name, a.time, &a.where_, a.cpus_per_task, a.signal_lead, &a.extra);
+    spec.resources = job_resources(&name, time, &a.where_, a.cpus_per_task, a.signal_lead, &a.extra);
     spec.port = a.port;
     let script = render_coordinator_script(&spec).map_err(refused)?;
     // Reached before sbatch (and in a dry run, which a database that cannot be read
@@ -199,10 +200,10 @@ pub fn coordinator(a: &CoordinatorArgs, slurm: &dyn SlurmCommands, out: &mut dyn
     std::fs::create_dir_all(&spec.log_dir).with_context(|| format!("cannot create {}", spec.log_dir.display()))?;
     let job = slurm.submit(&script).context("sbatch failed")?;
     access
-        .record_job(&job_record(&job, "coordinator", 1, "coordinator", a.time, &script))
+        .record_job(&job_record(&job, "coordinator", 1, "coordinator", time, &script))
         .with_context(|| format!("job {} was submitted but could not be recorded", job.job_id))?;
-    eprintln!(
-        "meander slurm: submitted coordinator job {}; it writes {} when it starts",
+    tracing::info!(
+        "submitted coordinator job {}; it writes {} when it starts",
         job.job_id,
         dir.join(folder::URL_FILE).display()
     );
@@ -218,7 +219,7 @@ mod tests {
     use coordinator::queue;
     use slurm::fake::FakeSlurm;
     use sqlx::Connection;
-    use std::path::PathBuf;
+    use std::time::Duration;
 
     #[test]
     fn submit_splits_over_max_array_size_and_records_every_job() {
@@ -226,7 +227,7 @@ mod tests {
         std::fs::write(dir.join(folder::URL_FILE), "http://127.0.0.1:1\n").expect("url");
         let fake = FakeSlurm { max_array_size: Some(3), ..Default::default() };
         record_running_coordinator(&dir, &fake);
-        let args = SubmitArgs { job: job_args(&dir), jobs: 7, dry_run: false };
+        let args = SubmitArgs { job: job_args(&dir), workers: 7, dry_run: false };
         let mut out = Vec::new();
         let ids = submit(&args, &fake, &mut out).expect("submit");
         assert_eq!(ids, vec![100, 101, 102]);
@@ -256,20 +257,20 @@ mod tests {
     fn submit_errors_are_clear() {
         let fake = FakeSlurm { max_array_size: Some(1001), ..Default::default() };
         let nowhere = std::env::temp_dir().join("meander-slurm-unit-no-campaign");
-        let args = SubmitArgs { job: job_args(&nowhere), jobs: 1, dry_run: false };
+        let args = SubmitArgs { job: job_args(&nowhere), workers: 1, dry_run: false };
         let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("no campaign"));
         assert!(e.contains("no campaign in") && e.contains("meander init"), "{e}");
 
         let dir = campaign("errors");
         // An option that cannot go into a script is refused as given (status 2)
         // before the campaign is asked whether workers would find a coordinator.
-        let mut bad_option = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: false };
-        bad_option.job.signal_lead = 600;
+        let mut bad_option = SubmitArgs { job: job_args(&dir), workers: 1, dry_run: false };
+        bad_option.job.signal_lead = Duration::from_secs(600);
         let e = submit(&bad_option, &fake, &mut Vec::new()).expect_err("bad option");
         assert!(format!("{e:#}").contains("not shorter than the time limit"), "{e:#}");
         assert_eq!(host::refusal::exit_status(&e), host::refusal::USAGE);
 
-        let args = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: false };
+        let args = SubmitArgs { job: job_args(&dir), workers: 1, dry_run: false };
         let e = format!("{:#}", submit(&args, &fake, &mut Vec::new()).expect_err("no url"));
         assert!(e.contains("coordinator.url is missing") && e.contains("meander serve --dir"), "{e}");
         assert!(e.contains("meander slurm coordinator"), "{e}");
@@ -288,13 +289,13 @@ mod tests {
         assert!(e.contains("sbatch failed") && e.contains("QOSMaxSubmitJobPerUserLimit"), "{e}");
 
         // A dry run says what a submission would refuse, and prints the script.
-        let dry = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: true };
+        let dry = SubmitArgs { job: job_args(&dir), workers: 1, dry_run: true };
         let mut out = Vec::new();
         assert_eq!(submit(&dry, &fake, &mut out).expect("dry run"), Vec::<u64>::new());
         assert!(String::from_utf8_lossy(&out).starts_with("#!"), "{}", String::from_utf8_lossy(&out));
 
-        let mut bad = SubmitArgs { job: job_args(&dir), jobs: 1, dry_run: true };
-        bad.job.signal_lead = 600;
+        let mut bad = SubmitArgs { job: job_args(&dir), workers: 1, dry_run: true };
+        bad.job.signal_lead = Duration::from_secs(600);
         let e = format!("{:#}", submit(&bad, &fake, &mut Vec::new()).expect_err("lead too long"));
         assert!(e.contains("not shorter than the time limit"), "{e}");
 

@@ -119,6 +119,7 @@ fn serve(dir: &Path, log: &str, extra: &[&str]) -> Child {
         std::thread::sleep(Duration::from_millis(50));
     }
     let _ = child.kill();
+    let _ = child.wait();
     panic!("the coordinator did not write {}", url.display());
 }
 

@@ -158,8 +158,7 @@ fn a_negative_value_is_refused_by_its_own_flag() {
 
 #[test]
 fn delta_max_frac_given_with_the_specular_rule_is_warned_about() {
-    // Given explicitly, even at its default value (the warning compared the value
-    // with 0.9, so `--delta-max-frac 0.9` was silent); not when left out, nor with
+    // Given explicitly, even at its default value; not when left out, nor with
     // wall-follow, whose flag it is.
     let warning = "WARN simulate: --delta-max-frac has no effect with --rule specular";
     let line = |rule: &str, extra: &[&str]| {

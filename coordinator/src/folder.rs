@@ -180,7 +180,7 @@ fn held_exclusively(path: &Path) -> bool {
 /// caller looks for a coordinator again). The lock file is opened read-only where it
 /// exists and cannot be opened for writing (a campaign folder of another user's).
 /// Where this user may not read or create it, or its file system has no flock, the
-/// command reads unlocked, as before there was a shared lock, and says so: this user
+/// command reads unlocked and says so: this user
 /// could not have started a coordinator here either, or no coordinator can lock.
 pub fn lock_shared(dir: &Path) -> Result<Option<FolderLock>> {
     if gate_is_closed(dir) {

@@ -289,6 +289,10 @@ impl Core {
         self.tasks.len()
     }
 
+    pub fn is_empty(&self) -> bool {
+        self.tasks.is_empty()
+    }
+
     pub fn counts(&self) -> TaskCounts {
         TaskCounts {
             queued: self.queue.len() as u64,

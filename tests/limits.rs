@@ -60,8 +60,8 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
     // 18 exabytes of job scripts.
     let camp = init(&dir, SPEC);
     let camp = camp.to_str().unwrap();
-    let submit = ["slurm", "submit", "--dry-run", "--dir", camp, "--cpus-per-task", "1", "--time", "01:00:00"];
-    refused(&[&submit[..], &["--jobs", "18446744073709551615"]].concat(), "at most 100000");
+    let submit = ["slurm", "submit", "--dry-run", "--dir", camp, "--cpus-per-task", "1", "--walltime", "01:00:00"];
+    refused(&[&submit[..], &["--workers", "18446744073709551615"]].concat(), "at most 100000");
     // A fork bomb, and a campaign folder outside ./runs.
     let spec = write(&dir.join("spec.toml"), SPEC);
     refused(&["run", &spec, "--workers", "100000", "--dir", &format!("{d}/many")], "at most 1024");

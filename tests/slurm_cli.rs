@@ -107,7 +107,7 @@ impl Env {
     /// failed or it ended first.
     fn autoscale_look(&self, dir: &str) -> (u64, u64) {
         use std::io::{BufRead, BufReader};
-        let args = ["slurm", "autoscale", "--dir", dir, "--max-jobs", "2", "--time", "00:30:00"];
+        let args = ["slurm", "autoscale", "--dir", dir, "--workers", "2", "--walltime", "00:30:00"];
         let mut child = self
             .command()
             .args(args)
@@ -167,7 +167,7 @@ fn normalise(script: &str, dir: &Path) -> String {
 }
 
 fn check_golden(name: &str, actual: &str) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden").join(name);
     if std::env::var("UPDATE_GOLDEN").as_deref() == Ok("1") {
         std::fs::create_dir_all(path.parent().expect("parent")).expect("golden dir");
         std::fs::write(&path, actual).expect("write golden");

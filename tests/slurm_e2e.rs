@@ -300,7 +300,7 @@ fn a_campaign_through_slurm_array_jobs_equals_meander_run() {
     assert_eq!(ids.len(), 1, "one array job: {out}");
     wait_for("the campaign to complete", Duration::from_secs(90), || all_done(&s.path("campaign")));
     let logs = worker_logs(s);
-    assert!(logs.contains("meander-worker"), "the array elements ran the worker:\n{logs}");
+    assert!(logs.contains(" INFO worker["), "the array elements ran the worker:\n{logs}");
     run.assert_same_results();
     let jobs = slurm_jobs(&s.path("campaign"));
     assert!(jobs.iter().all(|(id, _)| id.starts_with(ids[0])), "{jobs:?}");

@@ -43,7 +43,10 @@ pub fn run(a: ResultsArgs) -> Result<()> {
         }
         ResultsFormat::Json => {
             let mut doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
+            // A serving coordinator gives it; from the database, the folder's spec does.
+            if doc.provenance.is_none() {
+                doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
+            }
             outln!("{}", serde_json::to_string(&doc)?);
             doc.points.len()
         }

@@ -40,7 +40,10 @@ pub fn run(a: StatusArgs) -> Result<()> {
     }
     match Format::resolve(a.format, Format::Table) {
         Format::Json => {
-            doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
+            // A serving coordinator gives it; from the database, the folder's spec does.
+            if doc.provenance.is_none() {
+                doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
+            }
             outln!("{}", serde_json::to_string_pretty(&doc)?);
         }
         Format::Csv => print_csv(&doc)?,

@@ -51,6 +51,8 @@ pub struct ServeConfig {
     /// fsync at every commit (survives power loss), not only at checkpoints of the
     /// WAL (survives a crash of the process).
     pub full_sync: bool,
+    /// The program that serves, for the `provenance` of the documents it gives.
+    pub build: schemas::Build,
 }
 
 struct Shared {
@@ -68,6 +70,8 @@ struct Shared {
     lease_timeout_ms: u64,
     /// `POST /v1/stop`'s way to the stop of [`serve`]: drain first, or not.
     stop: mpsc::Sender<bool>,
+    /// The `provenance` of the status and results documents.
+    provenance: schemas::Provenance,
 }
 
 impl Shared {
@@ -360,7 +364,8 @@ async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> A
 async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let doc = status_doc(&mut r).await.map_err(ApiError::internal)?;
+    let mut doc = status_doc(&mut r).await.map_err(ApiError::internal)?;
+    doc.provenance = Some(s.provenance.clone());
     Ok(ok(&doc))
 }
 
@@ -377,7 +382,8 @@ async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiRes
 async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let doc = queue::results_doc(&mut r).await.map_err(ApiError::internal)?;
+    let mut doc = queue::results_doc(&mut r).await.map_err(ApiError::internal)?;
+    doc.provenance = Some(s.provenance.clone());
     Ok(ok(&doc))
 }
 
@@ -667,6 +673,29 @@ pub fn check_timeouts(lease_timeout: Duration, heartbeat: Option<Duration>) -> R
     Ok((lease_timeout_ms, heartbeat_ms))
 }
 
+/// Listens on `bind`, else on the folder's last address if it is free, else on a
+/// free loopback port; returns the listener and the URL workers reach it at.
+async fn listen(bind: Option<&str>, dir: &Path) -> Result<(tokio::net::TcpListener, String)> {
+    let listener = match bind.map(str::to_string).or_else(|| previous_address(dir)) {
+        Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
+            Ok(l) => l,
+            Err(e) if bind.is_none() => {
+                tracing::warn!("the last address {addr} is taken ({e}); picking a free port");
+                tokio::net::TcpListener::bind("127.0.0.1:0").await?
+            }
+            Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
+        },
+        None => tokio::net::TcpListener::bind("127.0.0.1:0").await?,
+    };
+    let local = listener.local_addr()?;
+    let url = if local.ip().is_unspecified() {
+        format!("http://{}:{}", host::platform::hostname(), local.port())
+    } else {
+        format!("http://{local}")
+    };
+    Ok((listener, url))
+}
+
 /// Serves the campaign until it is stopped: by SIGTERM, SIGINT or `POST /v1/stop`
 /// with `drain: false` at once; by SIGUSR2 or `POST /v1/stop` with `drain: true`
 /// once the leases granted since the start have ended.
@@ -700,23 +729,7 @@ async fn serve(a: ServeConfig) -> Result<()> {
         .collect();
     let counts = core.counts();
 
-    let listener = match a.bind.clone().or_else(|| previous_address(&dir)) {
-        Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
-            Ok(l) => l,
-            Err(e) if a.bind.is_none() => {
-                tracing::warn!("the last address {addr} is taken ({e}); picking a free port");
-                tokio::net::TcpListener::bind("127.0.0.1:0").await?
-            }
-            Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
-        },
-        None => tokio::net::TcpListener::bind("127.0.0.1:0").await?,
-    };
-    let local = listener.local_addr()?;
-    let url = if local.ip().is_unspecified() {
-        format!("http://{}:{}", host::platform::hostname(), local.port())
-    } else {
-        format!("http://{local}")
-    };
+    let (listener, url) = listen(a.bind.as_deref(), &dir).await?;
     let (jobs, queue) = mpsc::channel(4 * writer::MAX_BATCH);
     // A live worker's last heartbeat can be up to `heartbeat_ms` old when the
     // coordinator goes away, so an absence longer than the rest of the timeout could
@@ -724,6 +737,7 @@ async fn serve(a: ServeConfig) -> Result<()> {
     let allowed_gap_ms = lease_timeout_ms.saturating_sub(heartbeat_ms).clamp(1_500, 5_000);
     let writer = writer::spawn(core, conn, queue, allowed_gap_ms).context("cannot start the writer thread")?;
     let (stop_asked, stop_requests) = mpsc::channel::<bool>(1);
+    let provenance = schemas::Provenance::of_campaign(&spec, a.build);
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
         reader: Mutex::new(queue::open_ro(&db_path).await?),
@@ -734,6 +748,7 @@ async fn serve(a: ServeConfig) -> Result<()> {
         heartbeat_ms,
         lease_timeout_ms,
         stop: stop_asked,
+        provenance,
     });
     // Not before: a Ctrl-C while the start-up waits (for the folder's lock, say)
     // should still end it at once.

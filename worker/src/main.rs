@@ -105,7 +105,9 @@ fn main() -> ExitCode {
     match real_main(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e:#}");
+            // The command's end, as meander says it: one line, not a log line.
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "error: {e:#}");
             ExitCode::from(host::exit_status(&e))
         }
     }

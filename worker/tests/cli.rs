@@ -98,7 +98,7 @@ fn a_negative_value_is_refused_by_its_flag() {
         (&["--threads", "-1"][..], "invalid value '-1' for '--threads <THREADS>'"),
         (&["--walltime-margin", "-5s"], "invalid value '-5s' for '--walltime-margin <WALLTIME_MARGIN>'"),
         (&["--unreachable-timeout", "-.5"], "invalid value '-.5' for '--unreachable-timeout <UNREACHABLE_TIMEOUT>'"),
-        (&["--max-idle", "-3s"], "--max-idle: \"-3s\" is not a non-negative duration"),
+        (&["--max-idle", "-3s"], "invalid value '-3s' for '--max-idle <MAX_IDLE>'"),
         (&["--walltime-margin", "--threads", "2"], "a value is required for '--walltime-margin"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_meander-worker"))

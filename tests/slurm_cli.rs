@@ -99,7 +99,7 @@ impl Env {
     /// failed or it ended first.
     fn autoscale_look(&self, dir: &str) -> (u64, u64) {
         use std::io::{BufRead, BufReader};
-        let args = ["slurm", "autoscale", "--dir", dir, "--max-jobs", "2", "--time", "00:30:00"];
+        let args = ["slurm", "autoscale", "--dir", dir, "--workers", "2", "--walltime", "00:30:00"];
         let mut child = self
             .command()
             .args(args)
@@ -117,7 +117,7 @@ impl Env {
                 break None;
             }
             seen.push_str(&line);
-            if let Some(rest) = line.strip_prefix("meander slurm autoscale: ") {
+            if let Some((_, rest)) = line.split_once(" slurm autoscale: ") {
                 let w: Vec<&str> = rest.split_whitespace().collect();
                 break match (w.first(), w.get(1), w.get(2), w.get(3)) {
                     (Some(q), Some(&"queued,"), Some(r), Some(&"running")) => q.parse().ok().zip(r.parse().ok()),

@@ -1,16 +1,8 @@
 //! `meander simulate` as outside scripts see it: the JSON contract of DESIGN.md,
 //! the same bits on any `--threads`, and one-line refusals of bad input.
 
-use std::process::{Command, Stdio};
-
-fn meander(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(support::bin("meander")).args(args).output().expect("run meander");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use std::process::Stdio;
+use support::{meander, meander_command};
 
 const BASE: &[&str] = &[
     "simulate",
@@ -143,7 +135,7 @@ fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
     let time = args.iter().position(|a| *a == "--time").unwrap() + 1;
     args[time] = "2e5";
     for format in ["table", "json"] {
-        let mut child = Command::new(support::bin("meander"))
+        let mut child = meander_command()
             .args(&args)
             .args(["--format", format])
             .stdout(Stdio::piped())
@@ -158,7 +150,7 @@ fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
     }
     // A write that fails otherwise (here /dev/full: no space) is an error, in one line.
     let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
-    let out = Command::new(support::bin("meander")).args(BASE).stdout(full).output().unwrap();
+    let out = meander_command().args(BASE).stdout(full).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
@@ -189,10 +181,9 @@ fn a_negative_value_is_refused_by_its_own_flag() {
 
 #[test]
 fn delta_max_frac_given_with_the_specular_rule_is_warned_about() {
-    // Given explicitly, even at its default value (the warning compared the value
-    // with 0.9, so `--delta-max-frac 0.9` was silent); not when left out, nor with
+    // Given explicitly, even at its default value; not when left out, nor with
     // wall-follow, whose flag it is.
-    let warning = "warning: --delta-max-frac has no effect with --rule specular";
+    let warning = "WARN simulate: --delta-max-frac has no effect with --rule specular";
     let line = |rule: &str, extra: &[&str]| {
         let mut args = vec!["simulate", "--rule", rule, "--density", "0.1", "--radius", "2", "--time", "50"];
         args.extend(["--tracers", "1", "--seed", "3"]);
@@ -219,7 +210,7 @@ fn delta_max_frac_given_with_the_specular_rule_is_warned_about() {
     let (code, _, err) = meander(&line.split(' ').collect::<Vec<_>>());
     let _ = std::fs::remove_file(&svg);
     assert_eq!(code, 0, "{err}");
-    assert!(err.contains("meander trajectory: warning: --delta-max-frac has no effect"), "{err}");
+    assert!(err.contains("WARN trajectory: --delta-max-frac has no effect"), "{err}");
 }
 
 #[test]
@@ -310,7 +301,7 @@ fn bench_measures_the_four_configurations_and_names_the_build() {
     // on stderr, naming each configuration, after the table.
     let (code, table, err) = meander(&["bench", "--events", "4000", "--tracers", "2", "--time", "1e4"]);
     assert_eq!(code, 0);
-    let warning = err.lines().find(|l| l.starts_with("meander bench: warning: timed for less than 0.5 s"));
+    let warning = err.lines().find(|l| l.contains("WARN bench: timed for less than 0.5 s"));
     assert!(
         warning.is_some_and(|w| w.contains("wall-follow n*=0.3 R=1 (")
             && w.contains("specular n*=0.005 R=inf (")

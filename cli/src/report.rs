@@ -15,8 +15,8 @@ pub struct ReportArgs {
     /// read-only (also beside a running coordinator: run it on that host).
     #[arg(short, long, env = "MEANDER_DIR", required_unless_present = "results")]
     pub dir: Option<PathBuf>,
-    /// A `meander.results/1` JSON file instead of a campaign folder (it wins over
-    /// `--dir` and MEANDER_DIR).
+    /// A `meander.results/2` (or `/1`) JSON file instead of a campaign folder (it wins
+    /// over `--dir` and MEANDER_DIR).
     #[arg(long)]
     pub results: Option<PathBuf>,
     /// Optional `meander.task-curves/1` JSON: per-task TA curves and per-point

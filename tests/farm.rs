@@ -8,8 +8,8 @@ use support::*;
 
 #[test]
 fn commands_refuse_a_folder_without_a_campaign_and_leave_it_untouched() {
-    // Before, status and results said "cannot open D/coordinator.lock" for a missing
-    // folder and left an empty lock file in a folder without a campaign.
+    // Each says there is no campaign (not that coordinator.lock cannot be opened),
+    // and none creates a lock file, or anything, in the folder.
     let dir = scratch("nocampaign");
     let empty = dir.join("empty");
     std::fs::create_dir(&empty).unwrap();
@@ -31,8 +31,9 @@ fn commands_refuse_a_folder_without_a_campaign_and_leave_it_untouched() {
 #[test]
 fn two_inits_racing_on_a_new_folder_create_one_campaign() {
     // Both build their database in scratch folders at once (~0.5 s each for 160,000
-    // tasks); before, each then moved its own into place and said "created", the later
-    // replacing the database (and spec copy, and token) under the earlier's coordinator.
+    // tasks); only one may move its own into place and say "created": the other
+    // would replace the database (and spec copy, and token) under the first's
+    // coordinator.
     let dir = scratch("initrace");
     // The scratch folder of an init killed while it built (its pid is gone).
     let gone = std::process::Command::new("true").spawn().unwrap();
@@ -77,12 +78,10 @@ fn two_inits_racing_on_a_new_folder_create_one_campaign() {
 
 #[test]
 fn an_empty_damaged_or_foreign_database_is_refused_with_advice_and_left_alone() {
-    // Before, retry and serve migrated an empty campaign.db into an empty campaign
-    // (status then showed "0 tasks"), and a damaged one was met with advice to run
-    // `meander init`, which refused it. Later, serve, init, retry and run refused
-    // them but had already switched the file to WAL as they connected: another
-    // program's database got a rewritten header and -wal/-shm files, an empty file
-    // became a 4 kB database.
+    // No command migrates an empty campaign.db into an empty campaign, advises
+    // `meander init` for a damaged one (init refuses it too), or switches the file to
+    // WAL as it connects (another program's database would get a rewritten header and
+    // -wal/-shm files, an empty file would become a 4 kB database).
     let dir = scratch("baddb");
     let good = init(&dir, SPEC);
     let spec = dir.join("spec.toml");
@@ -360,7 +359,7 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let dir = scratch("abuse");
     let camp = init(&dir, SPEC);
     // Leases of 3 s: the lease below must outlive the calls and `meander status` runs
-    // between its reports on a loaded machine (1 s did not leave enough room).
+    // between its reports on a loaded machine (1 s leaves too little room).
     let server = Server::start(&camp, &["--lease-timeout", "3s", "--heartbeat", "1s"]);
 
     // No token / wrong token.
@@ -575,8 +574,8 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
     let camp = init(&dir, SPEC);
     // A login node's descriptors are few (soft limit 1024): here 128, and more
     // connections than that which never send a byte (clients stopped or cut off
-    // mid-request, nodes that died). Until they were closed after a while, they held
-    // their descriptors for good, and the coordinator could accept no other.
+    // mid-request, nodes that died). Left open, they would hold their descriptors for
+    // good, and the coordinator could accept no other.
     let server = Server::start_with_open_files(&camp, &[], Some((128, 128)));
     let mut idle = Vec::new();
     for _ in 0..200 {
@@ -601,8 +600,8 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
     assert!(closed >= 100, "{closed} of {} idle connections closed", idle.len());
     drop(idle);
 
-    // A body said to be larger than allowed is refused at once, before it is sent
-    // (it was waited for).
+    // A body said to be larger than allowed is refused at once, without waiting for
+    // it to be sent.
     let mut s = std::net::TcpStream::connect(&server.addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let head = format!(
@@ -616,8 +615,8 @@ fn connections_that_never_send_a_whole_request_are_closed_and_cannot_lock_worker
 }
 
 /// A SIGTERM sent as soon as the coordinator has said where it listens is a clean
-/// stop (exit 0, "stopped" said), every time: the signals were caught only once it
-/// served, and one sent before killed it (CI caught it once in the test below).
+/// stop (exit 0, "stopped" said), every time: the signal handlers are in place
+/// before it says where it listens, so no signal can land before them.
 #[test]
 fn a_coordinator_stopped_as_soon_as_it_listens_stops_cleanly() {
     let dir = scratch("stop-at-once");

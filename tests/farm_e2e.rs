@@ -17,10 +17,10 @@ use support::{
     signal_group, status_json, task_states, wait_exit, wait_until,
 };
 
-// Tasks of a few seconds on one core (1-4 s on the core of 2026-12-15), several slices of the
-// worker's 500 ms, so that a signal sent at a progress line below half way always
-// lands mid-task. (At 4e6, a core of 2026-12-15, ~1.9x faster than the day before,
-// finished a task between its 65 % line and the signal, and the SIGTERM test failed.)
+// Tasks of a few seconds on one core (1-4 s), several slices of the worker's 500 ms,
+// so that a signal sent at a progress line below half way always lands mid-task,
+// even on a core twice as fast (a task must not finish between that line and the
+// signal).
 const SPEC: &str = r#"
 name = "e2e"
 rule = "wall-follow"
@@ -337,8 +337,9 @@ fn meander_run_killed_leaves_nothing_running_and_resumes() {
 /// element runs it (no SLURM needed), against a coordinator SIGKILLed mid-task and
 /// restarted on a new port, as a coordinator job resubmitted with `--port 0` is: the
 /// worker follows it through coordinator.url, keeps its task, and no attempt is spent.
-/// (A script that read the URL once kept calling the old port until its
-/// `--unreachable-timeout` and exited 1; its lease then expired at the new coordinator.)
+/// (A script that read the URL once would call the first port until its
+/// `--unreachable-timeout` and exit 1; its lease would then expire at the new
+/// coordinator.)
 #[test]
 fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
     let dir = init(&scratch("slurm-script-restart"), SPEC);
@@ -399,10 +400,10 @@ fn the_slurm_worker_script_follows_a_coordinator_restarted_on_a_new_port() {
 
 /// `meander run` SIGKILLed mid-task: its workers get SIGTERM and its coordinator
 /// SIGUSR2 at the same moment, and the coordinator keeps serving until the workers
-/// have reported and released their tasks. (It used to stop at once on SIGTERM: the
-/// workers' last report and release were refused, they gave up after 20 s with
-/// exit 1, and their leases stayed `running`, to expire in the next run at the cost
-/// of an attempt each.)
+/// have reported and released their tasks. (A coordinator that stopped at once would
+/// refuse the workers' last reports and releases: they would give up after 20 s with
+/// exit 1, and their leases would stay `running`, to expire in the next run at the
+/// cost of an attempt each.)
 #[test]
 fn meander_run_killed_lets_its_workers_release_before_its_coordinator_stops() {
     let root = scratch_with_spec("sigkill-run-release", SPEC);

@@ -142,9 +142,8 @@ fn time_for_seconds(seconds: f64) -> f64 {
 }
 
 /// One core's speed at n* = 0.2, R = inf, in time units per second, measured once by
-/// a short `meander simulate`. A fixed figure (5e6) made the tasks too short on a
-/// faster core: the scancel test's task finished before SLURM's SIGTERM reached it,
-/// and a time-limited job could finish its task before its signal.
+/// a short `meander simulate`, so that tasks last the intended wall time on any core
+/// (on a fast core a fixed figure lets a task finish before SLURM's signal reaches it).
 fn time_units_per_second() -> f64 {
     static RATE: OnceLock<f64> = OnceLock::new();
     *RATE.get_or_init(|| {
@@ -282,8 +281,7 @@ fn scancel_of_a_running_element_loses_nothing() {
     let dir = s.join("campaign");
     wait_for("both tasks to be running", Duration::from_secs(60), POLL, || status_json(&dir)["tasks"]["running"] == 2);
     // Past its first checkpoint (every 2 s), and less than half way, so that the
-    // signal lands mid-task however fast the core. (A fixed 4 s wait on a 6 s task
-    // let a faster core finish the task before SLURM's SIGTERM reached it.)
+    // signal lands mid-task however fast the core (a fixed wait would not).
     let element = format!("{job}_0");
     let element_log = dir.join(format!("slurm-logs/worker-{element}.out"));
     wait_for("element 0's first checkpoint below half way", Duration::from_secs(60), POLL, || {

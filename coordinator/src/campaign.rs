@@ -114,7 +114,7 @@ fn move_into_place(tmp: &Path, dir: &Path) -> Result<Placed> {
 
 /// Removes the scratch folders of earlier `init`s of this folder on this host whose
 /// process is gone (killed by Ctrl-C or SIGKILL while building): they are named
-/// `PREFIX PID@HOST` (`PREFIX PID` before 2026-12-18, taken as this host's).
+/// `PREFIX PID@HOST`; a name without `@HOST` is taken as this host's.
 fn remove_abandoned_builds(parent: &Path, prefix: &str, host: &str) {
     let Ok(entries) = std::fs::read_dir(parent) else { return };
     for entry in entries.flatten() {

@@ -685,8 +685,8 @@ mod tests {
 
     /// The worker sends a report again when its answer was lost (the coordinator
     /// committed it, then the connection dropped or the coordinator was killed):
-    /// that exact replay is accepted (not refused as stale, which made the worker
-    /// drop a task it still held) and renews the lease, but merges nothing twice.
+    /// that exact replay is accepted (a 409 would make the worker drop a task it
+    /// still holds) and renews the lease, but merges nothing twice.
     #[test]
     fn an_exact_replay_of_the_last_report_is_accepted_without_merging_it_again() {
         let mut c = core(2, 2);

@@ -166,8 +166,8 @@ fn coordinator_gets_term_and_its_arguments() {
 /// SLURM may send the pre-timeout signal as the job starts (and scancel may come while
 /// the script waits for the coordinator's URL): the script has its trap from the start,
 /// so bash does not die of it (the job would end FAILED), and it ends with status 0
-/// without starting the worker. (With the trap set only before the worker started, no
-/// trap was there while the script waited.)
+/// without starting the worker. (A trap set only just before the worker starts would
+/// leave the wait for the URL unguarded.)
 #[test]
 fn a_signal_before_the_worker_starts_ends_the_script_cleanly_without_it() {
     for (sig, name) in [(SIGUSR1, "USR1"), (SIGTERM, "TERM")] {

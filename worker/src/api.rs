@@ -185,8 +185,8 @@ impl HttpApi {
         wait: Duration,
     ) -> Result<ureq::http::Response<ureq::Body>, ApiError> {
         // A body the coordinator cannot take is not sent: it would read none of it
-        // and answer 413 while this is still writing, which then fails as a broken
-        // pipe and was retried as an unreachable coordinator until the worker gave up.
+        // and answer 413 while this is still writing, and the write would fail as a
+        // broken pipe, indistinguishable from an unreachable coordinator.
         let body = serde_json::to_vec(body)
             .map_err(|e| ApiError::Refused { status: 400, body: format!("cannot write the request: {e}") })?;
         if body.len() > MAX_BODY_BYTES {

@@ -48,8 +48,9 @@ impl TaskRunner {
     /// The task's tracers: from `checkpoint` (a TaskCheckpoint JSON string) when given,
     /// else new ones. Built on the current rayon pool.
     pub fn new(spec: &TaskSpec, checkpoint: Option<&str>) -> Result<TaskRunner, TaskError> {
-        // `meander init` refuses such specs; a campaign made before it did is failed
-        // here, with the reason, instead of every worker aborting on the allocation.
+        // `meander init` refuses such specs; a campaign database that holds one anyway
+        // fails the task here, with the reason, instead of every worker aborting on the
+        // allocation.
         if spec.tracers > schemas::spec::MAX_TRACERS_PER_TASK {
             return Err(TaskError::TooManyTracers(spec.tracers));
         }

@@ -45,9 +45,8 @@ fn finish(mut child: Child, started: Instant, deadline: Duration) -> (Option<i32
 }
 
 /// Each URL is refused at once (exit 2, a refusal of the command line as given, in
-/// one line naming it and what is expected),
-/// with the default --unreachable-timeout of 120 s. Before the check these were
-/// retried for the whole 120 s.
+/// one line naming it and what is expected), with the default --unreachable-timeout
+/// of 120 s, instead of being retried for the whole 120 s.
 #[test]
 fn a_server_url_that_can_never_work_is_refused_at_start() {
     let dir = scratch("bad-url");
@@ -78,8 +77,8 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
 
 /// A negative number given to a flag reaches that flag's own check, which names the
 /// flag and the value, instead of clap reading it as short options (`unexpected
-/// argument '-1'`, as before); a flag left without its value is still said to lack
-/// one. All exit 2 at once, without trying the coordinator.
+/// argument '-1'`); a flag left without its value is said to lack one. All exit 2 at
+/// once, without trying the coordinator.
 #[test]
 fn a_negative_value_is_refused_by_its_flag() {
     let dir = scratch("negative");
@@ -138,9 +137,9 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
 }
 
 /// A coordinator that accepts the connection (the kernel does, from the listen
-/// backlog) but never answers: the worker gives up close to --unreachable-timeout 3s.
-/// Before, each call waited ureq's 60 s and the limit was counted from the end of the
-/// first: it exited after about 2 min.
+/// backlog) but never answers: the worker gives up close to --unreachable-timeout 3s
+/// (each call waits only the time left, not the HTTP client's default of 60 s, and the
+/// limit counts from the first call's start).
 #[test]
 fn a_coordinator_that_never_answers_is_given_up_on_within_the_unreachable_timeout() {
     let dir = scratch("silent");

@@ -81,8 +81,8 @@ fn a_call_to_a_silent_server_gives_up_after_its_wait() {
 }
 
 /// A request larger than the coordinator takes is refused (413) without being sent:
-/// the coordinator would answer 413 before reading it, and the upload then failed as
-/// a broken pipe, retried as an unreachable coordinator for the whole
+/// the coordinator would answer 413 before reading it, and the upload would fail as a
+/// broken pipe, to be retried as an unreachable coordinator for the whole
 /// `--unreachable-timeout`.
 #[test]
 fn a_body_larger_than_the_coordinator_takes_is_not_sent() {

@@ -9,6 +9,9 @@
 //! prepared before the clock starts, as a load generator prepares its requests: the
 //! simulated workers then only send, so the two shared cores measure the coordinator
 //! rather than the generator's own simulation and JSON encoding.
+//!
+//! A measurement, not a test: it asserts nothing. Point `--dir` only at a folder
+//! meant for it: the campaign it makes there takes the load test's reports.
 
 use crate::output::outln;
 use anyhow::{Context, Result, bail};

@@ -4,8 +4,9 @@
 //! error, such as a full disk behind a redirection, is an error that names stdout.
 //!
 //! Every command that prints data takes `--format json|csv|table` ([`Format`]): a
-//! table on a terminal unless told otherwise, and, piped, what the command has always
-//! printed there ([`Format::resolve`]).
+//! table on a terminal unless told otherwise, and, piped, the command's own format
+//! for scripts ([`Format::resolve`]). It knows no command's documents: each command
+//! renders its own.
 
 use std::fmt;
 use std::io::{self, Write};

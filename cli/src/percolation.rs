@@ -9,6 +9,9 @@
 //!    "per_size": [ { "l", "samples", "n_l", "n_l_err", "n_mean", "n_mean_err", "width",
 //!    "n_median", "curve": [..] } ], "meandering": [ { "radius", "n_m", "n_m_err" } ],
 //!    "wall_seconds", "provenance" }`. `--format csv` prints the per-size estimates.
+//!
+//! The estimation is `analysis::percolation`'s and the document `schemas`'; this
+//! module parses the flags, calls and prints.
 
 use crate::output::{Format, outln};
 use analysis::N_C as N_C_REFERENCE;

@@ -1,6 +1,7 @@
 //! The `provenance` of the documents this binary prints or writes
 //! ([`schemas::Provenance`]): the campaign's facts from its folder's spec copy, and
-//! this build's version and git commit ([`crate::BUILD`]).
+//! this build's version and git commit ([`crate::BUILD`]). The document's shape is
+//! `schemas`'; this only gathers its facts.
 
 use schemas::{CampaignSpec, Provenance};
 use std::path::Path;

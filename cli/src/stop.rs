@@ -2,7 +2,8 @@
 //! its API (`POST /v1/stop`, with the campaign's token), so that it works from any
 //! host that sees the folder (a login node, for a coordinator running as a SLURM
 //! job), then waits until it is gone: it no longer answers, and it has removed its
-//! pid file or let go of the folder's lock (which it does last).
+//! pid file or let go of the folder's lock (which it does last). It sends no signal
+//! (the coordinator may run on another host) and never opens the database.
 
 use crate::output::outln;
 use anyhow::{Result, bail};

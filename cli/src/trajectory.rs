@@ -1,6 +1,7 @@
 //! `meander trajectory`: the obstacles and the path of one swimmer (tracer 0 of
 //! `meander simulate` with the same seed), as in the paper's Fig. 2
-//! ([`report::trajectory`] draws it).
+//! ([`report::trajectory`] draws it). It parses, checks and hands over: it neither
+//! simulates (sim-core does) nor draws.
 
 use anyhow::Result;
 use clap::Args;

@@ -3,7 +3,8 @@
 //! its database) every `--interval`. Exit status 0 if every task is done; 1 if any
 //! failed (the grid points that hold them are listed), or if nothing would finish
 //! the campaign (no coordinator serves it and no coordinator job of it is queued or
-//! running); 3 ([`host::TIMED_OUT`]) when the timeout passes first.
+//! running); 3 ([`host::TIMED_OUT`]) when the timeout passes first. It only looks: it
+//! reaches the campaign through [`coordinator::access`] and changes nothing.
 
 use crate::output::outln;
 use anyhow::{Result, bail};

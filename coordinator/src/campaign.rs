@@ -1,6 +1,8 @@
 //! Making a campaign folder from a spec (database, token, spec copy, every task
 //! enumerated), atomically: built in a scratch folder beside it and moved in with
 //! the database last; or checking an existing one against a spec, or extending it.
+//! It writes no SQL (that is [`crate::queue`]'s), and it changes a campaign folder
+//! only under the folder's lock ([`crate::folder`]), never beside its coordinator.
 
 use crate::{folder, queue};
 use anyhow::{Context, Result};

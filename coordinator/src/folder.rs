@@ -1,6 +1,7 @@
 //! The campaign folder's small files: token, spec copy, URL, pid, and the lock that
 //! keeps a second coordinator (or an `init --extend`) off a served database, and a
-//! coordinator off a database that a command is reading.
+//! coordinator off a database that a command is reading. It never opens the
+//! database: that is [`crate::queue`]'s.
 
 use anyhow::{Context, Result, bail};
 use std::fs::{File, OpenOptions};

@@ -21,6 +21,9 @@
 //!
 //! The store is [`SqliteStore`] when serving; [`MemoryStore`] is a fake with the
 //! same transaction semantics, on which (and on SQLite) the writer's tests run.
+//!
+//! It holds no SQL (the store's, in [`crate::queue`]) and no rule of leases (the
+//! core's): it sequences decisions, writes and answers.
 
 pub mod memory_store;
 pub mod store;

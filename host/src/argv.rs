@@ -3,7 +3,7 @@
 //! `--radius=-inf`), so the flag's own check refuses it with what is allowed,
 //! instead of clap reading it as short options; and a deprecated spelling of a flag
 //! ([`Renamed`]) becomes its new one, with a warning for the user. Also clap's
-//! errors as one line ([`one_line`]).
+//! errors as one line ([`one_line`]). It rewrites spellings only: it checks no value.
 
 /// A flag spelling kept for one release after its rename: in the subcommand `path`
 /// (`["slurm", "submit"]`), the word `old` (alone or as `old=VALUE`) is read as the

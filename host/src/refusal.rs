@@ -8,7 +8,8 @@
 //!
 //! clap's own errors are usage errors; a refusal found after parsing is marked by
 //! wrapping it in [`Refused`] ([`refused`], [`refuse!`](crate::refuse)), which
-//! `main` looks for in the error's chain.
+//! `main` looks for in the error's chain. It prints nothing: `main` says the error
+//! in one line.
 
 use std::error::Error as StdError;
 

@@ -1,5 +1,6 @@
 //! A campaign's bearer token: a file of one line, readable by its owner only,
-//! that the coordinator checks and every client sends.
+//! that the coordinator checks and every client sends. It reads and writes the file;
+//! it never logs or prints the token.
 
 use anyhow::{Context, Result, bail};
 use std::io::Write;

@@ -3,7 +3,8 @@
 //! SLURM refuses array indices at or above `MaxArraySize` (default 1001, so indices
 //! 0..=1000). The worker does not need its index (it leases tasks from the coordinator),
 //! so every submission simply uses indices from 0: `total` workers become chunks
-//! `(0, min(max - 1, remaining - 1))`, each its own sbatch.
+//! `(0, min(max - 1, remaining - 1))`, each its own sbatch. It only computes the
+//! chunks: submitting them is the caller's.
 
 /// Why an array cannot be split.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -2,8 +2,9 @@
 //! [`SlurmCli`], which runs `sbatch`, `squeue`, `scontrol`, `sacct` and `scancel` with
 //! `std::process::Command`.
 //!
-//! The trait is what the coordinator (its `slurm submit` and autoscaler) should hold,
-//! so it can be tested with a fake that records scripts and returns canned states.
+//! The `meander slurm` commands hold the trait, so that they are tested with a fake
+//! ([`crate::fake::FakeSlurm`]) that records scripts and returns canned states. It
+//! parses nothing itself: [`crate::jobs`] and [`crate::config`] read the output.
 //!
 //! A job that SLURM no longer knows (it ended more than `MinJobAge`, 300 s by default,
 //! ago) is not an error: `squeue` and `scontrol show job` then return nothing, and the

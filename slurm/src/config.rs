@@ -2,7 +2,8 @@
 //!
 //! Lines without `=` (the "Configuration data as of ..." banner, section titles, the
 //! final "Slurmctld(primary) at ... is UP") are skipped. The first occurrence of a key
-//! wins. The accessors give SLURM's own defaults when a key is absent.
+//! wins. The accessors give SLURM's own defaults when a key is absent. It runs no
+//! command: the caller hands it the text.
 
 use std::collections::BTreeMap;
 

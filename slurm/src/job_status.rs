@@ -1,5 +1,6 @@
 //! A campaign's recorded SLURM jobs as SLURM sees them now: one state per job or
-//! array element, for `meander status` (its `slurm_jobs` and its table lines).
+//! array element, for `meander status` (its `slurm_jobs` and its table lines). It
+//! asks SLURM through [`crate::SlurmCommands`] only, and reads no campaign itself.
 
 use crate::command::{SlurmCli, SlurmCommands};
 use crate::jobs::QueueEntry;

@@ -5,7 +5,8 @@
 //! element 4 of array job 123), `123_[5-9%2]` (the still-pending elements, with their
 //! throttle), perhaps followed by a step (`123_4.batch`). All of them parse into a
 //! [`JobRef`]. States parse into [`JobState`], which never fails: states this crate does
-//! not name become [`JobState::Unknown`].
+//! not name become [`JobState::Unknown`]. It parses text only: it runs no command
+//! ([`crate::command`] does).
 
 use crate::walltime::SlurmTimestamp;
 use serde::{Deserialize, Serialize};

@@ -16,6 +16,8 @@
 //!
 //! Time limits ([`TimeLimit`]) are parsed and validated in the forms sbatch takes. Note
 //! that SLURM counts time limits in whole minutes: seconds are rounded up.
+//!
+//! It renders text only: it writes no file and runs nothing.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;

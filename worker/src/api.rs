@@ -1,5 +1,6 @@
 //! The coordinator's HTTP API behind a small trait, so the run loop can be tested
-//! against a fake, and its ureq implementation.
+//! against a fake, and its ureq implementation. It sends and classifies calls; it
+//! does not retry them (that is [`crate::retry`]'s) or decide what they mean for a task.
 
 use crate::protocol::{
     CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, MAX_BODY_BYTES, ReleaseRequest,

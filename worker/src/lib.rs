@@ -7,6 +7,10 @@
 //! - [`retry`]: backoff with jitter and the unreachable limit;
 //! - [`task`]: one task's tracers, slices, snapshot and checkpoint;
 //! - [`run`]: the lease/run/report loop.
+//!
+//! It may not open a campaign's database or write in its folder: it reaches the
+//! campaign only through the coordinator's HTTP API (reading the URL and token files
+//! it is given), and what it holds is lost on a SIGKILL only back to its last report.
 
 pub mod api;
 pub mod protocol;

@@ -1,4 +1,6 @@
 //! `meander-worker --server URL --token-file F [--threads N]`: see the crate docs.
+//! Parses the flags, sets up logging, signals and the rayon pool, and hands over to
+//! [`worker::run::run`]; the loop's logic is the library's, not this file's.
 
 use anyhow::{Context, Result, bail};
 use clap::{CommandFactory, FromArgMatches, Parser};

@@ -1,4 +1,5 @@
 //! The coordinator's wire types, as the worker uses them: the `schemas` crate's.
+//! It defines none of its own: the protocol lives in `schemas` alone.
 
 pub use schemas::{
     CAMPAIGN_HEADER, FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, MAX_BODY_BYTES, ReleaseRequest,

@@ -1,5 +1,5 @@
 //! Retrying calls to the coordinator: exponential backoff with jitter, and a limit on
-//! how long it may stay unreachable.
+//! how long it may stay unreachable. It knows no route or task: it retries a closure.
 
 use crate::api::ApiError;
 use std::sync::atomic::{AtomicBool, Ordering};

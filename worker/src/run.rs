@@ -1,4 +1,6 @@
 //! The worker's loop: lease, run in slices, report, heartbeat, release on a stop.
+//! It reaches the coordinator only through [`Api`] and the simulator only through
+//! [`TaskRunner`], so it is tested against an in-memory coordinator.
 
 use crate::api::{Ack, Api, ApiError, LeaseOutcome};
 use crate::protocol::{FailRequest, HeartbeatRequest, LeaseRequest, LeaseResponse, ReleaseRequest, ReportRequest};

@@ -3,6 +3,7 @@
 //!
 //! Results do not depend on where the slices end: a tracer paused anywhere and resumed
 //! (in this process or, from its checkpoint, in another) gives the same bits.
+//! It knows nothing of the coordinator: [`crate::run`] sends what it builds.
 
 use crate::protocol::{SnapshotError, TaskCheckpoint, TaskSnapshot, TaskSpec, task_tracer_seeds};
 use rayon::prelude::*;

@@ -215,6 +215,8 @@ fn fmt_secs(d: Duration) -> String {
     }
 }
 
+/// Works one lease: build the task (from its checkpoint, if any), then advance it one
+/// slice at a time, reporting when done, on a stop, or once per checkpoint interval.
 fn run_lease(
     api: &Arc<dyn Api>,
     cfg: &Config,
@@ -223,38 +225,21 @@ fn run_lease(
     lease: &LeaseResponse,
     stats: &mut Stats,
 ) -> Result<LeaseEnd, Fatal> {
-    let spec = &lease.task;
-    let task_id = spec.task_id;
-    let lease_id = lease.lease_id.clone();
-    let resumed = lease.checkpoint.is_some();
-    tracing::info!(
-        "task {task_id}: n* = {} R = {} seed {} ({} tracers, T = {}){}",
-        spec.density,
-        spec.params.radius,
-        spec.seed_index,
-        spec.tracers,
-        spec.params.time,
-        if resumed { ", from its checkpoint" } else { "" }
-    );
+    let task_id = lease.task.task_id;
+    log_lease_start(lease);
     let every = Duration::from_millis(lease.heartbeat_ms.max(100));
-    let heartbeat = Heartbeat::start(api.clone(), lease_id.clone(), every, cfg.unreachable_timeout);
-    let built = pool.install(|| std::panic::catch_unwind(|| TaskRunner::new(spec, lease.checkpoint.as_deref())));
-    let mut runner = match built {
-        Ok(Ok(r)) => r,
-        Ok(Err(e)) => return fail(api, cfg, lease, e.to_string(), stats),
-        Err(p) => return fail(api, cfg, lease, panic_text(&p), stats),
+    let heartbeat = Heartbeat::start(api.clone(), lease.lease_id.clone(), every, cfg.unreachable_timeout);
+    let mut runner = match build_runner(pool, lease) {
+        Ok(r) => r,
+        Err(reason) => return fail(api, cfg, lease, reason, stats),
     };
-    let checkpoint_every = Duration::from_millis(spec.checkpoint_every_ms.max(10));
-    let started = Instant::now();
-    let (t_start, e_start) = (runner.simulated_time(), runner.events());
+    let checkpoint_every = Duration::from_millis(lease.task.checkpoint_every_ms.max(10));
+    let progress = Progress::start(&runner);
     let mut last_report = Instant::now();
     let mut seq: u64 = 0;
     loop {
-        let stepped = pool.install(|| {
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.advance(cfg.slice, cfg.threads)))
-        });
-        if let Err(p) = stepped {
-            return fail(api, cfg, lease, panic_text(&p), stats);
+        if let Err(reason) = advance_slice(pool, &mut runner, cfg) {
+            return fail(api, cfg, lease, reason, stats);
         }
         let done = runner.is_finished();
         if heartbeat.lost() && !done {
@@ -262,72 +247,186 @@ fn run_lease(
             stats.tasks_dropped += 1;
             return Ok(LeaseEnd::Lost);
         }
-        let stop = if ctl.stopped() {
-            Some(Exit::Signal)
-        } else if cfg.walltime_low() {
-            Some(Exit::Walltime)
-        } else {
-            None
-        };
+        let stop = stop_reason(cfg, ctl);
         if !(done || stop.is_some() || last_report.elapsed() >= checkpoint_every) {
             continue;
         }
         seq += 1;
-        let (snapshot, checkpoint) = match runner.report_parts() {
-            Ok(parts) => parts,
-            // Tracers of one task from one spec: unreachable unless the task is corrupt.
-            Err(e) => return fail(api, cfg, lease, format!("cannot build the task's snapshot: {e}"), stats),
-        };
-        let report = ReportRequest { lease_id: lease_id.clone(), task_id, seq, snapshot, checkpoint, done };
-        // On a stop, do not wait the whole unreachable timeout: the job is ending.
-        let capped = stop.is_some() && cfg.unreachable_timeout > STOP_CAP;
-        let limit = if capped { STOP_CAP } else { cfg.unreachable_timeout };
-        let cap = |mut u: crate::retry::Unreachable| {
-            if capped {
-                u.capped_by = Some("the cap on a stopping worker's calls");
-            }
-            u
-        };
-        let mut sent = 0u32;
-        let answered = retry("report progress", limit, None, |wait| {
-            sent += 1;
-            api.report(&report, wait)
-        });
-        let ack = match answered {
-            Ok(a) => a,
-            Err(RetryError::Api(ApiError::Refused { status, body })) => {
-                // The coordinator will not take this report: give the task back.
-                let reason = format!("report refused: HTTP {status}: {body}");
-                return fail(api, cfg, lease, reason, stats);
-            }
-            Err(RetryError::Api(e)) => return Err(e.into()),
-            Err(RetryError::Unreachable(u)) => return Err(cap(u).into()),
-            Err(RetryError::Stopped) => unreachable!("report retries ignore stop"),
-        };
+        let limit = CallLimit::new(cfg, stop.is_some());
+        let reported = send_report(api, lease, &runner, seq, done, &limit)?;
+        if let Reported::Refused(reason) = reported {
+            return fail(api, cfg, lease, reason, stats);
+        }
         stats.reports += 1;
-        if ack == Ack::Stale {
-            // The coordinator answers the exact replay of an accepted report as
-            // accepted, also once restarted; a report sent again after a lost answer
-            // still gets a 409 if no copy was taken before the lease expired, or if
-            // it completed the task longer ago than the coordinator remembers ended
-            // leases (10 min, more than the default --unreachable-timeout).
-            let why = if sent > 1 && done {
-                "after an earlier copy's answer was lost: the lease expired before any copy was taken (the task \
-                 is redone from its last checkpoint), unless the coordinator took it over 10 min ago and has \
-                 forgotten the lease since; moving on"
-            } else if sent > 1 {
-                "after an earlier copy's answer was lost: the lease expired or was given to another worker meanwhile; \
-                 dropping the task"
-            } else {
-                "someone else owns the task now; dropping it"
-            };
-            tracing::warn!("task {task_id}: report {seq} refused as stale (409) {why}");
+        if let Reported::Stale { resent } = reported {
+            tracing::warn!("task {task_id}: report {seq} refused as stale (409) {}", stale_reason(resent, done));
             stats.tasks_dropped += 1;
             return Ok(LeaseEnd::Lost);
         }
         last_report = Instant::now();
-        let wall = started.elapsed();
-        let rate = (runner.simulated_time() - t_start) / wall.as_secs_f64().max(1e-9);
+        progress.log(task_id, &runner, done);
+        if done {
+            stats.tasks_done += 1;
+            return Ok(LeaseEnd::Finished);
+        }
+        if let Some(exit) = stop {
+            release(api, lease, seq, &runner, &limit, stats);
+            return Ok(LeaseEnd::Released(exit));
+        }
+    }
+}
+
+/// The log line that opens a lease: what the task is and whether it resumes.
+fn log_lease_start(lease: &LeaseResponse) {
+    let spec = &lease.task;
+    tracing::info!(
+        "task {}: n* = {} R = {} seed {} ({} tracers, T = {}){}",
+        spec.task_id,
+        spec.density,
+        spec.params.radius,
+        spec.seed_index,
+        spec.tracers,
+        spec.params.time,
+        if lease.checkpoint.is_some() { ", from its checkpoint" } else { "" }
+    );
+}
+
+/// Builds the task's runner (from the lease's checkpoint, if any); a panic in the
+/// simulator is caught and becomes the task's failure reason.
+fn build_runner(pool: &rayon::ThreadPool, lease: &LeaseResponse) -> Result<TaskRunner, String> {
+    let built = pool.install(|| std::panic::catch_unwind(|| TaskRunner::new(&lease.task, lease.checkpoint.as_deref())));
+    match built {
+        Ok(Ok(r)) => Ok(r),
+        Ok(Err(e)) => Err(e.to_string()),
+        Err(p) => Err(panic_text(&p)),
+    }
+}
+
+/// Runs one slice of simulation on the pool; a panic becomes the failure reason.
+fn advance_slice(pool: &rayon::ThreadPool, runner: &mut TaskRunner, cfg: &Config) -> Result<(), String> {
+    pool.install(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.advance(cfg.slice, cfg.threads))))
+        .map_err(|p| panic_text(&p))
+}
+
+/// Why the worker must stop now, if it must: a signal, or the walltime margin reached.
+fn stop_reason(cfg: &Config, ctl: &Control) -> Option<Exit> {
+    if ctl.stopped() {
+        Some(Exit::Signal)
+    } else if cfg.walltime_low() {
+        Some(Exit::Walltime)
+    } else {
+        None
+    }
+}
+
+/// How long one call may retry an unreachable coordinator: `--unreachable-timeout`,
+/// or at most [`STOP_CAP`] when the worker is stopping (the job is ending).
+struct CallLimit {
+    limit: Duration,
+    capped: bool,
+}
+
+impl CallLimit {
+    fn new(cfg: &Config, stopping: bool) -> CallLimit {
+        let capped = stopping && cfg.unreachable_timeout > STOP_CAP;
+        CallLimit { limit: if capped { STOP_CAP } else { cfg.unreachable_timeout }, capped }
+    }
+    /// Names the cap in the error when it, not `--unreachable-timeout`, ran out.
+    fn explain(&self, mut u: Unreachable) -> Unreachable {
+        if self.capped {
+            u.capped_by = Some("the cap on a stopping worker's calls");
+        }
+        u
+    }
+}
+
+/// What the coordinator made of a report.
+enum Reported {
+    Accepted,
+    /// The task cannot go on: give it back as failed, for this reason.
+    Refused(String),
+    /// The lease is not ours (409); `resent`: the report was sent more than once.
+    Stale {
+        resent: bool,
+    },
+}
+
+/// Sends report `seq` (snapshot and checkpoint) and retries it while the coordinator
+/// is unreachable, within `limit`.
+fn send_report(
+    api: &Arc<dyn Api>,
+    lease: &LeaseResponse,
+    runner: &TaskRunner,
+    seq: u64,
+    done: bool,
+    limit: &CallLimit,
+) -> Result<Reported, Fatal> {
+    let (snapshot, checkpoint) = match runner.report_parts() {
+        Ok(parts) => parts,
+        // Tracers of one task from one spec: unreachable unless the task is corrupt.
+        Err(e) => return Ok(Reported::Refused(format!("cannot build the task's snapshot: {e}"))),
+    };
+    let report = ReportRequest {
+        lease_id: lease.lease_id.clone(),
+        task_id: lease.task.task_id,
+        seq,
+        snapshot,
+        checkpoint,
+        done,
+    };
+    let mut sent = 0u32;
+    let answered = retry("report progress", limit.limit, None, |wait| {
+        sent += 1;
+        api.report(&report, wait)
+    });
+    match answered {
+        Ok(Ack::Accepted) => Ok(Reported::Accepted),
+        Ok(Ack::Stale) => Ok(Reported::Stale { resent: sent > 1 }),
+        // The coordinator will not take this report: give the task back.
+        Err(RetryError::Api(ApiError::Refused { status, body })) => {
+            Ok(Reported::Refused(format!("report refused: HTTP {status}: {body}")))
+        }
+        Err(RetryError::Api(e)) => Err(e.into()),
+        Err(RetryError::Unreachable(u)) => Err(limit.explain(u).into()),
+        Err(RetryError::Stopped) => unreachable!("report retries ignore stop"),
+    }
+}
+
+/// What a 409 on a report means, for the log line.
+///
+/// The coordinator answers the exact replay of an accepted report as accepted, also
+/// once restarted; a report sent again after a lost answer still gets a 409 if no copy
+/// was taken before the lease expired, or if it completed the task longer ago than the
+/// coordinator remembers ended leases (10 min, more than the default
+/// --unreachable-timeout).
+fn stale_reason(resent: bool, done: bool) -> &'static str {
+    if resent && done {
+        "after an earlier copy's answer was lost: the lease expired before any copy was taken (the task \
+         is redone from its last checkpoint), unless the coordinator took it over 10 min ago and has \
+         forgotten the lease since; moving on"
+    } else if resent {
+        "after an earlier copy's answer was lost: the lease expired or was given to another worker meanwhile; \
+         dropping the task"
+    } else {
+        "someone else owns the task now; dropping it"
+    }
+}
+
+/// Where a lease started, for its progress lines (rate and ETA over this lease only).
+struct Progress {
+    started: Instant,
+    t_start: f64,
+    e_start: u64,
+}
+
+impl Progress {
+    fn start(runner: &TaskRunner) -> Progress {
+        Progress { started: Instant::now(), t_start: runner.simulated_time(), e_start: runner.events() }
+    }
+    /// The log line after an accepted report: fraction done, event rate, ETA.
+    fn log(&self, task_id: u64, runner: &TaskRunner, done: bool) {
+        let wall = self.started.elapsed().as_secs_f64().max(1e-9);
+        let rate = (runner.simulated_time() - self.t_start) / wall;
         let eta = crate::task::eta(runner.simulated_time(), runner.total_time(), rate)
             .map(fmt_secs)
             .unwrap_or_else(|| "?".into());
@@ -336,32 +435,37 @@ fn run_lease(
             100.0 * runner.simulated_time() / runner.total_time().max(1e-300),
             runner.simulated_time(),
             runner.total_time(),
-            (runner.events() - e_start) as f64 / wall.as_secs_f64().max(1e-9),
+            (runner.events() - self.e_start) as f64 / wall,
             if done { ", done" } else { "" }
         );
-        if done {
-            stats.tasks_done += 1;
-            return Ok(LeaseEnd::Finished);
+    }
+}
+
+/// Gives a stopping worker's task back; its checkpoint went with the report just
+/// acknowledged. A failure is not fatal: the lease expires and the task resumes from
+/// that checkpoint.
+fn release(
+    api: &Arc<dyn Api>,
+    lease: &LeaseResponse,
+    seq: u64,
+    runner: &TaskRunner,
+    limit: &CallLimit,
+    stats: &mut Stats,
+) {
+    let task_id = lease.task.task_id;
+    let rel = ReleaseRequest { lease_id: lease.lease_id.clone(), task_id, checkpoint: None, seq: seq + 1 };
+    match retry("release the task", limit.limit, None, |wait| api.release(&rel, wait)) {
+        Ok(_) => {
+            stats.tasks_released += 1;
+            tracing::info!("task {task_id}: checkpointed at t = {:.4e} and released", runner.simulated_time());
         }
-        if let Some(exit) = stop {
-            // The checkpoint went with the report just acknowledged.
-            let rel = ReleaseRequest { lease_id: lease_id.clone(), task_id, checkpoint: None, seq: seq + 1 };
-            match retry("release the task", limit, None, |wait| api.release(&rel, wait)) {
-                Ok(_) => {
-                    stats.tasks_released += 1;
-                    tracing::info!("task {task_id}: checkpointed at t = {:.4e} and released", runner.simulated_time());
-                }
-                // Not fatal: the report was acknowledged, the lease will expire.
-                Err(RetryError::Unreachable(u)) => tracing::warn!(
-                    "task {task_id}: could not release ({}); its lease will expire and it resumes from the reported checkpoint",
-                    cap(u)
-                ),
-                Err(e) => tracing::warn!(
-                    "task {task_id}: could not release ({e}); its lease will expire and it resumes from the reported checkpoint"
-                ),
-            }
-            return Ok(LeaseEnd::Released(exit));
-        }
+        Err(RetryError::Unreachable(u)) => tracing::warn!(
+            "task {task_id}: could not release ({}); its lease will expire and it resumes from the reported checkpoint",
+            limit.explain(u)
+        ),
+        Err(e) => tracing::warn!(
+            "task {task_id}: could not release ({e}); its lease will expire and it resumes from the reported checkpoint"
+        ),
     }
 }
 

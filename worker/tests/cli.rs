@@ -67,8 +67,7 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
         let lines: Vec<&str> = err.lines().collect();
         assert_eq!(lines.len(), 1, "--server {url}: one line expected:\n{err}");
         assert!(
-            lines[0].contains(" ERROR worker[")
-                && lines[0].contains(&format!(": --server {url}: "))
+            lines[0].starts_with(&format!("error: --server {url}: "))
                 && lines[0].contains("expected e.g. http://host:port"),
             "--server {url}: {err}"
         );
@@ -120,12 +119,10 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
     assert_eq!(code, Some(2), "still running or wrong exit after {elapsed:?}; stderr:\n{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.contains(" ERROR worker[")
-            && err.contains(&format!(
-                ": --server-file {} holds \"ftp://127.0.0.1:1\": not an http:// URL",
-                bad.display()
-            ))
-            && err.contains("expected e.g. http://host:port"),
+        err.starts_with(&format!(
+            "error: --server-file {} holds \"ftp://127.0.0.1:1\": not an http:// URL",
+            bad.display()
+        )) && err.contains("expected e.g. http://host:port"),
         "{err}"
     );
 

@@ -361,7 +361,37 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     // Leases of 3 s: the lease below must outlive the calls and `meander status` runs
     // between its reports on a loaded machine (1 s leaves too little room).
     let server = Server::start(&camp, &["--lease-timeout", "3s", "--heartbeat", "1s"]);
+    malformed_calls_are_refused(&server);
+    let lease = server.lease();
+    a_report_and_its_replay_count_once(&server, &camp, &lease);
+    let taken = reports_that_do_not_fit_the_lease_are_refused(&server, &lease);
+    let again = a_release_hands_its_checkpoint_to_the_next_lease(&server, &lease, &taken);
+    an_expired_lease_is_refused_and_its_task_queued_again(&server, &camp, &again);
+    let fin = the_kept_lease_finishes_its_task_once(&server, &camp, &again);
 
+    // Fail: attempts counted, failed after max_attempts (2).
+    let f1 = server.lease();
+    let body = format!(r#"{{"lease_id":"{}","task_id":{},"reason":"boom"}}"#, f1.lease_id, f1.task.task_id);
+    assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
+    // The expired task (1) had one attempt already; failing it once more marks it failed.
+    assert_eq!(f1.task.task_id, 1);
+    let s = status_json(&camp);
+    assert_eq!(s["tasks"]["failed"], 1, "{s}");
+
+    // Still serving, and the database is sound.
+    let r = server.get("/v1/status");
+    assert_eq!(r.status, 200);
+    assert_eq!(r.header(CAMPAIGN_HEADER), None);
+    let lease_r = server.post("/v1/lease", br#"{"worker":"w","threads":1}"#);
+    assert_eq!(lease_r.header(CAMPAIGN_HEADER).as_deref(), Some("pending"));
+    assert_eq!(integrity(&camp), "ok");
+
+    results_hold_the_done_task_once(&camp, &fin);
+}
+
+/// No token or a wrong one, garbage, a wrong shape, an unknown field or route, an
+/// oversized body: each refused with its 4xx.
+fn malformed_calls_are_refused(server: &Server) {
     // No token / wrong token.
     let r = http(&server.addr, "POST", "/v1/lease", None, br#"{"worker":"w","threads":1}"#);
     assert_eq!(r.status, 401, "{}", r.body);
@@ -377,10 +407,12 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     assert_eq!(server.post("/v1/nope", b"{}").status, 404);
     let big = vec![b' '; 33 * 1024 * 1024];
     assert_eq!(server.post("/v1/report", &big).status, 413);
+}
 
-    // A lease and its first report.
-    let lease = server.lease();
-    let r1 = report(&lease, 1, 10.0, false);
+/// A lease's first report is merged; its replay (its answer lost) is accepted again
+/// without being counted twice, and the same seq with another time is refused.
+fn a_report_and_its_replay_count_once(server: &Server, camp: &Path, lease: &LeaseResponse) {
+    let r1 = report(lease, 1, 10.0, false);
     let r = server.post_json("/v1/report", &r1);
     assert_eq!(r.status, 200, "{}", r.body);
     let ack: ReportResponse = serde_json::from_str(&r.body).unwrap();
@@ -391,17 +423,18 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     // seq with another time is refused.
     let r = server.post_json("/v1/report", &r1);
     assert_eq!(r.status, 200, "{}", r.body);
-    let other_time = report(&lease, 1, 12.0, false);
+    let other_time = report(lease, 1, 12.0, false);
     let r = server.post_json("/v1/report", &other_time);
     assert_eq!(r.status, 409, "{}", r.body);
     assert!(r.body.contains("does not advance"), "{}", r.body);
-    let total = |s: &serde_json::Value| -> f64 {
-        s["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
-    };
-    assert_eq!(total(&status_json(&camp)), time_1);
+    assert_eq!(simulated_total(&status_json(camp)), time_1);
+}
 
+/// Reports whose checkpoint, snapshot or seq do not fit the lease: 400 or 409; the
+/// report that does fit (seq 2, its snapshot pretty-printed) is accepted and returned.
+fn reports_that_do_not_fit_the_lease_are_refused(server: &Server, lease: &LeaseResponse) -> ReportRequest {
     // A truncated checkpoint: 400.
-    let mut r2 = report(&lease, 2, 20.0, false);
+    let mut r2 = report(lease, 2, 20.0, false);
     let whole = r2.checkpoint.clone();
     r2.checkpoint.truncate(whole.len() / 2);
     let r = server.post_json("/v1/report", &r2);
@@ -444,11 +477,20 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let r = server.post("/v1/report", body.as_bytes());
     assert_eq!(r.status, 200, "{}", r.body);
     // Going back in time under a new seq: 409.
-    let back = report(&lease, 3, 5.0, false);
+    let back = report(lease, 3, 5.0, false);
     let r = server.post_json("/v1/report", &back);
     assert_eq!(r.status, 409, "{}", r.body);
     assert!(r.body.contains("backwards"), "{}", r.body);
+    r2
+}
 
+/// A release (and its replay) gives the task, with the last accepted checkpoint
+/// verbatim, to the next lease, which is returned; the released lease is stale.
+fn a_release_hands_its_checkpoint_to_the_next_lease(
+    server: &Server,
+    lease: &LeaseResponse,
+    r2: &ReportRequest,
+) -> LeaseResponse {
     // Release: the next lease gets the same task and its checkpoint verbatim.
     let rel = ReleaseRequest { lease_id: lease.lease_id.clone(), task_id: 0, checkpoint: None, seq: 2 };
     assert_eq!(server.post_json("/v1/release", &rel).status, 200);
@@ -460,13 +502,18 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     assert_eq!(again.task.task_id, 0);
     assert_eq!(again.checkpoint.as_deref(), Some(r2.checkpoint.as_str()));
     // The old lease is stale now.
-    assert_eq!(server.post_json("/v1/report", &report(&lease, 9, 30.0, false)).status, 409);
+    assert_eq!(server.post_json("/v1/report", &report(lease, 9, 30.0, false)).status, 409);
+    again
+}
 
+/// A lease left to expire (while `keep` heartbeats on): its report and heartbeat are
+/// refused, its task goes back to the queue.
+fn an_expired_lease_is_refused_and_its_task_queued_again(server: &Server, camp: &Path, keep: &LeaseResponse) {
     // A lease left to expire: its report is refused, the task goes back to the queue.
     let idle = server.lease();
     let hb = HeartbeatRequest { lease_id: idle.lease_id.clone() };
     assert_eq!(server.post_json("/v1/heartbeat", &hb).status, 200);
-    let keep = HeartbeatRequest { lease_id: again.lease_id.clone() };
+    let keep = HeartbeatRequest { lease_id: keep.lease_id.clone() };
     // Expired once the lease timeout has passed and the once-a-second expiry tick has
     // come: within 4 s of the heartbeat above.
     let deadline = Instant::now() + Duration::from_millis(5000);
@@ -477,39 +524,28 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let r = server.post_json("/v1/report", &report(&idle, 1, 10.0, false));
     assert_eq!(r.status, 409, "{}", r.body);
     assert_eq!(server.post_json("/v1/heartbeat", &hb).status, 409);
-    let s = status_json(&camp);
+    let s = status_json(camp);
     assert_eq!(s["tasks"]["running"], 1, "{s}");
+}
 
-    // The kept lease finishes its task.
-    let fin = report(&again, 1, 1e9, true);
+/// `lease` completes its task: the completion's replay is accepted, another seq
+/// refused, and the task counts once; the completing report is returned.
+fn the_kept_lease_finishes_its_task_once(server: &Server, camp: &Path, lease: &LeaseResponse) -> ReportRequest {
+    let fin = report(lease, 1, 1e9, true);
     let r = server.post_json("/v1/report", &fin);
     assert_eq!(r.status, 200, "{}", r.body);
     assert_eq!(server.post_json("/v1/report", &fin).status, 200, "the replay of the completion");
     let mut fin2 = fin.clone();
     fin2.seq = 2;
     assert_eq!(server.post_json("/v1/report", &fin2).status, 409);
-    let s = status_json(&camp);
+    let s = status_json(camp);
     assert_eq!(s["tasks"]["done"], 1);
-    assert_eq!(total(&s), fin.snapshot.simulated_time);
+    assert_eq!(simulated_total(&s), fin.snapshot.simulated_time);
+    fin
+}
 
-    // Fail: attempts counted, failed after max_attempts (2).
-    let f1 = server.lease();
-    let body = format!(r#"{{"lease_id":"{}","task_id":{},"reason":"boom"}}"#, f1.lease_id, f1.task.task_id);
-    assert_eq!(server.post("/v1/fail", body.as_bytes()).status, 200);
-    // The expired task (1) had one attempt already; failing it once more marks it failed.
-    assert_eq!(f1.task.task_id, 1);
-    let s = status_json(&camp);
-    assert_eq!(s["tasks"]["failed"], 1, "{s}");
-
-    // Still serving, and the database is sound.
-    let r = server.get("/v1/status");
-    assert_eq!(r.status, 200);
-    assert_eq!(r.header(CAMPAIGN_HEADER), None);
-    let lease_r = server.post("/v1/lease", br#"{"worker":"w","threads":1}"#);
-    assert_eq!(lease_r.header(CAMPAIGN_HEADER).as_deref(), Some("pending"));
-    assert_eq!(integrity(&camp), "ok");
-
-    // Results: the done task counts once.
+/// `meander results` holds the done task once: exactly the snapshot `fin` sent.
+fn results_hold_the_done_task_once(camp: &Path, fin: &ReportRequest) {
     let (code, out, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
     assert_eq!(code, 0, "{err}");
     let res: serde_json::Value = serde_json::from_str(&out).unwrap();
@@ -527,6 +563,11 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, 0);
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
+}
+
+/// The simulated time of every grid point of a status document, summed.
+fn simulated_total(status: &serde_json::Value) -> f64 {
+    status["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
 }
 
 /// A loopback port bound and never listened on (connections to it are refused, and no
@@ -866,7 +907,7 @@ fn concurrent_reports_replays_and_races_count_once() {
     }
     let s = status_json(&camp);
     assert_eq!(s["tasks"]["done"], 3, "{s}");
-    let total: f64 = s["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum();
+    let total = simulated_total(&s);
     let want: f64 = (0..leases.len()).map(|i| reports[&(i, 4)].snapshot.simulated_time).sum();
     assert!((total - want).abs() <= 1e-9 * want, "{total} != {want}");
     assert_eq!(integrity(&camp), "ok");
@@ -1018,7 +1059,6 @@ fn a_coordinator_waits_for_a_command_reading_its_database() {
 /// coordinator's port, the database is read.
 #[test]
 fn a_coordinator_that_does_not_answer_is_never_read_around() {
-    use std::os::unix::io::AsRawFd;
     let dir = scratch("silent");
     let camp = init(&dir, SPEC);
     let c = camp.to_str().unwrap();
@@ -1049,7 +1089,18 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     let (_closed, closed_port) = a_closed_port();
     std::fs::write(camp.join("coordinator.url"), format!("http://127.0.0.1:{closed_port}\n")).unwrap();
     assert_eq!(status_json(&camp)["tasks"]["queued"], 8);
+    // (`_closed` stays open to the end: the URL names its port until the lock's part
+    // removes the URL file.)
+    a_process_holding_the_lock_is_waited_for_and_then_reported(&camp);
+    a_program_on_a_stopped_coordinators_port_is_not_one(&camp);
+}
 
+/// A process holds the folder's lock while no coordinator answers (as one starting
+/// up would): `status` and `slurm submit` wait for it and read once it lets go, or
+/// report it if it does not; a coordinator cannot start beside it either.
+fn a_process_holding_the_lock_is_waited_for_and_then_reported(camp: &Path) {
+    use std::os::unix::io::AsRawFd;
+    let c = camp.to_str().unwrap();
     // Another process holds the lock (as a coordinator starting up would): waited
     // for, then read once it lets go...
     let lock = std::fs::File::open(camp.join("coordinator.lock")).unwrap();
@@ -1118,13 +1169,15 @@ fn a_coordinator_that_does_not_answer_is_never_read_around() {
     // is not named as a coordinator.
     assert!(!refused.status.success() && err.contains("another process holds"), "{err}");
     drop(lock);
-    let server = Server::start(&camp, &[]);
-    assert_eq!(status_json(&camp)["tasks"]["queued"], 8);
+    let server = Server::start(camp, &[]);
+    assert_eq!(status_json(camp)["tasks"]["queued"], 8);
     server.stop();
+}
 
-    // Stopped cleanly (no pid file, no lock), its port now taken by a program that
-    // accepts and never answers: that is not a coordinator, so after the health
-    // wait the database is read.
+/// A cleanly stopped coordinator's port taken by a program that accepts and never
+/// answers: that is not a coordinator, so after the health wait the database is read.
+fn a_program_on_a_stopped_coordinators_port_is_not_one(camp: &Path) {
+    let c = camp.to_str().unwrap();
     assert!(!camp.join("coordinator.pid").exists());
     let squatter = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     std::fs::write(camp.join("coordinator.url"), format!("http://{}\n", squatter.local_addr().unwrap())).unwrap();
@@ -1148,9 +1201,7 @@ fn a_call_whose_answer_was_lost_is_answered_again_and_counted_once() {
     let camp = init(&dir, SPEC);
     let mut server = Server::start(&camp, &["--lease-timeout", "5s", "--heartbeat", "1s"]);
     let (a, b, c) = (server.lease(), server.lease(), server.lease());
-    let total = |camp: &std::path::Path| -> f64 {
-        status_json(camp)["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
-    };
+    let total = |camp: &Path| simulated_total(&status_json(camp));
     let ra = report(&a, 1, 10.0, false);
     assert_eq!(server.post_json("/v1/report", &ra).status, 200);
     let row = task_row(&camp, a.task.task_id);
@@ -1210,9 +1261,7 @@ fn the_replay_of_a_completing_report_is_answered_again_after_a_sigkill_and_resta
     let args = ["--lease-timeout", "5s", "--heartbeat", "1s"];
     let mut server = Server::start(&camp, &args);
     let (a, b) = (server.lease(), server.lease());
-    let total = |camp: &Path| -> f64 {
-        status_json(camp)["points"].as_array().unwrap().iter().map(|p| p["simulated_time"].as_f64().unwrap()).sum()
-    };
+    let total = |camp: &Path| simulated_total(&status_json(camp));
     let ra = report(&a, 1, 1e9, true);
     let r = server.post_json("/v1/report", &ra);
     assert_eq!(r.status, 200, "{}", r.body);

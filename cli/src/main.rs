@@ -146,10 +146,6 @@ const RENAMED: &[host::argv::Renamed] = &[
     host::argv::Renamed { path: &["slurm", "autoscale"], old: "--max-jobs", new: &["--workers"] },
 ];
 
-/// The build that writes every document's provenance.
-pub const BUILD: schemas::Build =
-    schemas::Build { version: env!("CARGO_PKG_VERSION"), git_commit: env!("MEANDER_GIT_COMMIT") };
-
 /// The command line, parsed: the command and the deprecated spellings it used; or,
 /// when there is nothing to run (help, a version, a usage error, said here), the
 /// exit status.

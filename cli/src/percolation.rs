@@ -129,7 +129,10 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         per_size: &res.sizes,
         meandering: line.iter().map(|m| MeanderJson { radius: m.r, n_m: m.n_m, n_m_err: m.n_m_err }).collect(),
         wall_seconds: wall,
-        provenance: schemas::Provenance { seed: Some(cfg.seed), ..schemas::Provenance::of_build(crate::BUILD) },
+        provenance: schemas::Provenance {
+            seed: Some(cfg.seed),
+            ..schemas::Provenance::of_build(crate::provenance::BUILD)
+        },
     };
     match Format::resolve(args.format, Format::Table) {
         Format::Json => outln!("{}", serde_json::to_string(&out)?),

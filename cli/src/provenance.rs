@@ -1,10 +1,14 @@
 //! The `provenance` of the documents this binary prints or writes
 //! ([`schemas::Provenance`]): the campaign's facts from its folder's spec copy, and
-//! this build's version and git commit ([`crate::BUILD`]). The document's shape is
+//! this build's version and git commit ([`BUILD`]). The document's shape is
 //! `schemas`'; this only gathers its facts.
 
 use schemas::{CampaignSpec, Provenance};
 use std::path::Path;
+
+/// The build that writes every document's provenance.
+pub const BUILD: schemas::Build =
+    schemas::Build { version: env!("CARGO_PKG_VERSION"), git_commit: env!("MEANDER_GIT_COMMIT") };
 
 /// The provenance of a document of the campaign in `dir`; the build's alone if its
 /// spec copy cannot be read (the campaign's own name, `campaign`, is kept then).
@@ -13,7 +17,7 @@ pub fn of_folder(dir: &Path, campaign: &str) -> Provenance {
         .ok()
         .and_then(|text| CampaignSpec::from_toml(&text).ok());
     match spec {
-        Some(spec) => Provenance::of_campaign(&spec, crate::BUILD),
-        None => Provenance { campaign: Some(campaign.to_string()), ..Provenance::of_build(crate::BUILD) },
+        Some(spec) => Provenance::of_campaign(&spec, BUILD),
+        None => Provenance { campaign: Some(campaign.to_string()), ..Provenance::of_build(BUILD) },
     }
 }

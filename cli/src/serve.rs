@@ -44,6 +44,6 @@ pub fn run(a: ServeArgs) -> Result<()> {
         lease_timeout_ms,
         heartbeat_ms,
         full_sync: a.sync == SyncMode::Full,
-        build: crate::BUILD,
+        build: crate::provenance::BUILD,
     })
 }

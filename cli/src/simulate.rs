@@ -147,7 +147,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         geometry: Some(params.geometry),
         seed: Some(args.seed),
         lags_per_decade: Some(params.lags_per_decade),
-        ..schemas::Provenance::of_build(crate::BUILD)
+        ..schemas::Provenance::of_build(crate::provenance::BUILD)
     };
     let out = JsonOutput {
         schema: "meander.simulate/1",

@@ -9,6 +9,9 @@
 //!    "per_size": [ { "l", "samples", "n_l", "n_l_err", "n_mean", "n_mean_err", "width",
 //!    "n_median", "curve": [..] } ], "meandering": [ { "radius", "n_m", "n_m_err" } ],
 //!    "wall_seconds", "provenance" }`. `--format csv` prints the per-size estimates.
+//!
+//! The estimation is `analysis::percolation`'s and the document `schemas`'; this
+//! module parses the flags, calls and prints.
 
 use crate::output::{Format, outln};
 use analysis::N_C as N_C_REFERENCE;
@@ -126,7 +129,10 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         per_size: &res.sizes,
         meandering: line.iter().map(|m| MeanderJson { radius: m.r, n_m: m.n_m, n_m_err: m.n_m_err }).collect(),
         wall_seconds: wall,
-        provenance: schemas::Provenance { seed: Some(cfg.seed), ..schemas::Provenance::of_build(crate::BUILD) },
+        provenance: schemas::Provenance {
+            seed: Some(cfg.seed),
+            ..schemas::Provenance::of_build(crate::provenance::BUILD)
+        },
     };
     match Format::resolve(args.format, Format::Table) {
         Format::Json => outln!("{}", serde_json::to_string(&out)?),

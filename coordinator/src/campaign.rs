@@ -1,6 +1,8 @@
 //! Making a campaign folder from a spec (database, token, spec copy, every task
 //! enumerated), atomically: built in a scratch folder beside it and moved in with
 //! the database last; or checking an existing one against a spec, or extending it.
+//! It writes no SQL (that is [`crate::queue`]'s), and it changes a campaign folder
+//! only under the folder's lock ([`crate::folder`]), never beside its coordinator.
 
 use crate::{folder, queue};
 use anyhow::{Context, Result};
@@ -114,7 +116,7 @@ fn move_into_place(tmp: &Path, dir: &Path) -> Result<Placed> {
 
 /// Removes the scratch folders of earlier `init`s of this folder on this host whose
 /// process is gone (killed by Ctrl-C or SIGKILL while building): they are named
-/// `PREFIX PID@HOST` (`PREFIX PID` before 2026-12-18, taken as this host's).
+/// `PREFIX PID@HOST`; a name without `@HOST` is taken as this host's.
 fn remove_abandoned_builds(parent: &Path, prefix: &str, host: &str) {
     let Ok(entries) = std::fs::read_dir(parent) else { return };
     for entry in entries.flatten() {

@@ -2,18 +2,22 @@
 //!
 //! What meander computes from its results, as pure functions: the derived
 //! quantities of MSD curves (D(t), local exponents, long-time D, localisation
-//! length, the state of a grid point) and the static continuum percolation of the
-//! discs (the threshold n*_c and the meandering line n*_m(R)).
+//! length, the state of a grid point), the static continuum percolation of the
+//! discs (the threshold n*_c and the meandering line n*_m(R)), and the dynamic
+//! transitions and exponents measured from a campaign's points.
 //!
 //! It may not do I/O, read a clock or know of campaigns, files or processes: its
 //! inputs are curves and numbers, its outputs typed values or typed errors. The
 //! report and `meander status` call it; sim-core knows nothing of it.
 //!
 //! - [`msd`]: fits and states of MSD curves;
-//! - [`percolation`]: Newman-Ziff in the continuum, finite-size extrapolation.
+//! - [`percolation`]: Newman-Ziff in the continuum, finite-size extrapolation;
+//! - [`stats`]: the shared statistics (weighted line, chi-square p-values, weighted
+//!   means, the jackknife).
 
 pub mod msd;
 pub mod percolation;
+pub mod stats;
 
 /// The localisation threshold n*_c: the void percolation threshold of overlapping
 /// unit discs (Mertens & Moore 2012, eta_c = pi n*_c = 1.12808737). The paper

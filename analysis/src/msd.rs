@@ -59,6 +59,7 @@
 //!    average `2 R^2`, localised otherwise. A weak heuristic, flagged as such.
 
 use crate::N_C;
+use crate::stats::fit_line;
 use serde::{Deserialize, Serialize};
 use sim_core::math;
 use thiserror::Error;
@@ -221,50 +222,6 @@ pub struct ExponentPoint {
     pub t_max: f64,
     /// Points in the window.
     pub n_points: usize,
-}
-
-/// Weighted straight-line fit `y = a + b x`.
-#[derive(Debug, Clone, Copy)]
-struct Line {
-    a: f64,
-    a_err: f64,
-    b: f64,
-    b_err: f64,
-    x_mean: f64,
-    chi2: f64,
-    dof: usize,
-}
-
-fn fit_line(x: &[f64], y: &[f64], s: &[f64]) -> Option<Line> {
-    let n = x.len();
-    if n < 2 {
-        return None;
-    }
-    let (mut sw, mut sx, mut sy) = (0.0, 0.0, 0.0);
-    for i in 0..n {
-        let w = 1.0 / (s[i] * s[i]);
-        sw += w;
-        sx += w * x[i];
-        sy += w * y[i];
-    }
-    let (xm, ym) = (sx / sw, sy / sw);
-    let (mut sxx, mut sxy) = (0.0, 0.0);
-    for i in 0..n {
-        let w = 1.0 / (s[i] * s[i]);
-        sxx += w * (x[i] - xm) * (x[i] - xm);
-        sxy += w * (x[i] - xm) * (y[i] - ym);
-    }
-    if !(sw.is_finite() && sxx.is_finite() && sxx > 0.0) {
-        return None;
-    }
-    let b = sxy / sxx;
-    let a = ym - b * xm;
-    let chi2: f64 = (0..n).map(|i| ((y[i] - a - b * x[i]) / s[i]).powi(2)).sum();
-    let dof = n - 2;
-    let birge = if dof > 0 { (chi2 / dof as f64).sqrt().max(1.0) } else { 1.0 };
-    let b_err = birge / sxx.sqrt();
-    let a_err = birge * (1.0 / sw + xm * xm / sxx).sqrt();
-    Some(Line { a, a_err, b, b_err, x_mean: xm, chi2, dof })
 }
 
 /// Local exponent `gamma(t)` from log-binned windows (see the module docs).

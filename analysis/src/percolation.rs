@@ -547,31 +547,6 @@ pub fn estimate_size(l: f64, samples: usize, seed: u64, wrapping: Wrapping) -> R
     })
 }
 
-/// Weighted least-squares fit `y = c + a x`; returns `(c, c_err, a, a_err, chi2)` with
-/// plain (not inflated) errors.
-fn weighted_line(x: &[f64], y: &[f64], s: &[f64]) -> Option<(f64, f64, f64, f64, f64)> {
-    let (mut sw, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for i in 0..x.len() {
-        let w = 1.0 / (s[i] * s[i]);
-        if !w.is_finite() {
-            return None;
-        }
-        sw += w;
-        sx += w * x[i];
-        sy += w * y[i];
-        sxx += w * x[i] * x[i];
-        sxy += w * x[i] * y[i];
-    }
-    let det = sw * sxx - sx * sx;
-    if !(det.is_finite() && det > 0.0) || det <= 1e-12 * sw * sxx {
-        return None;
-    }
-    let a = (sw * sxy - sx * sy) / det;
-    let c = (sxx * sy - sx * sxy) / det;
-    let chi2 = (0..x.len()).map(|i| ((y[i] - c - a * x[i]) / s[i]).powi(2)).sum();
-    Some((c, (sxx / det).sqrt(), a, (sw / det).sqrt(), chi2))
-}
-
 /// Fits `n_L = n_c + a L^(-1/nu)` to per-size estimates (weights `1 / n_l_err^2`).
 pub fn extrapolate(
     sizes: Vec<SizeEstimate>,
@@ -585,19 +560,17 @@ pub fn extrapolate(
     let x: Vec<f64> = sizes.iter().map(|s| math::pow(s.l, -1.0 / nu)).collect();
     let y: Vec<f64> = sizes.iter().map(|s| s.n_l).collect();
     let e: Vec<f64> = sizes.iter().map(|s| s.n_l_err).collect();
-    let (c, c_err, a, a_err, chi2) = weighted_line(&x, &y, &e).ok_or(PercolationError::SingularFit)?;
-    let dof = sizes.len() - 2;
-    let birge = (chi2 / dof as f64).sqrt().max(1.0);
+    let line = crate::stats::fit_line(&x, &y, &e).ok_or(PercolationError::SingularFit)?;
     Ok(PercolationResult {
-        n_c: c,
-        n_c_err: c_err * birge,
-        eta_c: PI * c,
-        eta_c_err: PI * c_err * birge,
-        amplitude: a,
-        amplitude_err: a_err * birge,
+        n_c: line.a,
+        n_c_err: line.a_err,
+        eta_c: PI * line.a,
+        eta_c_err: PI * line.a_err,
+        amplitude: line.b,
+        amplitude_err: line.b_err,
         nu,
-        chi2,
-        dof,
+        chi2: line.chi2,
+        dof: line.dof,
         wrapping,
         seed,
         sizes,

@@ -482,6 +482,16 @@ pub struct FinalGrowth {
 /// See [`FinalGrowth`]; `None` when the curve spans less than two decades or a decade
 /// holds fewer than 2 lags.
 pub fn final_growth(points: &[MsdPoint]) -> Result<Option<FinalGrowth>> {
+    decade_growth(points, |w| {
+        let m = w.len() as f64;
+        let mean = w.iter().map(|p| p.msd).sum::<f64>() / m;
+        (mean, w.iter().map(|p| p.msd_err * p.msd_err).sum::<f64>().sqrt() / m)
+    })
+}
+
+/// The growth exponent between the last decade of lags and the decade before, of a
+/// level of each decade (`level` gives it with its error), at their mean log lags.
+fn decade_growth(points: &[MsdPoint], level: impl Fn(&[MsdPoint]) -> (f64, f64)) -> Result<Option<FinalGrowth>> {
     validate_with(points, 1, false)?;
     let t_last = points[points.len() - 1].t;
     let i1 = points.partition_point(|p| p.t <= t_last / 10.0);
@@ -489,19 +499,13 @@ pub fn final_growth(points: &[MsdPoint]) -> Result<Option<FinalGrowth>> {
     if points[0].t > t_last / 100.0 * (1.0 + 1e-9) || i1 - i0 < 2 || points.len() - i1 < 2 {
         return Ok(None);
     }
-    let stats = |w: &[MsdPoint]| {
-        let m = w.len() as f64;
-        let mean = w.iter().map(|p| p.msd).sum::<f64>() / m;
-        let err = w.iter().map(|p| p.msd_err * p.msd_err).sum::<f64>().sqrt() / m;
-        let lt = w.iter().map(|p| math::ln(p.t)).sum::<f64>() / m;
-        (mean, err, lt)
-    };
-    let (m0, e0, l0) = stats(&points[i0..i1]);
-    let (m1, e1, l1) = stats(&points[i1..]);
+    let (w0, w1) = (&points[i0..i1], &points[i1..]);
+    let ((m0, e0), (m1, e1)) = (level(w0), level(w1));
     if m0 <= 0.0 || m1 <= 0.0 {
         return Ok(None);
     }
-    let dl = l1 - l0;
+    let lt = |w: &[MsdPoint]| w.iter().map(|p| math::ln(p.t)).sum::<f64>() / w.len() as f64;
+    let dl = lt(w1) - lt(w0);
     Ok(Some(FinalGrowth {
         gamma: math::ln(m1 / m0) / dl,
         gamma_err: ((e0 / m0).powi(2) + (e1 / m1).powi(2)).sqrt() / dl,
@@ -783,18 +787,35 @@ pub struct TaskClass {
     pub final_growth: Option<FinalGrowth>,
 }
 
-/// Trapped if the task's MSD saturates in the sense of [`classify_state`] (final growth
-/// consistent with 0), mobile otherwise: the paper's selection of tracers on the
-/// infinite cluster ("the individual MSD does not saturate in the simulation time").
+/// Trapped if the task's MSD saturates (its [`envelope_growth`] is consistent with 0
+/// in the sense of [`classify_state`]), mobile otherwise: the paper's selection of
+/// tracers on the infinite cluster ("the individual MSD does not saturate in the
+/// simulation time").
 pub fn classify_task(points: &[MsdPoint], opts: &ClassifyOptions) -> Result<TaskClass> {
     opts.check()?;
-    let g = final_growth(points)?;
+    let g = envelope_growth(points)?;
     let mobility = match &g {
         None => Mobility::Undetermined,
         Some(g) if opts.saturated(g) => Mobility::Trapped,
         Some(_) => Mobility::Mobile,
     };
     Ok(TaskClass { mobility, final_growth: g })
+}
+
+/// Growth of the envelope over the last two decades: [`final_growth`] with each
+/// decade's largest MSD in place of its mean (the error is that of the two maxima).
+///
+/// One task's curve is a few tracers' own: a bounded oscillation (a free orbit,
+/// `2 R^2 (1 - cos(t / R))`, or an orbit around a small cluster) does not average out
+/// across tracers, and sampled at ten log-spaced lags a decade it aliases: the
+/// decade means of a free orbit at R = 1 differ by 20-60% from decade to decade,
+/// a growth of up to +-0.2, beyond the slack of "saturated". The largest value of a
+/// decade is the envelope, which for a bounded curve does not grow.
+pub fn envelope_growth(points: &[MsdPoint]) -> Result<Option<FinalGrowth>> {
+    decade_growth(points, |w| {
+        let top = w.iter().fold(w[0], |a, &b| if b.msd > a.msd { b } else { a });
+        (top.msd, top.msd_err)
+    })
 }
 
 /// Mean of the curves of several tasks, each task weighing the same, over the lags

@@ -270,6 +270,28 @@ fn classifier_sees_through_free_orbit_oscillations() {
 }
 
 #[test]
+fn a_free_orbit_task_is_trapped_however_its_oscillation_aliases() {
+    // One tracer on a free circle, sampled at ten lags a decade to T = 5e7: the decade
+    // means alias (their growth is 0.195 at R = 1, beyond the 0.15 slack), the decade
+    // maxima do not grow.
+    let opts = ClassifyOptions::default();
+    for r in [0.5, 1.0, 2.0, 4.0] {
+        let c = curve(5e7, 0.0, move |t: f64| 2.0 * r * r * (1.0 - (t / r).cos()));
+        let k = classify_task(&c, &opts).unwrap();
+        assert_eq!(k.mobility, Mobility::Trapped, "R = {r}: {k:?}");
+        // The largest of ten aliased samples is within ~10% of 4 R^2 in every decade.
+        assert!(k.final_growth.unwrap().gamma.abs() < 0.05, "R = {r}: {k:?}");
+    }
+    let c = curve(5e7, 0.0, |t: f64| 2.0 * (1.0 - t.cos()));
+    assert!((final_growth(&c).unwrap().unwrap().gamma - 0.195).abs() < 0.01, "the aliasing this guards against");
+    // A subdiffusive walker (t^0.4) is mobile; a cluster orbit with a plateau, trapped.
+    let walker = curve(5e7, 0.0, |t: f64| t.powf(0.4) * (1.0 + 0.3 * t.cos()));
+    assert_eq!(classify_task(&walker, &opts).unwrap().mobility, Mobility::Mobile);
+    let cluster = curve(5e7, 0.0, |t: f64| 30.0 * (1.0 - (-t / 1e3).exp()) * (1.0 + 0.3 * (t / 3.0).cos()));
+    assert_eq!(classify_task(&cluster, &opts).unwrap().mobility, Mobility::Trapped);
+}
+
+#[test]
 fn task_classes_and_mobile_average() {
     let mobile = [0.9, 1.0, 1.1].map(|s| curve(1e5, 1e-3, move |t| s * persistent(1.0)(t)));
     let trapped = [2.0, 3.0].map(|l2| curve(1e5, 1e-3, saturating(l2, 10.0)));

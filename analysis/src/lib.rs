@@ -12,12 +12,14 @@
 //!
 //! - [`msd`]: fits and states of MSD curves;
 //! - [`percolation`]: Newman-Ziff in the continuum, finite-size extrapolation;
+//! - [`transitions`]: transition densities located from a grid's own points;
 //! - [`stats`]: the shared statistics (weighted line, chi-square p-values, weighted
 //!   means, the jackknife).
 
 pub mod msd;
 pub mod percolation;
 pub mod stats;
+pub mod transitions;
 
 /// The localisation threshold n*_c: the void percolation threshold of overlapping
 /// unit discs (Mertens & Moore 2012, eta_c = pi n*_c = 1.12808737). The paper

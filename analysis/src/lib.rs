@@ -13,6 +13,7 @@
 //! - [`msd`]: fits and states of MSD curves;
 //! - [`percolation`]: Newman-Ziff in the continuum, finite-size extrapolation;
 //! - [`transitions`]: transition densities located from a grid's own points;
+//! - [`walk`]: the walk dimension d_w and the exponents z and mu from it;
 //! - [`stats`]: the shared statistics (weighted line, chi-square p-values, weighted
 //!   means, the jackknife).
 
@@ -20,6 +21,7 @@ pub mod msd;
 pub mod percolation;
 pub mod stats;
 pub mod transitions;
+pub mod walk;
 
 /// The localisation threshold n*_c: the void percolation threshold of overlapping
 /// unit discs (Mertens & Moore 2012, eta_c = pi n*_c = 1.12808737). The paper

@@ -14,9 +14,12 @@
 //! - [`percolation`]: Newman-Ziff in the continuum, finite-size extrapolation;
 //! - [`transitions`]: transition densities located from a grid's own points;
 //! - [`walk`]: the walk dimension d_w and the exponents z and mu from it;
+//! - [`landmarks`]: the features the paper's claims name (maxima of D(n*), the
+//!   MSD's local maximum, spans below an exponent);
 //! - [`stats`]: the shared statistics (weighted line, chi-square p-values, weighted
 //!   means, the jackknife).
 
+pub mod landmarks;
 pub mod msd;
 pub mod percolation;
 pub mod stats;

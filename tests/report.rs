@@ -247,7 +247,7 @@ fn report_renders_every_figure_from_a_small_campaign() {
     run_ok(meander().arg("report").arg("--results").arg(&rfile).arg("--tasks").arg(&tfile).arg("--out").arg(&out));
 
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["schema"], "meander.report/1");
+    assert_eq!(summary["schema"], "meander.report/2");
     assert_eq!(summary["campaign"], "test-mini");
     let points = summary["points"].as_array().unwrap();
     assert_eq!(points.len(), 6);

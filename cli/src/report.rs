@@ -4,8 +4,9 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use host::refuse;
-use report::ReportInput;
 use report::input::{self, PointTasks};
+use report::{MeasureOptions, ReportInput};
+use schemas::percolation::PercolationDoc;
 use schemas::report::Exponents;
 use std::path::{Path, PathBuf};
 
@@ -25,17 +26,34 @@ pub struct ReportArgs {
     /// Output folder (created).
     #[arg(long)]
     pub out: PathBuf,
-    /// Conductivity exponent mu for the D^(1/mu) rectification (paper: 4.0 for
-    /// wall-follow; 1.82 for magnetotransport).
-    #[arg(long, default_value_t = 4.0)]
-    pub mu: f64,
+    /// Conductivity exponent mu of the meandering transition: fixes it in the D fits
+    /// that locate n*_m (without it, mu is fitted) and sets the D^(1/mu) of Fig. 7
+    /// (without it, the paper's 4.0 for wall-follow; 1.82 for magnetotransport).
+    #[arg(long)]
+    pub mu: Option<f64>,
+    /// A `meander percolation --format json` document: its n*_c (and error) is the
+    /// static prediction the located transitions are compared with (default: the
+    /// reference value 0.3590814 of Mertens & Moore 2012, error below 1e-7).
+    #[arg(long)]
+    pub percolation: Option<PathBuf>,
 }
 
 /// `meander report`.
 pub fn run(args: ReportArgs) -> Result<()> {
-    if !(args.mu.is_finite() && args.mu > 0.0) {
-        refuse!("--mu {}: must be finite and positive", args.mu);
+    if let Some(mu) = args.mu
+        && !(mu.is_finite() && mu > 0.0)
+    {
+        refuse!("--mu {mu}: must be finite and positive");
     }
+    let measure = match &args.percolation {
+        Some(f) => percolation_prediction(f, args.mu)?,
+        None => MeasureOptions {
+            mu: args.mu,
+            n_c: analysis::N_C,
+            n_c_err: 0.0,
+            n_c_source: "reference value, Mertens & Moore 2012".into(),
+        },
+    };
     let mut input = match (&args.dir, &args.results) {
         (_, Some(f)) => ReportInput::new(input::load_results_file(f)?),
         (Some(d), None) => load_campaign_results(d)?,
@@ -44,8 +62,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
     if let Some(t) = &args.tasks {
         input = input.with_task_curves(input::load_task_curves_file(t)?)?;
     }
-    let ex = Exponents { mu: args.mu, ..Exponents::default() };
-    let out = report::write_report(&input, &args.out, &ex)?;
+    let ex = Exponents { mu: args.mu.unwrap_or(Exponents::default().mu), ..Exponents::default() };
+    let out = report::write_report(&input, &args.out, &ex, &measure)?;
     let drawn = out.figures.iter().filter(|f| f.files.is_some()).count();
     if let Some(n) = out.progress.notice() {
         eprintln!("report: {n}");
@@ -75,4 +93,32 @@ pub fn load_campaign_results(dir: &Path) -> Result<ReportInput> {
         .map(|p| PointTasks { density: p.density, radius: p.radius, tasks: p.queued + p.running + p.done + p.failed })
         .collect();
     Ok(input)
+}
+
+/// The static prediction from a `meander percolation --format json` file.
+fn percolation_prediction(path: &Path, mu: Option<f64>) -> Result<MeasureOptions> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let doc: PercolationDoc = serde_json::from_str(&text).map_err(|e| {
+        host::refused(format!("--percolation {}: not a meander.percolation/1 document: {e}", path.display()))
+    })?;
+    if doc.schema != PercolationDoc::SCHEMA {
+        refuse!("--percolation {}: schema is {:?}, expected {:?}", path.display(), doc.schema, PercolationDoc::SCHEMA);
+    }
+    if !(doc.n_c.is_finite() && doc.n_c > 0.0 && doc.n_c_err.is_finite() && doc.n_c_err >= 0.0) {
+        refuse!(
+            "--percolation {}: n_c = {} +- {} is not a density with an error",
+            path.display(),
+            doc.n_c,
+            doc.n_c_err
+        );
+    }
+    Ok(MeasureOptions {
+        mu,
+        n_c: doc.n_c,
+        n_c_err: doc.n_c_err,
+        n_c_source: format!(
+            "meander percolation, boxes {:?}, {} samples each, seed {}",
+            doc.sizes, doc.samples, doc.seed
+        ),
+    })
 }

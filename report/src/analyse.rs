@@ -3,9 +3,11 @@
 
 use super::input::{ReportInput, same_point};
 use analysis::msd::{
-    self, Classification, ClassifyOptions, ExponentOptions, FitOptions, Mobility, MotionState, MsdPoint,
+    self, Classification, ClassifyOptions, ExponentOptions, FitOptions, FitSpan, FitWindow, Mobility, MotionState,
+    MsdPoint,
 };
-use schemas::report::{Outcome, PointReport, Subsets, TaskReport};
+use analysis::stats;
+use schemas::report::{Outcome, PointJackknife, PointReport, Subsets, TaskReport};
 use schemas::{ResultPoint, TaskCurve};
 use sim_core::{MsdRow, Radius};
 
@@ -118,10 +120,42 @@ fn analyse_point(p: &ResultPoint, input: &ReportInput, opts: &ClassifyOptions) -
         state,
         reason: String::new(),
         subsets,
+        jackknife: None,
         msd,
     };
     report.reason = point_reason(&report);
+    report.jackknife = point_jackknife(&tasks, &report);
     report
+}
+
+/// The fewest tasks a point's jackknife is run on.
+const MIN_JACKKNIFE_TASKS: usize = 4;
+
+/// D and l^2 of the point with errors from the delete-one jackknife over its tasks:
+/// the estimator is the point's own fit, on its window, applied to the mean of the
+/// tasks' curves. It keeps what the fits' errors (lags taken as independent) miss:
+/// the correlation along a task's curve, and how many of the tasks are mobile.
+fn point_jackknife(tasks: &[&TaskCurve], p: &PointReport) -> Option<PointJackknife> {
+    if tasks.len() < MIN_JACKKNIFE_TASKS {
+        return None;
+    }
+    let curves: Vec<Vec<MsdPoint>> = tasks.iter().map(|t| msd_points(&t.ta)).collect();
+    let mean_without = |skip: Option<usize>| {
+        let kept: Vec<&[MsdPoint]> =
+            curves.iter().enumerate().filter(|(i, _)| Some(*i) != skip).map(|(_, c)| c.as_slice()).collect();
+        msd::average_msd(&kept).ok()
+    };
+    let window = |s: &FitSpan| FitWindow::Range { t_min: s.t_min, t_max: s.t_max };
+    let evidence = &p.classification.ok()?.evidence;
+    let d = evidence.diffusivity.as_ref().filter(|_| p.state == MotionState::Diffusive).and_then(|f| {
+        let o = FitOptions { window: window(&f.window), ..FitOptions::diffusive() };
+        stats::jackknife(curves.len(), |skip| Some(msd::fit_long_time_diffusivity(&mean_without(skip)?, &o).ok()?.d))
+    });
+    let l2 = evidence.plateau.as_ref().filter(|_| p.saturated_l2().is_some()).and_then(|f| {
+        let o = FitOptions { window: window(&f.window), ..FitOptions::plateau() };
+        stats::jackknife(curves.len(), |skip| Some(msd::fit_localisation_length(&mean_without(skip)?, &o).ok()?.l2))
+    });
+    Some(PointJackknife { tasks: curves.len(), d, l2 })
 }
 
 fn subsets(tasks: &[&TaskCurve], opts: &ClassifyOptions) -> Subsets {

@@ -459,9 +459,9 @@ fn analyse_nm(v: f64) -> f64 {
 }
 
 /// Fig. 7: two panels of rectified data.
-struct Rectification {
-    left: Plot,
-    right: Plot,
+pub(crate) struct Rectification {
+    pub(crate) left: Plot,
+    pub(crate) right: Plot,
 }
 
 impl Drawing for Rectification {

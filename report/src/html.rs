@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use schemas::report::{Exponents, Figure, PointReport, Progress};
 use std::fmt::Write as _;
 
-fn esc(s: &str) -> String {
+/// `s` escaped for HTML text and attribute values.
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
@@ -28,6 +29,7 @@ pub fn index_html(
     ex: &Exponents,
     has_tasks: bool,
     progress: &Progress,
+    measured: &str,
 ) -> Result<String> {
     let mut h = String::new();
     let _ = write!(
@@ -62,6 +64,7 @@ tr.nodata td {{ color: #888; }}
         mu = ex.mu,
         tasks = if has_tasks { r#", <a href="tasks.csv">tasks.csv</a>"# } else { "" },
     );
+    h.push_str(measured);
     h.push_str("<h2>Grid points</h2>\n<table id=\"points\"><tr><th>n*</th><th>R</th><th>ε</th><th>tasks done</th><th>tracers</th><th class=\"l\">state</th><th>D [σv]</th><th>D window t</th><th>ℓ² [σ²]</th><th>ℓ² window t</th><th>p₀</th><th class=\"l\">evidence</th></tr>\n");
     for p in points {
         let c = p.classification.ok();

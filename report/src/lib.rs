@@ -10,9 +10,11 @@
 //! compute fits of its own (the `analysis` crate does).
 //!
 //! Output in OUT:
-//! - `summary.json` (`meander.report/1`): constants, every figure (or why it was
-//!   skipped), and per grid point the MSD, D(t), gamma(t), the fits of D and l^2 with
-//!   their windows, the state with its evidence, and the per-task subsets;
+//! - `summary.json` (`meander.report/2`): constants, every figure (or why it was
+//!   skipped), per grid point the MSD, D(t), gamma(t), the fits of D and l^2 with
+//!   their windows, the state with its evidence, and the per-task subsets; and what
+//!   the points measure together ([`measure`]): the transitions located from them,
+//!   the walk dimension, z and mu, and the features the paper's claims name;
 //! - `points.csv`: one row per grid point; `curves.csv`: every curve, long format;
 //!   `tasks.csv`: the per-task classification (when task curves are given);
 //! - `fig*.svg` and `fig*.png`; `index.html`, self-contained (SVGs inlined, no script).
@@ -22,6 +24,9 @@ pub mod csv;
 pub mod figures;
 mod html;
 pub mod input;
+pub mod measure;
+mod measure_figures;
+mod measure_html;
 pub mod plot;
 pub mod trajectory;
 
@@ -30,6 +35,7 @@ use schemas::report::{Constants, Exponents, Figure, PointReport, Progress, Repor
 use std::path::{Path, PathBuf};
 
 pub use input::ReportInput;
+pub use measure::MeasureOptions;
 
 /// What [`write_report`] produced.
 #[derive(Debug)]
@@ -41,10 +47,12 @@ pub struct ReportOutput {
 }
 
 /// Analyses `input` and writes everything into `out`.
-pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<ReportOutput> {
+pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents, mo: &MeasureOptions) -> Result<ReportOutput> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let points = analyse::analyse(input);
-    let figures = figures::all_figures(out, &points, ex)?;
+    let measured = measure::measure(&points, input, ex, mo);
+    let mut figures = figures::all_figures(out, &points, ex)?;
+    figures.extend(measure_figures::figures(out, &points, &measured, ex)?);
     let progress = Progress::of(&points);
     let summary = ReportSummary {
         schema: ReportSummary::SCHEMA.into(),
@@ -59,8 +67,13 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
         progress,
         figures,
         points,
+        transitions: measured.transitions,
+        walk_dimension: measured.walk_dimension,
+        exponents_measured: measured.exponents_measured,
+        landmarks: measured.landmarks,
     };
     write(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    let measured_section = measure_html::section(&summary);
     let ReportSummary { points, figures, progress, .. } = summary;
     write(out, "points.csv", &csv::points_csv(&points))?;
     write(out, "curves.csv", &csv::curves_csv(&points))?;
@@ -68,7 +81,8 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents) -> Result<R
     if has_tasks {
         write(out, "tasks.csv", &csv::tasks_csv(&points))?;
     }
-    let page = html::index_html(&input.results.campaign, &points, &figures, ex, has_tasks, &progress)?;
+    let page =
+        html::index_html(&input.results.campaign, &points, &figures, ex, has_tasks, &progress, &measured_section)?;
     write(out, "index.html", &page)?;
     Ok(ReportOutput { points, figures, progress, index: out.join("index.html") })
 }

@@ -1,11 +1,17 @@
-//! The summary of `meander report` (`summary.json`, `meander.report/1`): per grid
+//! The summary of `meander report` (`summary.json`, `meander.report/2`): per grid
 //! point the derived curves, fits and state with their evidence, the figures drawn
-//! or skipped, and how far the campaign behind it is. Written for outside scripts;
-//! meander itself never reads it back.
+//! or skipped, how far the campaign behind it is, and what the campaign's points
+//! measure as a whole: the transition densities located from them, the walk
+//! dimension and the exponents z and mu, and the features the paper's claims name.
+//! Written for outside scripts; meander itself never reads it back.
 
+use analysis::landmarks::{MsdMaximum, SpanBelow, Valued};
 use analysis::msd::{
     Classification, DiffusivityFit, DiffusivityPoint, ExponentPoint, MotionState, MsdPoint, PlateauFit, TaskClass,
 };
+use analysis::stats::WeightedMean;
+use analysis::transitions::Located;
+use analysis::walk::WalkDimension;
 use serde::Serialize;
 use sim_core::Radius;
 use std::path::PathBuf;
@@ -111,6 +117,19 @@ pub struct PointReport {
     /// point has no results yet; prefixed with what is partial.
     pub reason: String,
     pub subsets: Option<Subsets>,
+    /// D and l^2 with errors from the delete-one jackknife over tasks (with per-task
+    /// curves), which the transition fits use.
+    pub jackknife: Option<PointJackknife>,
+}
+
+/// A point's D and l^2 (each on its fit's window) with jackknife errors over tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PointJackknife {
+    pub tasks: usize,
+    /// `(D, err)` of a diffusive point.
+    pub d: Option<(f64, f64)>,
+    /// `(l^2, err)` of a saturated point.
+    pub l2: Option<(f64, f64)>,
 }
 
 impl PointReport {
@@ -199,10 +218,144 @@ pub struct ReportSummary {
     pub progress: Progress,
     pub figures: Vec<Figure>,
     pub points: Vec<PointReport>,
+    pub transitions: Transitions,
+    /// Per finite radius, at the point nearest its meandering density.
+    pub walk_dimension: Vec<WalkEntry>,
+    /// The radii's d_w combined, and z and mu from it.
+    pub exponents_measured: MeasuredExponents,
+    /// Per radius, the features the paper's claims name.
+    pub landmarks: Vec<RadiusLandmarks>,
 }
 
 impl ReportSummary {
-    pub const SCHEMA: &'static str = "meander.report/1";
+    pub const SCHEMA: &'static str = "meander.report/2";
+}
+
+/// The transition densities located from the campaign's points
+/// (`analysis::transitions`), beside the static predictions.
+#[derive(Debug, Clone, Serialize)]
+pub struct Transitions {
+    /// One per finite radius: `density` null with a `reason` when not located.
+    pub meandering: Vec<MeanderingEntry>,
+    pub localization: LocalizationEntry,
+    /// The exponents used: nu, beta, and mu (a number, or "fitted").
+    pub nu: f64,
+    pub beta: f64,
+    pub mu: MuUsed,
+    /// The rules, for a human (which points are used, which left out).
+    pub rules: String,
+}
+
+/// The conductivity exponent of the D fits: given (`--mu`) or fitted.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum MuUsed {
+    Given(f64),
+    Fitted(&'static str),
+}
+
+/// A located density against a prediction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Comparison {
+    /// The static prediction and its error.
+    pub predicted: f64,
+    pub predicted_err: f64,
+    /// `density - predicted`.
+    pub difference: f64,
+    /// The difference in units of the combined error.
+    pub difference_sigmas: f64,
+    /// The difference relative to the prediction.
+    pub relative_difference: f64,
+}
+
+impl Comparison {
+    /// None when nothing was located.
+    pub fn of(located: &Located, predicted: f64, predicted_err: f64) -> Option<Comparison> {
+        let (d, e) = (located.density?, located.err?);
+        let diff = d - predicted;
+        Some(Comparison {
+            predicted,
+            predicted_err,
+            difference: diff,
+            difference_sigmas: diff / (e * e + predicted_err * predicted_err).sqrt(),
+            relative_difference: diff / predicted,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MeanderingEntry {
+    pub radius: f64,
+    #[serde(flatten)]
+    pub located: Located,
+    /// Against `n*_c / (1 + R)^2` (`prediction_source` says which n*_c).
+    pub comparison: Option<Comparison>,
+    pub predicted: f64,
+    pub prediction_source: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LocalizationEntry {
+    #[serde(flatten)]
+    pub located: Located,
+    pub per_radius: Vec<LocalizationRadius>,
+    pub comparison: Option<Comparison>,
+    pub predicted: f64,
+    pub prediction_source: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LocalizationRadius {
+    pub radius: Radius,
+    #[serde(flatten)]
+    pub located: Located,
+}
+
+/// d_w at one radius (`analysis::walk`).
+#[derive(Debug, Clone, Serialize)]
+pub struct WalkEntry {
+    pub radius: f64,
+    /// The grid point used (None: the radius has no point).
+    pub density: Option<f64>,
+    /// How it was chosen: nearest the located n*_m, or nearest the prediction.
+    pub point_basis: String,
+    pub d_w: Option<f64>,
+    pub err: Option<f64>,
+    pub t_window: Option<(f64, f64)>,
+    /// Mobile tasks averaged.
+    pub tasks: usize,
+    /// All tasks with curves at the point.
+    pub tasks_total: usize,
+    pub reason: Option<String>,
+    pub detail: Option<WalkDimension>,
+}
+
+/// d_w combined over radii, and z and mu from it.
+#[derive(Debug, Clone, Serialize)]
+pub struct MeasuredExponents {
+    /// Weighted mean of the radii's d_w with its consistency check.
+    pub d_w: Option<WeightedMean>,
+    pub radii: Vec<f64>,
+    /// `z = 2 d_w / (2 + d_f - d)`, `d_f = 91/48`, `d = 2`.
+    pub z: Option<(f64, f64)>,
+    /// `mu = (z - 2)(nu - beta/2)`.
+    pub mu: Option<(f64, f64)>,
+    pub reason: Option<String>,
+}
+
+/// The features at one radius that the paper's claims name (`analysis::landmarks`).
+#[derive(Debug, Clone, Serialize)]
+pub struct RadiusLandmarks {
+    pub radius: Radius,
+    /// The largest D of the diffusive points and the densities of its neighbours.
+    pub d_largest: Option<(Valued, f64, f64)>,
+    /// The significant (2 sigma) local maxima of D(n*).
+    pub d_maxima: Vec<Valued>,
+    /// At the point nearest n*_m (as for d_w): the MSD's first local maximum in
+    /// time, and the longest span of its local exponent below 0.581 by 2 errors.
+    pub near_transition: Option<f64>,
+    pub msd_maximum: Option<MsdMaximum>,
+    pub gamma_below_magneto: Option<SpanBelow>,
 }
 
 #[derive(Debug, Clone, Serialize)]

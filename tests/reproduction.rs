@@ -6,17 +6,10 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use support::{Scratch, meander_ok};
 
 fn spec() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper/check.toml")
-}
-
-fn run_ok(args: &[&str]) -> String {
-    let out = Command::new(support::bin("meander")).args(args).output().expect("cannot start meander");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "meander {args:?} failed ({}):\n{stderr}", out.status);
-    stderr
 }
 
 /// The grid's densities and radii, read from the spec the test runs.
@@ -66,13 +59,10 @@ fn check_located(v: &Value, densities: &[f64], what: &str) {
 
 #[test]
 fn the_smallest_reproduction_command_gives_every_measurement_or_its_reason() {
-    let dir = std::env::temp_dir().join(format!("meander-test-reproduction-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let camp = dir.join("check");
-    let out = dir.join("report");
-    let spec = spec();
-    run_ok(&["run", spec.to_str().unwrap(), "--workers", "2", "--dir", camp.to_str().unwrap()]);
-    run_ok(&["report", "--dir", camp.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let dir = Scratch::new("check");
+    let (camp, out) = (dir.str("check"), dir.join("report"));
+    meander_ok(&["run", spec().to_str().unwrap(), "--workers", "2", "--dir", &camp]);
+    meander_ok(&["report", "--dir", &camp, "--out", out.to_str().unwrap()]);
     let s: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["schema"], "meander.report/2");
     let (densities, radii) = grid();
@@ -139,5 +129,4 @@ fn the_smallest_reproduction_command_gives_every_measurement_or_its_reason() {
     for id in ["transitions", "walk", "landmarks"] {
         assert!(html.contains(&format!("<table id=\"{id}\">")), "index.html has no {id} table");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

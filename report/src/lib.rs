@@ -53,6 +53,12 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents, mo: &Measur
     let measured = measure::measure(&points, input, ex, mo);
     let mut figures = figures::all_figures(out, &points, ex)?;
     figures.extend(measure_figures::figures(out, &points, &measured, ex)?);
+    let provenance = input.results.provenance.clone();
+    if let Some(p) = &provenance {
+        for f in &mut figures {
+            f.caption.push_str(&format!(" Source: {}.", p.line()));
+        }
+    }
     let progress = Progress::of(&points);
     let summary = ReportSummary {
         schema: ReportSummary::SCHEMA.into(),
@@ -71,10 +77,11 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents, mo: &Measur
         walk_dimension: measured.walk_dimension,
         exponents_measured: measured.exponents_measured,
         landmarks: measured.landmarks,
+        provenance,
     };
     write(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
     let measured_section = measure_html::section(&summary);
-    let ReportSummary { points, figures, progress, .. } = summary;
+    let ReportSummary { points, figures, progress, provenance, .. } = summary;
     write(out, "points.csv", &csv::points_csv(&points))?;
     write(out, "curves.csv", &csv::curves_csv(&points))?;
     let has_tasks = points.iter().any(|p| p.subsets.is_some());
@@ -83,6 +90,7 @@ pub fn write_report(input: &ReportInput, out: &Path, ex: &Exponents, mo: &Measur
     }
     let page =
         html::index_html(&input.results.campaign, &points, &figures, ex, has_tasks, &progress, &measured_section)?;
+    let page = html::with_provenance(page, provenance.as_ref());
     write(out, "index.html", &page)?;
     Ok(ReportOutput { points, figures, progress, index: out.join("index.html") })
 }

@@ -225,6 +225,9 @@ pub struct ReportSummary {
     pub exponents_measured: MeasuredExponents,
     /// Per radius, the features the paper's claims name.
     pub landmarks: Vec<RadiusLandmarks>,
+    /// What produced the results behind the report (when they say).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::Provenance>,
 }
 
 impl ReportSummary {

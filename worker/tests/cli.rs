@@ -4,19 +4,18 @@
 //! 60 s).
 
 use std::net::TcpListener;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use support::Scratch;
 
 const PROXY_VARS: [&str; 8] =
     ["ALL_PROXY", "all_proxy", "HTTP_PROXY", "http_proxy", "HTTPS_PROXY", "https_proxy", "NO_PROXY", "no_proxy"];
 
 /// A fresh folder with a token file (mode 0600).
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> Scratch {
     use std::os::unix::fs::PermissionsExt;
-    let dir = std::env::temp_dir().join(format!("meander-worker-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = Scratch::new(name);
     let token = dir.join("token");
     std::fs::write(&token, "test-token\n").unwrap();
     std::fs::set_permissions(&token, std::fs::Permissions::from_mode(0o600)).unwrap();
@@ -36,17 +35,8 @@ fn worker(dir: &Path, args: &[&str]) -> Child {
 /// Waits for `child` until `deadline`; kills it if it is still running then.
 /// Returns (exit code, stderr, when it ended), or None for a kill.
 fn finish(mut child: Child, started: Instant, deadline: Duration) -> (Option<i32>, String, Duration) {
-    let code = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status.code();
-        }
-        if started.elapsed() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = support::exit_within(&mut child, deadline.saturating_sub(started.elapsed()));
+    let code = status.and_then(|s| s.code());
     let elapsed = started.elapsed();
     let mut err = String::new();
     use std::io::Read;
@@ -78,12 +68,12 @@ fn a_server_url_that_can_never_work_is_refused_at_start() {
         let lines: Vec<&str> = err.lines().collect();
         assert_eq!(lines.len(), 1, "--server {url}: one line expected:\n{err}");
         assert!(
-            lines[0].contains(&format!("error: --server {url}: "))
+            lines[0].contains(" ERROR worker[")
+                && lines[0].contains(&format!(": --server {url}: "))
                 && lines[0].contains("expected e.g. http://host:port"),
             "--server {url}: {err}"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A negative number given to a flag reaches that flag's own check, which names the
@@ -98,7 +88,7 @@ fn a_negative_value_is_refused_by_its_flag() {
         (&["--threads", "-1"][..], "invalid value '-1' for '--threads <THREADS>'"),
         (&["--walltime-margin", "-5s"], "invalid value '-5s' for '--walltime-margin <WALLTIME_MARGIN>'"),
         (&["--unreachable-timeout", "-.5"], "invalid value '-.5' for '--unreachable-timeout <UNREACHABLE_TIMEOUT>'"),
-        (&["--max-idle", "-3s"], "--max-idle: \"-3s\" is not a non-negative duration"),
+        (&["--max-idle", "-3s"], "invalid value '-3s' for '--max-idle <MAX_IDLE>'"),
         (&["--walltime-margin", "--threads", "2"], "a value is required for '--walltime-margin"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_meander-worker"))
@@ -112,7 +102,6 @@ fn a_negative_value_is_refused_by_its_flag() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(want) && !err.contains("unexpected argument"), "{args:?}: {err}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A --server-file whose content can never work is refused at start too; a missing
@@ -132,10 +121,12 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
     assert_eq!(code, Some(2), "still running or wrong exit after {elapsed:?}; stderr:\n{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.contains(&format!(
-            "error: --server-file {} holds \"ftp://127.0.0.1:1\": not an http:// URL",
-            bad.display()
-        )) && err.contains("expected e.g. http://host:port"),
+        err.contains(" ERROR worker[")
+            && err.contains(&format!(
+                ": --server-file {} holds \"ftp://127.0.0.1:1\": not an http:// URL",
+                bad.display()
+            ))
+            && err.contains("expected e.g. http://host:port"),
         "{err}"
     );
 
@@ -144,7 +135,6 @@ fn a_malformed_server_file_is_refused_at_start_and_a_missing_one_waited_for() {
     assert!(elapsed >= Duration::from_secs(2), "gave up after {elapsed:?}, before the 2 s limit:\n{err}");
     assert!(err.contains("cannot read the server URL from") && err.contains("retrying in"), "{err}");
     assert!(err.contains("has been unreachable for") && err.contains("(limit --unreachable-timeout 2 s)"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A coordinator that accepts the connection (the kernel does, from the listen
@@ -164,5 +154,4 @@ fn a_coordinator_that_never_answers_is_given_up_on_within_the_unreachable_timeou
     assert!(elapsed >= Duration::from_millis(2900), "gave up after {elapsed:?}, before the 3 s limit:\n{err}");
     assert!(err.contains("(limit --unreachable-timeout 3 s) while trying to lease a task"), "{err}");
     assert!(err.contains("timeout"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

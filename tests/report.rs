@@ -5,7 +5,7 @@ use serde_json::{Value, json};
 use sim_core::{Geometry, Params, Radius, Rule};
 use std::path::Path;
 use std::process::Command;
-use support::{Scratch, meander_command, run_ok};
+use support::{Scratch, meander, meander_command, run_ok};
 
 fn params(density: f64, radius: f64, time: f64) -> Params {
     Params {
@@ -565,6 +565,18 @@ fn report_refuses_a_wrong_schema_and_explains_dir_failures() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no-such-campaign") && err.contains("meander init"), "{err}");
+    // --mu and --percolation are checked before any input is read: exit 2 and why.
+    let p = dir.join("perc.json");
+    std::fs::write(&p, r#"{"schema":"meander.percolation/1"}"#).unwrap();
+    for (flag, value, says) in [
+        ("--percolation", p.to_str().unwrap(), "not a meander.percolation/1 document"),
+        ("--mu", "-1", "must be finite and positive"),
+    ] {
+        let (code, _, err) =
+            meander(&["report", "--results", f.to_str().unwrap(), "--out", &dir.str("o"), flag, value]);
+        assert_eq!(code, 2, "{flag} {value}: {err}");
+        assert!(err.contains(flag) && err.contains(says), "{flag} {value}: {err}");
+    }
 }
 
 fn kept_points(stderr: &str) -> usize {

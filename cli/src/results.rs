@@ -1,11 +1,13 @@
 //! `meander results`: a campaign's merged MSD per grid point as a table, CSV or JSON
-//! ([`schemas::ResultsDoc`]), or each task's TA MSD for `meander report --tasks`.
+//! ([`schemas::ResultsDoc`]), printed a grid point at a time as it is read, or each
+//! task's TA MSD for `meander report --tasks`.
 
-use crate::output::{csv_number, outln};
+use crate::output::{Stdout, csv_number, outln};
 use anyhow::{Result, bail};
 use coordinator::access::CampaignAccess;
-use schemas::ResultsDoc;
-use std::path::PathBuf;
+use schemas::ResultsJsonWriter;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultsFormat {
@@ -41,25 +43,9 @@ pub fn run(a: ResultsArgs) -> Result<()> {
             outln!("{}", serde_json::to_string(&report::input::task_curves_doc(&input))?);
             input.results.points.len()
         }
-        ResultsFormat::Json => {
-            let mut doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            // A serving coordinator gives it; from the database, the folder's spec does.
-            if doc.provenance.is_none() {
-                doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
-            }
-            outln!("{}", serde_json::to_string(&doc)?);
-            doc.points.len()
-        }
-        ResultsFormat::Csv => {
-            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            print_rows(&doc, false)?;
-            doc.points.len()
-        }
-        ResultsFormat::Table => {
-            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            print_rows(&doc, true)?;
-            doc.points.len()
-        }
+        ResultsFormat::Json => print_json(&a.dir)?,
+        ResultsFormat::Csv => print_rows(&a.dir, false)?,
+        ResultsFormat::Table => print_rows(&a.dir, true)?,
     };
     if points == 0 {
         bail!("the campaign has no grid points");
@@ -67,14 +53,48 @@ pub fn run(a: ResultsArgs) -> Result<()> {
     Ok(())
 }
 
-/// One line per grid point, kind (ea, ta) and lag: CSV, or the same columns aligned.
-fn print_rows(doc: &ResultsDoc, aligned: bool) -> Result<()> {
+/// Stdout, buffered: the documents are printed a grid point at a time.
+fn stdout() -> BufWriter<Stdout> {
+    BufWriter::with_capacity(1 << 16, Stdout)
+}
+
+/// The `meander.results/1` document, written as its points arrive; returns how
+/// many points it has.
+fn print_json(dir: &Path) -> Result<usize> {
+    let mut doc = None;
+    let head = CampaignAccess::for_folder(dir)?.results_stream(|head, p| {
+        let w = match &mut doc {
+            Some(w) => w,
+            None => doc.insert(ResultsJsonWriter::start(stdout(), &head.campaign)?),
+        };
+        Ok(w.point(&p)?)
+    })?;
+    let doc = match doc {
+        Some(w) => w,
+        None => ResultsJsonWriter::start(stdout(), &head.campaign)?,
+    };
+    let points = doc.points();
+    // A serving coordinator gives it; from the database, the folder's spec does.
+    let provenance = head.provenance.unwrap_or_else(|| crate::provenance::of_folder(dir, &head.campaign));
+    let mut out = doc.finish(Some(&provenance))?;
+    writeln!(out)?;
+    out.flush()?;
+    Ok(points)
+}
+
+/// One line per grid point, kind (ea, ta) and lag: CSV, or the same columns
+/// aligned; returns how many points there were.
+fn print_rows(dir: &Path, aligned: bool) -> Result<usize> {
     let header = ["density", "radius", "kind", "t", "count", "msd", "msd_err", "alpha2", "tasks_done", "tracers"];
     let line = |cells: &[String]| {
         if aligned { cells.iter().map(|c| format!("{c:>12}")).collect::<Vec<_>>().join(" ") } else { cells.join(",") }
     };
-    outln!("{}", line(&header.map(String::from)));
-    for p in &doc.points {
+    let access = CampaignAccess::for_folder(dir)?;
+    let mut out = stdout();
+    writeln!(out, "{}", line(&header.map(String::from)))?;
+    let mut points = 0;
+    access.results_stream(|_, p| {
+        points += 1;
         for (kind, rows) in [("ea", &p.ea), ("ta", &p.ta)] {
             for r in rows.iter() {
                 let cells = [
@@ -89,9 +109,11 @@ fn print_rows(doc: &ResultsDoc, aligned: bool) -> Result<()> {
                     p.tasks_done.to_string(),
                     p.tracers.to_string(),
                 ];
-                outln!("{}", line(&cells));
+                writeln!(out, "{}", line(&cells))?;
             }
         }
-    }
-    Ok(())
+        Ok(())
+    })?;
+    out.flush()?;
+    Ok(points)
 }

@@ -12,7 +12,7 @@ use crate::client::{CoordinatorClient, HttpError, LOCK_HOLDER_WAIT};
 use crate::folder;
 use crate::queue::{self, CampaignData};
 use anyhow::{Result, bail};
-use schemas::{RecordedJob, ResultsDoc, SlurmJobRecord, StatusDoc, TaskCounts};
+use schemas::{RecordedJob, ResultPoint, ResultsDoc, ResultsHead, SlurmJobRecord, StatusDoc, TaskCounts};
 use sqlx::Connection;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -98,11 +98,42 @@ impl CampaignAccess {
         }
     }
 
-    pub fn results_doc(&self) -> Result<ResultsDoc> {
+    /// The merged results point by point, in the document's order, each to
+    /// `on_point` as it is read (through the coordinator as its answer arrives,
+    /// or from the database one grid point's snapshots at a time), then the
+    /// document's head: memory stays that of one point however large the campaign.
+    /// From the database the head has no provenance (the printing command adds it).
+    pub fn results_stream(
+        &self,
+        mut on_point: impl FnMut(&ResultsHead, ResultPoint) -> Result<()>,
+    ) -> Result<ResultsHead> {
         match self {
-            CampaignAccess::Coordinator(c) => c.get_json("/v1/results"),
-            CampaignAccess::Database { path, .. } => read_database(path, async |c| queue::results_doc(c).await),
+            CampaignAccess::Coordinator(c) => c.results_stream(on_point),
+            CampaignAccess::Database { path, .. } => read_database(path, async |conn| {
+                let mut tx = conn.begin().await?;
+                let mut points = queue::PointReader::new(&mut tx).await?;
+                let head = ResultsHead {
+                    schema: ResultsDoc::SCHEMA.to_string(),
+                    campaign: points.campaign.clone(),
+                    provenance: None,
+                };
+                while let Some(p) = points.next_point(&mut tx).await? {
+                    on_point(&head, p)?;
+                }
+                tx.rollback().await?;
+                Ok(head)
+            }),
         }
+    }
+
+    /// The merged results as one document ([`Self::results_stream`], collected).
+    pub fn results_doc(&self) -> Result<ResultsDoc> {
+        let mut points = Vec::new();
+        let head = self.results_stream(|_, p| {
+            points.push(p);
+            Ok(())
+        })?;
+        Ok(ResultsDoc { schema: head.schema, campaign: head.campaign, points, provenance: head.provenance })
     }
 
     /// The campaign's recorded SLURM jobs, oldest first.

@@ -13,10 +13,9 @@ use std::time::Duration;
 /// answers within milliseconds; one that accepts the connection and is still silent
 /// after this is stopped or stuck.
 const HEALTH_WAIT: Duration = Duration::from_secs(10);
-/// How long any read of an answer may wait for bytes: the other routes' answers
-/// start only once the whole document is built, which for a large campaign's
-/// results takes a while (and ureq's per-read limit also bounds the wait for the
-/// headers). There is no limit on the whole, so a large answer that keeps arriving
+/// How long any read of an answer may wait for bytes: the status document starts
+/// only once it is built, which for a large campaign takes a while (and ureq's
+/// per-read limit also bounds the wait for the headers). There is no limit on the whole, so a large answer that keeps arriving
 /// is never cut short; a coordinator that is silent altogether is caught by
 /// [`HEALTH_WAIT`] first.
 const READ_WAIT: Duration = Duration::from_secs(300);
@@ -162,6 +161,23 @@ impl CoordinatorClient {
         answer(resp, &format!("GET {url}"))
     }
 
+    /// `GET /v1/results`, read point by point as it arrives ([`schemas::read_results_stream`]):
+    /// each point to `on_point`, then the document's head. A document cut short
+    /// (the coordinator failed or stopped mid-way) is an error after the points read.
+    pub fn results_stream(
+        &self,
+        on_point: impl FnMut(&schemas::ResultsHead, schemas::ResultPoint) -> Result<()>,
+    ) -> Result<schemas::ResultsHead> {
+        let url = format!("{}/v1/results", self.base);
+        let what = format!("GET {url}");
+        let resp = self.agent.get(&url).header("Authorization", &self.auth).call();
+        let body = ok_body(resp, &what)?;
+        schemas::read_results_stream(body_reader(body), on_point).map_err(|e| match e {
+            schemas::ResultsStreamError::Sink(e) => e,
+            json => anyhow::Error::new(json).context(format!("{what}: unexpected answer")),
+        })
+    }
+
     pub fn post_json<B: Serialize, T: DeserializeOwned>(&self, path: &str, body: &B) -> Result<T> {
         let url = format!("{}{path}", self.base);
         let resp = self.agent.post(&url).header("Authorization", &self.auth).send_json(body);
@@ -189,6 +205,19 @@ pub struct HttpError {
 
 /// The body of a 200 as `T`, or why not: no answer, or the coordinator's message.
 fn answer<T: DeserializeOwned>(resp: Result<ureq::http::Response<ureq::Body>, ureq::Error>, what: &str) -> Result<T> {
+    let body = ok_body(resp, what)?;
+    serde_json::from_reader(std::io::BufReader::with_capacity(1 << 16, body_reader(body)))
+        .with_context(|| format!("{what}: unexpected answer"))
+}
+
+/// A body read as it arrives, of any length: ureq's own readers stop at 10 MB, less
+/// than a large campaign's documents.
+fn body_reader(body: ureq::Body) -> impl std::io::Read {
+    body.into_with_config().limit(u64::MAX).reader()
+}
+
+/// The body of a 200, or why there is none: no answer, or the coordinator's message.
+fn ok_body(resp: Result<ureq::http::Response<ureq::Body>, ureq::Error>, what: &str) -> Result<ureq::Body> {
     let mut resp = resp.with_context(|| what.to_owned())?;
     let status = resp.status().as_u16();
     if status != 200 {
@@ -205,7 +234,7 @@ fn answer<T: DeserializeOwned>(resp: Result<ureq::http::Response<ureq::Body>, ur
         }
         return Err(HttpError { what: what.to_owned(), status, message }.into());
     }
-    resp.body_mut().read_json().with_context(|| format!("{what}: unexpected answer"))
+    Ok(resp.into_body())
 }
 
 #[cfg(test)]

@@ -1,16 +1,15 @@
 //! The merge: from the tasks' latest accepted snapshots to the documents users
-//! read, the merged results ([`ResultsDoc`]), the per-task curves
-//! ([`TaskCurvesDoc`]) and the progress ([`StatusDoc`]). Pure: the rows come from
-//! the queue ([`crate::queue`]), which reads them in one transaction.
+//! read, the merged results ([`schemas::ResultsDoc`], one grid point at a time), the
+//! per-task curves ([`schemas::TaskCurvesDoc`]) and the progress ([`StatusDoc`]).
+//! Pure: the rows come from the queue ([`crate::queue`]), which reads them in one
+//! transaction.
 //!
 //! Two runs of the same spec give the same documents, bit for bit, however they
 //! were interrupted: each task's snapshot is a pure function of its seeds and
 //! simulated time, and tasks are merged in task-id order.
 
 use anyhow::{Context, Result};
-use schemas::{
-    GridPoint, PointExtra, PointStatus, ResultPoint, ResultsDoc, StatusDoc, TaskCounts, TaskCurve, TaskSnapshot,
-};
+use schemas::{GridPoint, PointExtra, PointStatus, ResultPoint, StatusDoc, TaskCounts, TaskCurve, TaskSnapshot};
 use sim_core::MsdAccumulator;
 use sim_core::observables::{ensemble_rows, standard_error};
 
@@ -92,8 +91,9 @@ pub fn status_doc(campaign: String, points: &[GridPoint], rows: &[TaskRow], even
     }
 }
 
-/// Each task's latest snapshot, parsed, with the task's id, grid point and state.
-fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
+/// Each task's latest snapshot, parsed, with the task's id, grid point and state
+/// (tasks without one are left out).
+pub fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
     rows.into_iter()
         .filter_map(|mut r| {
             let text = r.snapshot.take()?;
@@ -106,63 +106,48 @@ fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
         .collect()
 }
 
-/// The merged results: per grid point, the EA and TA MSD over its tasks' latest
-/// snapshots (finished or not), with the standard error across tasks.
-pub fn results_doc(campaign: String, points: &[GridPoint], rows: Vec<TaskRow>) -> Result<ResultsDoc> {
-    let mut done = vec![0u64; points.len()];
-    for r in rows.iter().filter(|r| r.state == "done") {
-        done[r.point_id] += 1;
+/// One grid point of the merged results: the EA and TA MSD over its tasks' latest
+/// snapshots (finished or not, in task-id order), with the standard error across
+/// tasks; `tasks_done` of its tasks are done.
+pub fn result_point(p: GridPoint, tasks_done: u64, snaps: &[TaskSnapshot]) -> ResultPoint {
+    let ea: Vec<&MsdAccumulator> = snaps.iter().map(|x| &x.ea).collect();
+    let ta: Vec<&MsdAccumulator> = snaps.iter().map(|x| &x.ta).collect();
+    ResultPoint {
+        density: p.density,
+        radius: p.radius,
+        tasks_done,
+        tracers: snaps.iter().map(|x| x.counters.tracers as u64).sum(),
+        ea: ensemble_rows(&ea),
+        ta: ensemble_rows(&ta),
     }
-    let mut snaps: Vec<Vec<TaskSnapshot>> = (0..points.len()).map(|_| Vec::new()).collect();
-    for (r, s) in snapshots(rows)? {
-        snaps[r.point_id].push(s);
-    }
-    let points = point_order(points)
-        .into_iter()
-        .map(|i| {
-            let s = &snaps[i];
-            let ea: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ea).collect();
-            let ta: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ta).collect();
-            ResultPoint {
-                density: points[i].density,
-                radius: points[i].radius,
-                tasks_done: done[i],
-                tracers: s.iter().map(|x| x.counters.tracers as u64).sum(),
-                ea: ensemble_rows(&ea),
-                ta: ensemble_rows(&ta),
-            }
-        })
-        .collect();
-    Ok(ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign, points, provenance: None })
 }
 
-/// Each task's TA curve (its latest snapshot, as one group) and, per grid point,
-/// the fraction of its tracers that never collided: what the report needs beyond
-/// the merged results.
-pub fn task_curves(points: &[GridPoint], rows: Vec<TaskRow>) -> Result<(Vec<TaskCurve>, Vec<PointExtra>)> {
-    let mut never = vec![(0u64, 0u64); points.len()];
-    let mut curves = Vec::new();
-    for (r, snap) in snapshots(rows)? {
-        let p = points[r.point_id];
-        never[r.point_id].0 += snap.counters.never_collided as u64;
-        never[r.point_id].1 += snap.counters.tracers as u64;
-        curves.push(TaskCurve {
+/// One grid point's tasks as the report needs them beyond the merged results: each
+/// task's TA curve (its latest snapshot, as one group), and the point's tracers
+/// that never collided and in all, `(never, tracers)`.
+pub fn point_curves(p: GridPoint, tasks: &[(TaskRow, TaskSnapshot)]) -> (Vec<TaskCurve>, (u64, u64)) {
+    let curves = tasks
+        .iter()
+        .map(|(r, snap)| TaskCurve {
             task_id: r.task_id,
             density: p.density,
             radius: p.radius,
             ta: ensemble_rows(&[&snap.ta]),
-        });
-    }
-    let extras = point_order(points)
-        .into_iter()
-        .filter(|&i| never[i].1 > 0)
-        .map(|i| PointExtra {
-            density: points[i].density,
-            radius: points[i].radius,
-            never_collided_fraction: never[i].0 as f64 / never[i].1 as f64,
         })
         .collect();
-    Ok((curves, extras))
+    let never = tasks.iter().map(|(_, s)| s.counters.never_collided as u64).sum();
+    let tracers = tasks.iter().map(|(_, s)| s.counters.tracers as u64).sum();
+    (curves, (never, tracers))
+}
+
+/// A grid point's never-collided fraction, from [`point_curves`]'s counts (`None`
+/// without tracers).
+pub fn point_extra(p: GridPoint, (never, tracers): (u64, u64)) -> Option<PointExtra> {
+    (tracers > 0).then(|| PointExtra {
+        density: p.density,
+        radius: p.radius,
+        never_collided_fraction: never as f64 / tracers as f64,
+    })
 }
 
 #[cfg(test)]

@@ -8,8 +8,8 @@ use crate::lease_core::{Core, Ended, Lease, LeaseGrant, ReleaseDecision, ReportA
 use crate::merge::{self, TaskRow};
 use anyhow::{Context, Result, bail};
 use schemas::{
-    CampaignSpec, GridPoint, PointExtra, RecordedJob, ResultsDoc, SlurmJobRecord, StatusDoc, TaskCounts, TaskCurve,
-    TaskKey,
+    CampaignSpec, GridPoint, PointExtra, RecordedJob, ResultPoint, ResultsDoc, SlurmJobRecord, StatusDoc, TaskCounts,
+    TaskCurve, TaskKey,
 };
 use sim_core::Radius;
 use sqlx::migrate::{Migration, MigrationType, Migrator};
@@ -680,28 +680,107 @@ pub async fn task_rows(conn: &mut SqliteConnection, points: usize, with_snapshot
         "SELECT task_id, point_id, state, simulated_time, d_estimate, NULL FROM tasks ORDER BY task_id"
     };
     let rows = sqlx::query(sql).fetch_all(&mut *conn).await?;
-    rows.into_iter()
-        .map(|r| {
-            let task_id = r.try_get::<i64, _>(0)? as u64;
-            let point = r.try_get::<i64, _>(1)?;
-            let point_id = usize::try_from(point).ok().filter(|&p| p < points).with_context(|| {
-                format!(
-                    "campaign.db is inconsistent: task {task_id} belongs to grid point {point}, but the campaign \
-                     has {points} points (0 to {}); the database was edited or damaged: restore the campaign \
-                     folder from a copy",
-                    points.saturating_sub(1)
-                )
-            })?;
-            Ok(TaskRow {
-                task_id,
-                point_id,
-                state: r.try_get(2)?,
-                simulated_time: r.try_get(3)?,
-                d_estimate: r.try_get(4)?,
-                snapshot: r.try_get(5)?,
-            })
-        })
-        .collect()
+    rows.iter().map(|r| task_row(r, points)).collect()
+}
+
+/// A row of `task_id, point_id, state, simulated_time, d_estimate, snapshot`, its
+/// point checked against the campaign's `points`.
+fn task_row(r: &sqlx::sqlite::SqliteRow, points: usize) -> Result<TaskRow> {
+    let task_id = r.try_get::<i64, _>(0)? as u64;
+    Ok(TaskRow {
+        task_id,
+        point_id: checked_point(task_id, r.try_get(1)?, points)?,
+        state: r.try_get(2)?,
+        simulated_time: r.try_get(3)?,
+        d_estimate: r.try_get(4)?,
+        snapshot: r.try_get(5)?,
+    })
+}
+
+/// The grid point `point` of task `task_id`, or why the database is inconsistent.
+fn checked_point(task_id: u64, point: i64, points: usize) -> Result<usize> {
+    usize::try_from(point).ok().filter(|&p| p < points).with_context(|| {
+        format!(
+            "campaign.db is inconsistent: task {task_id} belongs to grid point {point}, but the campaign has \
+             {points} points (0 to {}); the database was edited or damaged: restore the campaign folder from a copy",
+            points.saturating_sub(1)
+        )
+    })
+}
+
+/// A read of the merged results one grid point at a time, in the documents' point
+/// order: it holds the grid and each point's task ids (a few bytes a task), and
+/// reads one point's snapshots at a time, so that memory stays that of one point
+/// however large the campaign. Use it inside one read transaction (`BEGIN` on the
+/// connection) so that every point describes the same moment.
+pub struct PointReader {
+    pub campaign: String,
+    points: Vec<GridPoint>,
+    order: std::vec::IntoIter<usize>,
+    /// Per point: its tasks that have a snapshot, in task-id order.
+    with_snapshot: Vec<Vec<i64>>,
+    done: Vec<u64>,
+}
+
+/// How many task ids one query of a point's snapshots binds (SQLite's limit on bound
+/// parameters is 32766; a point's seeds may be more).
+const IDS_PER_QUERY: usize = 500;
+
+impl PointReader {
+    /// Reads the grid and which task of which point has a snapshot (no snapshot yet).
+    pub async fn new(conn: &mut SqliteConnection) -> Result<PointReader> {
+        let points = load_points(conn).await?;
+        let campaign = campaign_name(conn).await?;
+        let mut with_snapshot = vec![Vec::new(); points.len()];
+        let mut done = vec![0u64; points.len()];
+        let sql = "SELECT task_id, point_id, state = 'done', snapshot IS NOT NULL FROM tasks ORDER BY task_id";
+        let rows: Vec<(i64, i64, bool, bool)> = sqlx::query_as(sql).fetch_all(&mut *conn).await?;
+        for (task_id, point, is_done, has_snapshot) in rows {
+            let p = checked_point(task_id as u64, point, points.len())?;
+            done[p] += is_done as u64;
+            if has_snapshot {
+                with_snapshot[p].push(task_id);
+            }
+        }
+        let order = merge::point_order(&points).into_iter();
+        Ok(PointReader { campaign, points, order, with_snapshot, done })
+    }
+
+    /// The grid points, in the database's order (`point_id`).
+    pub fn points(&self) -> &[GridPoint] {
+        &self.points
+    }
+
+    /// The next point (in the documents' order): its index in [`Self::points`] and
+    /// its tasks' rows with their snapshots parsed, in task-id order.
+    pub async fn next_tasks(
+        &mut self,
+        conn: &mut SqliteConnection,
+    ) -> Result<Option<(usize, Vec<(TaskRow, schemas::TaskSnapshot)>)>> {
+        let Some(i) = self.order.next() else { return Ok(None) };
+        let mut rows = Vec::new();
+        for ids in std::mem::take(&mut self.with_snapshot[i]).chunks(IDS_PER_QUERY) {
+            let mut qb: QueryBuilder<Sqlite> = QueryBuilder::new(
+                "SELECT task_id, point_id, state, simulated_time, d_estimate, snapshot FROM tasks WHERE task_id IN (",
+            );
+            let mut list = qb.separated(", ");
+            for id in ids {
+                list.push_bind(*id);
+            }
+            qb.push(") ORDER BY task_id");
+            for r in qb.build().fetch_all(&mut *conn).await? {
+                rows.push(task_row(&r, self.points.len())?);
+            }
+        }
+        Ok(Some((i, merge::snapshots(rows)?)))
+    }
+
+    /// The next point of the merged results ([`merge::result_point`]).
+    pub async fn next_point(&mut self, conn: &mut SqliteConnection) -> Result<Option<ResultPoint>> {
+        let Some((i, tasks)) = self.next_tasks(conn).await? else { return Ok(None) };
+        let snaps: Vec<schemas::TaskSnapshot> = tasks.into_iter().map(|(_, s)| s).collect();
+        Ok(Some(merge::result_point(self.points[i], self.done[i], &snaps)))
+    }
 }
 
 pub(crate) const TASK_COUNTS_SQL: &str = "SELECT state, COUNT(*) FROM tasks GROUP BY state";
@@ -734,34 +813,51 @@ pub async fn status_doc(conn: &mut SqliteConnection) -> Result<StatusDoc> {
     Ok(doc)
 }
 
-/// The merged results ([`merge::results_doc`]).
+/// The merged results as one document ([`PointReader`], collected): for tests and
+/// small campaigns; the commands and the API stream them point by point.
 pub async fn results_doc(conn: &mut SqliteConnection) -> Result<ResultsDoc> {
-    let points = load_points(conn).await?;
-    let rows = task_rows(conn, points.len(), true).await?;
-    merge::results_doc(campaign_name(conn).await?, &points, rows)
+    let mut tx = conn.begin().await?;
+    let mut reader = PointReader::new(&mut tx).await?;
+    let mut points = Vec::new();
+    while let Some(p) = reader.next_point(&mut tx).await? {
+        points.push(p);
+    }
+    tx.rollback().await?;
+    Ok(ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign: reader.campaign, points, provenance: None })
 }
 
 /// What `meander report --dir` reads from a campaign database.
 pub struct CampaignData {
     /// The merged results, as `meander results --format json` prints them.
     pub results: ResultsDoc,
+    /// Each task's TA curve, in task-id order.
     pub curves: Vec<TaskCurve>,
     pub never_collided: Vec<PointExtra>,
     /// The progress per grid point (its tasks in all states), from the same read.
     pub status: StatusDoc,
 }
 
-/// The merged results, per-task curves and progress, in one read transaction.
+/// The merged results, per-task curves and progress, in one read transaction, each
+/// task's snapshot read and parsed once, one grid point at a time.
 pub async fn campaign_data(conn: &mut SqliteConnection) -> Result<CampaignData> {
     let mut tx = conn.begin().await?;
-    let points = load_points(&mut tx).await?;
-    let name = campaign_name(&mut tx).await?;
-    let rows = task_rows(&mut tx, points.len(), true).await?;
+    let mut reader = PointReader::new(&mut tx).await?;
+    let name = reader.campaign.clone();
+    let rows = task_rows(&mut tx, reader.points().len(), false).await?;
     let events: i64 = sqlx::query_scalar("SELECT COALESCE(SUM(events), 0) FROM tasks").fetch_one(&mut *tx).await?;
-    let status = merge::status_doc(name.clone(), &points, &rows, events.max(0) as u64);
-    let (curves, never_collided) = merge::task_curves(&points, rows.clone())?;
-    let results = merge::results_doc(name, &points, rows)?;
+    let status = merge::status_doc(name.clone(), reader.points(), &rows, events.max(0) as u64);
+    let (mut points, mut curves, mut never_collided) = (Vec::new(), Vec::new(), Vec::new());
+    while let Some((i, tasks)) = reader.next_tasks(&mut tx).await? {
+        let p = reader.points[i];
+        let (mut c, never) = merge::point_curves(p, &tasks);
+        curves.append(&mut c);
+        never_collided.extend(merge::point_extra(p, never));
+        let snaps: Vec<schemas::TaskSnapshot> = tasks.into_iter().map(|(_, s)| s).collect();
+        points.push(merge::result_point(p, reader.done[i], &snaps));
+    }
+    curves.sort_by_key(|c| c.task_id);
     tx.rollback().await?;
+    let results = ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign: name, points, provenance: None };
     Ok(CampaignData { results, curves, never_collided, status })
 }
 

@@ -61,6 +61,8 @@ struct Shared {
     /// A second, read-only connection for the `GET` routes (WAL: it reads beside
     /// the writer without holding up reports).
     reader: Mutex<SqliteConnection>,
+    /// campaign.db, for the connection of each streamed `GET /v1/results`.
+    db_path: PathBuf,
     token: String,
     spec: CampaignSpec,
     points: Vec<GridPoint>,
@@ -378,13 +380,63 @@ async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiRes
     Ok(ok(&counts))
 }
 
-/// `GET /v1/results`: the merged results, as `meander results --format json` prints them.
+/// `GET /v1/results`: the merged results, as `meander results --format json` prints
+/// them, streamed point by point ([`stream_results`]) on a read-only connection of
+/// its own, so that neither the whole document nor the other `GET` routes wait for
+/// it. An error before the first byte is answered with its status; one later cuts
+/// the body short (the client's parse fails).
 async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
-    let mut r = s.reader.lock().await;
-    let mut doc = queue::results_doc(&mut r).await.map_err(ApiError::internal)?;
-    doc.provenance = Some(s.provenance.clone());
-    Ok(ok(&doc))
+    let mut conn = queue::open_ro(&s.db_path).await.map_err(ApiError::internal)?;
+    // One read transaction for the whole document: every point of the same moment.
+    sqlx::query("BEGIN").execute(&mut conn).await.map_err(|e| ApiError::internal(e.into()))?;
+    let points = queue::PointReader::new(&mut conn).await.map_err(ApiError::internal)?;
+    let (tx, body) = http_body_util::channel::Channel::<axum::body::Bytes, std::io::Error>::new(RESULTS_CHUNKS);
+    tokio::spawn(stream_results(conn, points, s.provenance.clone(), tx));
+    let mut r = Response::new(Body::new(body));
+    r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    Ok(r)
+}
+
+/// About how many bytes of the results document go in one piece of the body.
+const RESULTS_CHUNK_BYTES: usize = 1 << 16;
+/// How many pieces wait for a slow client before the merge waits too: the memory
+/// a results request holds is about this many chunks and one grid point.
+const RESULTS_CHUNKS: usize = 4;
+
+/// Writes the results document into `tx` a chunk at a time; stops when the client
+/// has gone, and aborts the body on an error (logged).
+async fn stream_results(
+    mut conn: SqliteConnection,
+    mut points: queue::PointReader,
+    provenance: schemas::Provenance,
+    mut tx: http_body_util::channel::Sender<axum::body::Bytes, std::io::Error>,
+) {
+    let written = async {
+        let mut doc = schemas::ResultsJsonWriter::start(Vec::new(), &points.campaign)?;
+        while let Some(p) = points.next_point(&mut conn).await? {
+            doc.point(&p)?;
+            if doc.get_mut().len() >= RESULTS_CHUNK_BYTES {
+                let piece = std::mem::take(doc.get_mut());
+                if tx.send_data(piece.into()).await.is_err() {
+                    return Ok(false);
+                }
+            }
+        }
+        let rest = doc.finish(Some(&provenance))?;
+        anyhow::Ok(tx.send_data(rest.into()).await.is_ok())
+    }
+    .await;
+    match written {
+        Ok(true) => {}
+        Ok(false) => tracing::info!("a client went away while its results were being sent"),
+        Err(e) => {
+            tracing::error!("cannot send the results: {e:#}");
+            tx.abort(std::io::Error::other(format!("{e:#}")));
+        }
+    }
+    let _ = sqlx::query("ROLLBACK").execute(&mut conn).await;
+    let _ = sqlx::Connection::close(conn).await;
 }
 
 /// `GET /v1/slurm-jobs`: the campaign's recorded SLURM jobs, oldest first.
@@ -742,6 +794,7 @@ async fn serve(a: ServeConfig) -> Result<()> {
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
         reader: Mutex::new(queue::open_ro(&db_path).await?),
+        db_path: db_path.clone(),
         token,
         spec,
         points,

@@ -34,7 +34,10 @@ pub mod status;
 pub mod wire;
 
 pub use provenance::{Build, Provenance};
-pub use results::{PointExtra, ResultPoint, ResultsDoc, TaskCurve, TaskCurvesDoc};
+pub use results::{
+    PointExtra, ResultPoint, ResultsDoc, ResultsHead, ResultsJsonWriter, ResultsStreamError, TaskCurve, TaskCurvesDoc,
+    read_results_stream,
+};
 pub use slurm_jobs::{RecordedJob, SlurmJobRecord, SlurmJobStatus};
 pub use status::{PointStatus, StatusDoc, TaskCounts};
 

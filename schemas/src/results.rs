@@ -71,3 +71,248 @@ pub struct TaskCurvesDoc {
 impl TaskCurvesDoc {
     pub const SCHEMA: &'static str = "meander.task-curves/1";
 }
+
+/// The parts of a results document other than its points, as far as a stream has
+/// read them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ResultsHead {
+    pub schema: String,
+    pub campaign: String,
+    pub provenance: Option<crate::Provenance>,
+}
+
+/// Writes a `meander.results/1` document point by point, for results too large to
+/// hold whole: the bytes are those of `serde_json::to_string(&ResultsDoc)` for the
+/// same campaign, points and provenance.
+pub struct ResultsJsonWriter<W: std::io::Write> {
+    out: W,
+    points: usize,
+}
+
+impl<W: std::io::Write> ResultsJsonWriter<W> {
+    /// Writes the document's opening, up to its first point.
+    pub fn start(mut out: W, campaign: &str) -> std::io::Result<Self> {
+        out.write_all(b"{\"schema\":")?;
+        serde_json::to_writer(&mut out, ResultsDoc::SCHEMA)?;
+        out.write_all(b",\"campaign\":")?;
+        serde_json::to_writer(&mut out, campaign)?;
+        out.write_all(b",\"points\":[")?;
+        Ok(ResultsJsonWriter { out, points: 0 })
+    }
+
+    /// Writes the next point (in the document's order: by radius, then density).
+    pub fn point(&mut self, p: &ResultPoint) -> std::io::Result<()> {
+        if self.points > 0 {
+            self.out.write_all(b",")?;
+        }
+        serde_json::to_writer(&mut self.out, p)?;
+        self.points += 1;
+        Ok(())
+    }
+
+    /// Points written so far.
+    pub fn points(&self) -> usize {
+        self.points
+    }
+
+    /// What is written to (to take the bytes written so far out of a buffer).
+    pub fn get_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
+
+    /// Closes the list of points, adds the provenance if any, and returns the output.
+    pub fn finish(mut self, provenance: Option<&crate::Provenance>) -> std::io::Result<W> {
+        self.out.write_all(b"]")?;
+        if let Some(p) = provenance {
+            self.out.write_all(b",\"provenance\":")?;
+            serde_json::to_writer(&mut self.out, p)?;
+        }
+        self.out.write_all(b"}")?;
+        Ok(self.out)
+    }
+}
+
+/// Why [`read_results_stream`] stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ResultsStreamError<E> {
+    #[error("not a meander.results/1 document: {0}")]
+    Json(#[from] serde_json::Error),
+    /// The function given a point failed: its error.
+    #[error("{0}")]
+    Sink(E),
+}
+
+/// Reads a `meander.results/1` document from `reader` point by point, giving each
+/// point to `on_point` with the head read before it (schema and campaign come
+/// first in the documents meander writes), and returns the whole head: one point
+/// in memory at a time, however large the document.
+pub fn read_results_stream<R: std::io::Read, E>(
+    reader: R,
+    mut on_point: impl FnMut(&ResultsHead, ResultPoint) -> Result<(), E>,
+) -> Result<ResultsHead, ResultsStreamError<E>> {
+    let mut head = ResultsHead::default();
+    let mut failed = None;
+    let mut de = serde_json::Deserializer::from_reader(std::io::BufReader::with_capacity(1 << 16, reader));
+    let seed = stream::DocSeed { head: &mut head, on_point: &mut on_point, failed: &mut failed };
+    let parsed = serde::de::DeserializeSeed::deserialize(seed, &mut de).and_then(|()| de.end());
+    match (parsed, failed) {
+        (_, Some(e)) => Err(ResultsStreamError::Sink(e)),
+        (Err(e), None) => Err(e.into()),
+        (Ok(()), None) => Ok(head),
+    }
+}
+
+/// The serde visitors of [`read_results_stream`].
+mod stream {
+    use super::{ResultPoint, ResultsHead};
+    use serde::de::{DeserializeSeed, Error, IgnoredAny, MapAccess, SeqAccess, Visitor};
+    use std::fmt;
+
+    pub(super) struct DocSeed<'a, F, E> {
+        pub head: &'a mut ResultsHead,
+        pub on_point: &'a mut F,
+        pub failed: &'a mut Option<E>,
+    }
+
+    impl<'de, F: FnMut(&ResultsHead, ResultPoint) -> Result<(), E>, E> DeserializeSeed<'de> for DocSeed<'_, F, E> {
+        type Value = ();
+        fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+            d.deserialize_map(self)
+        }
+    }
+
+    impl<'de, F: FnMut(&ResultsHead, ResultPoint) -> Result<(), E>, E> Visitor<'de> for DocSeed<'_, F, E> {
+        type Value = ();
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a meander.results/1 object")
+        }
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+            let (mut schema, mut campaign, mut points) = (false, false, false);
+            while let Some(key) = map.next_key::<String>()? {
+                match key.as_str() {
+                    "schema" => (self.head.schema, schema) = (map.next_value()?, true),
+                    "campaign" => (self.head.campaign, campaign) = (map.next_value()?, true),
+                    "provenance" => self.head.provenance = map.next_value()?,
+                    "points" => {
+                        let seed =
+                            PointsSeed { head: &*self.head, on_point: &mut *self.on_point, failed: &mut *self.failed };
+                        map.next_value_seed(seed)?;
+                        points = true;
+                    }
+                    _ => {
+                        map.next_value::<IgnoredAny>()?;
+                    }
+                }
+            }
+            for (present, field) in [(schema, "schema"), (campaign, "campaign"), (points, "points")] {
+                if !present {
+                    return Err(A::Error::missing_field(field));
+                }
+            }
+            Ok(())
+        }
+    }
+
+    struct PointsSeed<'a, F, E> {
+        head: &'a ResultsHead,
+        on_point: &'a mut F,
+        failed: &'a mut Option<E>,
+    }
+
+    impl<'de, F: FnMut(&ResultsHead, ResultPoint) -> Result<(), E>, E> DeserializeSeed<'de> for PointsSeed<'_, F, E> {
+        type Value = ();
+        fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+            d.deserialize_seq(self)
+        }
+    }
+
+    impl<'de, F: FnMut(&ResultsHead, ResultPoint) -> Result<(), E>, E> Visitor<'de> for PointsSeed<'_, F, E> {
+        type Value = ();
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a list of grid points")
+        }
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+            while let Some(p) = seq.next_element::<ResultPoint>()? {
+                if let Err(e) = (self.on_point)(self.head, p) {
+                    *self.failed = Some(e);
+                    return Err(A::Error::custom("stopped by the reader of the points"));
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim_core::MsdRow;
+
+    fn doc(points: usize, provenance: bool) -> ResultsDoc {
+        let row = |k: usize| MsdRow {
+            t: 0.01 * (k + 1) as f64,
+            count: k as u64 + 1,
+            msd: 1.0 / 3.0,
+            msd_err: None,
+            alpha2: Some(0.1 * k as f64),
+        };
+        ResultsDoc {
+            schema: ResultsDoc::SCHEMA.into(),
+            campaign: "c \"quoted\"".into(),
+            points: (0..points)
+                .map(|i| ResultPoint {
+                    density: 0.1 * i as f64,
+                    radius: if i % 2 == 0 { Radius::Infinite } else { Radius::Finite(2.5) },
+                    tasks_done: i as u64,
+                    tracers: 7,
+                    ea: (0..3).map(row).collect(),
+                    ta: (0..i).map(row).collect(),
+                })
+                .collect(),
+            provenance: provenance.then(|| crate::Provenance { generator: "g".into(), ..Default::default() }),
+        }
+    }
+
+    #[test]
+    fn the_streamed_document_is_the_whole_documents_bytes_and_reads_back_point_by_point() {
+        for (n, prov) in [(0, false), (1, true), (3, false), (4, true)] {
+            let d = doc(n, prov);
+            let mut w = ResultsJsonWriter::start(Vec::new(), &d.campaign).unwrap();
+            for p in &d.points {
+                w.point(p).unwrap();
+            }
+            let bytes = w.finish(d.provenance.as_ref()).unwrap();
+            let whole = serde_json::to_string(&d).unwrap();
+            assert_eq!(String::from_utf8(bytes).unwrap(), whole, "{n} points");
+            let mut read = Vec::new();
+            let head = read_results_stream(whole.as_bytes(), |h, p| {
+                assert_eq!(h.campaign, d.campaign);
+                read.push(p);
+                Ok::<(), ()>(())
+            })
+            .unwrap();
+            assert_eq!(
+                (head.schema.as_str(), &head.campaign, &head.provenance),
+                (ResultsDoc::SCHEMA, &d.campaign, &d.provenance)
+            );
+            assert_eq!(read, d.points);
+        }
+    }
+
+    #[test]
+    fn a_stream_stops_at_the_readers_error_and_at_a_broken_document() {
+        let whole = serde_json::to_string(&doc(3, false)).unwrap();
+        let mut seen = 0;
+        let e = read_results_stream(whole.as_bytes(), |_, _| {
+            seen += 1;
+            if seen == 2 { Err("enough") } else { Ok(()) }
+        });
+        assert!(matches!(e, Err(ResultsStreamError::Sink("enough"))), "{e:?}");
+        assert_eq!(seen, 2);
+        let cut = &whole[..whole.len() - 40];
+        let e = read_results_stream(cut.as_bytes(), |_, _| Ok::<(), ()>(()));
+        assert!(matches!(e, Err(ResultsStreamError::Json(_))), "{e:?}");
+        let e = read_results_stream(&br#"{"schema":"meander.results/1","points":[]}"#[..], |_, _| Ok::<(), &str>(()));
+        assert!(e.unwrap_err().to_string().contains("missing field `campaign`"));
+    }
+}

@@ -13,8 +13,8 @@ use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 use support::libc::{SIGCONT, SIGINT, SIGKILL, SIGSTOP, SIGTERM};
 use support::{
-    Guard, Stop, bin, init, integrity, meander_command, results_json, run_ok, scratch, scratch_with_spec, signal,
-    signal_group, status_json, task_states, wait_exit, wait_until,
+    Guard, Stop, bin, init, integrity, meander_command, processes_of, results_json, run_ok, scratch, scratch_with_spec,
+    signal, signal_group, status_json, task_states, wait_exit, wait_until,
 };
 
 // Tasks of a few seconds on one core (1-4 s on the core of 2026-12-15), several slices of the
@@ -293,24 +293,6 @@ fn a_worker_sigtermed_mid_task_releases_it_and_it_resumes_elsewhere() {
     assert!(log_b.contains("from its checkpoint"), "{log_b}");
     assert_eq!(status_done(&dir), (4, 4));
     assert_same_points(&results(&dir), reference());
-}
-
-/// The pids of the processes whose command line names `dir` (its coordinator and
-/// workers), from /proc.
-fn processes_of(dir: &Path) -> Vec<u32> {
-    let needle = dir.to_string_lossy().into_owned();
-    let mut pids = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
-        let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
-        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
-        // Zombies (state Z) have exited; their parent just has not reaped them.
-        let zombie = stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z'));
-        if !zombie && String::from_utf8_lossy(&cmdline).contains(&needle) {
-            pids.push(pid);
-        }
-    }
-    pids
 }
 
 /// `meander run` SIGKILLed mid-campaign takes its coordinator and workers with it

@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
+use support::files::scratch_with_spec;
+use support::process::{meander_env, meander_ok, processes_of, wait_exit};
 
 /// Tasks of a few seconds on one core, several of the worker's 500 ms slices, so
 /// that a stop sent at a progress line below half way lands mid-task.
@@ -43,21 +45,8 @@ max_attempts = 1
 /// Bound on any one wait in these tests.
 const LIMIT: Duration = Duration::from_secs(150);
 
-fn meander() -> PathBuf {
-    support::bin("meander")
-}
-
 fn worker_bin() -> PathBuf {
     support::bin("meander-worker")
-}
-
-/// A fresh folder for one test, with `spec` in it as spec.toml.
-fn scratch(name: &str, spec: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("meander-ops-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join("spec.toml"), spec).unwrap();
-    d
 }
 
 /// Child processes killed when the test ends, however it ends.
@@ -73,22 +62,6 @@ impl Drop for Procs {
     }
 }
 
-/// `meander ARGS` with `env` set: (exit status, stdout, stderr).
-fn meander_env(args: &[&str], env: &[(&str, &str)]) -> (i32, String, String) {
-    let out = Command::new(meander()).args(args).envs(env.iter().copied()).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
-}
-
-fn meander_ok(args: &[&str]) -> String {
-    let (code, out, err) = meander_env(args, &[]);
-    assert_eq!(code, 0, "meander {}: {err}", args.join(" "));
-    out
-}
-
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -102,25 +75,8 @@ fn init(root: &Path) -> PathBuf {
 /// `meander serve` on a free loopback port, logging to `dir/log`; returns once it
 /// has written its URL.
 fn serve(dir: &Path, log: &str, extra: &[&str]) -> Child {
-    let url = dir.join("coordinator.url");
-    let _ = std::fs::remove_file(&url);
-    let mut child = Command::new(meander())
-        .args(["serve", "--dir", s(dir), "--bind", "127.0.0.1:0", "--lease-timeout", "3s", "--heartbeat", "500ms"])
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join(log)).unwrap())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(30) {
-        if std::fs::read_to_string(&url).is_ok_and(|u| !u.trim().is_empty()) {
-            return child;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    panic!("the coordinator did not write {}", url.display());
+    let fixed = ["--bind", "127.0.0.1:0", "--lease-timeout", "3s", "--heartbeat", "500ms"];
+    support::coordinator::serve_logged(dir, &[&fixed[..], extra].concat(), &dir.join(log))
 }
 
 fn worker(dir: &Path, name: &str, extra: &[&str]) -> Child {
@@ -153,24 +109,13 @@ fn wait_mid_task(dir: &Path, log: &str, child: &mut Child) {
     }
 }
 
-fn wait_exit(c: &mut Child, what: &str, limit: Duration) -> std::process::ExitStatus {
-    let start = Instant::now();
-    while start.elapsed() < limit {
-        if let Some(st) = c.try_wait().unwrap() {
-            return st;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("{what} did not exit within {} s", limit.as_secs());
-}
-
 fn results(dir: &Path) -> String {
     meander_ok(&["results", "--format", "json", "--dir", s(dir)])
 }
 
 /// `meander run` of `root/spec.toml` into `dir`, logging to `root/run.log`.
 fn start_run(root: &Path, dir: &Path, workers: u32, env: &[(&str, &str)]) -> Child {
-    Command::new(meander())
+    Command::new(support::bin("meander"))
         .args(["run", s(&root.join("spec.toml")), "--workers", &workers.to_string(), "--dir", s(dir)])
         .envs(env.iter().copied())
         .stdout(Stdio::null())
@@ -183,7 +128,7 @@ fn start_run(root: &Path, dir: &Path, workers: u32, env: &[(&str, &str)]) -> Chi
 fn reference() -> &'static str {
     static R: OnceLock<String> = OnceLock::new();
     R.get_or_init(|| {
-        let root = scratch("reference", SPEC);
+        let root = scratch_with_spec("reference", SPEC);
         let dir = root.join("campaign");
         let mut run = start_run(&root, &dir, 1, &[]);
         let st = wait_exit(&mut run, "meander run", LIMIT);
@@ -253,16 +198,24 @@ fn duration_flags() -> Vec<(&'static str, PathBuf, Vec<String>)> {
     let slurm = format!("--dir {nowhere} --walltime 1h --cpus-per-task 1");
     let worker = "--server http://127.0.0.1:9 --token-file /nonexistent/token";
     vec![
-        ("--lease-timeout", meander(), m(&format!("serve --dir {nowhere} --lease-timeout {{}}"))),
-        ("--heartbeat", meander(), m(&format!("serve --dir {nowhere} --lease-timeout 1d --heartbeat {{}}"))),
-        ("--lease-timeout", meander(), m("run /nonexistent/spec.toml --lease-timeout {}")),
-        ("--timeout", meander(), m(&format!("stop --dir {nowhere} --timeout {{}}"))),
-        ("--timeout", meander(), m(&format!("wait --dir {nowhere} --timeout {{}}"))),
-        ("--interval", meander(), m(&format!("wait --dir {nowhere} --interval {{}}"))),
-        ("--signal-lead", meander(), m(&format!("slurm submit {slurm} -w 1 --signal-lead {{}}"))),
-        ("--signal-lead", meander(), m(&format!("slurm coordinator --dir {nowhere} --walltime 1h --signal-lead {{}}"))),
-        ("--interval", meander(), m(&format!("slurm autoscale {slurm} -w 1 --interval {{}}"))),
-        ("--max-backoff", meander(), m(&format!("slurm autoscale {slurm} -w 1 --max-backoff {{}}"))),
+        ("--lease-timeout", support::bin("meander"), m(&format!("serve --dir {nowhere} --lease-timeout {{}}"))),
+        (
+            "--heartbeat",
+            support::bin("meander"),
+            m(&format!("serve --dir {nowhere} --lease-timeout 1d --heartbeat {{}}")),
+        ),
+        ("--lease-timeout", support::bin("meander"), m("run /nonexistent/spec.toml --lease-timeout {}")),
+        ("--timeout", support::bin("meander"), m(&format!("stop --dir {nowhere} --timeout {{}}"))),
+        ("--timeout", support::bin("meander"), m(&format!("wait --dir {nowhere} --timeout {{}}"))),
+        ("--interval", support::bin("meander"), m(&format!("wait --dir {nowhere} --interval {{}}"))),
+        ("--signal-lead", support::bin("meander"), m(&format!("slurm submit {slurm} -w 1 --signal-lead {{}}"))),
+        (
+            "--signal-lead",
+            support::bin("meander"),
+            m(&format!("slurm coordinator --dir {nowhere} --walltime 1h --signal-lead {{}}")),
+        ),
+        ("--interval", support::bin("meander"), m(&format!("slurm autoscale {slurm} -w 1 --interval {{}}"))),
+        ("--max-backoff", support::bin("meander"), m(&format!("slurm autoscale {slurm} -w 1 --max-backoff {{}}"))),
         ("--max-idle", worker_bin(), m(&format!("{worker} --max-idle {{}}"))),
         ("--unreachable-timeout", worker_bin(), m(&format!("{worker} --unreachable-timeout {{}}"))),
         ("--walltime-margin", worker_bin(), m(&format!("{worker} --walltime-margin {{}}"))),
@@ -314,7 +267,7 @@ fn sbatch_lines(dir: &Path, flags: &str) -> (Vec<String>, String) {
 
 #[test]
 fn the_walltime_and_the_signal_lead_read_every_spelling_alike_and_time_keeps_its_minutes() {
-    let root = scratch("walltime", ONE_TASK);
+    let root = scratch_with_spec("walltime", ONE_TASK);
     let dir = init(&root);
     for (walltime, sbatch) in [
         ("5400", "01:30:00"),
@@ -360,7 +313,7 @@ fn the_walltime_and_the_signal_lead_read_every_spelling_alike_and_time_keeps_its
 
 #[test]
 fn the_old_spellings_still_work_and_say_they_are_deprecated() {
-    let root = scratch("old-flags", ONE_TASK);
+    let root = scratch_with_spec("old-flags", ONE_TASK);
     let dir = init(&root);
     let (code, out, err) = meander_env(&["status", "--dir", s(&dir), "--json"], &[]);
     assert_eq!(code, 0, "{err}");
@@ -433,7 +386,7 @@ fn meander_dir_stands_for_dir_in_every_command_that_takes_it() {
         assert!(err.contains(nowhere), "meander {} did not take MEANDER_DIR: {err}", line.join(" "));
     }
     // init and run make the campaign where it says, and the others then read it.
-    let root = scratch("meander-dir", ONE_TASK);
+    let root = scratch_with_spec("meander-dir", ONE_TASK);
     let dir = root.join("campaign");
     let env = [("MEANDER_DIR", s(&dir))];
     let (code, _, err) = meander_env(&["init", s(&root.join("spec.toml"))], &env);
@@ -486,7 +439,7 @@ fn a_bad_log_flag_is_refused_naming_it_and_what_is_accepted() {
 /// campaign with the workers, to the results of an uninterrupted run, bit for bit.
 #[test]
 fn meander_stop_drains_a_coordinator_with_running_workers_and_nothing_is_lost() {
-    let root = scratch("stop-drain", SPEC);
+    let root = scratch_with_spec("stop-drain", SPEC);
     let dir = init(&root);
     let mut procs = Procs::default();
     procs.0.push(serve(&dir, "coordinator-1.log", &[]));
@@ -536,7 +489,7 @@ fn meander_stop_drains_a_coordinator_with_running_workers_and_nothing_is_lost() 
 
 #[test]
 fn stop_wait_and_cancel_on_a_folder_without_a_campaign_say_so_and_fail() {
-    let root = scratch("no-campaign", ONE_TASK);
+    let root = scratch_with_spec("no-campaign", ONE_TASK);
     for line in [vec!["stop"], vec!["wait"], vec!["slurm", "cancel"]] {
         let args = [&line[..], &["--dir", s(&root)]].concat();
         let (code, out, err) = meander_env(&args, &[]);
@@ -549,7 +502,7 @@ fn stop_wait_and_cancel_on_a_folder_without_a_campaign_say_so_and_fail() {
 
 #[test]
 fn meander_wait_says_done_failed_timed_out_or_unfinishable_in_its_exit_status() {
-    let root = scratch("wait", ONE_TASK);
+    let root = scratch_with_spec("wait", ONE_TASK);
     let dir = init(&root);
     // No coordinator, a task queued: nothing would finish it.
     let (code, _, err) = meander_env(&["wait", "--dir", s(&dir)], &[]);
@@ -587,23 +540,6 @@ fn meander_wait_says_done_failed_timed_out_or_unfinishable_in_its_exit_status() 
 // ---------------------------------------------------------------------------------
 // Parent death, the portable way.
 
-/// The pids of the processes whose command line names `dir`, from /proc (a test of
-/// Linux; the product reads no /proc outside `host::platform`).
-fn processes_of(dir: &Path) -> Vec<u32> {
-    let needle = dir.to_string_lossy().into_owned();
-    let mut pids = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
-        let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
-        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
-        let zombie = stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z'));
-        if !zombie && String::from_utf8_lossy(&cmdline).contains(&needle) {
-            pids.push(pid);
-        }
-    }
-    pids
-}
-
 /// `meander run` SIGKILLed mid-task with the parent-death pipe forced (as on macOS):
 /// its workers see the pipe's end and release their tasks, its coordinator drains
 /// for them, nothing is left running, and the same command resumes to the results of
@@ -611,7 +547,7 @@ fn processes_of(dir: &Path) -> Vec<u32> {
 #[test]
 fn meander_run_killed_with_the_portable_parent_watch_leaves_nothing_and_resumes() {
     let pipe = [("MEANDER_PARENT_WATCH", "pipe")];
-    let root = scratch("pipe-run", SPEC);
+    let root = scratch_with_spec("pipe-run", SPEC);
     let dir = root.join("campaign");
     let mut procs = Procs::default();
     procs.0.push(start_run(&root, &dir, 2, &pipe));
@@ -646,9 +582,9 @@ fn meander_run_killed_with_the_portable_parent_watch_leaves_nothing_and_resumes(
 /// of a finished run is unchanged by the lifeline: its closing lines.
 #[test]
 fn a_run_with_the_portable_parent_watch_finishes_as_any_run() {
-    let root = scratch("pipe-finish", ONE_TASK);
+    let root = scratch_with_spec("pipe-finish", ONE_TASK);
     let dir = root.join("campaign");
-    let out: Output = Command::new(meander())
+    let out: Output = Command::new(support::bin("meander"))
         .args(["run", s(&root.join("spec.toml")), "-w", "1", "-d", s(&dir)])
         .env("MEANDER_PARENT_WATCH", "pipe")
         .output()

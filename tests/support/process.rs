@@ -43,7 +43,31 @@ pub fn output_of(command: &mut Command) -> (i32, String, String) {
 
 /// `meander ARGS` run to its end: (exit code, stdout, stderr).
 pub fn meander(args: &[&str]) -> (i32, String, String) {
-    output_of(meander_command().args(args))
+    meander_env(args, &[])
+}
+
+/// [`meander`] with `env` added to its environment.
+pub fn meander_env(args: &[&str], env: &[(&str, &str)]) -> (i32, String, String) {
+    output_of(meander_command().args(args).envs(env.iter().copied()))
+}
+
+/// The pids of the processes whose command line names `dir` (a campaign's
+/// coordinator and workers), from /proc: a test of Linux (the product reads no
+/// /proc outside `host::platform`).
+pub fn processes_of(dir: &Path) -> Vec<u32> {
+    let needle = dir.to_string_lossy().into_owned();
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").expect("/proc").flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
+        let stat = std::fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
+        // Zombies (state Z) have exited; their parent just has not reaped them.
+        let zombie = stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z'));
+        if !zombie && String::from_utf8_lossy(&cmdline).contains(&needle) {
+            pids.push(pid);
+        }
+    }
+    pids
 }
 
 /// `meander ARGS`, which must succeed: its stdout.

@@ -1,14 +1,14 @@
 //! `meander results`: a campaign's merged MSD per grid point as a table, CSV or JSON
-//! ([`schemas::ResultsDoc`]), its displacement histograms as CSV, or each task's TA
-//! MSD for `meander report --tasks`.
+//! ([`schemas::ResultsDoc`]) or its displacement histograms as CSV, printed a grid
+//! point at a time as it is read; or each task's TA MSD for `meander report --tasks`.
 
-use crate::output::{csv_number, outln};
+use crate::output::{Stdout, csv_number, outln};
 use anyhow::{Result, bail};
 use coordinator::access::CampaignAccess;
 use host::refuse;
-use schemas::{HistDoc, ResultsDoc};
-use std::io::Write;
-use std::path::PathBuf;
+use schemas::{HistDoc, ResultPoint, ResultsJsonWriter};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResultsFormat {
@@ -49,35 +49,10 @@ pub fn run(a: ResultsArgs) -> Result<()> {
             outln!("{}", serde_json::to_string(&report::input::task_curves_doc(&input))?);
             input.results.points.len()
         }
-        ResultsFormat::Json => {
-            let mut doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            // A serving coordinator gives it; from the database, the folder's spec does.
-            if doc.provenance.is_none() {
-                doc.provenance = Some(crate::provenance::of_folder(&a.dir, &doc.campaign));
-            }
-            outln!("{}", serde_json::to_string(&doc)?);
-            doc.points.len()
-        }
-        ResultsFormat::HistCsv => {
-            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            if !write_hist_csv(&doc, std::io::BufWriter::new(crate::output::Stdout))? && !doc.points.is_empty() {
-                refuse!(
-                    "no grid point has displacement histograms: the campaign keeps none (hist_bins_per_decade = 0) \
-                     or has no results yet"
-                );
-            }
-            doc.points.len()
-        }
-        ResultsFormat::Csv => {
-            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            print_rows(&doc, false)?;
-            doc.points.len()
-        }
-        ResultsFormat::Table => {
-            let doc = CampaignAccess::for_folder(&a.dir)?.results_doc()?;
-            print_rows(&doc, true)?;
-            doc.points.len()
-        }
+        ResultsFormat::Json => print_json(&a.dir)?,
+        ResultsFormat::HistCsv => print_hist_csv(&a.dir)?,
+        ResultsFormat::Csv => print_rows(&a.dir, false)?,
+        ResultsFormat::Table => print_rows(&a.dir, true)?,
     };
     if points == 0 {
         bail!("the campaign has no grid points");
@@ -85,51 +60,48 @@ pub fn run(a: ResultsArgs) -> Result<()> {
     Ok(())
 }
 
-/// Writes the `hist-csv` rows of every point with histograms, row by row (a large
-/// campaign's table is far larger than its document); false when none has any.
-fn write_hist_csv(doc: &ResultsDoc, mut out: impl Write) -> Result<bool> {
-    let mut any = false;
-    for p in &doc.points {
-        let Some(HistDoc { r_edges, ea, ta }) = &p.hist else { continue };
-        if !any {
-            writeln!(out, "density,radius,kind,t,bin,r_lo,r_hi,count,fraction,probability_density")?;
-            any = true;
-        }
-        for (kind, rows) in [("ea", ea), ("ta", ta)] {
-            for row in rows {
-                let total: u64 = row.counts.iter().sum();
-                for (bin, &count) in row.counts.iter().enumerate() {
-                    let lo = if bin == 0 { 0.0 } else { r_edges[bin - 1] };
-                    let hi = r_edges.get(bin).copied();
-                    let share = |width: f64| {
-                        if total == 0 { String::new() } else { (count as f64 / (total as f64 * width)).to_string() }
-                    };
-                    writeln!(
-                        out,
-                        "{},{},{kind},{},{bin},{lo},{},{count},{},{}",
-                        p.density,
-                        p.radius,
-                        row.t,
-                        hi.map_or(String::new(), |h| h.to_string()),
-                        share(1.0),
-                        hi.map_or(String::new(), |h| share(h - lo)),
-                    )?;
-                }
-            }
-        }
-    }
-    out.flush()?;
-    Ok(any)
+/// Stdout, buffered: the documents are printed a grid point at a time.
+fn stdout() -> BufWriter<Stdout> {
+    BufWriter::with_capacity(1 << 16, Stdout)
 }
 
-/// One line per grid point, kind (ea, ta) and lag: CSV, or the same columns aligned.
-fn print_rows(doc: &ResultsDoc, aligned: bool) -> Result<()> {
+/// The `meander.results/2` document, written as its points arrive; returns how
+/// many points it has.
+fn print_json(dir: &Path) -> Result<usize> {
+    let mut doc = None;
+    let head = CampaignAccess::for_folder(dir)?.results_stream(|head, p| {
+        let w = match &mut doc {
+            Some(w) => w,
+            None => doc.insert(ResultsJsonWriter::start(stdout(), &head.campaign)?),
+        };
+        Ok(w.point(&p)?)
+    })?;
+    let doc = match doc {
+        Some(w) => w,
+        None => ResultsJsonWriter::start(stdout(), &head.campaign)?,
+    };
+    let points = doc.points();
+    // A serving coordinator gives it; from the database, the folder's spec does.
+    let provenance = head.provenance.unwrap_or_else(|| crate::provenance::of_folder(dir, &head.campaign));
+    let mut out = doc.finish(Some(&provenance))?;
+    writeln!(out)?;
+    out.flush()?;
+    Ok(points)
+}
+
+/// One line per grid point, kind (ea, ta) and lag: CSV, or the same columns
+/// aligned; returns how many points there were.
+fn print_rows(dir: &Path, aligned: bool) -> Result<usize> {
     let header = ["density", "radius", "kind", "t", "count", "msd", "msd_err", "alpha2", "tasks_done", "tracers"];
     let line = |cells: &[String]| {
         if aligned { cells.iter().map(|c| format!("{c:>12}")).collect::<Vec<_>>().join(" ") } else { cells.join(",") }
     };
-    outln!("{}", line(&header.map(String::from)));
-    for p in &doc.points {
+    let access = CampaignAccess::for_folder(dir)?;
+    let mut out = stdout();
+    writeln!(out, "{}", line(&header.map(String::from)))?;
+    let mut points = 0;
+    access.results_stream(|_, p| {
+        points += 1;
         for (kind, rows) in [("ea", &p.ea), ("ta", &p.ta)] {
             for r in rows.iter() {
                 let cells = [
@@ -144,7 +116,61 @@ fn print_rows(doc: &ResultsDoc, aligned: bool) -> Result<()> {
                     p.tasks_done.to_string(),
                     p.tracers.to_string(),
                 ];
-                outln!("{}", line(&cells));
+                writeln!(out, "{}", line(&cells))?;
+            }
+        }
+        Ok(())
+    })?;
+    out.flush()?;
+    Ok(points)
+}
+
+/// The `hist-csv` rows of every point with histograms, a point at a time; refused
+/// when the campaign has points but none has histograms.
+fn print_hist_csv(dir: &Path) -> Result<usize> {
+    let mut out = stdout();
+    let (mut points, mut any) = (0, false);
+    CampaignAccess::for_folder(dir)?.results_stream(|_, p| {
+        points += 1;
+        write_hist_rows(&p, &mut any, &mut out)
+    })?;
+    out.flush()?;
+    if !any && points > 0 {
+        refuse!(
+            "no grid point has displacement histograms: the campaign keeps none (hist_bins_per_decade = 0) \
+             or has no results yet"
+        );
+    }
+    Ok(points)
+}
+
+/// One point's `hist-csv` rows; the header goes before the first point that has
+/// histograms (`any` says whether it has been written).
+fn write_hist_rows(p: &ResultPoint, any: &mut bool, out: &mut impl Write) -> Result<()> {
+    let Some(HistDoc { r_edges, ea, ta }) = &p.hist else { return Ok(()) };
+    if !*any {
+        writeln!(out, "density,radius,kind,t,bin,r_lo,r_hi,count,fraction,probability_density")?;
+        *any = true;
+    }
+    for (kind, rows) in [("ea", ea), ("ta", ta)] {
+        for row in rows {
+            let total: u64 = row.counts.iter().sum();
+            for (bin, &count) in row.counts.iter().enumerate() {
+                let lo = if bin == 0 { 0.0 } else { r_edges[bin - 1] };
+                let hi = r_edges.get(bin).copied();
+                let share = |width: f64| {
+                    if total == 0 { String::new() } else { (count as f64 / (total as f64 * width)).to_string() }
+                };
+                writeln!(
+                    out,
+                    "{},{},{kind},{},{bin},{lo},{},{count},{},{}",
+                    p.density,
+                    p.radius,
+                    row.t,
+                    hi.map_or(String::new(), |h| h.to_string()),
+                    share(1.0),
+                    hi.map_or(String::new(), |h| share(h - lo)),
+                )?;
             }
         }
     }

@@ -1,7 +1,8 @@
 //! The merge: from the tasks' latest accepted snapshots to the documents users
-//! read, the merged results ([`ResultsDoc`]), the per-task curves
-//! ([`TaskCurvesDoc`]) and the progress ([`StatusDoc`]). Pure: the rows come from
-//! the queue ([`crate::queue`]), which reads them in one transaction.
+//! read, the merged results ([`schemas::ResultsDoc`], one grid point at a time), the
+//! per-task curves ([`schemas::TaskCurvesDoc`]) and the progress ([`StatusDoc`]).
+//! Pure: the rows come from the queue ([`crate::queue`]), which reads them in one
+//! transaction.
 //!
 //! Two runs of the same spec give the same documents, bit for bit, however they
 //! were interrupted: each task's snapshot is a pure function of its seeds and
@@ -9,8 +10,7 @@
 
 use anyhow::{Context, Result};
 use schemas::{
-    GridPoint, HistDoc, PointExtra, PointStatus, ResultPoint, ResultsDoc, StatusDoc, TaskCounts, TaskCurve,
-    TaskSnapshot,
+    GridPoint, HistDoc, PointExtra, PointStatus, ResultPoint, StatusDoc, TaskCounts, TaskCurve, TaskSnapshot,
 };
 use sim_core::MsdAccumulator;
 use sim_core::observables::{ensemble_rows, standard_error};
@@ -93,8 +93,9 @@ pub fn status_doc(campaign: String, points: &[GridPoint], rows: &[TaskRow], even
     }
 }
 
-/// Each task's latest snapshot, parsed, with the task's id, grid point and state.
-fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
+/// Each task's latest snapshot, parsed, with the task's id, grid point and state
+/// (tasks without one are left out).
+pub fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
     rows.into_iter()
         .filter_map(|mut r| {
             let text = r.snapshot.take()?;
@@ -107,67 +108,51 @@ fn snapshots(rows: Vec<TaskRow>) -> Result<Vec<(TaskRow, TaskSnapshot)>> {
         .collect()
 }
 
-/// The merged results: per grid point, the EA and TA MSD over its tasks' latest
-/// snapshots (finished or not), with the standard error across tasks, and their
-/// displacement histograms summed.
-pub fn results_doc(campaign: String, points: &[GridPoint], rows: Vec<TaskRow>) -> Result<ResultsDoc> {
-    let mut done = vec![0u64; points.len()];
-    for r in rows.iter().filter(|r| r.state == "done") {
-        done[r.point_id] += 1;
-    }
-    let mut snaps: Vec<Vec<TaskSnapshot>> = (0..points.len()).map(|_| Vec::new()).collect();
-    for (r, s) in snapshots(rows)? {
-        snaps[r.point_id].push(s);
-    }
-    let points = point_order(points)
-        .into_iter()
-        .map(|i| {
-            let s = &snaps[i];
-            let ea: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ea).collect();
-            let ta: Vec<&MsdAccumulator> = s.iter().map(|x| &x.ta).collect();
-            let hist = HistDoc::summed(&ea, &ta)
-                .with_context(|| format!("grid point {}: its tasks' stored snapshots do not merge", points[i]))?;
-            Ok(ResultPoint {
-                density: points[i].density,
-                radius: points[i].radius,
-                tasks_done: done[i],
-                tracers: s.iter().map(|x| x.counters.tracers as u64).sum(),
-                ea: ensemble_rows(&ea),
-                ta: ensemble_rows(&ta),
-                hist,
-            })
-        })
-        .collect::<Result<_>>()?;
-    Ok(ResultsDoc { schema: ResultsDoc::SCHEMA.to_string(), campaign, points, provenance: None })
+/// One grid point of the merged results: the EA and TA MSD over its tasks' latest
+/// snapshots (finished or not, in task-id order), with the standard error across
+/// tasks, and their displacement histograms summed; `tasks_done` of its tasks are done.
+pub fn result_point(p: GridPoint, tasks_done: u64, snaps: &[TaskSnapshot]) -> Result<ResultPoint> {
+    let ea: Vec<&MsdAccumulator> = snaps.iter().map(|x| &x.ea).collect();
+    let ta: Vec<&MsdAccumulator> = snaps.iter().map(|x| &x.ta).collect();
+    let hist = HistDoc::summed(&ea, &ta)
+        .with_context(|| format!("grid point {p}: its tasks' stored snapshots do not merge"))?;
+    Ok(ResultPoint {
+        density: p.density,
+        radius: p.radius,
+        tasks_done,
+        tracers: snaps.iter().map(|x| x.counters.tracers as u64).sum(),
+        ea: ensemble_rows(&ea),
+        ta: ensemble_rows(&ta),
+        hist,
+    })
 }
 
-/// Each task's TA curve (its latest snapshot, as one group) and, per grid point,
-/// the fraction of its tracers that never collided: what the report needs beyond
-/// the merged results.
-pub fn task_curves(points: &[GridPoint], rows: Vec<TaskRow>) -> Result<(Vec<TaskCurve>, Vec<PointExtra>)> {
-    let mut never = vec![(0u64, 0u64); points.len()];
-    let mut curves = Vec::new();
-    for (r, snap) in snapshots(rows)? {
-        let p = points[r.point_id];
-        never[r.point_id].0 += snap.counters.never_collided as u64;
-        never[r.point_id].1 += snap.counters.tracers as u64;
-        curves.push(TaskCurve {
+/// One grid point's tasks as the report needs them beyond the merged results: each
+/// task's TA curve (its latest snapshot, as one group), and the point's tracers
+/// that never collided and in all, `(never, tracers)`.
+pub fn point_curves(p: GridPoint, tasks: &[(TaskRow, TaskSnapshot)]) -> (Vec<TaskCurve>, (u64, u64)) {
+    let curves = tasks
+        .iter()
+        .map(|(r, snap)| TaskCurve {
             task_id: r.task_id,
             density: p.density,
             radius: p.radius,
             ta: ensemble_rows(&[&snap.ta]),
-        });
-    }
-    let extras = point_order(points)
-        .into_iter()
-        .filter(|&i| never[i].1 > 0)
-        .map(|i| PointExtra {
-            density: points[i].density,
-            radius: points[i].radius,
-            never_collided_fraction: never[i].0 as f64 / never[i].1 as f64,
         })
         .collect();
-    Ok((curves, extras))
+    let never = tasks.iter().map(|(_, s)| s.counters.never_collided as u64).sum();
+    let tracers = tasks.iter().map(|(_, s)| s.counters.tracers as u64).sum();
+    (curves, (never, tracers))
+}
+
+/// A grid point's never-collided fraction, from [`point_curves`]'s counts (`None`
+/// without tracers).
+pub fn point_extra(p: GridPoint, (never, tracers): (u64, u64)) -> Option<PointExtra> {
+    (tracers > 0).then(|| PointExtra {
+        density: p.density,
+        radius: p.radius,
+        never_collided_fraction: never as f64 / tracers as f64,
+    })
 }
 
 #[cfg(test)]

@@ -68,7 +68,8 @@ pub struct Disorder {
     /// Periodic box: (side L, cells per side).
     periodic: Option<(f64, i64)>,
     mean_per_cell: f64,
-    empty_probability: f64,
+    /// The Poisson CDF of a cell's count (see [`poisson_cdf`]).
+    count_cdf: Vec<f64>,
 }
 
 /// Side of a generation cell in the plane. At least 2 (so the neighbours of a disc,
@@ -88,7 +89,7 @@ impl Disorder {
             }
         };
         let mean_per_cell = density * cell_size * cell_size;
-        Disorder { seed, density, cell_size, periodic, mean_per_cell, empty_probability: exp(-mean_per_cell) }
+        Disorder { seed, density, cell_size, periodic, mean_per_cell, count_cdf: poisson_cdf(mean_per_cell) }
     }
 
     pub fn density(&self) -> f64 {
@@ -118,7 +119,7 @@ impl Disorder {
     /// generation order: count ~ Poisson(n* h^2) by inversion, then uniform positions.
     pub fn generate_canonical(&self, cx: i64, cy: i64, mut emit: impl FnMut(u32, Vec2)) {
         let mut rng = SplitMix64::for_cell(self.seed, cx, cy);
-        let count = poisson(&mut rng, self.mean_per_cell, self.empty_probability);
+        let count = if self.count_cdf.is_empty() { 0 } else { poisson_count(&self.count_cdf, rng.next_f64()) };
         let h = self.cell_size;
         for k in 0..count {
             let ux = rng.next_f64();
@@ -182,24 +183,39 @@ fn clamp_i32(v: i64) -> i32 {
     v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
 }
 
-/// Poisson sample by inversion (means here are at most a few tens).
-fn poisson(rng: &mut SplitMix64, mean: f64, empty_probability: f64) -> u32 {
+/// The CDF of a Poisson count of mean `mean` at 0, 1, 2, ..., summed as inversion
+/// does (`p_0 = e^-mean`, `p_k = p_{k-1} mean / k`), up to the first `p_k` that
+/// underflows to 0 (or k = 10^4); empty for a mean of 0. Tabled once per disorder,
+/// so that a cell's count costs a few comparisons instead of a division per step.
+fn poisson_cdf(mean: f64) -> Vec<f64> {
     if mean <= 0.0 {
-        return 0;
+        return Vec::new();
     }
-    let u = rng.next_f64();
-    let mut k = 0u32;
-    let mut p = empty_probability;
+    let mut p = exp(-mean);
     let mut cdf = p;
-    while u > cdf && k < 10_000 {
-        k += 1;
+    let mut table = vec![cdf];
+    for k in 1..=10_000u32 {
         p *= mean / k as f64;
         cdf += p;
-        if p == 0.0 && cdf < u {
-            break; // only reachable by roundoff in the far tail
+        table.push(cdf);
+        if p == 0.0 {
+            break;
         }
     }
-    k
+    table
+}
+
+/// A Poisson count by inversion of a uniform `u` in `[0, 1)` (means here are at most
+/// a few tens): the first `k` whose CDF reaches `u`, or the table's last (reachable
+/// only by roundoff in the far tail).
+#[inline]
+fn poisson_count(cdf: &[f64], u: f64) -> u32 {
+    let last = cdf.len() - 1;
+    let mut k = 0;
+    while k < last && u > cdf[k] {
+        k += 1;
+    }
+    k as u32
 }
 
 /// Where a counter-clockwise slide on a disc meets an overlapping neighbour.
@@ -291,6 +307,19 @@ pub trait ObstacleSource {
             }
         });
     }
+    /// [`ObstacleSource::visit_where`] over the cells `x0..=x1` by `y0..=y1`: at least
+    /// their discs whose centre passes `keep` (a source that is not made of cells may
+    /// visit others nearby, as its `visit` may).
+    fn visit_cells_where(
+        &mut self,
+        (x0, x1, y0, y1): (i64, i64, i64, i64),
+        keep: impl Fn(Vec2) -> bool,
+        visit: impl FnMut(&Obstacle),
+    ) {
+        let h = self.disorder().cell_size();
+        let corner = |x: i64, y: i64| Vec2::new(x as f64 * h, y as f64 * h);
+        self.visit_where(Aabb { lo: corner(x0, y0), hi: corner(x1 + 1, y1 + 1) }, None, keep, visit);
+    }
     /// The corners of a disc with its overlapping neighbours, in any order.
     fn corners(&mut self, disc: &Obstacle) -> &[Corner];
     /// The [`SlideMemo`] kept with corner `k` of `disc`'s list and where it is, if
@@ -357,14 +386,13 @@ impl Slot {
         self.len += 1;
     }
 
-    /// Drops the corner lists and memos of the discs held before, leaving one
-    /// unknown span per disc now held.
+    /// Drops the corner lists and memos of the discs held before (their spans are
+    /// made, all unknown, at the first scan: most cells of a long flight never have one).
     #[inline(always)]
     fn forget_lists(&mut self) {
         self.corners.clear();
         self.memos.clear();
         self.spans.clear();
-        self.spans.resize(self.len as usize, Span::UNKNOWN);
     }
 }
 
@@ -484,7 +512,11 @@ impl CellCache {
     fn scan_into_slot(&mut self, index: usize, disc: &Obstacle, (x, y): (i64, i64), k: usize) -> &[Corner] {
         self.corner_scans += 1;
         self.queries_since_news = 0;
-        let mut arena = std::mem::take(&mut self.slots[index].corners);
+        let slot = &mut self.slots[index];
+        if slot.spans.is_empty() {
+            slot.spans.resize(slot.len as usize, Span::UNKNOWN);
+        }
+        let mut arena = std::mem::take(&mut slot.corners);
         let start = arena.len();
         scan_corners(self, disc, &mut arena);
         // The scan only touches cells next to this one, which live in other slots,
@@ -630,8 +662,42 @@ impl ObstacleSource for CellCache {
         self.queries_since_news > CAGED_AFTER
     }
 
-    fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, mut visit: impl FnMut(&Obstacle)) {
+    fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, visit: impl FnMut(&Obstacle)) {
         let cells = cell_range(&self.disorder, &region);
+        self.visit_cells(cells, already_seen, visit);
+    }
+
+    fn visit_where(
+        &mut self,
+        region: Aabb,
+        already_seen: Option<Aabb>,
+        keep: impl Fn(Vec2) -> bool,
+        visit: impl FnMut(&Obstacle),
+    ) {
+        let cells = cell_range(&self.disorder, &region);
+        self.visit_cells_except(cells, already_seen, keep, visit);
+    }
+
+    #[inline(always)]
+    fn visit_cells_where(
+        &mut self,
+        cells: (i64, i64, i64, i64),
+        keep: impl Fn(Vec2) -> bool,
+        visit: impl FnMut(&Obstacle),
+    ) {
+        self.visit_cells_except(cells, None, keep, visit);
+    }
+}
+
+impl CellCache {
+    /// [`ObstacleSource::visit`] over the cells `cells` except those of `already_seen`.
+    #[inline(always)]
+    fn visit_cells(
+        &mut self,
+        cells: (i64, i64, i64, i64),
+        already_seen: Option<Aabb>,
+        mut visit: impl FnMut(&Obstacle),
+    ) {
         self.for_cells(cells, already_seen, |cache, index| {
             let slot = &cache.slots[index];
             let n = slot.len as usize;
@@ -647,21 +713,23 @@ impl ObstacleSource for CellCache {
         });
     }
 
-    fn visit_where(
+    /// [`ObstacleSource::visit_where`] over the cells `(x0, x1, y0, y1)` except those
+    /// of `already_seen`.
+    #[inline(always)]
+    fn visit_cells_except(
         &mut self,
-        region: Aabb,
+        cells @ (x0, x1, y0, y1): (i64, i64, i64, i64),
         already_seen: Option<Aabb>,
         keep: impl Fn(Vec2) -> bool,
         mut visit: impl FnMut(&Obstacle),
     ) {
-        let cells @ (x0, x1, y0, y1) = cell_range(&self.disorder, &region);
         self.queries_since_news = self.queries_since_news.saturating_add(1);
         if self.caged() || x1.saturating_sub(x0) >= WIDTH as i64 || y1.saturating_sub(y0) >= WIDTH as i64 {
             // In a cage the plain loop's branches repeat and are predicted, and it
             // does less work than gathering. And in a region of WIDTH cells or more,
             // cells may share slots, so a disc gathered from one could be gone by
             // the time it is visited. Either way: test and visit cell by cell.
-            return self.visit(region, already_seen, |o: &Obstacle| {
+            return self.visit_cells(cells, already_seen, |o: &Obstacle| {
                 if keep(o.centre) {
                     visit(o)
                 }
@@ -833,6 +901,42 @@ mod tests {
             let se_var = ((lam + 2.0 * lam * lam) / cells as f64).sqrt();
             assert!((var - lam).abs() < 5.0 * se_var, "n={n}: var {var} vs {lam}");
         }
+    }
+
+    #[test]
+    fn tabled_counts_are_those_of_inversion_step_by_step() {
+        // Inversion as a loop, one division per step: the table must give the same
+        // count for every uniform, at the CDF's own values and an ulp either side
+        // of them included, and in the far tail where the steps underflow.
+        fn by_steps(mean: f64, u: f64) -> u32 {
+            let (mut k, mut p) = (0u32, exp(-mean));
+            let mut cdf = p;
+            while u > cdf && k < 10_000 {
+                k += 1;
+                p *= mean / k as f64;
+                cdf += p;
+                if p == 0.0 && cdf < u {
+                    break;
+                }
+            }
+            k
+        }
+        let mut rng = SplitMix64::new(17);
+        let mut checked = 0;
+        for mean in [1e-9, 0.03, 0.5, 2.0, 2.0 / 3.0 * 4.0, 8.0, 31.7, 700.0, 800.0] {
+            let table = poisson_cdf(mean);
+            let mut us: Vec<f64> = (0..20_000).map(|_| rng.next_f64()).collect();
+            for &c in &table {
+                us.extend([c, c.next_down(), c.next_up()].into_iter().filter(|u| (0.0..1.0).contains(u)));
+            }
+            us.extend([0.0, 1.0f64.next_down()]);
+            for u in us {
+                assert_eq!(poisson_count(&table, u), by_steps(mean, u), "mean {mean}, u {u}");
+                checked += 1;
+            }
+        }
+        assert!(poisson_cdf(0.0).is_empty());
+        assert!(checked > 180_000, "{checked}");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! where a free orbit next hits a disc, and where a slide on a disc's wall ends
 //! (at its exit angle, or earlier at a corner with a neighbouring disc).
 
-use crate::disorder::{Aabb, NO_OBSTACLE, Obstacle, ObstacleId, ObstacleSource, SlideMemo};
+use crate::disorder::{Aabb, NO_OBSTACLE, Obstacle, ObstacleId, ObstacleSource, SlideMemo, floor_i64};
 use crate::geometry::{Approach, Orbit};
 use crate::math::{TAU, Vec2, ccw_angle, pseudo_angle};
 use serde::{Deserialize, Serialize};
@@ -78,7 +78,14 @@ fn search_free_end<S: ObstacleSource>(
     };
     let h = source.disorder().cell_size();
     let r = orbit.radius();
-    if (r + 1.0) * (r + 1.0) <= 0.5 * (h + 2.0) * (h + 2.0) {
+    if orbit.curvature == 0.0 {
+        walk_line(source, orbit, limit, may_hit, &mut earliest, caged);
+        if let Some(b) = earliest.best()
+            && orbit.arc_length_at_key(b.0) <= limit
+        {
+            return hit(b);
+        }
+    } else if (r + 1.0) * (r + 1.0) <= 0.5 * (h + 2.0) * (h + 2.0) {
         // A small circle: one box around all of it costs less than two chunks.
         source.visit_where(Aabb::around(orbit.centre(), r + 1.0 + 1e-9), None, may_hit, |o: &Obstacle| {
             earliest.consider_as(caged, o)
@@ -110,6 +117,53 @@ fn search_free_end<S: ObstacleSource>(
         }
     }
     if full_turn <= horizon { FreeEnd::Orbiting } else { FreeEnd::Beyond }
+}
+
+/// Offers `earliest` every disc a straight flight can meet within `limit` (and
+/// others), cell by cell along it: column after column of cells across its major
+/// axis (the one it moves along faster), each column's rows those that the strip
+/// of half-width 1 around the line crosses there, until no disc of the columns
+/// ahead can be met before the earliest contact found. A disc is met at most 1
+/// before the foot of its centre on the line, so that is where each column's
+/// discs can first be met. Only the cells visited differ from a search in boxes:
+/// every disc that can be met first is offered, so the flight ends where it would.
+fn walk_line<S: ObstacleSource>(
+    source: &mut S,
+    orbit: &Orbit,
+    limit: f64,
+    may_hit: impl Fn(Vec2) -> bool + Copy,
+    earliest: &mut Earliest,
+    caged: bool,
+) {
+    let h = source.disorder().cell_size();
+    let (p, v) = (orbit.start, orbit.velocity);
+    let swap = v.y.abs() > v.x.abs();
+    let (pa, pb, va, vb) = if swap { (p.y, p.x, v.y, v.x) } else { (p.x, p.y, v.x, v.y) };
+    // Far above the rounding of what follows, which grows with the coordinates.
+    let w = 1.0 + 1e-6 + 1e-14 * (pa.abs() + pb.abs());
+    // A centre within w of the line has its foot within `ex` of it along the major
+    // axis, and lies within `ey` of the line along the other.
+    let (ex, ey) = (w * vb.abs(), w * va.abs());
+    let slope = vb / va;
+    let cell = |u: f64| floor_i64(u / h);
+    let step: i64 = if va > 0.0 { 1 } else { -1 };
+    // From the column of the centres whose feet lie w behind the start (a disc
+    // met at once, or the one just left).
+    let mut column = cell(pa - w * va - step as f64 * ex);
+    loop {
+        let (lo, hi) = (column as f64 * h - ex, (column + 1) as f64 * h + ex);
+        let (b0, b1) = (pb + (lo - pa) * slope, pb + (hi - pa) * slope);
+        let (r0, r1) = (cell(b0.min(b1) - ey), cell(b0.max(b1) + ey));
+        let cells = if swap { (r0, r1, column, column) } else { (column, column, r0, r1) };
+        source.visit_cells_where(cells, may_hit, |o: &Obstacle| earliest.consider_as(caged, o));
+        // The nearest foot of a centre in the columns ahead.
+        let foot = if step > 0 { (column + 1) as f64 * h - ex } else { column as f64 * h + ex };
+        let reached = (foot - pa) / va - w;
+        if earliest.best().is_some_and(|(key, _)| orbit.arc_length_at_key(key) < reached) || reached > limit {
+            return;
+        }
+        column += step;
+    }
 }
 
 /// The earliest contact of an orbit among the discs considered so far. Written
@@ -377,7 +431,7 @@ pub fn find_slide_end<S: ObstacleSource>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::disorder::{CellCache, Disorder};
+    use crate::disorder::{BruteForce, CellCache, Disorder};
     use crate::params::Geometry;
     use crate::seeds::SplitMix64;
 
@@ -523,6 +577,68 @@ mod tests {
         let memo = cache.slide_memo(&disc_p, via, disc_a.id, from).map(|(_, m)| m);
         assert_eq!(memo.map(|m| (m.next, m.duration)), Some((disc_q.id, 0.0)), "the forced corner was not memoised");
         assert_eq!(forced, 6);
+    }
+
+    #[test]
+    fn a_straight_flight_ends_where_a_search_of_every_disc_says() {
+        // Lines from random points (some on a disc's boundary, leaving it, as after an
+        // exit or a reflection) in every direction, the axes and diagonals exactly
+        // among them, at densities whose cells hold from a fraction of a disc to
+        // several: the walk along the cells must find the hit that a search of
+        // every disc finds, bit for bit, or none within the horizon when it does not.
+        let mut rng = SplitMix64::new(24);
+        let (mut hits, mut beyond) = (0, 0);
+        for (k, density) in [0.005f64, 0.05, 0.3, 1.2].into_iter().enumerate() {
+            // Long enough that almost every flight meets a disc (40 mean free paths).
+            let longest = (20.0 / density).min(1000.0);
+            let disorder = Disorder::new(70 + k as u64, density, Geometry::Plane);
+            let mut cache = CellCache::new(disorder.clone());
+            let mut brute = BruteForce::new(disorder, 55.0 + 2.0 * longest);
+            let discs = {
+                let mut d = Vec::new();
+                brute.visit(Aabb::around(Vec2::new(0.0, 0.0), 60.0), None, |o: &Obstacle| d.push(*o));
+                d
+            };
+            for case in 0..3000 {
+                let angle = match case % 6 {
+                    0 => (case / 6 % 8) as f64 * TAU / 8.0,
+                    _ => TAU * rng.next_f64(),
+                };
+                let velocity = Vec2::from_angle(angle);
+                let (start, departed) = if case % 3 == 0 && !discs.is_empty() {
+                    // On a disc's boundary, moving out of it.
+                    let o = discs[(rng.next_f64() * discs.len() as f64) as usize];
+                    let normal = Vec2::from_angle(angle + (rng.next_f64() - 0.5) * 3.0);
+                    (o.centre + normal, Some(o.id))
+                } else {
+                    (Vec2::new(rng.next_f64() * 100.0 - 50.0, rng.next_f64() * 100.0 - 50.0), None)
+                };
+                if departed.is_none() && !Disorder::is_void(&mut brute, start) {
+                    continue;
+                }
+                let orbit = Orbit::new(start, velocity, 0.0);
+                let horizon = if case % 5 == 0 { longest / 20.0 * rng.next_f64() } else { longest };
+                let allow = case % 7 != 0;
+                let walked = find_free_end(&mut cache, &orbit, departed, horizon, allow);
+                // The definition: the earliest contact of all the discs.
+                let mut earliest = Earliest::new(&orbit, departed, allow);
+                brute.visit(Aabb::around(start, longest + 2.0), None, |o: &Obstacle| earliest.consider_as(false, o));
+                let searched = match earliest.best() {
+                    Some((key, obstacle)) if orbit.arc_length_at_key(key) <= horizon => {
+                        let (point, velocity) = orbit.state_at_key(key);
+                        FreeEnd::Hit { obstacle, duration: orbit.arc_length_at_key(key), point, velocity }
+                    }
+                    _ => FreeEnd::Beyond,
+                };
+                assert_eq!(walked, searched, "n* {density}, case {case}");
+                match walked {
+                    FreeEnd::Hit { .. } => hits += 1,
+                    _ => beyond += 1,
+                }
+            }
+            assert!(!brute.left_window, "n* {density}: a flight left the brute-force window");
+        }
+        assert!(hits > 6000 && beyond > 500, "{hits} hits, {beyond} beyond: too few to test anything");
     }
 
     #[test]

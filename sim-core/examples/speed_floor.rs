@@ -39,7 +39,7 @@ use rand_pcg::Pcg64;
 use sim_core::MsdAccumulator;
 use sim_core::geometry::corner;
 use sim_core::math::{Time, Vec2, atan2, ccw_angle, pseudo_angle, sin_cos};
-use sim_core::observables::{Sampler, ensemble_rows};
+use sim_core::observables::{Arc, Sampler, ensemble_rows};
 use sim_core::params::{Params, Radius, Rule};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use std::process::ExitCode;
@@ -612,7 +612,8 @@ fn run<D: Direction>(o: &Options) {
                     break;
                 }
                 let x = swimmer.position(&world, t);
-                sampler.record(x);
+                let on_wall = matches!(swimmer.segment, Segment::Slide { .. });
+                sampler.record(x, Arc { until: Some(e), on_wall });
             }
             if !e.lt(end) {
                 last = end;

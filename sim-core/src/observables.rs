@@ -7,7 +7,8 @@
 //! * long lags (`tau >= M B`): origins every `tau / M`, so a lag costs `M T / tau`
 //!   samples and a ring of `M` positions, whatever the run length;
 //! * short lags: "bursts" of origins every `B` time units, each followed by one
-//!   sample per short lag.
+//!   sample per short lag, but for the pairs whose two ends lie on the arc the
+//!   origin is on: their `r^2` is a chord of that circle, added without a sample.
 //!
 //! The whole sampler holds O(number of lags) = O(log T) positions, and its cost
 //! is about `(short lags + 5) / B` samples per unit time, a bounded fraction of the
@@ -103,10 +104,7 @@ impl MsdAccumulator {
         let orbit_r2 = taus
             .iter()
             .map(|&t| match radius {
-                Radius::Finite(r) => {
-                    let s = libm::sin(t / (2.0 * r));
-                    4.0 * r * r * s * s
-                }
+                Radius::Finite(r) => chord2(t, r),
                 Radius::Infinite => 0.0,
             })
             .collect();
@@ -235,8 +233,33 @@ struct LongStream {
     ring: Vec<Vec2>,
 }
 
+/// The piece of trajectory a sample is taken on, for the short-lag pairs that start
+/// there: it lasts until `until` (its event; `None`: past the end of the run), on a
+/// wall (a unit circle) or in flight.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Arc {
+    pub until: Option<Time>,
+    pub on_wall: bool,
+}
+
+/// `r^2` of a pair `tau` apart on one circle of radius `r` at unit speed (a chord).
+pub fn chord2(tau: f64, r: f64) -> f64 {
+    let s = libm::sin(tau / (2.0 * r));
+    4.0 * r * r * s * s
+}
+
+/// Bursts whose short-lag samples may be pending at once: a burst's short lags end
+/// within `M B` of its origin, so bursts `j - M..=j` at most, and the one whose
+/// origin is being taken.
+const BURSTS: usize = ORIGINS_PER_LAG as usize + 2;
+
 /// The streams of sample times a trajectory must be evaluated at, and the
 /// accumulators they feed.
+///
+/// A burst's short-lag pairs whose two ends lie on the arc its origin is on (before
+/// that arc's event) have `r^2` = [`chord2`] of the lag on that circle: they are
+/// added when the origin is taken, without positions, and only the others are
+/// sampled, in lag order, one burst stream per place of the `origins` ring.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Sampler {
     origin: Time,
@@ -245,16 +268,20 @@ pub struct Sampler {
     taus: Vec<f64>,
     ea_next: usize,
     ea_origin: Vec2,
-    /// Burst origins: next index to record and a ring of the last few.
+    /// Burst origins: next index to record and a ring of the last `BURSTS`.
     origins_next: u64,
     origins: Vec<Vec2>,
-    /// Short lags: for each, the burst index whose end sample is pending.
-    short_next: Vec<u64>,
+    /// Per place of the ring: the next short lag whose end sample the burst there
+    /// takes (all short lags: none).
+    short_next: Vec<u32>,
     long: Vec<LongStream>,
     queue: BinaryHeap<Reverse<QueueKey>>,
     pub ea: MsdAccumulator,
     pub ta: MsdAccumulator,
     finished: bool,
+    /// Per short lag: [`chord2`] on a wall and in flight (see [`Sampler::prepare`]).
+    #[serde(skip)]
+    chords: Vec<[f64; 2]>,
 }
 
 impl PartialEq for Sampler {
@@ -279,7 +306,9 @@ impl PartialEq for Sampler {
 
 const EA_STREAM: u32 = 0;
 const ORIGIN_STREAM: u32 = 1;
-const FIRST_SHORT: u32 = 2;
+/// Burst streams, one per place of the origins ring, then the long-lag streams.
+const FIRST_BURST: u32 = 2;
+const FIRST_LONG: u32 = FIRST_BURST + BURSTS as u32;
 
 impl Sampler {
     /// A sampler measuring over `[origin, origin + params.time]`.
@@ -305,16 +334,18 @@ impl Sampler {
             ea_next: 0,
             ea_origin: Vec2::default(),
             origins_next: 0,
-            origins: vec![Vec2::default(); ORIGINS_PER_LAG as usize + 2],
-            short_next: vec![0; n_short],
+            origins: vec![Vec2::default(); BURSTS],
+            short_next: vec![n_short as u32; BURSTS],
             long,
             queue: BinaryHeap::new(),
             ea: MsdAccumulator::new(taus.clone(), params.radius),
             ta: MsdAccumulator::new(taus.clone(), params.radius),
             taus,
             finished: false,
+            chords: Vec::new(),
         };
-        for id in 0..(FIRST_SHORT as usize + n_short + s.long.len()) as u32 {
+        s.prepare(params.radius.curvature());
+        for id in [EA_STREAM, ORIGIN_STREAM].into_iter().chain((0..s.long.len() as u32).map(|i| FIRST_LONG + i)) {
             s.schedule(id);
         }
         s
@@ -329,53 +360,39 @@ impl Sampler {
         self.origins.len() + self.long.iter().map(|l| l.ring.len()).sum::<usize>()
     }
 
+    fn n_short(&self) -> usize {
+        self.taus.len() - self.long.len()
+    }
+
     fn burst_time(&self, j: u64) -> Time {
         self.origin.plus(Time::product(j as f64, self.burst))
     }
 
-    /// Stream `id`'s index: of its pending sample, and how many it has taken.
+    /// The burst at place `place` of the origins ring, if one has been taken there.
     #[inline]
-    fn index(&self, id: u32) -> u64 {
-        match id {
-            EA_STREAM => self.ea_next as u64,
-            ORIGIN_STREAM => self.origins_next,
-            _ => {
-                let s = (id - FIRST_SHORT) as usize;
-                match self.short_next.get(s) {
-                    Some(&j) => j,
-                    None => self.long[s - self.short_next.len()].next,
-                }
-            }
-        }
+    fn burst_at(&self, place: usize) -> Option<u64> {
+        let newest = self.origins_next.checked_sub(1)?;
+        newest.checked_sub((newest - place as u64) % BURSTS as u64).filter(|_| place as u64 <= newest)
     }
 
-    /// The time of stream `id`'s sample `j` (`None`: the EA stream has no lag `j`).
-    #[inline]
-    fn sample_time(&self, id: u32, j: u64) -> Option<Time> {
-        Some(match id {
-            EA_STREAM => self.origin.add_f64(*self.taus.get(usize::try_from(j).ok()?)?),
-            ORIGIN_STREAM => self.burst_time(j),
-            _ => self.pair_time(id, j),
-        })
-    }
-
-    /// The time of pair stream `id`'s sample `j` (a short lag's end sample after
-    /// burst `j`, or a long lag's sample `j`).
-    #[inline]
-    fn pair_time(&self, id: u32, j: u64) -> Time {
-        let s = (id - FIRST_SHORT) as usize;
-        if s < self.short_next.len() {
-            self.burst_time(j).add_f64(self.taus[s])
-        } else {
-            let l = &self.long[s - self.short_next.len()];
-            self.origin.plus(Time::product(j as f64, l.spacing))
-        }
-    }
-
-    /// The time of stream `id`'s pending sample, if it is within the run.
+    /// The time of stream `id`'s pending sample (`None`: the stream has none, or
+    /// it lies past the end of the run).
     #[inline]
     fn stream_time(&self, id: u32) -> Option<Time> {
-        self.sample_time(id, self.index(id)).filter(|t| t.le(self.end))
+        let t = match id {
+            EA_STREAM => self.origin.add_f64(*self.taus.get(self.ea_next)?),
+            ORIGIN_STREAM => self.burst_time(self.origins_next),
+            _ if id < FIRST_LONG => {
+                let place = (id - FIRST_BURST) as usize;
+                let lag = *self.taus[..self.n_short()].get(self.short_next[place] as usize)?;
+                self.burst_time(self.burst_at(place)?).add_f64(lag)
+            }
+            _ => {
+                let l = &self.long[(id - FIRST_LONG) as usize];
+                self.origin.plus(Time::product(l.next as f64, l.spacing))
+            }
+        };
+        t.le(self.end).then_some(t)
     }
 
     fn schedule(&mut self, id: u32) {
@@ -393,12 +410,12 @@ impl Sampler {
         self.queue.peek().map(|Reverse(QueueKey(t, _))| *t)
     }
 
-    /// Records the position at [`Sampler::next_time`].
-    pub fn record(&mut self, x: Vec2) {
+    /// Records the position at [`Sampler::next_time`], on `arc`.
+    pub fn record(&mut self, x: Vec2, arc: Arc) {
         let Some(&Reverse(QueueKey(_, id))) = self.queue.peek() else {
             return;
         };
-        self.apply(id, x);
+        self.apply(id, x, Some(arc));
         // The stream's next sample replaces it at the top: one sift-down instead of
         // a pop and a push.
         let next = self.stream_time(id);
@@ -410,9 +427,20 @@ impl Sampler {
                 }
             }
         }
+        if id == ORIGIN_STREAM {
+            self.schedule(self.new_burst_stream());
+        }
     }
 
-    fn apply(&mut self, id: u32, x: Vec2) {
+    /// The burst stream of the burst whose origin was taken last.
+    fn new_burst_stream(&self) -> u32 {
+        FIRST_BURST + ((self.origins_next - 1) % BURSTS as u64) as u32
+    }
+
+    /// Takes stream `id`'s pending sample at `x`. A burst origin taken on `arc`
+    /// counts the pairs that end on it; without one (on an eternal orbit, whose
+    /// pairs are counted otherwise), none.
+    fn apply(&mut self, id: u32, x: Vec2, arc: Option<Arc>) {
         match id {
             EA_STREAM => {
                 let r2 = (x - self.ea_origin).norm2();
@@ -420,32 +448,52 @@ impl Sampler {
                 self.ea_next += 1;
             }
             ORIGIN_STREAM => {
-                if self.origins_next == 0 {
+                let j = self.origins_next;
+                if j == 0 {
                     self.ea_origin = x;
                 }
-                let n = self.origins.len() as u64;
-                self.origins[(self.origins_next % n) as usize] = x;
+                let place = (j % BURSTS as u64) as usize;
+                self.origins[place] = x;
                 self.origins_next += 1;
+                let mut k = 0;
+                if let Some(arc) = arc {
+                    let t = self.burst_time(j);
+                    let on_arc = arc.until.map_or(f64::INFINITY, |e| e.minus(t));
+                    let kind = usize::from(!arc.on_wall);
+                    while k < self.chords.len() && self.taus[k] < on_arc && t.add_f64(self.taus[k]).le(self.end) {
+                        self.ta.lags[k].add(self.chords[k][kind]);
+                        k += 1;
+                    }
+                }
+                self.short_next[place] = k as u32;
+            }
+            _ if id < FIRST_LONG => {
+                let place = (id - FIRST_BURST) as usize;
+                let lag = self.short_next[place] as usize;
+                self.ta.lags[lag].add((x - self.origins[place]).norm2());
+                self.short_next[place] += 1;
             }
             _ => {
-                let s = (id - FIRST_SHORT) as usize;
-                if s < self.short_next.len() {
-                    let n = self.origins.len() as u64;
-                    let o = self.origins[(self.short_next[s] % n) as usize];
-                    self.ta.lags[s].add((x - o).norm2());
-                    self.short_next[s] += 1;
-                } else {
-                    let l = &mut self.long[s - self.short_next.len()];
-                    let slot = (l.next % ORIGINS_PER_LAG) as usize;
-                    if l.next >= ORIGINS_PER_LAG {
-                        let r2 = (x - l.ring[slot]).norm2();
-                        self.ta.lags[l.lag].add(r2);
-                    }
-                    l.ring[slot] = x;
-                    l.next += 1;
+                let l = &mut self.long[(id - FIRST_LONG) as usize];
+                let slot = (l.next % ORIGINS_PER_LAG) as usize;
+                if l.next >= ORIGINS_PER_LAG {
+                    let r2 = (x - l.ring[slot]).norm2();
+                    self.ta.lags[l.lag].add(r2);
                 }
+                l.ring[slot] = x;
+                l.next += 1;
             }
         }
+    }
+
+    /// Makes the short lags' chords, for a tracer whose flights have curvature
+    /// `curvature` (0: lines), unless made (a deserialised sampler has none).
+    pub fn prepare(&mut self, curvature: f64) {
+        if self.chords.len() == self.n_short() {
+            return;
+        }
+        let in_flight = |tau: f64| if curvature > 0.0 { chord2(tau, 1.0 / curvature) } else { tau * tau };
+        self.chords = self.taus[..self.n_short()].iter().map(|&tau| [chord2(tau, 1.0), in_flight(tau)]).collect();
     }
 
     /// The tracer is on a free circle from `since` to the end of the run, with
@@ -459,57 +507,83 @@ impl Sampler {
                 EA_STREAM => true,
                 // Only the first origin is still needed: it is the EA origin.
                 ORIGIN_STREAM => self.origins_next == 0,
+                _ if id < FIRST_LONG => {
+                    let place = (id - FIRST_BURST) as usize;
+                    self.burst_at(place).is_some_and(|j| self.burst_time(j).lt(since))
+                }
                 _ => {
-                    let s = (id - FIRST_SHORT) as usize;
-                    if s < self.short_next.len() {
-                        self.burst_time(self.short_next[s]).lt(since)
-                    } else {
-                        let l = &self.long[s - self.short_next.len()];
-                        l.next < ORIGINS_PER_LAG
-                            || self.origin.plus(Time::product((l.next - ORIGINS_PER_LAG) as f64, l.spacing)).lt(since)
-                    }
+                    let l = &self.long[(id - FIRST_LONG) as usize];
+                    l.next < ORIGINS_PER_LAG
+                        || self.origin.plus(Time::product((l.next - ORIGINS_PER_LAG) as f64, l.spacing)).lt(since)
                 }
             };
             self.queue.pop();
             if needed {
-                self.apply(id, position(t));
+                self.apply(id, position(t), None);
                 self.schedule(id);
-            } else if id > ORIGIN_STREAM {
-                self.count_orbit_pairs(id);
+                if id == ORIGIN_STREAM {
+                    self.schedule(self.new_burst_stream());
+                }
+            } else if id == ORIGIN_STREAM {
+                for (k, &first) in self.first_burst_after_ring().iter().enumerate() {
+                    self.ta.lags[k].orbit_pairs += first;
+                }
+            } else if id < FIRST_LONG {
+                let place = (id - FIRST_BURST) as usize;
+                for k in self.short_next[place] as usize..self.n_short() {
+                    self.ta.lags[k].orbit_pairs += u64::from(self.burst_pair_within(place, k));
+                }
+            } else {
+                let (lag, pairs) = self.remaining_pairs(id);
+                self.ta.lags[lag].orbit_pairs += pairs;
             }
         }
         self.finished = true;
     }
 
-    /// Counts the remaining pairs of stream `id` (all on the orbit) up to the end.
-    fn count_orbit_pairs(&mut self, id: u32) {
-        let (lag, pairs) = self.remaining_pairs(id);
-        self.ta.lags[lag].orbit_pairs += pairs;
+    /// Whether the pair of the burst at `place` at short lag `k` ends within the run.
+    fn burst_pair_within(&self, place: usize, k: usize) -> bool {
+        self.burst_at(place).is_some_and(|j| self.burst_time(j).add_f64(self.taus[k]).le(self.end))
     }
 
-    /// The TA lag of pair stream `id` and how many of its pairs lie between its
+    /// Per short lag, how many bursts from `origins_next` on (none taken yet) have
+    /// their pair at that lag within the run.
+    fn first_burst_after_ring(&self) -> Vec<u64> {
+        (0..self.n_short()).map(|k| self.bursts_within(k).saturating_sub(self.origins_next)).collect()
+    }
+
+    /// How many bursts have their pair at short lag `k` within the run (bursts
+    /// `0..n`): estimated, then settled with the exact comparisons the sampling uses.
+    fn bursts_within(&self, k: usize) -> u64 {
+        let pair_time = |j: u64| self.burst_time(j).add_f64(self.taus[k]);
+        let span = self.end.minus(self.origin) - self.taus[k];
+        let mut n = (span / self.burst).floor().max(-1.0) as i64 + 1;
+        while pair_time(n as u64).le(self.end) {
+            n += 1;
+        }
+        while n > 0 && !pair_time(n as u64 - 1).le(self.end) {
+            n -= 1;
+        }
+        n as u64
+    }
+
+    /// The TA lag of long stream `id` and how many of its pairs lie between its
     /// pending one and the end of the run.
     fn remaining_pairs(&self, id: u32) -> (usize, u64) {
-        let s = (id - FIRST_SHORT) as usize;
-        let first = self.index(id);
-        let lag = if s < self.short_next.len() { s } else { self.long[s - self.short_next.len()].lag };
-        let time_of = |j: u64| self.pair_time(id, j);
+        let l = &self.long[(id - FIRST_LONG) as usize];
+        let time_of = |j: u64| self.origin.plus(Time::product(j as f64, l.spacing));
         // The last index within the run: estimate, then settle it with the exact
         // comparisons the sampling itself uses.
-        let (offset, spacing) = if s < self.short_next.len() {
-            (self.taus[s], self.burst)
-        } else {
-            (0.0, self.long[s - self.short_next.len()].spacing)
-        };
-        let span = self.end.minus(self.origin) - offset;
-        let mut last = (span / spacing).floor().max(0.0) as u64;
+        let span = self.end.minus(self.origin);
+        let mut last = (span / l.spacing).floor().max(0.0) as u64;
         while time_of(last + 1).le(self.end) {
             last += 1;
         }
         while last > 0 && !time_of(last).le(self.end) {
             last -= 1;
         }
-        if time_of(last).le(self.end) && last >= first { (lag, last - first + 1) } else { (lag, 0) }
+        let first = l.next;
+        if time_of(last).le(self.end) && last >= first { (l.lag, last - first + 1) } else { (l.lag, 0) }
     }
 
     /// True when every sample of the run has been taken or counted.
@@ -520,14 +594,14 @@ impl Sampler {
     /// Checks a deserialised sampler (a checkpoint's) of a tracer at time `now` whose
     /// positions lie within `max_coordinate` of the origin on each axis: its fixed
     /// parts (run window, burst spacing, lag grid, stream and ring sizes) are those
-    /// of the sampler `params` make; every stream's index lies within the run and its
-    /// samples taken are exactly those before its pending ones, all at or before
-    /// `now` and those pending at or after it; the queue holds exactly the streams'
-    /// pending samples; the pair counts are the streams' own (and the orbit pairs
-    /// those left at the end of an eternal orbit); the sums are finite and within
-    /// what pairs of such positions give. So resuming it indexes nothing out of
-    /// range, samples nothing in the past, and merging its sums cannot overflow.
-    /// O(lags).
+    /// of the sampler `params` make; every stream's index lies within the run, its
+    /// samples taken at or before `now` and its pending ones at or after it (a burst:
+    /// its origin taken, its pending end sample at or after `now`); the queue holds
+    /// exactly the streams' pending samples; the pair counts are the streams' own
+    /// (and the orbit pairs those left at the end of an eternal orbit); the sums are
+    /// finite and within what pairs of such positions give. So resuming it indexes
+    /// nothing out of range, samples nothing in the past, and merging its sums
+    /// cannot overflow. O(lags).
     pub(crate) fn check(&self, params: &Params, now: Time, max_coordinate: f64) -> Result<(), StateError> {
         let fresh = Sampler::new(params, Time::from_f64(params.equilibrate));
         let fixed = |field: &str, same: bool| {
@@ -549,33 +623,44 @@ impl Sampler {
                 return Err(StateError::new(name, "sums over another lag grid than the tracer's parameters give"));
             }
         }
+        let n_short = self.n_short();
+        if let Some(place) = self.short_next.iter().position(|&k| k as usize > n_short) {
+            return Err(StateError::new(format!("sampler.short_next[{place}]"), "is past the last short lag"));
+        }
         // The sizes are right: every index below is in range.
-        let streams = FIRST_SHORT + (self.short_next.len() + self.long.len()) as u32;
+        let streams = FIRST_LONG + self.long.len() as u32;
         let mut taken_last: Option<QueueKey> = None;
         let mut pending = Vec::new();
         for id in 0..streams {
-            let j = self.index(id);
             let field = || match id {
                 EA_STREAM => "sampler.ea_next".to_string(),
                 ORIGIN_STREAM => "sampler.origins_next".to_string(),
-                _ if ((id - FIRST_SHORT) as usize) < self.short_next.len() => {
-                    format!("sampler.short_next[{}]", id - FIRST_SHORT)
-                }
-                _ => format!("sampler.long[{}].next", (id - FIRST_SHORT) as usize - self.short_next.len()),
+                _ if id < FIRST_LONG => format!("sampler.short_next[{}]", id - FIRST_BURST),
+                _ => format!("sampler.long[{}].next", id - FIRST_LONG),
             };
-            if j > 0 {
-                match self.sample_time(id, j - 1) {
-                    Some(t) if t.le(self.end) && t.le(now) => {
-                        let key = QueueKey(t, id);
-                        taken_last = Some(taken_last.map_or(key, |k| k.max(key)));
-                    }
-                    _ => return Err(StateError::new(field(), format!("= {j} counts samples after the tracer's time"))),
+            // The last sample taken: a burst's counted pairs end on its origin's arc,
+            // possibly after `now`, so of a burst only its origin is known taken.
+            let last = match id {
+                EA_STREAM => self.ea_next.checked_sub(1).map(|j| self.taus.get(j).map(|&t| self.origin.add_f64(t))),
+                ORIGIN_STREAM => self.origins_next.checked_sub(1).map(|j| Some(self.burst_time(j))),
+                _ if id < FIRST_LONG => None,
+                _ => {
+                    let l = &self.long[(id - FIRST_LONG) as usize];
+                    l.next.checked_sub(1).map(|j| Some(self.origin.plus(Time::product(j as f64, l.spacing))))
                 }
+            };
+            match last {
+                None => {}
+                Some(Some(t)) if t.le(self.end) && t.le(now) => {
+                    let key = QueueKey(t, id);
+                    taken_last = Some(taken_last.map_or(key, |k| k.max(key)));
+                }
+                Some(_) => return Err(StateError::new(field(), "counts samples after the tracer's time")),
             }
             // A sampler finished on an eternal orbit counted the rest instead.
             if let Some(t) = self.stream_time(id).filter(|_| !self.finished) {
                 if t.lt(now) {
-                    return Err(StateError::new(field(), format!("= {j} leaves a sample before the tracer's time")));
+                    return Err(StateError::new(field(), "leaves a sample before the tracer's time"));
                 }
                 pending.push(QueueKey(t, id));
             }
@@ -612,18 +697,32 @@ impl Sampler {
 
     /// The pair counts and sums of [`Sampler::check`] (its sizes already checked).
     fn check_sums(&self, max_coordinate: f64) -> Result<(), StateError> {
-        let n_short = self.short_next.len();
         for (k, l) in self.ea.lags.iter().enumerate() {
             let field = || format!("sampler.ea.lags[{k}]");
             if l.count != u64::from(k < self.ea_next) || l.orbit_pairs != 0 {
                 return Err(StateError::new(field(), "counts other pairs than the EA stream took"));
             }
         }
+        // Per lag: (pairs taken, pairs left to the end of an eternal orbit).
         let mut expected = vec![(0u64, 0u64); self.ta.lags.len()];
-        for id in FIRST_SHORT..FIRST_SHORT + (n_short + self.long.len()) as u32 {
-            let s = (id - FIRST_SHORT) as usize;
+        let in_ring =
+            (self.origins_next.saturating_sub(BURSTS as u64)..self.origins_next).map(|j| (j % BURSTS as u64) as usize);
+        for (k, e) in expected.iter_mut().enumerate().take(self.n_short()) {
+            // Bursts before the ring took all their pairs within the run; those in it,
+            // their lags before their next.
+            let within = self.bursts_within(k);
+            let before_ring = within.min(self.origins_next.saturating_sub(BURSTS as u64));
+            let (mut taken, mut left) = (before_ring, within.saturating_sub(self.origins_next));
+            for place in in_ring.clone() {
+                if self.burst_pair_within(place, k) {
+                    if k < self.short_next[place] as usize { taken += 1 } else { left += 1 }
+                }
+            }
+            *e = (taken, if self.finished { left } else { 0 });
+        }
+        for id in FIRST_LONG..FIRST_LONG + self.long.len() as u32 {
             let (lag, left) = self.remaining_pairs(id);
-            let taken = if s < n_short { self.index(id) } else { self.index(id).saturating_sub(ORIGINS_PER_LAG) };
+            let taken = self.long[(id - FIRST_LONG) as usize].next.saturating_sub(ORIGINS_PER_LAG);
             expected[lag] = (taken, if self.finished { left } else { 0 });
         }
         // r^2 of a pair of positions within `max_coordinate` on each axis.
@@ -650,6 +749,7 @@ impl Sampler {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::TAU;
     use crate::params::Rule;
 
     #[test]
@@ -676,17 +776,72 @@ mod tests {
         }
     }
 
-    /// Feeds a known trajectory x(t) = (t, 0) through the sampler: every pair must
-    /// give r^2 = tau^2 exactly (up to rounding), and the counts must match the design.
+    /// A path of circular arcs with kinks between them, alternately on a wall (unit
+    /// circle) and in flight (radius 2), fed to two samplers: one told each arc's
+    /// end, which adds the pairs that end on their origin's arc without sampling
+    /// them, and one told that every arc ends at once, which samples every pair. The
+    /// same pairs at every lag, and the same sums up to rounding.
+    #[test]
+    fn pairs_counted_on_their_arc_are_those_sampled() {
+        let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(2.0), 3000.0);
+        let mut rng = crate::seeds::SplitMix64::new(8);
+        // Arcs: (start time, centre, start direction from the centre, radius).
+        let mut arcs = vec![(0.0, Vec2::new(0.0, 1.0), Vec2::new(0.0, -1.0), 1.0)];
+        let mut t = 0.0;
+        while t < 3100.0 {
+            let (t0, c, u, r) = *arcs.last().unwrap_or(&arcs[0]);
+            t += 0.05 - 0.5 * rng.next_f64().ln();
+            let at = c + u.rotate_by((t - t0) / r) * r;
+            let heading = Vec2::from_angle(TAU * rng.next_f64());
+            let r = if r == 1.0 { 2.0 } else { 1.0 };
+            let centre = at + heading.perp() * r;
+            arcs.push((t, centre, (at - centre) * (1.0 / r), r));
+        }
+        let (mut told, mut untold) = (Sampler::new(&params, Time::ZERO), Sampler::new(&params, Time::ZERO));
+        for (s, tell) in [(&mut told, true), (&mut untold, false)] {
+            let mut i = 0;
+            while let Some(t) = s.next_time() {
+                let t64 = t.to_f64();
+                while arcs[i + 1].0 <= t64 {
+                    i += 1;
+                }
+                let (t0, c, u, r) = arcs[i];
+                let until = if tell { Time::from_f64(arcs[i + 1].0) } else { t };
+                s.record(c + u.rotate_by((t64 - t0) / r) * r, Arc { until: Some(until), on_wall: r == 1.0 });
+            }
+        }
+        // The sampled positions are off by the rounding of t (~5e-13 at t = 3000),
+        // which puts r^2 at a lag of 0.01 off by ~1e-10 of itself.
+        let mut counted = 0;
+        for (k, (a, b)) in told.ta.lags.iter().zip(&untold.ta.lags).enumerate() {
+            assert_eq!(a.count, b.count, "lag {k}");
+            for (x, y) in [(a.sum_r2.value(), b.sum_r2.value()), (a.sum_r4.value(), b.sum_r4.value())] {
+                assert!((x - y).abs() <= 1e-9 * y.abs(), "lag {k}: {x} against {y}");
+            }
+            counted += usize::from(a.sum_r2 != b.sum_r2);
+        }
+        assert!(counted > 20, "only {counted} lags have pairs counted on their arc");
+    }
+
+    /// Feeds a known trajectory x(t) = (t, 0) through the sampler, as straight
+    /// flights with an event every 0.37: every pair, sampled or counted on its flight,
+    /// must give r^2 = tau^2 exactly (up to rounding), and the counts must match the
+    /// design.
     #[test]
     fn sampler_pairs_exact_positions_at_every_lag() {
-        let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(1.0), 50_000.0);
+        let params = Params::new(Rule::WallFollow, 0.3, Radius::Infinite, 50_000.0);
         let mut s = Sampler::new(&params, Time::from_f64(0.0));
         let mut samples = 0u64;
         while let Some(t) = s.next_time() {
-            s.record(Vec2::new(t.to_f64(), 0.0));
+            let until = Time::from_f64(0.37 * ((t.to_f64() / 0.37).floor() + 1.0));
+            s.record(Vec2::new(t.to_f64(), 0.0), Arc { until: Some(until), on_wall: false });
             samples += 1;
         }
+        // The short lags below 0.37 end on their origin's flight at least some of the
+        // time: those pairs are counted without a sample.
+        let pairs: u64 = s.ta.lags.iter().map(|l| l.count).sum();
+        assert!(samples < pairs, "{samples} samples for {pairs} pairs: none counted on their flight");
+
         let taus = lag_grid(10, 50_000.0);
         let b = burst_spacing(&params);
         for (k, tau) in taus.iter().enumerate() {

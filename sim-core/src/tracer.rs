@@ -10,7 +10,7 @@ use crate::disorder::{Aabb, Disorder, Obstacle, ObstacleId, ObstacleSource};
 use crate::dynamics::{Arrival, FreeEnd, SlideEnd, check_slide_end, find_free_end, find_slide_end};
 use crate::geometry::Orbit;
 use crate::math::{TAU, Time, Vec2};
-use crate::observables::Sampler;
+use crate::observables::{Arc, Sampler};
 use crate::params::{Geometry, ParamError, Params, Rule};
 use crate::seeds::tracer_rng;
 use rand::RngExt;
@@ -260,6 +260,7 @@ impl Tracer {
 
     /// Advances the tracer until it finishes or reaches the limit.
     pub fn run<S: ObstacleSource, O: Observer>(&mut self, source: &mut S, limit: RunLimit, obs: &mut O) -> RunStatus {
+        self.sampler.prepare(self.curvature());
         let end = self.sampler.end();
         // A pause at or before the clock (`time() + step` rounds to an f64, which can
         // fall below the double-double clock) is a pause now: never a step back.
@@ -271,6 +272,7 @@ impl Tracer {
                 return RunStatus::Finished;
             }
             let event_time = self.segment.end_time().filter(|e| e.le(end));
+            let arc = Arc { until: event_time, on_wall: matches!(self.segment, Segment::Slide { .. }) };
             // Samples in this segment: before its event (that instant belongs to the
             // next segment), or up to the end of the run if it is the last one.
             while let Some(t) = self.sampler.next_time() {
@@ -283,7 +285,7 @@ impl Tracer {
                 }
                 let x = self.segment.position_at(t, kappa);
                 obs.sample(t, x);
-                self.sampler.record(x);
+                self.sampler.record(x, arc);
             }
             match (event_time, pause_at) {
                 (None, Some(u)) => {

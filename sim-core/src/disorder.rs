@@ -443,6 +443,16 @@ impl CellCache {
         CellCache { disorder, slots, scratch: Vec::new(), misses: 0, corner_scans: 0, queries_since_news: 0 }
     }
 
+    /// The cache emptied for `disorder`, its lists' memory kept: for the next of
+    /// many tracers run one after the other, which then allocates nothing.
+    pub fn reset(&mut self, disorder: Disorder) {
+        for (i, slot) in self.slots.iter_mut().enumerate() {
+            slot.hold(((i / WIDTH + 1) as i64, (i % WIDTH) as i64));
+            slot.forget_lists();
+        }
+        (self.disorder, self.misses, self.corner_scans, self.queries_since_news) = (disorder, 0, 0, 0);
+    }
+
     /// Heap bytes held by the cache, corner lists included (for the memory figures
     /// in BENCHMARKS.md).
     pub fn memory_bytes(&self) -> usize {

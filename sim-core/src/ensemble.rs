@@ -41,9 +41,15 @@ impl TracerResult {
 
 /// Runs one tracer from its start to the end.
 pub fn run_tracer(params: &Params, seeds: Seeds) -> Result<TracerResult, SimError> {
-    let mut cache = CellCache::new(Tracer::disorder_for(params, &seeds));
-    let mut tracer = Tracer::new(*params, seeds, &mut cache)?;
-    tracer.run(&mut cache, RunLimit::default(), &mut NoObserver);
+    run_tracer_in(&mut CellCache::new(Tracer::disorder_for(params, &seeds)), params, seeds)
+}
+
+/// [`run_tracer`] in `cache`, reset for the tracer's disorder (a cache only changes
+/// speed, never a result).
+fn run_tracer_in(cache: &mut CellCache, params: &Params, seeds: Seeds) -> Result<TracerResult, SimError> {
+    cache.reset(Tracer::disorder_for(params, &seeds));
+    let mut tracer = Tracer::new(*params, seeds, cache)?;
+    tracer.run(cache, RunLimit::default(), &mut NoObserver);
     Ok(TracerResult::of(&tracer))
 }
 
@@ -87,7 +93,12 @@ pub fn combine(params: &Params, results: Vec<TracerResult>) -> EnsembleResult {
 /// Runs `tracers` independent tracers on the current rayon pool.
 pub fn simulate(params: &Params, tracers: u64, seed: u64) -> Result<EnsembleResult, SimError> {
     params.validate()?;
-    let results: Result<Vec<TracerResult>, SimError> =
-        (0..tracers).into_par_iter().map(|i| run_tracer(params, simulation_seeds(seed, i))).collect();
+    // One cache per thread, reset for each tracer: a short tracer then allocates
+    // nothing.
+    let fresh = || CellCache::new(Tracer::disorder_for(params, &simulation_seeds(seed, 0)));
+    let results: Result<Vec<TracerResult>, SimError> = (0..tracers)
+        .into_par_iter()
+        .map_init(fresh, |cache, i| run_tracer_in(cache, params, simulation_seeds(seed, i)))
+        .collect();
     Ok(combine(params, results?))
 }

@@ -355,6 +355,9 @@ struct Slot {
     len: u32,
     /// The first discs; the places beyond `len` hold [`NO_OBSTACLE`].
     inline: [Obstacle; INLINE],
+    /// Their centres' coordinates, apart: the four places are tested side by side.
+    inline_x: [f64; INLINE],
+    inline_y: [f64; INLINE],
     overflow: Vec<Obstacle>,
     /// Corner lists of the cell's discs, computed on first use (a tracer slides on
     /// the same discs again and again), back to back; `spans[k]` says where disc
@@ -372,6 +375,8 @@ impl Slot {
         self.key = key;
         self.len = 0;
         self.inline = [NO_OBSTACLE; INLINE];
+        self.inline_x = [f64::NAN; INLINE];
+        self.inline_y = [f64::NAN; INLINE];
         self.overflow.clear();
     }
 
@@ -380,6 +385,8 @@ impl Slot {
     fn push(&mut self, o: Obstacle) {
         if (self.len as usize) < INLINE {
             self.inline[self.len as usize] = o;
+            self.inline_x[self.len as usize] = o.centre.x;
+            self.inline_y[self.len as usize] = o.centre.y;
         } else {
             self.overflow.push(o);
         }
@@ -433,6 +440,8 @@ impl CellCache {
                 key: ((i / WIDTH + 1) as i64, (i % WIDTH) as i64),
                 len: 0,
                 inline: [NO_OBSTACLE; INLINE],
+                inline_x: [f64::NAN; INLINE],
+                inline_y: [f64::NAN; INLINE],
                 overflow: Vec::new(),
                 corners: Vec::new(),
                 memos: Vec::new(),
@@ -619,6 +628,24 @@ const CAGED_AFTER: u32 = 64;
 /// Discs gathered by [`CellCache::visit_where`] before they are visited.
 const GATHERED: usize = 64;
 
+/// For each set of inline places (a bit per place), those places in order.
+const KEPT_PLACES: [[u8; INLINE]; 1 << INLINE] = {
+    let mut table = [[0; INLINE]; 1 << INLINE];
+    let mut set = 0;
+    while set < 1 << INLINE {
+        let (mut place, mut n) = (0, 0);
+        while place < INLINE {
+            if set & (1 << place) != 0 {
+                table[set][n] = place as u8;
+                n += 1;
+            }
+            place += 1;
+        }
+        set += 1;
+    }
+    table
+};
+
 fn cell_range(d: &Disorder, b: &Aabb) -> (i64, i64, i64, i64) {
     let (x0, y0) = d.cell_of(b.lo);
     let (x1, y1) = d.cell_of(b.hi);
@@ -771,10 +798,15 @@ impl CellCache {
                 flush(cache, &gathered[..m], &mut visit);
                 m = 0;
             }
-            for (place, o) in slot.inline.iter().enumerate() {
-                gathered[m] = Handle::new(index, place);
-                m += keep(o.centre) as usize;
+            let mut kept = 0;
+            for (place, (&x, &y)) in slot.inline_x.iter().zip(&slot.inline_y).enumerate() {
+                kept |= usize::from(keep(Vec2::new(x, y))) << place;
             }
+            // The kept places first, in order; the rest is overwritten later.
+            for (g, &place) in gathered[m..m + INLINE].iter_mut().zip(&KEPT_PLACES[kept]) {
+                *g = Handle::new(index, place as usize);
+            }
+            m += kept.count_ones() as usize;
             if slot.len as usize > INLINE {
                 for (i, o) in slot.overflow.iter().enumerate() {
                     if m == GATHERED {

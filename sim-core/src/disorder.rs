@@ -393,6 +393,17 @@ impl Slot {
         self.len += 1;
     }
 
+    /// The inline places whose centre passes `keep`, a bit each (the four tested
+    /// side by side; the unused places' NaN fails every test).
+    #[inline(always)]
+    fn kept_inline(&self, keep: &impl Fn(Vec2) -> bool) -> u32 {
+        let mut kept = 0;
+        for (place, (&x, &y)) in self.inline_x.iter().zip(&self.inline_y).enumerate() {
+            kept |= u32::from(keep(Vec2::new(x, y))) << place;
+        }
+        kept
+    }
+
     /// Drops the corner lists and memos of the discs held before (their spans are
     /// made, all unknown, at the first scan: most cells of a long flight never have one).
     #[inline(always)]
@@ -766,9 +777,19 @@ impl CellCache {
             // does less work than gathering. And in a region of WIDTH cells or more,
             // cells may share slots, so a disc gathered from one could be gone by
             // the time it is visited. Either way: test and visit cell by cell.
-            return self.visit_cells(cells, already_seen, |o: &Obstacle| {
-                if keep(o.centre) {
-                    visit(o)
+            return self.for_cells(cells, already_seen, |cache, index| {
+                let slot = &cache.slots[index];
+                let mut kept = slot.kept_inline(&keep);
+                while kept != 0 {
+                    visit(&slot.inline[kept.trailing_zeros() as usize]);
+                    kept &= kept - 1;
+                }
+                if slot.len as usize > INLINE {
+                    for o in &slot.overflow {
+                        if keep(o.centre) {
+                            visit(o)
+                        }
+                    }
                 }
             });
         }
@@ -798,12 +819,9 @@ impl CellCache {
                 flush(cache, &gathered[..m], &mut visit);
                 m = 0;
             }
-            let mut kept = 0;
-            for (place, (&x, &y)) in slot.inline_x.iter().zip(&slot.inline_y).enumerate() {
-                kept |= usize::from(keep(Vec2::new(x, y))) << place;
-            }
+            let kept = slot.kept_inline(&keep);
             // The kept places first, in order; the rest is overwritten later.
-            for (g, &place) in gathered[m..m + INLINE].iter_mut().zip(&KEPT_PLACES[kept]) {
+            for (g, &place) in gathered[m..m + INLINE].iter_mut().zip(&KEPT_PLACES[kept as usize]) {
                 *g = Handle::new(index, place as usize);
             }
             m += kept.count_ones() as usize;

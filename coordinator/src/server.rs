@@ -6,12 +6,12 @@
 //! each is answered only once that committed. The `GET` routes (status, task counts,
 //! results, SLURM jobs) read on a second, read-only connection.
 
-use crate::db;
 use crate::folder;
 use crate::lease_core::Refusal;
-use crate::refusal::{refuse, refused};
+use crate::merge::long_time_d;
+use crate::queue;
+use crate::queue::status_doc;
 use crate::report_body;
-use crate::status_cmd::{long_time_d, status_doc};
 use crate::writer::{self, Answer, Job, JobError, PreparedReport, Request};
 use anyhow::{Context, Result};
 use axum::Router;
@@ -20,6 +20,7 @@ use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use host::refuse;
 use http_body_util::BodyExt;
 use schemas::{
     CAMPAIGN_HEADER, CampaignSpec, ErrorResponse, FailRequest, GridPoint, HeartbeatRequest, HeartbeatResponse,
@@ -36,33 +37,22 @@ use std::time::Duration;
 use tokio::sync::Mutex;
 use tokio::sync::{mpsc, oneshot};
 
-#[derive(clap::Args, Debug)]
-pub struct ServeArgs {
+/// How `meander serve` runs: the folder, where it listens, the lease timing and
+/// when commits reach the disk.
+#[derive(Clone, Debug)]
+pub struct ServeConfig {
     /// The campaign folder (made by `meander init`).
-    #[arg(long)]
     pub dir: PathBuf,
-    /// Address to listen on. Default: the address of the last run (from
-    /// D/coordinator.url) if it is free, else 127.0.0.1 on a free port.
-    #[arg(long)]
+    /// The address to listen on; `None`: the last run's address if it is free,
+    /// else 127.0.0.1 on a free port.
     pub bind: Option<String>,
-    /// A lease ends this long after its last report or heartbeat.
-    #[arg(long, default_value = DEFAULT_LEASE_TIMEOUT)]
-    pub lease_timeout: String,
-    /// When a commit reaches the disk: `normal` (every acknowledged report survives
-    /// a crash or SIGKILL of the coordinator; a power loss may roll back the last
-    /// seconds) or `full` (fsync at every commit: survives power loss, slower).
-    #[arg(long, value_enum, default_value = "normal")]
-    pub sync: SyncMode,
-    /// How often workers are asked to send heartbeats [default: 5s, or a third of
-    /// the lease timeout if that is shorter].
-    #[arg(long)]
-    pub heartbeat: Option<String>,
-}
-
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SyncMode {
-    Normal,
-    Full,
+    pub lease_timeout_ms: u64,
+    pub heartbeat_ms: u64,
+    /// fsync at every commit (survives power loss), not only at checkpoints of the
+    /// WAL (survives a crash of the process).
+    pub full_sync: bool,
+    /// The program that serves, for the `provenance` of the documents it gives.
+    pub build: schemas::Build,
 }
 
 struct Shared {
@@ -78,6 +68,10 @@ struct Shared {
     tasks: Vec<(u32, u32)>,
     heartbeat_ms: u64,
     lease_timeout_ms: u64,
+    /// `POST /v1/stop`'s way to the stop of [`serve`]: drain first, or not.
+    stop: mpsc::Sender<bool>,
+    /// The `provenance` of the status and results documents.
+    provenance: schemas::Provenance,
 }
 
 impl Shared {
@@ -112,7 +106,7 @@ impl ApiError {
         ApiError(StatusCode::CONFLICT, r.to_string())
     }
     fn internal(e: anyhow::Error) -> ApiError {
-        note(format_args!("internal error: {e:#}"));
+        tracing::error!("internal error: {e:#}");
         ApiError(StatusCode::INTERNAL_SERVER_ERROR, format!("internal error: {e:#}"))
     }
     /// The writer stopped (the coordinator is shutting down): whether a request it
@@ -237,7 +231,7 @@ async fn lease(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> 
             req.worker.len()
         )));
     }
-    let lease_id = folder::random_hex(16).map_err(ApiError::internal)?;
+    let lease_id = host::token::random_hex(16).map_err(ApiError::internal)?;
     let (leased, done) = match s.submit(Request::Lease { worker: req.worker, lease_id: lease_id.clone() }).await? {
         Answer::Lease { leased, campaign_done } => (leased, campaign_done),
         other => return Err(ApiError::unexpected(other)),
@@ -370,7 +364,8 @@ async fn fail(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> A
 async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let doc = status_doc(&mut r).await.map_err(ApiError::internal)?;
+    let mut doc = status_doc(&mut r).await.map_err(ApiError::internal)?;
+    doc.provenance = Some(s.provenance.clone());
     Ok(ok(&doc))
 }
 
@@ -379,7 +374,7 @@ async fn status(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
 async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let counts = crate::status_cmd::task_counts(&mut r).await.map_err(ApiError::internal)?;
+    let counts = queue::task_counts(&mut r).await.map_err(ApiError::internal)?;
     Ok(ok(&counts))
 }
 
@@ -387,7 +382,8 @@ async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiRes
 async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let doc = crate::status_cmd::results_doc(&mut r).await.map_err(ApiError::internal)?;
+    let mut doc = queue::results_doc(&mut r).await.map_err(ApiError::internal)?;
+    doc.provenance = Some(s.provenance.clone());
     Ok(ok(&doc))
 }
 
@@ -395,14 +391,14 @@ async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult 
 async fn slurm_jobs(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
     let mut r = s.reader.lock().await;
-    let jobs = crate::slurm_cmd::recorded_jobs(&mut r).await.map_err(ApiError::internal)?;
+    let jobs = queue::recorded_jobs(&mut r).await.map_err(ApiError::internal)?;
     Ok(ok(&jobs))
 }
 
 /// `POST /v1/slurm-jobs`: records a job `meander slurm` submitted, so that the
 /// command never opens the database beside the coordinator.
 async fn record_slurm_job(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
-    let job: crate::slurm_cmd::SlurmJobRecord = parse(&s, &headers, body).await?;
+    let job: schemas::SlurmJobRecord = parse(&s, &headers, body).await?;
     if let Some(why) = job.invalid() {
         return Err(ApiError::bad(why));
     }
@@ -410,6 +406,15 @@ async fn record_slurm_job(State(s): State<Arc<Shared>>, headers: HeaderMap, body
         Answer::Ok => Ok(ok(&OkResponse { ok: true })),
         other => Err(ApiError::unexpected(other)),
     }
+}
+
+/// `POST /v1/stop`: the same stop as SIGUSR2 (`drain`) or SIGTERM, asked over the
+/// API by `meander stop`, which may run on another host than the coordinator.
+async fn stop(State(s): State<Arc<Shared>>, headers: HeaderMap, body: Body) -> ApiResult {
+    let req: schemas::StopRequest = parse(&s, &headers, body).await?;
+    // A stop already asked for (the channel full) is the same stop.
+    let _ = s.stop.try_send(req.drain);
+    Ok(ok(&OkResponse { ok: true }))
 }
 
 async fn not_found() -> ApiError {
@@ -428,6 +433,7 @@ fn router(s: Arc<Shared>) -> Router {
         .route("/v1/task-counts", get(task_counts))
         .route("/v1/results", get(results))
         .route("/v1/slurm-jobs", get(slurm_jobs).post(record_slurm_job))
+        .route("/v1/stop", post(stop))
         .fallback(not_found)
         .with_state(s)
 }
@@ -481,9 +487,9 @@ async fn serve_http(listener: tokio::net::TcpListener, app: Router, stop: impl F
     }
     drop(listener);
     if tokio::time::timeout(STOP_WAIT, graceful.shutdown()).await.is_err() {
-        note(format_args!(
+        tracing::warn!(
             "stopping with requests still unanswered {STOP_WAIT:?} after the stop (stalled clients; they send them again)"
-        ));
+        );
     }
 }
 
@@ -496,7 +502,7 @@ async fn accept_failed(e: std::io::Error, said: &mut bool) {
         return;
     }
     if !*said {
-        note(format_args!("cannot accept connections ({e}); retrying every 100 ms"));
+        tracing::error!("cannot accept connections ({e}); retrying every 100 ms");
         *said = true;
     }
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -517,7 +523,7 @@ async fn expiry_tick(jobs: mpsc::Sender<Job>) {
 /// SIGTERM and SIGINT, caught from the moment they are registered: before the
 /// coordinator writes its pid and says where it listens, so that a stop sent as soon
 /// as those are known (by a script, a test) is a clean stop, not the signal's
-/// default action (which it was when they were registered once serving began).
+/// default action.
 struct StopSignals {
     term: tokio::signal::unix::Signal,
     int: tokio::signal::unix::Signal,
@@ -541,17 +547,58 @@ impl StopSignals {
     }
 }
 
+/// What stops a serving coordinator: SIGTERM or SIGINT, SIGUSR2, `POST /v1/stop`.
+struct Stops {
+    signals: StopSignals,
+    usr2: tokio::signal::unix::Signal,
+    /// `POST /v1/stop`'s: drain first, or not.
+    requests: mpsc::Receiver<bool>,
+}
+
+/// Until the coordinator is to stop, drained first when so asked ([`drain`]; a stop
+/// at once meanwhile cuts the drain short), and then with nothing leased any more: a
+/// lease granted to a request that is still arriving could be lost with it (cut
+/// after STOP_WAIT), and would then cost its task a lease timeout and an attempt.
+async fn until_stopped(mut stop: Stops, jobs: mpsc::Sender<Job>) {
+    let stop_now = stop.signals.recv();
+    tokio::pin!(stop_now);
+    let why = tokio::select! {
+        _ = &mut stop_now => None,
+        _ = stop.usr2.recv() => Some("SIGUSR2"),
+        asked = stop.requests.recv() => match asked {
+            Some(true) => Some("meander stop"),
+            _ => {
+                tracing::info!("meander stop --now: stopping");
+                None
+            }
+        },
+        // Without its writer the coordinator can only answer 503: stop.
+        _ = jobs.closed() => {
+            tracing::error!("the writer stopped");
+            None
+        }
+    };
+    if let Some(why) = why {
+        tokio::select! {
+            _ = drain(&jobs, why) => {},
+            _ = &mut stop_now => {},
+            Some(false) = stop.requests.recv() => tracing::info!("meander stop --now: stopping"),
+        }
+    }
+    let _ = jobs.send(Job::Do(Request::Drain, None)).await;
+}
+
 /// The longest a draining coordinator (SIGUSR2) waits for the leases it granted.
 /// A stopping worker gives each of its last calls (report, release) at most 20 s.
 pub const DRAIN_LIMIT: Duration = Duration::from_secs(30);
 
 /// On SIGUSR2 (`meander run` makes it its coordinator's parent-death signal, while
-/// its workers get SIGTERM at the same moment): leases nothing more, and serves
-/// reports and releases until every lease this coordinator granted has ended
-/// (released, done, failed or expired) or [`DRAIN_LIMIT`] has passed. Without it
-/// the workers' last report and release found the coordinator gone, and each of
-/// their leases later expired and cost its task an attempt.
-async fn drain(jobs: &mpsc::Sender<Job>) {
+/// its workers get SIGTERM at the same moment) or `meander stop`, said in the log as
+/// `why`: leases nothing more, and serves reports and releases until every lease
+/// this coordinator granted has ended (released, done, failed or expired) or
+/// [`DRAIN_LIMIT`] has passed, so that the workers' last report and release reach it
+/// (a lease they could not release would expire later and cost its task an attempt).
+async fn drain(jobs: &mpsc::Sender<Job>, why: &str) {
     let started = tokio::time::Instant::now();
     let mut said = false;
     loop {
@@ -565,23 +612,25 @@ async fn drain(jobs: &mpsc::Sender<Job>) {
         };
         if running == 0 {
             if said {
-                note(format_args!("every lease granted since the start has ended: stopping"));
+                tracing::info!("every lease granted since the start has ended: stopping");
+            } else {
+                tracing::info!("{why}: no lease is running: stopping");
             }
             return;
         }
         if !said {
-            note(format_args!(
-                "SIGUSR2: leasing nothing more; waiting (at most {} s) for the {running} task(s) leased since the \
+            tracing::info!(
+                "{why}: leasing nothing more; waiting (at most {} s) for the {running} task(s) leased since the \
                  start to be reported and released",
                 DRAIN_LIMIT.as_secs()
-            ));
+            );
             said = true;
         }
         if started.elapsed() >= DRAIN_LIMIT {
-            note(format_args!(
+            tracing::warn!(
                 "{running} lease(s) still running after {} s: stopping anyway (they expire later)",
                 DRAIN_LIMIT.as_secs()
-            ));
+            );
             return;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -596,14 +645,6 @@ fn say(line: std::fmt::Arguments) {
     let _ = out.flush();
 }
 
-/// A log line on stderr, prefixed `meander serve: `, that never panics: when the
-/// log's disk is full (often the database's disk too) `eprintln!` would kill the
-/// coordinator over a log line, while its batches only fail and are retried.
-pub(crate) fn note(line: std::fmt::Arguments) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr().lock(), "meander serve: {line}");
-}
-
 fn previous_address(dir: &Path) -> Option<String> {
     let url = std::fs::read_to_string(dir.join(folder::URL_FILE)).ok()?;
     let addr = url.trim().strip_prefix("http://")?.trim_end_matches('/');
@@ -616,13 +657,10 @@ pub const DEFAULT_LEASE_TIMEOUT: &str = "30s";
 
 /// Checks `--lease-timeout` and `--heartbeat` (also for `meander run`, before it
 /// creates anything); returns them in ms.
-pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u64, u64)> {
-    let lease_timeout_ms =
-        schemas::parse_duration_ms(lease_timeout).map_err(|e| refused(format!("--lease-timeout: {e}")))?;
-    let heartbeat_ms = match heartbeat {
-        Some(h) => schemas::parse_duration_ms(h).map_err(|e| refused(format!("--heartbeat: {e}")))?,
-        None => (lease_timeout_ms / 3).min(5000),
-    };
+pub fn check_timeouts(lease_timeout: Duration, heartbeat: Option<Duration>) -> Result<(u64, u64)> {
+    let ms = |d: Duration| u64::try_from(d.as_millis()).unwrap_or(u64::MAX);
+    let lease_timeout_ms = ms(lease_timeout);
+    let heartbeat_ms = heartbeat.map_or((lease_timeout_ms / 3).min(5000), ms);
     if lease_timeout_ms < 1000 {
         refuse!("--lease-timeout: at least 1s");
     }
@@ -630,47 +668,58 @@ pub fn check_timeouts(lease_timeout: &str, heartbeat: Option<&str>) -> Result<(u
         refuse!("--heartbeat: must be longer than 0");
     }
     if heartbeat_ms >= lease_timeout_ms {
-        refuse!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout})");
+        refuse!("--heartbeat: must be shorter than --lease-timeout ({lease_timeout:?})");
     }
     Ok((lease_timeout_ms, heartbeat_ms))
 }
 
-/// Raises this process's soft limit of open files to its hard limit: each worker's
-/// connection takes a descriptor, and a login node's soft limit (often 1024) is far
-/// below what it allows (often 2^19 or more). Where it cannot, the limit stays.
-pub fn raise_open_files_limit() {
-    // SAFETY: getrlimit/setrlimit on this process, with a struct they fill or read.
-    unsafe {
-        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) == 0 && r.rlim_cur < r.rlim_max {
-            r.rlim_cur = r.rlim_max;
-            libc::setrlimit(libc::RLIMIT_NOFILE, &r);
-        }
-    }
+/// Listens on `bind`, else on the folder's last address if it is free, else on a
+/// free loopback port; returns the listener and the URL workers reach it at.
+async fn listen(bind: Option<&str>, dir: &Path) -> Result<(tokio::net::TcpListener, String)> {
+    let listener = match bind.map(str::to_string).or_else(|| previous_address(dir)) {
+        Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
+            Ok(l) => l,
+            Err(e) if bind.is_none() => {
+                tracing::warn!("the last address {addr} is taken ({e}); picking a free port");
+                tokio::net::TcpListener::bind("127.0.0.1:0").await?
+            }
+            Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
+        },
+        None => tokio::net::TcpListener::bind("127.0.0.1:0").await?,
+    };
+    let local = listener.local_addr()?;
+    let url = if local.ip().is_unspecified() {
+        format!("http://{}:{}", host::platform::hostname(), local.port())
+    } else {
+        format!("http://{local}")
+    };
+    Ok((listener, url))
 }
 
-pub fn run(a: ServeArgs) -> Result<()> {
-    let (lease_timeout_ms, heartbeat_ms) = check_timeouts(&a.lease_timeout, a.heartbeat.as_deref())?;
-    raise_open_files_limit();
+/// Serves the campaign until it is stopped: by SIGTERM, SIGINT or `POST /v1/stop`
+/// with `drain: false` at once; by SIGUSR2 or `POST /v1/stop` with `drain: true`
+/// once the leases granted since the start have ended.
+pub fn run(cfg: ServeConfig) -> Result<()> {
+    host::platform::raise_open_files_limit();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    rt.block_on(serve(a, lease_timeout_ms, heartbeat_ms))
+    rt.block_on(serve(cfg))
 }
 
-async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result<()> {
-    let dir = a.dir;
-    db::require_campaign(&dir)?;
-    let db_path = dir.join(db::DB_FILE);
+async fn serve(a: ServeConfig) -> Result<()> {
+    let ServeConfig { dir, lease_timeout_ms, heartbeat_ms, .. } = a.clone();
+    queue::require_campaign(&dir)?;
+    let db_path = dir.join(queue::DB_FILE);
     // Registered first, so that `meander run`'s death during the start-up is a
     // drain (of nothing yet) and not the signal's default action.
-    let mut usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())
+    let usr2 = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined2())
         .context("cannot handle SIGUSR2")?;
     let _lock = folder::lock(&dir)?;
     let token = folder::read_token(&dir)?;
-    let mut conn = db::open_serving(&db_path, a.sync == SyncMode::Full).await?;
-    let spec = db::load_spec(&mut conn).await?;
-    let points = db::load_points(&mut conn).await?;
-    let mut core = db::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;
-    let now = db::now_ms();
+    let mut conn = queue::open_serving(&db_path, a.full_sync).await?;
+    let spec = queue::load_spec(&mut conn).await?;
+    let points = queue::load_points(&mut conn).await?;
+    let mut core = queue::load_core(&mut conn, spec.run.max_attempts, lease_timeout_ms).await?;
+    let now = queue::now_ms();
     core.grace(now);
     let tasks = (0..core.len() as u64)
         .map(|id| {
@@ -680,42 +729,31 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         .collect();
     let counts = core.counts();
 
-    let listener = match a.bind.clone().or_else(|| previous_address(&dir)) {
-        Some(addr) => match tokio::net::TcpListener::bind(&addr).await {
-            Ok(l) => l,
-            Err(e) if a.bind.is_none() => {
-                note(format_args!("the last address {addr} is taken ({e}); picking a free port"));
-                tokio::net::TcpListener::bind("127.0.0.1:0").await?
-            }
-            Err(e) => return Err(e).with_context(|| format!("cannot listen on {addr}")),
-        },
-        None => tokio::net::TcpListener::bind("127.0.0.1:0").await?,
-    };
-    let local = listener.local_addr()?;
-    let url = if local.ip().is_unspecified() {
-        format!("http://{}:{}", crate::folder::hostname(), local.port())
-    } else {
-        format!("http://{local}")
-    };
+    let (listener, url) = listen(a.bind.as_deref(), &dir).await?;
     let (jobs, queue) = mpsc::channel(4 * writer::MAX_BATCH);
     // A live worker's last heartbeat can be up to `heartbeat_ms` old when the
     // coordinator goes away, so an absence longer than the rest of the timeout could
     // expire its lease; the expiry tick makes gaps of ~1 s normal.
     let allowed_gap_ms = lease_timeout_ms.saturating_sub(heartbeat_ms).clamp(1_500, 5_000);
-    let writer = writer::spawn(core, conn, queue, allowed_gap_ms).context("cannot start the writer thread")?;
+    let store = writer::SqliteStore::new(conn);
+    let writer = writer::spawn(core, store, queue, allowed_gap_ms).context("cannot start the writer thread")?;
+    let (stop_asked, stop_requests) = mpsc::channel::<bool>(1);
+    let provenance = schemas::Provenance::of_campaign(&spec, a.build);
     let shared = Arc::new(Shared {
         jobs: jobs.clone(),
-        reader: Mutex::new(db::open_ro(&db_path).await?),
+        reader: Mutex::new(queue::open_ro(&db_path).await?),
         token,
         spec,
         points,
         tasks,
         heartbeat_ms,
         lease_timeout_ms,
+        stop: stop_asked,
+        provenance,
     });
     // Not before: a Ctrl-C while the start-up waits (for the folder's lock, say)
     // should still end it at once.
-    let mut stop_signals = StopSignals::register()?;
+    let stop_signals = StopSignals::register()?;
     folder::write_atomic(&dir.join(folder::PID_FILE), format!("{}\n", std::process::id()).as_bytes())?;
     folder::write_atomic(&dir.join(folder::URL_FILE), format!("{url}\n").as_bytes())?;
     say(format_args!(
@@ -723,26 +761,8 @@ async fn serve(a: ServeArgs, lease_timeout_ms: u64, heartbeat_ms: u64) -> Result
         shared.spec.name, counts.done, counts.running, counts.queued, counts.failed
     ));
     let tick = tokio::spawn(expiry_tick(jobs.clone()));
-    let stop_jobs = jobs.clone();
-    serve_http(listener, router(shared), async move {
-        let stop_now = stop_signals.recv();
-        tokio::pin!(stop_now);
-        tokio::select! {
-            _ = &mut stop_now => {},
-            _ = usr2.recv() => tokio::select! {
-                _ = drain(&stop_jobs) => {},
-                // SIGTERM or SIGINT meanwhile: at once.
-                _ = &mut stop_now => {},
-            },
-            // Without its writer the coordinator can only answer 503: stop.
-            _ = stop_jobs.closed() => note(format_args!("the writer stopped")),
-        }
-        // Nothing is leased once the stop has begun: a lease granted to a request that
-        // is still arriving could be lost with it (cut after STOP_WAIT), and would
-        // then cost its task a lease timeout and an attempt.
-        let _ = stop_jobs.send(Job::Do(Request::Drain, None)).await;
-    })
-    .await;
+    let stop = Stops { signals: stop_signals, usr2, requests: stop_requests };
+    serve_http(listener, router(shared), until_stopped(stop, jobs.clone())).await;
     tick.abort();
     let _ = tick.await;
     // Every handler has answered, or been given up on after STOP_WAIT (it can only

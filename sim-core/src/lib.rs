@@ -14,14 +14,10 @@
 //! - [`tracer`]: one swimmer's serialisable state and event loop, with both rules;
 //! - [`observables`]: lag grid, EA/TA MSD sampler, mergeable accumulators;
 //! - [`ensemble`]: many tracers on rayon, combined;
-//! - [`analysis`]: derived quantities of MSD curves (D(t), local exponent, long-time
-//!   D, localisation length, state classification);
-//! - [`percolation`]: the static continuum percolation of the discs (n*_c);
 //! - [`params`], [`seeds`], [`math`]: parameters and validation, seed derivation,
 //!   numerics (double-double time, libm);
 //! - [`cpu`]: whether this CPU has the instruction-set extensions the build uses.
 
-pub mod analysis;
 pub mod cpu;
 pub mod disorder;
 pub mod dynamics;
@@ -30,12 +26,13 @@ pub mod geometry;
 pub mod math;
 pub mod observables;
 pub mod params;
-pub mod percolation;
 pub mod seeds;
+pub mod state_error;
 pub mod tracer;
 
 pub use disorder::{BruteForce, CellCache, Disorder, Obstacle, ObstacleId, ObstacleSource};
 pub use ensemble::{EnsembleResult, TracerResult, simulate, simulation_seeds};
 pub use observables::{MsdAccumulator, MsdRow};
 pub use params::{Geometry, ParamError, Params, Radius, Rule};
+pub use state_error::StateError;
 pub use tracer::{Counters, NoObserver, Observer, RunLimit, RunStatus, Seeds, SimError, Tracer};

@@ -431,6 +431,24 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let r = server.post_json("/v1/report", &grid);
     assert_eq!(r.status, 400, "{}", r.body);
     assert!(r.body.contains("lag grid"), "{}", r.body);
+    // Damaged counts: a checkpoint whose first histogram counts one pair more at its
+    // first lag than its sums do (400, damaged), and a snapshot whose counts are not
+    // the checkpoint's (400).
+    let mut counts = r2.clone();
+    let key = "\"hist\":{\"bins_per_decade\":8,\"lags\":[[[";
+    let at = counts.checkpoint.find(key).unwrap() + key.len();
+    let comma = at + counts.checkpoint[at..].find(',').unwrap();
+    let end = comma + counts.checkpoint[comma..].find(']').unwrap();
+    let n: u64 = counts.checkpoint[comma + 1..end].parse().unwrap();
+    counts.checkpoint.replace_range(comma + 1..end, &(n + 1).to_string());
+    let r = server.post_json("/v1/report", &counts);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("damaged") && r.body.contains("sampler.ea.hist"), "{}", r.body);
+    let mut forged_counts = r2.clone();
+    forged_counts.snapshot.ta.hist.as_mut().unwrap().add(0, 1.0);
+    let r = server.post_json("/v1/report", &forged_counts);
+    assert_eq!(r.status, 400, "{}", r.body);
+    assert!(r.body.contains("does not match the checkpoint"), "{}", r.body);
     // A snapshot formatted otherwise (pretty-printed) but equal: accepted below; one
     // with the same numbers for another task: 400.
     let mut elsewhere = r2.clone();
@@ -514,7 +532,7 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let (code, out, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
     assert_eq!(code, 0, "{err}");
     let res: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert_eq!(res["schema"], "meander.results/1");
+    assert_eq!(res["schema"], "meander.results/2");
     let p = &res["points"][0];
     assert_eq!((p["density"].as_f64(), p["radius"].as_f64()), (Some(0.1), Some(1.0)));
     assert_eq!(p["tasks_done"], 1);
@@ -528,6 +546,40 @@ fn api_abuse_gets_4xx_and_changes_nothing() {
     let (code, csv, _) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, 0);
     assert!(csv.starts_with("density,radius,kind,t,count,msd,msd_err,alpha2"), "{csv}");
+    // Its displacement histograms, every bin written out, add up to the rows' counts;
+    // hist-csv has the same counts, one row per bin.
+    let (ea, ta) = (fin.snapshot.ea.hist.as_ref(), fin.snapshot.ta.hist.as_ref());
+    let want = schemas::HistDoc::new(&fin.snapshot.ta.taus, ea, ta).expect("histograms are kept by default");
+    assert_eq!(p["hist"], serde_json::to_value(&want).unwrap());
+    assert_eq!(want.r_edges.len(), 89);
+    for kind in ["ea", "ta"] {
+        for (h, row) in p["hist"][kind].as_array().unwrap().iter().zip(p[kind].as_array().unwrap()) {
+            assert_eq!(h["t"], row["t"]);
+            let counts: Vec<u64> = h["counts"].as_array().unwrap().iter().map(|c| c.as_u64().unwrap()).collect();
+            assert_eq!(counts.len(), 90);
+            assert_eq!(counts.iter().sum::<u64>(), row["count"].as_u64().unwrap(), "{kind} at t = {}", row["t"]);
+        }
+    }
+    let (code, table, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "hist-csv"]);
+    assert_eq!(code, 0, "{err}");
+    let mut lines = table.lines();
+    assert_eq!(lines.next(), Some("density,radius,kind,t,bin,r_lo,r_hi,count,fraction,probability_density"));
+    let first: Vec<Vec<&str>> =
+        lines.map(|l| l.split(',').collect::<Vec<_>>()).filter(|f| f[0] == "0.1" && f[1] == "1").collect();
+    assert_eq!(first.len(), 2 * want.ta.len() * 90);
+    let ta_row = &first[want.ea.len() * 90 + 90 * 10..][..90];
+    for (bin, f) in ta_row.iter().enumerate() {
+        assert_eq!((f[2], f[4].parse::<usize>().unwrap()), ("ta", bin));
+        assert_eq!(f[7].parse::<u64>().unwrap(), want.ta[10].counts[bin]);
+        if bin == 89 {
+            assert!(f[6].is_empty() && f[9].is_empty(), "the last bin has no upper edge: {f:?}");
+        } else if f[7] != "0" {
+            let (lo, hi, density): (f64, f64, f64) =
+                (f[5].parse().unwrap(), f[6].parse().unwrap(), f[9].parse().unwrap());
+            let fraction: f64 = f[8].parse().unwrap();
+            assert!((density * (hi - lo) / fraction - 1.0).abs() < 1e-12, "{f:?}");
+        }
+    }
 }
 
 /// A loopback port bound and never listened on (connections to it are refused, and no
@@ -1275,4 +1327,74 @@ fn the_replay_of_a_completing_report_is_answered_again_after_a_sigkill_and_resta
     assert_eq!(support::attempts(&camp), vec![0; 8]);
     assert_eq!(integrity(&camp), "ok");
     server.stop();
+}
+
+#[test]
+fn a_campaign_made_before_histograms_opens_resumes_and_reports_as_it_was() {
+    // What `meander init` and the workers wrote before displacement histograms: a
+    // stored spec without `hist_bins_per_decade`, and states without histograms.
+    // This build writes the same states when the setting is 0 (a state without
+    // histograms has no key for them); the spec's line is taken out here.
+    let dir = scratch("before-hist");
+    let made_before = |name: &str| {
+        let sub = dir.join(name);
+        std::fs::create_dir_all(&sub).unwrap();
+        let camp = init(&sub, &format!("hist_bins_per_decade = 0\n{SPEC}"));
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async {
+            use sqlx::ConnectOptions;
+            let mut c =
+                sqlx::sqlite::SqliteConnectOptions::new().filename(camp.join("campaign.db")).connect().await.unwrap();
+            let done = sqlx::query(
+                "UPDATE meta SET value = replace(value, 'hist_bins_per_decade = 0\n', '') WHERE key = 'spec'",
+            )
+            .execute(&mut c)
+            .await
+            .unwrap();
+            assert_eq!(done.rows_affected(), 1);
+            let stored: String =
+                sqlx::query_scalar("SELECT value FROM meta WHERE key = 'spec'").fetch_one(&mut c).await.unwrap();
+            assert!(!stored.contains("hist"), "{stored}");
+        });
+        camp
+    };
+    let old_file = write(&dir.join("old.toml"), SPEC);
+    let run = |camp: &Path| {
+        let (code, out, err) = meander(&["run", &old_file, "--dir", camp.to_str().unwrap(), "--workers", "1"]);
+        assert_eq!(code, 0, "meander run of the spec file the campaign was made from: {out}{err}");
+    };
+    let results = |camp: &Path| {
+        let (code, out, err) = meander(&["results", "--dir", camp.to_str().unwrap(), "--format", "json"]);
+        assert_eq!(code, 0, "{err}");
+        out
+    };
+
+    // Interrupted: one task reported half way and released, then the rest run by
+    // `meander run` of the spec file, which does not name the setting either.
+    let camp = made_before("interrupted");
+    let server = Server::start(&camp, &[]);
+    let lease = server.lease();
+    assert_eq!(lease.task.params.hist_bins_per_decade, 0);
+    let half = report(&lease, 1, 20.0, false);
+    assert!(!half.checkpoint.contains("hist") && !serde_json::to_string(&half.snapshot).unwrap().contains("hist"));
+    assert_eq!(server.post_json("/v1/report", &half).status, 200);
+    let release =
+        ReleaseRequest { lease_id: lease.lease_id.clone(), task_id: lease.task.task_id, checkpoint: None, seq: 1 };
+    assert_eq!(server.post_json("/v1/release", &release).status, 200);
+    server.stop();
+    assert!(status_json(&camp)["tasks"]["queued"].as_u64().unwrap() > 0);
+    run(&camp);
+    let resumed = results(&camp);
+    assert!(resumed.contains("\"schema\":\"meander.results/2\"") && !resumed.contains("\"hist\""), "{resumed:.300}");
+    assert_eq!(status_json(&camp)["tasks"]["done"], 8);
+
+    // Uninterrupted, the same results bit for bit.
+    let straight = made_before("straight");
+    run(&straight);
+    assert_eq!(results(&straight), resumed);
+    // Its histograms cannot be turned on afterwards: that would change its results.
+    let on = write(&dir.join("on.toml"), &format!("hist_bins_per_decade = 8\n{SPEC}"));
+    let (code, _, err) = meander(&["init", &on, "--dir", straight.to_str().unwrap(), "--extend"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("hist_bins_per_decade: 0 -> 8"), "{err}");
 }

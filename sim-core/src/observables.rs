@@ -19,6 +19,7 @@
 //! pairs with their origin on that circle all have `r^2 = 4R^2 sin^2(tau/2R)`, so
 //! they are *counted* (`orbit_pairs`) rather than sampled, and folded in at readout.
 
+use crate::histogram::{DisplacementHistogram, HistogramError};
 use crate::math::{CompensatedSum, Time, Vec2, pow10};
 use crate::params::{Params, Radius, SHORTEST_LAG};
 use crate::state_error::StateError;
@@ -77,13 +78,17 @@ impl LagSums {
     }
 }
 
-/// Per-lag sums over a set of pairs (one tracer, a task, or any union of them).
+/// Per-lag sums over a set of pairs (one tracer, a task, or any union of them), and
+/// their displacement histogram when one is kept.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MsdAccumulator {
     pub taus: Vec<f64>,
     /// `r^2` of a pair on an eternal circle at each lag (0 for straight lines).
     pub orbit_r2: Vec<f64>,
     pub lags: Vec<LagSums>,
+    /// The same pairs (orbit pairs included) counted by displacement length.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hist: Option<DisplacementHistogram>,
 }
 
 /// Totals of one lag after folding in the orbit pairs.
@@ -94,10 +99,16 @@ pub struct LagTotals {
     pub sum_r4: f64,
 }
 
-/// Accumulators of different lag grids were merged.
+/// Accumulators of different lag grids, or histograms, were merged.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("cannot merge MSD accumulators with different lag grids ({0} vs {1} lags)")]
-pub struct LagGridMismatch(pub usize, pub usize);
+pub enum LagGridMismatch {
+    #[error("cannot merge MSD accumulators with different lag grids ({0} vs {1} lags)")]
+    Lags(usize, usize),
+    #[error("cannot merge MSD accumulators with and without displacement histograms")]
+    Histogram,
+    #[error(transparent)]
+    HistogramGrid(#[from] HistogramError),
+}
 
 impl MsdAccumulator {
     pub fn new(taus: Vec<f64>, radius: Radius) -> MsdAccumulator {
@@ -109,12 +120,40 @@ impl MsdAccumulator {
             })
             .collect();
         let lags = vec![LagSums::default(); taus.len()];
-        MsdAccumulator { taus, orbit_r2, lags }
+        MsdAccumulator { taus, orbit_r2, lags, hist: None }
+    }
+
+    /// With a displacement histogram of `bins_per_decade` (none for 0).
+    pub fn with_histogram(mut self, bins_per_decade: u32) -> MsdAccumulator {
+        self.hist = (bins_per_decade > 0).then(|| DisplacementHistogram::new(bins_per_decade, self.taus.len()));
+        self
+    }
+
+    /// Counts a pair of lag `k` with squared displacement `r2`.
+    #[inline]
+    pub fn add(&mut self, k: usize, r2: f64) {
+        self.lags[k].add(r2);
+        if let Some(h) = &mut self.hist {
+            h.add(k, r2);
+        }
+    }
+
+    /// Counts `n` pairs of lag `k` on an eternal orbit (each `r^2 = orbit_r2[k]`).
+    pub fn add_orbit_pairs(&mut self, k: usize, n: u64) {
+        self.lags[k].orbit_pairs += n;
+        if let Some(h) = &mut self.hist {
+            h.add_many(k, self.orbit_r2[k], n);
+        }
     }
 
     pub fn merge(&mut self, o: &MsdAccumulator) -> Result<(), LagGridMismatch> {
         if self.taus != o.taus || self.orbit_r2 != o.orbit_r2 {
-            return Err(LagGridMismatch(self.taus.len(), o.taus.len()));
+            return Err(LagGridMismatch::Lags(self.taus.len(), o.taus.len()));
+        }
+        match (&mut self.hist, &o.hist) {
+            (Some(a), Some(b)) => a.merge(b)?,
+            (None, None) => {}
+            _ => return Err(LagGridMismatch::Histogram),
         }
         for (a, b) in self.lags.iter_mut().zip(&o.lags) {
             a.merge(b);
@@ -338,8 +377,8 @@ impl Sampler {
             short_next: vec![n_short as u32; BURSTS],
             long,
             queue: BinaryHeap::new(),
-            ea: MsdAccumulator::new(taus.clone(), params.radius),
-            ta: MsdAccumulator::new(taus.clone(), params.radius),
+            ea: MsdAccumulator::new(taus.clone(), params.radius).with_histogram(params.hist_bins_per_decade),
+            ta: MsdAccumulator::new(taus.clone(), params.radius).with_histogram(params.hist_bins_per_decade),
             taus,
             finished: false,
             chords: Vec::new(),
@@ -358,6 +397,19 @@ impl Sampler {
     /// Positions held by the sampler (a measure of its memory).
     pub fn stored_positions(&self) -> usize {
         self.origins.len() + self.long.iter().map(|l| l.ring.len()).sum::<usize>()
+    }
+
+    /// At most how many pairs each TA lag has yet to count (a fresh sampler's: over
+    /// the whole run). A long lag's first samples only fill its ring, so they are
+    /// counted here too: an upper bound.
+    pub fn ta_pairs_left(&self) -> Vec<u64> {
+        let mut left: Vec<u64> = (0..self.n_short()).map(|k| self.short_pairs(k).1).collect();
+        left.resize(self.taus.len(), 0);
+        for id in FIRST_LONG..FIRST_LONG + self.long.len() as u32 {
+            let (lag, n) = self.remaining_pairs(id);
+            left[lag] = n;
+        }
+        left
     }
 
     fn n_short(&self) -> usize {
@@ -444,7 +496,7 @@ impl Sampler {
         match id {
             EA_STREAM => {
                 let r2 = (x - self.ea_origin).norm2();
-                self.ea.lags[self.ea_next].add(r2);
+                self.ea.add(self.ea_next, r2);
                 self.ea_next += 1;
             }
             ORIGIN_STREAM => {
@@ -461,7 +513,7 @@ impl Sampler {
                     let on_arc = arc.until.map_or(f64::INFINITY, |e| e.minus(t));
                     let kind = usize::from(!arc.on_wall);
                     while k < self.chords.len() && self.taus[k] < on_arc && t.add_f64(self.taus[k]).le(self.end) {
-                        self.ta.lags[k].add(self.chords[k][kind]);
+                        self.ta.add(k, self.chords[k][kind]);
                         k += 1;
                     }
                 }
@@ -470,7 +522,7 @@ impl Sampler {
             _ if id < FIRST_LONG => {
                 let place = (id - FIRST_BURST) as usize;
                 let lag = self.short_next[place] as usize;
-                self.ta.lags[lag].add((x - self.origins[place]).norm2());
+                self.ta.add(lag, (x - self.origins[place]).norm2());
                 self.short_next[place] += 1;
             }
             _ => {
@@ -478,7 +530,7 @@ impl Sampler {
                 let slot = (l.next % ORIGINS_PER_LAG) as usize;
                 if l.next >= ORIGINS_PER_LAG {
                     let r2 = (x - l.ring[slot]).norm2();
-                    self.ta.lags[l.lag].add(r2);
+                    self.ta.add(l.lag, r2);
                 }
                 l.ring[slot] = x;
                 l.next += 1;
@@ -526,16 +578,16 @@ impl Sampler {
                 }
             } else if id == ORIGIN_STREAM {
                 for (k, &first) in self.first_burst_after_ring().iter().enumerate() {
-                    self.ta.lags[k].orbit_pairs += first;
+                    self.ta.add_orbit_pairs(k, first);
                 }
             } else if id < FIRST_LONG {
                 let place = (id - FIRST_BURST) as usize;
                 for k in self.short_next[place] as usize..self.n_short() {
-                    self.ta.lags[k].orbit_pairs += u64::from(self.burst_pair_within(place, k));
+                    self.ta.add_orbit_pairs(k, u64::from(self.burst_pair_within(place, k)));
                 }
             } else {
                 let (lag, pairs) = self.remaining_pairs(id);
-                self.ta.lags[lag].orbit_pairs += pairs;
+                self.ta.add_orbit_pairs(lag, pairs);
             }
         }
         self.finished = true;
@@ -544,6 +596,22 @@ impl Sampler {
     /// Whether the pair of the burst at `place` at short lag `k` ends within the run.
     fn burst_pair_within(&self, place: usize, k: usize) -> bool {
         self.burst_at(place).is_some_and(|j| self.burst_time(j).add_f64(self.taus[k]).le(self.end))
+    }
+
+    /// Short lag `k`'s pairs within the run: how many the bursts have taken (sampled
+    /// or counted on their arc) and how many are left. Bursts before the ring took
+    /// all theirs; those in it, their lags before their next.
+    fn short_pairs(&self, k: usize) -> (u64, u64) {
+        let within = self.bursts_within(k);
+        let before_ring = within.min(self.origins_next.saturating_sub(BURSTS as u64));
+        let (mut taken, mut left) = (before_ring, within.saturating_sub(self.origins_next));
+        for j in self.origins_next.saturating_sub(BURSTS as u64)..self.origins_next {
+            let place = (j % BURSTS as u64) as usize;
+            if self.burst_pair_within(place, k) {
+                if k < self.short_next[place] as usize { taken += 1 } else { left += 1 }
+            }
+        }
+        (taken, left)
     }
 
     /// Per short lag, how many bursts from `origins_next` on (none taken yet) have
@@ -594,14 +662,15 @@ impl Sampler {
     /// Checks a deserialised sampler (a checkpoint's) of a tracer at time `now` whose
     /// positions lie within `max_coordinate` of the origin on each axis: its fixed
     /// parts (run window, burst spacing, lag grid, stream and ring sizes) are those
-    /// of the sampler `params` make; every stream's index lies within the run, its
-    /// samples taken at or before `now` and its pending ones at or after it (a burst:
-    /// its origin taken, its pending end sample at or after `now`); the queue holds
-    /// exactly the streams' pending samples; the pair counts are the streams' own
-    /// (and the orbit pairs those left at the end of an eternal orbit); the sums are
-    /// finite and within what pairs of such positions give. So resuming it indexes
-    /// nothing out of range, samples nothing in the past, and merging its sums
-    /// cannot overflow. O(lags).
+    /// of the sampler `params` make; every stream's index lies within the run and its
+    /// samples taken are exactly those before its pending ones, all at or before
+    /// `now` and those pending at or after it; the queue holds exactly the streams'
+    /// pending samples; the pair counts are the streams' own (and the orbit pairs
+    /// those left at the end of an eternal orbit), and so are, lag by lag, the
+    /// displacement histograms' (over the parameters' bins); the sums are finite and within
+    /// what pairs of such positions give. So resuming it indexes nothing out of
+    /// range, samples nothing in the past, and merging its sums cannot overflow.
+    /// O(lags).
     pub(crate) fn check(&self, params: &Params, now: Time, max_coordinate: f64) -> Result<(), StateError> {
         let fresh = Sampler::new(params, Time::from_f64(params.equilibrate));
         let fixed = |field: &str, same: bool| {
@@ -621,6 +690,13 @@ impl Sampler {
         for (name, sums, f) in [("sampler.ea", &self.ea, &fresh.ea), ("sampler.ta", &self.ta, &fresh.ta)] {
             if !(sums.taus == f.taus && sums.orbit_r2 == f.orbit_r2 && sums.lags.len() == f.lags.len()) {
                 return Err(StateError::new(name, "sums over another lag grid than the tracer's parameters give"));
+            }
+            let grid = |h: &DisplacementHistogram| (h.bins_per_decade(), h.lags());
+            if sums.hist.as_ref().map(grid) != f.hist.as_ref().map(grid) {
+                return Err(StateError::new(
+                    format!("{name}.hist"),
+                    "is not a histogram over the bins and lags the tracer's parameters give",
+                ));
             }
         }
         let n_short = self.n_short();
@@ -705,19 +781,8 @@ impl Sampler {
         }
         // Per lag: (pairs taken, pairs left to the end of an eternal orbit).
         let mut expected = vec![(0u64, 0u64); self.ta.lags.len()];
-        let in_ring =
-            (self.origins_next.saturating_sub(BURSTS as u64)..self.origins_next).map(|j| (j % BURSTS as u64) as usize);
         for (k, e) in expected.iter_mut().enumerate().take(self.n_short()) {
-            // Bursts before the ring took all their pairs within the run; those in it,
-            // their lags before their next.
-            let within = self.bursts_within(k);
-            let before_ring = within.min(self.origins_next.saturating_sub(BURSTS as u64));
-            let (mut taken, mut left) = (before_ring, within.saturating_sub(self.origins_next));
-            for place in in_ring.clone() {
-                if self.burst_pair_within(place, k) {
-                    if k < self.short_next[place] as usize { taken += 1 } else { left += 1 }
-                }
-            }
+            let (taken, left) = self.short_pairs(k);
             *e = (taken, if self.finished { left } else { 0 });
         }
         for id in FIRST_LONG..FIRST_LONG + self.long.len() as u32 {
@@ -732,6 +797,14 @@ impl Sampler {
                 let field = || format!("sampler.{name}.lags[{k}]");
                 if name == "ta" && (l.count, l.orbit_pairs) != expected[k] {
                     return Err(StateError::new(field(), "counts other pairs than its stream took"));
+                }
+                if let Some(h) = &sums.hist
+                    && h.total(k) != u128::from(l.count) + u128::from(l.orbit_pairs)
+                {
+                    return Err(StateError::new(
+                        format!("sampler.{name}.hist"),
+                        format!("counts {} pairs at lag {k}, its sums {}", h.total(k), l.count + l.orbit_pairs),
+                    ));
                 }
                 let n = l.count as f64;
                 for (sum, most) in [(&l.sum_r2, n * r2_max), (&l.sum_r4, n * r2_max * r2_max)] {
@@ -780,10 +853,12 @@ mod tests {
     /// circle) and in flight (radius 2), fed to two samplers: one told each arc's
     /// end, which adds the pairs that end on their origin's arc without sampling
     /// them, and one told that every arc ends at once, which samples every pair. The
-    /// same pairs at every lag, and the same sums up to rounding.
+    /// same pairs at every lag, the same sums up to rounding, and the same
+    /// displacement histograms, each pair in it once.
     #[test]
     fn pairs_counted_on_their_arc_are_those_sampled() {
         let params = Params::new(Rule::WallFollow, 0.3, Radius::Finite(2.0), 3000.0);
+        assert!(params.hist_bins_per_decade > 0, "the test needs histograms on");
         let mut rng = crate::seeds::SplitMix64::new(8);
         // Arcs: (start time, centre, start direction from the centre, radius).
         let mut arcs = vec![(0.0, Vec2::new(0.0, 1.0), Vec2::new(0.0, -1.0), 1.0)];
@@ -821,6 +896,12 @@ mod tests {
             counted += usize::from(a.sum_r2 != b.sum_r2);
         }
         assert!(counted > 20, "only {counted} lags have pairs counted on their arc");
+        // No chord lies within rounding of a bin's edge here, so the bins are equal.
+        let (a, b) = (told.ta.hist.as_ref().unwrap(), untold.ta.hist.as_ref().unwrap());
+        assert_eq!(a, b, "the counted pairs' histogram is not the sampled pairs'");
+        for (k, l) in told.ta.lags.iter().enumerate() {
+            assert_eq!(a.total(k), u128::from(l.count + l.orbit_pairs), "lag {k}");
+        }
     }
 
     /// Feeds a known trajectory x(t) = (t, 0) through the sampler, as straight

@@ -556,6 +556,7 @@ fn run<D: Direction>(o: &Options) {
     let params = Params::new(Rule::WallFollow, o.density, Radius::Finite(o.radius), o.time);
     let per_tracer = o.events / o.tracers;
     let (mut events, mut seconds, mut sim_time, mut collisions, mut wall_time, mut built) = (0, 0.0, 0.0, 0, 0.0, 0);
+    let mut cpu_seconds = Some(0.0);
     let (mut orbiting, mut stopped) = (0, 0);
     let mut msd: Vec<MsdAccumulator> = Vec::new();
     for k in 0..o.tracers {
@@ -593,6 +594,7 @@ fn run<D: Direction>(o: &Options) {
         };
         swimmer.start_flight(&world, start, theta);
         let started = Instant::now();
+        let cpu_started = thread_cpu_seconds();
         let mut last = Time::ZERO;
         while swimmer.events < per_tracer {
             if let Segment::Orbiting { .. } = swimmer.segment {
@@ -624,6 +626,7 @@ fn run<D: Direction>(o: &Options) {
             last = e;
         }
         seconds += started.elapsed().as_secs_f64();
+        cpu_seconds = cpu_seconds.zip(cpu_started.zip(thread_cpu_seconds())).map(|(sum, (a, b))| sum + b - a);
         events += swimmer.events;
         sim_time += last.to_f64();
         collisions += swimmer.collisions;
@@ -634,7 +637,7 @@ fn run<D: Direction>(o: &Options) {
     println!(
         "n* {} R {}{}{}: {events} events in {seconds:.3} s: {:.3e} events/s, {:.1} ns/event; \
          {:.3} events per unit time, {:.3} collisions per event, {:.3} list builds per event, \
-         wall-time fraction {:.3}; {orbiting} tracer(s) orbiting for ever, {stopped} stopped near the box's edge",
+         wall-time fraction {:.3}; {orbiting} tracer(s) orbiting for ever, {stopped} stopped near the box's edge; {}",
         o.density,
         o.radius,
         if o.vectors { " (vectors)" } else { "" },
@@ -644,7 +647,11 @@ fn run<D: Direction>(o: &Options) {
         events as f64 / sim_time,
         collisions as f64 / events as f64,
         built as f64 / events as f64,
-        wall_time / sim_time
+        wall_time / sim_time,
+        match cpu_seconds {
+            Some(cpu) => format!("{cpu:.3} CPU-s: {:.3e} events per CPU-second", events as f64 / cpu),
+            None => "no thread CPU clock".to_string(),
+        }
     );
     if o.print_msd {
         let groups: Vec<&MsdAccumulator> = msd.iter().collect();
@@ -652,4 +659,13 @@ fn run<D: Direction>(o: &Options) {
             println!("{:.4e} {:.6e} {}", row.t, row.msd, row.msd_err.unwrap_or(f64::NAN));
         }
     }
+}
+
+/// The CPU time this thread has run, from Linux's scheduler statistics (ns), so that
+/// a loop's speed on a shared machine is its own, not the share of the wall clock it
+/// got (`None` where /proc/thread-self/schedstat is missing).
+fn thread_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = stat.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
 }

@@ -28,8 +28,8 @@ fn commands_refuse_what_they_cannot_do_in_one_line() {
         &[&sim[..], &["--time", "1e15", "--tracers", "1000000", "--lags-per-decade", "1000"]].concat(),
         "GB of results",
     );
-    // One straight segment of 1e12 is drawn as what the picture needs: before, the
-    // discs near it were looked for every unit along it (5e11 cells, terabytes).
+    // One straight segment of 1e12 is drawn as what the picture needs: looking for
+    // discs every unit along it would mean 5e11 cells (terabytes).
     let line = format!("{d}/line.svg");
     let (code, out, err) = meander(&[
         "trajectory",

@@ -130,7 +130,7 @@ fn table_format_is_for_people() {
 #[test]
 fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
     // The pipe's read end is closed before the run (tens of milliseconds) can write,
-    // so the first write fails with EPIPE: before, `println!` panicked (status 101).
+    // so the first write fails with EPIPE, which must end the run quietly, not panic (status 101).
     let mut args = BASE.to_vec();
     let time = args.iter().position(|a| *a == "--time").unwrap() + 1;
     args[time] = "2e5";
@@ -159,8 +159,8 @@ fn a_reader_that_goes_away_ends_output_quietly_and_a_full_disk_is_an_error() {
 
 #[test]
 fn a_negative_value_is_refused_by_its_own_flag() {
-    // clap took `-1` for an unknown option `-1` in subcommands; now each flag's own
-    // check names it, and the hint names the subcommand's help.
+    // clap would take `-1` for an unknown option `-1`; each flag's own check must name
+    // it, and the hint the subcommand's help.
     for (flag, value) in [("--box", "-10"), ("--equilibrate", "-1"), ("--threads", "-1"), ("--seed", "-1")] {
         let mut args: Vec<&str> = BASE.to_vec();
         if let Some(i) = args.iter().position(|a| *a == flag) {

@@ -954,7 +954,7 @@ mod tests {
                 .unwrap();
             old.run_direct(None, &mut conn, false).await.unwrap();
             super::create_campaign(&mut conn, &spec).await.unwrap();
-            // As the coordinator before this change left a completed and a running task.
+            // A campaign as a coordinator at the previous migration leaves it: one task done, one running.
             sqlx::query(
                 "UPDATE tasks SET state = 'done', seq = 3, simulated_time = 20, lease_id = NULL WHERE task_id = 0",
             )

@@ -84,8 +84,8 @@ pub const MAX_TASKS: u64 = 100_000_000;
 /// campaign made before that check.
 pub const MAX_TRACERS_PER_TASK: u32 = 100_000;
 /// The most grid points a campaign may have: each is a row of the status and the
-/// results, listed in memory by every command that reads them (10^8 points took
-/// `meander init` more than 5 GB and minutes before it was refused).
+/// results, listed in memory by every command that reads them (10^8 points would
+/// take `meander init` more than 5 GB and minutes).
 pub const MAX_POINTS: u64 = 1_000_000;
 
 /// A campaign, as written in `campaign.toml` (DESIGN.md).
@@ -221,10 +221,10 @@ impl GridPoint {
     }
 
     /// Whether `stored`, a point of a campaign's database, is this point of its spec:
-    /// the same radius and a density at most 2 units in the last place away. Log-axis
-    /// densities used to be computed with the C library's `exp` and `ln`, whose last
-    /// bit depends on the CPU (glibc picks a variant at run time), so a campaign
-    /// made then, or elsewhere, can hold them a bit off what this build computes;
+    /// the same radius and a density at most 2 units in the last place away: a
+    /// database made by a build whose `exp` and `ln` came from the C library (whose
+    /// last bit depends on the CPU) can hold log-axis densities a bit off what this
+    /// build computes;
     /// distinct values of an axis are never that close (validation refuses them as
     /// appearing twice).
     pub fn is_stored_as(&self, stored: &GridPoint) -> bool {
@@ -612,7 +612,7 @@ const ULPS_OF_ONE_VALUE: u64 = 2;
 
 fn first_duplicate(values: &[f64]) -> Option<f64> {
     // Sorted, values the same within a few ulps are neighbours: O(n log n), where
-    // comparing every pair took minutes for an axis of a million steps.
+    // comparing every pair would take minutes for an axis of a million steps.
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     sorted.windows(2).find(|w| same_value(w[0], w[1])).map(|w| w[1])
@@ -835,7 +835,7 @@ checkpoint_every = "500ms"
         assert_eq!(e.field, "grid.density");
         assert!(e.reason.contains("0 appears twice"), "{e}");
         // Too many grid points, however few tasks, refused before the axis is listed
-        // (an axis of 10^8 steps took minutes and more than 5 GB before).
+        // (an axis of 10^8 steps would take minutes and more than 5 GB).
         let e = err(&FIG3
             .replace("[0.02, 0.04, 0.08]", "{ from = 0.01, to = 0.3, steps = 2000000 }")
             .replace("[0.5, 2.0, \"inf\"]", "[1.0]")

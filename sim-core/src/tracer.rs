@@ -173,7 +173,7 @@ impl Tracer {
         let mut rng = tracer_rng(seeds.start);
         // In the plane, squares [0, L]^2 of growing side: at high density the first
         // may hold no void at all (at n* = 2 it holds ~0.5 of void area). The first is
-        // the only one searched before, so start points found there are unchanged.
+        // searched first, so a start point found in it does not depend on the others.
         let squares: &[f64] = match params.geometry {
             Geometry::Plane => &[16.0, 64.0, 256.0, LARGEST_START_SQUARE],
             Geometry::Periodic { side } => &[side],

@@ -1,5 +1,8 @@
 //! `meander init SPEC --dir D [--extend]`: creates a campaign folder, or checks or
 //! extends an existing one ([`coordinator::campaign`]).
+//!
+//! It parses and prints: making, checking and extending the folder is
+//! `coordinator::campaign`'s.
 
 use crate::output::outln;
 use anyhow::Result;

@@ -1,5 +1,7 @@
 //! `meander report`: the paper's figures, tables and HTML for a campaign's results
 //! ([`report::write_report`]).
+//!
+//! It loads the input and hands it over: it fits and draws nothing itself.
 
 use anyhow::{Context, Result};
 use clap::Args;

@@ -1,6 +1,9 @@
 //! `meander results`: a campaign's merged MSD per grid point as a table, CSV or JSON
 //! ([`schemas::ResultsDoc`]) or its displacement histograms as CSV, printed a grid
 //! point at a time as it is read; or each task's TA MSD for `meander report --tasks`.
+//!
+//! It prints what `coordinator::merge` merged, through `coordinator::access`: it merges
+//! nothing itself.
 
 use crate::output::{Stdout, csv_number, outln};
 use anyhow::{Result, bail};

@@ -1,4 +1,6 @@
 //! `meander serve --dir D`: the coordinator ([`coordinator::server`]).
+//!
+//! It parses the flags and calls the server: nothing of the serving lives here.
 
 use anyhow::Result;
 use coordinator::server::{self, DEFAULT_LEASE_TIMEOUT, ServeConfig};

@@ -1,6 +1,9 @@
 //! A blocking HTTP client of a running coordinator, for the CLI: the waits that
 //! tell a live, a stopped and an absent coordinator apart, and the folder's URL
 //! file as the way to find one.
+//!
+//! It never opens the database and decides nothing for its caller: it asks the
+//! coordinator and says what it found.
 
 use crate::folder;
 use anyhow::{Context, Result, bail};

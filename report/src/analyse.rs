@@ -1,5 +1,7 @@
 //! The numbers of the report: per grid point, the derived curves, fits and state
 //! (all computed by the `analysis` crate), and the per-task subsets.
+//!
+//! It fits nothing itself and reads no file: every number comes from `analysis`.
 
 use super::input::{ReportInput, same_point};
 use analysis::msd::{

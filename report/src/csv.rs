@@ -1,5 +1,7 @@
 //! The report's tables: `points.csv` (one row per grid point), `curves.csv`
 //! (every curve, long format) and `tasks.csv` (the per-task classification).
+//!
+//! It computes nothing: it writes what `crate::analyse` found.
 
 use crate::figures;
 use schemas::report::{Outcome, PointReport};

@@ -1,5 +1,7 @@
 //! The paper's figures (Figs. 3-7) for whatever grid the campaign has. A figure the
 //! grid cannot support is skipped with the reason, which index.html shows.
+//!
+//! It computes no fit: every number it draws comes from `crate::analyse`.
 
 use super::analyse::{GAMMA_MAGNETO, N_C, points_of, radii};
 use super::plot::{Drawing, Page, Plot, Series, category_color, curve_color, err, padded_range, render, viridis};

@@ -1,4 +1,6 @@
 //! What `meander percolation --format json` prints (`meander.percolation/1`).
+//!
+//! Types and their checks only: no I/O; the producers fill them in.
 
 use analysis::percolation::{SizeEstimate, Wrapping};
 use serde::{Deserialize, Serialize};

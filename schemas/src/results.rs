@@ -3,6 +3,9 @@
 //! and in `meander simulate`'s document ([`HistDoc`]), and the per-task curves beside them
 //! (`meander.task-curves/1`, what `meander results --format task-curves` writes and
 //! `meander report --tasks` reads).
+//!
+//! Types, their checks and their streamed encoding only: no file or network I/O of its
+//! own.
 
 use serde::{Deserialize, Serialize};
 use sim_core::histogram::BinEdges;

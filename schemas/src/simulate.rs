@@ -1,4 +1,6 @@
 //! What `meander simulate --format json` prints (`meander.simulate/2`, DESIGN.md).
+//!
+//! Types and their checks only: no I/O; the producers fill them in.
 
 use crate::results::HistDoc;
 use serde::{Deserialize, Serialize};

@@ -1,5 +1,7 @@
 //! The SLURM jobs of a campaign as the coordinator records them (`POST` and `GET
 //! /v1/slurm-jobs`) and as `meander status` shows them.
+//!
+//! Types and their checks only: no I/O; the producers fill them in.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,6 @@
 //! The campaign spec (TOML), its validation, and the tasks it enumerates.
+//!
+//! It reads no file: callers hand it the TOML text.
 
 use crate::CampaignSchema;
 use crate::wire::TaskSpec;

@@ -1,5 +1,7 @@
 //! A campaign's progress: the `meander.status/1` document (`meander status
 //! --format json`, `GET /v1/status`) and its task counts (`GET /v1/task-counts`).
+//!
+//! Types and their checks only: no I/O; the producers fill them in.
 
 use crate::slurm_jobs::SlurmJobStatus;
 use serde::{Deserialize, Serialize};

@@ -1,6 +1,8 @@
 //! The physical and numerical parameters of a run, and their validation: every
 //! impossible value is refused with a message that names the parameter, the value
 //! and what would be accepted.
+//!
+//! It reads and prints nothing: a refusal is a typed error.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;

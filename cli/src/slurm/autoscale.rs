@@ -1,5 +1,8 @@
 //! `meander slurm autoscale`: the loop that feeds the campaign's task counts and its
 //! worker jobs' states to [`slurm::Autoscaler`] and submits what it decides.
+//!
+//! The decisions are the autoscaler's: this loop observes, submits and records, and
+//! decides nothing.
 
 use super::submit::submit_scripts;
 use super::{

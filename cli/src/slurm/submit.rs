@@ -1,5 +1,8 @@
 //! `meander slurm submit` and `meander slurm coordinator`: worker array jobs and
 //! the coordinator's job, each recorded in the campaign as soon as sbatch gives its id.
+//!
+//! The scripts are `slurm::script`'s: this module fills them in, submits and records;
+//! it writes no shell.
 
 use super::{CoordinatorArgs, SubmitArgs};
 use super::{

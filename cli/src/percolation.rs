@@ -15,11 +15,11 @@
 
 use crate::output::{Format, outln};
 use analysis::N_C as N_C_REFERENCE;
-use analysis::percolation::{self, PercolationConfig, SizeEstimate, Wrapping};
+use analysis::percolation::{self, PercolationConfig, Wrapping};
 use anyhow::Result;
 use clap::Args;
 use host::{refuse, refused};
-use serde::Serialize;
+use schemas::percolation::{MeanderingPoint, PercolationDoc};
 use std::time::Instant;
 
 #[derive(Args, Debug, Clone)]
@@ -53,36 +53,6 @@ pub struct PercolationArgs {
     pub format: Option<Format>,
 }
 
-#[derive(Serialize)]
-struct MeanderJson {
-    radius: f64,
-    n_m: f64,
-    n_m_err: f64,
-}
-
-#[derive(Serialize)]
-struct PercolationJson<'a> {
-    schema: &'static str,
-    n_c: f64,
-    n_c_err: f64,
-    eta_c: f64,
-    eta_c_err: f64,
-    reference_n_c: f64,
-    sizes: &'a [f64],
-    samples: usize,
-    seed: u64,
-    wrapping: Wrapping,
-    nu: f64,
-    amplitude: f64,
-    amplitude_err: f64,
-    chi2: f64,
-    dof: usize,
-    per_size: &'a [SizeEstimate],
-    meandering: Vec<MeanderJson>,
-    wall_seconds: f64,
-    provenance: schemas::Provenance,
-}
-
 pub fn run(args: PercolationArgs) -> Result<()> {
     let defaults = PercolationConfig::default();
     for &r in &args.radii {
@@ -110,14 +80,14 @@ pub fn run(args: PercolationArgs) -> Result<()> {
     })?;
     let wall = started.elapsed().as_secs_f64();
     let line = percolation::meandering_line(res.n_c, res.n_c_err, &args.radii);
-    let out = PercolationJson {
-        schema: "meander.percolation/1",
+    let out = PercolationDoc {
+        schema: PercolationDoc::SCHEMA.into(),
         n_c: res.n_c,
         n_c_err: res.n_c_err,
         eta_c: res.eta_c,
         eta_c_err: res.eta_c_err,
         reference_n_c: N_C_REFERENCE,
-        sizes: &cfg.sizes,
+        sizes: cfg.sizes.clone(),
         samples: cfg.samples,
         seed: cfg.seed,
         wrapping: res.wrapping,
@@ -126,13 +96,13 @@ pub fn run(args: PercolationArgs) -> Result<()> {
         amplitude_err: res.amplitude_err,
         chi2: res.chi2,
         dof: res.dof,
-        per_size: &res.sizes,
-        meandering: line.iter().map(|m| MeanderJson { radius: m.r, n_m: m.n_m, n_m_err: m.n_m_err }).collect(),
+        per_size: res.sizes.clone(),
+        meandering: line.iter().map(|m| MeanderingPoint { radius: m.r, n_m: m.n_m, n_m_err: m.n_m_err }).collect(),
         wall_seconds: wall,
-        provenance: schemas::Provenance {
+        provenance: Some(schemas::Provenance {
             seed: Some(cfg.seed),
             ..schemas::Provenance::of_build(crate::provenance::BUILD)
-        },
+        }),
     };
     match Format::resolve(args.format, Format::Table) {
         Format::Json => outln!("{}", serde_json::to_string(&out)?),

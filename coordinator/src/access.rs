@@ -298,7 +298,7 @@ mod tests {
     fn an_older_coordinator_without_the_counts_route_is_asked_for_its_status() {
         let tasks = TaskCounts { queued: 3, running: 2, done: 7, failed: 1 };
         let doc = StatusDoc {
-            schema: "meander.status/1".into(),
+            schema: StatusDoc::SCHEMA.into(),
             campaign: "old".into(),
             tasks,
             events: 0,

@@ -33,6 +33,8 @@ pub struct PercolationDoc {
     pub per_size: Vec<SizeEstimate>,
     pub meandering: Vec<MeanderingPoint>,
     pub wall_seconds: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::Provenance>,
 }
 
 impl PercolationDoc {

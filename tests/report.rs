@@ -222,6 +222,7 @@ fn text_right(t: &(f64, f64, String, String), size: f64) -> f64 {
     }
 }
 
+/// Long on purpose: one campaign's report, checked figure by figure.
 #[test]
 fn report_renders_every_figure_from_a_small_campaign() {
     let dir = Scratch::new("report");

@@ -315,6 +315,7 @@ fn clear_errors() {
 /// fail on had it opened the file. `meander slurm autoscale`'s task counts (`GET
 /// /v1/task-counts`), through the coordinator and then from the database, are the
 /// status document's totals with tasks in every state.
+/// Long on purpose: one scenario on one serving coordinator, command by command.
 #[test]
 fn while_a_coordinator_serves_the_commands_go_through_it_not_the_database() {
     let env = Env::new("via-api");

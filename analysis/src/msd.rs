@@ -667,6 +667,7 @@ pub fn density_from_never_collided(p0: f64, r: f64) -> Option<f64> {
 }
 
 /// Classifies a grid point's MSD curve (see the module docs).
+/// Long on purpose: one decision ladder (the module docs' order), each rung a few lines.
 pub fn classify_state(points: &[MsdPoint], ctx: &StateContext, opts: &ClassifyOptions) -> Result<Classification> {
     opts.check()?;
     validate_with(points, 1, false)?;

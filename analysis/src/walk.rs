@@ -94,6 +94,7 @@ pub struct WalkDimension {
 
 /// d_w from the mobile tasks' TA curves (module docs). The curves must share their
 /// lag grid (the common prefix is used); the run's length is the last common lag.
+/// Long on purpose: the recipe's steps in order (window, fit, jackknife, drift), each commented.
 pub fn walk_dimension(curves: &[&[MsdPoint]], opts: &WalkOptions) -> Result<WalkDimension, WalkError> {
     if !(opts.t_min > 0.0
         && opts.end_fraction > 0.0

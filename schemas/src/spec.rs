@@ -365,6 +365,7 @@ impl CampaignSpec {
     }
 
     /// Checks every field and every grid point's parameters.
+    /// Long on purpose: one flat list of field checks, each a few lines, in the spec's order.
     pub fn validate(&self) -> Result<(), SpecError> {
         if self.name.trim().is_empty() {
             return Err(SpecError::new("name", "must not be empty"));

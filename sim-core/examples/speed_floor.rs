@@ -552,6 +552,7 @@ fn main() -> ExitCode {
 }
 
 /// The whole run, its summary line and (`--msd`) its MSD, in representation `D`.
+/// Long on purpose: a benchmark's script, set-up, timed loop and summary, in order.
 fn run<D: Direction>(o: &Options) {
     let params = Params::new(Rule::WallFollow, o.density, Radius::Finite(o.radius), o.time);
     let per_tracer = o.events / o.tracers;

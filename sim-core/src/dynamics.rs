@@ -328,6 +328,7 @@ pub fn check_slide_end<S: ObstacleSource>(
 /// came from is never taken as "already behind", and the source's memo of what such
 /// a slide meets first is used and kept. `allow_immediate` permits a zero-length
 /// slide.
+/// Long on purpose: the innermost loop of a slide, kept whole so that it inlines into the event loop.
 pub fn find_slide_end<S: ObstacleSource>(
     source: &mut S,
     disc: &Obstacle,

@@ -671,6 +671,7 @@ impl Sampler {
     /// what pairs of such positions give. So resuming it indexes nothing out of
     /// range, samples nothing in the past, and merging its sums cannot overflow.
     /// O(lags).
+    /// Long on purpose: one flat list of independent checks, each a few lines, read top to bottom.
     pub(crate) fn check(&self, params: &Params, now: Time, max_coordinate: f64) -> Result<(), StateError> {
         let fresh = Sampler::new(params, Time::from_f64(params.equilibrate));
         let fixed = |field: &str, same: bool| {

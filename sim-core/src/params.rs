@@ -213,6 +213,7 @@ impl Params {
         self.delta_max_frac * std::f64::consts::FRAC_PI_2
     }
 
+    /// Checks every parameter; long on purpose: one flat list of field checks, in the struct's order.
     pub fn validate(&self) -> Result<(), ParamError> {
         let d = self.density;
         if !d.is_finite() || d < 0.0 {

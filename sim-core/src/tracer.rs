@@ -422,6 +422,7 @@ impl Tracer {
     /// is on an existing disc, starts outside the others and passes no corner. So a
     /// tracer that passes resumes without panicking or running away, and never goes
     /// inside a disc. Cheap: O(lags) and one event search, outside the event loop.
+    /// Long on purpose: one flat list of independent checks, each a few lines, read top to bottom.
     pub fn validate<S: ObstacleSource>(&self, source: &mut S) -> Result<(), StateError> {
         self.params.validate().map_err(|e| StateError::new("params", e.to_string()))?;
         if *source.disorder() != Tracer::disorder_for(&self.params, &self.seeds) {

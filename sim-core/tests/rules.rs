@@ -367,6 +367,7 @@ impl Referee<'_> {
         }
     }
 
+    /// Long on purpose: one case per kind of event, each checked against MODEL.md's rule.
     fn check_transition(
         &mut self,
         current: Segment,

@@ -708,6 +708,22 @@ fn checked_point(task_id: u64, point: i64, points: usize) -> Result<usize> {
     })
 }
 
+/// A read-only connection in one read transaction, and the merged results' reader
+/// over it: every point of the same moment, however long the reading takes
+/// ([`end_results_read`] ends it).
+pub async fn begin_results_read(db_path: &Path) -> Result<(SqliteConnection, PointReader)> {
+    let mut conn = open_ro(db_path).await?;
+    sqlx::query("BEGIN").execute(&mut conn).await?;
+    let points = PointReader::new(&mut conn).await?;
+    Ok((conn, points))
+}
+
+/// Ends [`begin_results_read`]'s transaction and closes its connection.
+pub async fn end_results_read(mut conn: SqliteConnection) {
+    let _ = sqlx::query("ROLLBACK").execute(&mut conn).await;
+    let _ = conn.close().await;
+}
+
 /// A read of the merged results one grid point at a time, in the documents' point
 /// order: it holds the grid and each point's task ids (a few bytes a task), and
 /// reads one point's snapshots at a time, so that memory stays that of one point

@@ -387,10 +387,7 @@ async fn task_counts(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiRes
 /// the body short (the client's parse fails).
 async fn results(State(s): State<Arc<Shared>>, headers: HeaderMap) -> ApiResult {
     authorise(&s, &headers)?;
-    let mut conn = queue::open_ro(&s.db_path).await.map_err(ApiError::internal)?;
-    // One read transaction for the whole document: every point of the same moment.
-    sqlx::query("BEGIN").execute(&mut conn).await.map_err(|e| ApiError::internal(e.into()))?;
-    let points = queue::PointReader::new(&mut conn).await.map_err(ApiError::internal)?;
+    let (conn, points) = queue::begin_results_read(&s.db_path).await.map_err(ApiError::internal)?;
     let (tx, body) = http_body_util::channel::Channel::<axum::body::Bytes, std::io::Error>::new(RESULTS_CHUNKS);
     tokio::spawn(stream_results(conn, points, s.provenance.clone(), tx));
     let mut r = Response::new(Body::new(body));
@@ -435,8 +432,7 @@ async fn stream_results(
             tx.abort(std::io::Error::other(format!("{e:#}")));
         }
     }
-    let _ = sqlx::query("ROLLBACK").execute(&mut conn).await;
-    let _ = sqlx::Connection::close(conn).await;
+    queue::end_results_read(conn).await;
 }
 
 /// `GET /v1/slurm-jobs`: the campaign's recorded SLURM jobs, oldest first.

@@ -8,6 +8,7 @@ use super::plot::{Drawing, Page, Plot, Series, category_color, curve_color, err,
 use analysis::msd::MotionState;
 use anyhow::Result;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use schemas::report::{Exponents, Figure, PointReport};
@@ -93,87 +94,122 @@ fn per_density(pts: &[&PointReport], f: impl Fn(&PointReport) -> Vec<(f64, f64, 
         .collect()
 }
 
-/// Draws every figure into `dir`.
+/// Draws every figure into `dir`: those of each radius, then Figs. 4, 3 and 7.
 pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result<Vec<Figure>> {
     let mut out = Vec::new();
     let rs = radii(points);
     for &r in &rs {
         let pts = points_of(points, r);
         let rl = radius_label(r);
-        let mut p = Plot::new(&format!("MSD, R = {rl}"), "t [σ/v]", "δr²(t) [σ²]", true, true);
-        p.series = per_density(&pts, |q| q.msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect());
-        out.push(draw_or_skip(
-            dir,
-            format!("fig5_msd_R{rl}"),
-            "Fig. 5a,b",
-            format!("Time-averaged MSD vs t at R = {rl}, one curve per density, with standard errors across tasks (independent disorder realisations; none for a point with one task).{}", partial_note(&pts)),
-            p,
-            "no positive MSD values at this radius",
-            &pts,
-        )?);
-
-        let mut p = Plot::new(&format!("D(t), R = {rl}"), "t [σ/v]", "D(t) = ¼ dδr²/dt [σv]", true, true);
-        p.series = per_density(&pts, |q| q.diffusivity.iter().map(|d| (d.t, d.d, d.d_err)).collect());
-        out.push(draw_or_skip(
-            dir,
-            format!("fig5_dt_R{rl}"),
-            "Fig. 5c,d",
-            format!("Time-dependent diffusivity at R = {rl} (negative values, e.g. of orbit oscillations, cannot be shown on the log scale and are left out).{}", partial_note(&pts)),
-            p,
-            "no positive D(t) values at this radius",
-            &pts,
-        )?);
-
-        let mut p =
-            Plot::new(&format!("local exponent γ(t), R = {rl}"), "t [σ/v]", "γ(t) = d log δr² / d log t", true, false);
-        p.series = per_density(&pts, |q| q.gamma.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect());
-        p.hlines.push((GAMMA_MAGNETO, "2/z = 0.581 (magnetotransport)".into()));
-        out.push(draw_or_skip(
-            dir,
-            format!("fig6a_gamma_R{rl}"),
-            "Fig. 6a",
-            format!("Local exponent from half-decade log windows (4 per decade) at R = {rl}, with its standard error; guide: the magnetotransport value 0.581.{}", partial_note(&pts)),
-            p,
-            "no local exponent could be computed at this radius",
-            &pts,
-        )?);
-
+        out.push(msd_figure(dir, &pts, &rl)?);
+        out.push(diffusivity_t_figure(dir, &pts, &rl)?);
+        out.push(gamma_figure(dir, &pts, &rl)?);
         if pts.iter().any(|q| q.subsets.is_some()) {
-            let mut p = Plot::new(&format!("MSD of mobile tasks, R = {rl}"), "t [σ/v]", "δr²∞(t) [σ²]", true, true);
-            p.series = per_density(&pts, |q| {
-                q.subsets
-                    .as_ref()
-                    .map_or(Vec::new(), |s| s.mobile_msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect())
-            });
-            out.push(draw_or_skip(
-                dir,
-                format!("fig6b_msd_mobile_R{rl}"),
-                "Fig. 6b (subset)",
-                format!("TA MSD averaged over the mobile tasks only (the infinite-cluster average) at R = {rl}; error from the spread across tasks."),
-                p,
-                "no mobile task at this radius",
-                &[],
-            )?);
-            let mut p = Plot::new(&format!("γ∞(t) of mobile tasks, R = {rl}"), "t [σ/v]", "γ∞(t)", true, false);
-            p.series = per_density(&pts, |q| {
-                q.subsets
-                    .as_ref()
-                    .map_or(Vec::new(), |s| s.gamma_inf.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect())
-            });
-            p.hlines.push((GAMMA_MAGNETO, "0.581".into()));
-            out.push(draw_or_skip(
-                dir,
-                format!("fig6b_gamma_inf_R{rl}"),
-                "Fig. 6b",
-                format!("Local exponent γ∞(t) of the mobile-task MSD at R = {rl}."),
-                p,
-                "no mobile task at this radius",
-                &[],
-            )?);
+            out.push(mobile_msd_figure(dir, &pts, &rl)?);
+            out.push(mobile_gamma_figure(dir, &pts, &rl)?);
         }
     }
+    out.push(d_vs_density_figure(dir, points, &rs)?);
+    out.push(map_figure(dir, points)?);
+    out.push(rectification_figure(dir, points, ex)?);
+    Ok(out)
+}
 
-    // Fig. 4: D vs n* per radius.
+/// Fig. 5a,b: the TA MSD of radius `rl`'s points `pts`, one curve per density.
+fn msd_figure(dir: &Path, pts: &[&PointReport], rl: &str) -> Result<Figure> {
+    let mut p = Plot::new(&format!("MSD, R = {rl}"), "t [σ/v]", "δr²(t) [σ²]", true, true);
+    p.series = per_density(pts, |q| q.msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect());
+    draw_or_skip(
+        dir,
+        format!("fig5_msd_R{rl}"),
+        "Fig. 5a,b",
+        format!(
+            "Time-averaged MSD vs t at R = {rl}, one curve per density, with standard errors across tasks (independent disorder realisations; none for a point with one task).{}",
+            partial_note(pts)
+        ),
+        p,
+        "no positive MSD values at this radius",
+        pts,
+    )
+}
+
+/// Fig. 5c,d: the time-dependent diffusivity D(t) of radius `rl`'s points.
+fn diffusivity_t_figure(dir: &Path, pts: &[&PointReport], rl: &str) -> Result<Figure> {
+    let mut p = Plot::new(&format!("D(t), R = {rl}"), "t [σ/v]", "D(t) = ¼ dδr²/dt [σv]", true, true);
+    p.series = per_density(pts, |q| q.diffusivity.iter().map(|d| (d.t, d.d, d.d_err)).collect());
+    draw_or_skip(
+        dir,
+        format!("fig5_dt_R{rl}"),
+        "Fig. 5c,d",
+        format!(
+            "Time-dependent diffusivity at R = {rl} (negative values, e.g. of orbit oscillations, cannot be shown on the log scale and are left out).{}",
+            partial_note(pts)
+        ),
+        p,
+        "no positive D(t) values at this radius",
+        pts,
+    )
+}
+
+/// Fig. 6a: the local exponent γ(t) of radius `rl`'s points, with the magnetotransport guide.
+fn gamma_figure(dir: &Path, pts: &[&PointReport], rl: &str) -> Result<Figure> {
+    let mut p =
+        Plot::new(&format!("local exponent γ(t), R = {rl}"), "t [σ/v]", "γ(t) = d log δr² / d log t", true, false);
+    p.series = per_density(pts, |q| q.gamma.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect());
+    p.hlines.push((GAMMA_MAGNETO, "2/z = 0.581 (magnetotransport)".into()));
+    draw_or_skip(
+        dir,
+        format!("fig6a_gamma_R{rl}"),
+        "Fig. 6a",
+        format!(
+            "Local exponent from half-decade log windows (4 per decade) at R = {rl}, with its standard error; guide: the magnetotransport value 0.581.{}",
+            partial_note(pts)
+        ),
+        p,
+        "no local exponent could be computed at this radius",
+        pts,
+    )
+}
+
+/// Fig. 6b (subset): the TA MSD over the mobile tasks of radius `rl`'s points.
+fn mobile_msd_figure(dir: &Path, pts: &[&PointReport], rl: &str) -> Result<Figure> {
+    let mut p = Plot::new(&format!("MSD of mobile tasks, R = {rl}"), "t [σ/v]", "δr²∞(t) [σ²]", true, true);
+    p.series = per_density(pts, |q| {
+        q.subsets.as_ref().map_or(Vec::new(), |s| s.mobile_msd.iter().map(|m| (m.t, m.msd, m.msd_err)).collect())
+    });
+    draw_or_skip(
+        dir,
+        format!("fig6b_msd_mobile_R{rl}"),
+        "Fig. 6b (subset)",
+        format!(
+            "TA MSD averaged over the mobile tasks only (the infinite-cluster average) at R = {rl}; error from the spread across tasks."
+        ),
+        p,
+        "no mobile task at this radius",
+        &[],
+    )
+}
+
+/// Fig. 6b: the local exponent γ∞(t) of the mobile-task MSD of radius `rl`'s points.
+fn mobile_gamma_figure(dir: &Path, pts: &[&PointReport], rl: &str) -> Result<Figure> {
+    let mut p = Plot::new(&format!("γ∞(t) of mobile tasks, R = {rl}"), "t [σ/v]", "γ∞(t)", true, false);
+    p.series = per_density(pts, |q| {
+        q.subsets.as_ref().map_or(Vec::new(), |s| s.gamma_inf.iter().map(|g| (g.t, g.gamma, g.gamma_err)).collect())
+    });
+    p.hlines.push((GAMMA_MAGNETO, "0.581".into()));
+    draw_or_skip(
+        dir,
+        format!("fig6b_gamma_inf_R{rl}"),
+        "Fig. 6b",
+        format!("Local exponent γ∞(t) of the mobile-task MSD at R = {rl}."),
+        p,
+        "no mobile task at this radius",
+        &[],
+    )
+}
+
+/// Fig. 4: the long-time D of the diffusive points against n*, one curve per radius of `rs`.
+fn d_vs_density_figure(dir: &Path, points: &[PointReport], rs: &[Radius]) -> Result<Figure> {
     let mut p = Plot::new("long-time diffusivity D vs n*", "n*", "D [σv]", false, true);
     p.markers = true;
     p.vlines.push((N_C, format!("n*c = {N_C}")));
@@ -183,25 +219,22 @@ pub fn all_figures(dir: &Path, points: &[PointReport], ex: &Exponents) -> Result
             q.diffusive_d().map(|(d, e)| (q.density, d, e))
         }));
     }
-    let all: Vec<&PointReport> = points.iter().collect();
-    let hollow = if all.iter().any(|q| q.partial && q.diffusive_d().is_some()) {
+    let hollow = if points.iter().any(|q| q.partial && q.diffusive_d().is_some()) {
         " Hollow markers, pale: points that include unfinished tasks' partial snapshots."
     } else {
         ""
     };
-    out.push(draw_or_skip(
+    draw_or_skip(
         dir,
         "fig4_d_vs_density".into(),
         "Fig. 4",
-        format!("Long-time D (fit MSD = 4Dt + c over the automatic window) of the diffusive points, one curve per radius; the vertical line is n*c.{hollow}"),
+        format!(
+            "Long-time D (fit MSD = 4Dt + c over the automatic window) of the diffusive points, one curve per radius; the vertical line is n*c.{hollow}"
+        ),
         p,
         "no grid point is diffusive",
         &[],
-    )?);
-
-    out.push(map_figure(dir, points)?);
-    out.push(rectification_figure(dir, points, ex)?);
-    Ok(out)
+    )
 }
 
 /// Fig. 3: log10 D over (n*, σ/R).
@@ -280,15 +313,40 @@ fn state_grey(s: MotionState) -> RGBColor {
     }
 }
 
+/// A cell's lower-left and upper-right corners, in data units.
+type CellRect = ((f64, f64), (f64, f64));
+
+/// The map's chart: n* across, σ/R up.
+type MapChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
 impl Drawing for MapDrawing {
+    /// The map on the left (cells, partial tags, guide lines, legend), its colour bar
+    /// on the right.
     fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, _page: Page) -> Result<()> {
         area.fill(&WHITE).map_err(err)?;
         let (w, _) = area.dim_in_pixel();
         let (main, bar) = area.split_horizontally(w.saturating_sub(130));
-        let xe = edges(&self.densities);
-        let ye = edges(&self.inv_r);
+        let mut chart = self.chart(&main)?;
+        let rects = self.cell_rects();
+        self.draw_cells(&mut chart, &rects)?;
+        self.draw_partial_tags(&mut chart, &rects)?;
+        self.draw_transition_lines(&mut chart)?;
+        self.draw_notes(&mut chart)?;
+        self.draw_legend(&mut chart)?;
+        self.draw_colour_bar(&bar)
+    }
+}
+
+impl MapDrawing {
+    /// The colour scale's span (never zero).
+    fn span(&self) -> f64 {
+        (self.vmax - self.vmin).max(1e-12)
+    }
+
+    /// The map's axes over the plotted ranges, without a mesh.
+    fn chart<'a, DB: DrawingBackend>(&self, main: &'a DrawingArea<DB, Shift>) -> Result<MapChart<'a, DB>> {
         let ((x0, x1), (y0, y1)) = (self.x, self.y);
-        let mut chart = ChartBuilder::on(&main)
+        let mut chart = ChartBuilder::on(main)
             .caption("diffusivity map log₁₀ D", ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(48)
@@ -304,24 +362,42 @@ impl Drawing for MapDrawing {
             .axis_desc_style(("sans-serif", 16))
             .draw()
             .map_err(err)?;
-        let span = (self.vmax - self.vmin).max(1e-12);
-        let cell = |i: usize, j: usize| ((xe[i].max(x0), ye[j].max(y0)), (xe[i + 1].min(x1), ye[j + 1].min(y1)));
+        Ok(chart)
+    }
+
+    /// Each cell's rectangle (corners in data units), cut to the plotted ranges.
+    fn cell_rects(&self) -> Vec<CellRect> {
+        let xe = edges(&self.densities);
+        let ye = edges(&self.inv_r);
+        let ((x0, x1), (y0, y1)) = (self.x, self.y);
+        self.cells
+            .iter()
+            .map(|&(i, j, ..)| ((xe[i].max(x0), ye[j].max(y0)), (xe[i + 1].min(x1), ye[j + 1].min(y1))))
+            .collect()
+    }
+
+    /// The cells: coloured by log10 D, or grey by state where there is no D.
+    fn draw_cells<DB: DrawingBackend>(&self, chart: &mut MapChart<DB>, rects: &[CellRect]) -> Result<()> {
+        let span = self.span();
         chart
-            .draw_series(self.cells.iter().map(|&(i, j, s, v, _)| {
+            .draw_series(self.cells.iter().zip(rects).map(|(&(_, _, s, v, _), &(a, b))| {
                 let c = match v {
                     Some(v) => viridis((v - self.vmin) / span),
                     None => state_grey(s),
                 };
-                let (a, b) = cell(i, j);
                 Rectangle::new([a, b], c.filled())
             }))
             .map_err(err)?;
-        // A cell drawn from partial snapshots says so, on a white tag.
-        for &(i, j, _, _, partial) in &self.cells {
+        Ok(())
+    }
+
+    /// A cell drawn from partial snapshots says so, on a white tag.
+    fn draw_partial_tags<DB: DrawingBackend>(&self, chart: &mut MapChart<DB>, rects: &[CellRect]) -> Result<()> {
+        let ((x0, x1), (y0, y1)) = (self.x, self.y);
+        for (&(.., partial), &((a0, b0), (a1, b1))) in self.cells.iter().zip(rects) {
             if !partial {
                 continue;
             }
-            let ((a0, b0), (a1, b1)) = cell(i, j);
             let (cx, cy) = (0.5 * (a0 + a1), 0.5 * (b0 + b1));
             let (hw, hh) = ((0.3 * (a1 - a0)).min(0.045 * (x1 - x0)), (0.3 * (b1 - b0)).min(0.025 * (y1 - y0)));
             chart
@@ -330,6 +406,12 @@ impl Drawing for MapDrawing {
             let style = TextStyle::from(("sans-serif", 13).into_font()).pos(Pos::new(HPos::Center, VPos::Center));
             chart.draw_series(std::iter::once(Text::new("partial", (cx, cy), style))).map_err(err)?;
         }
+        Ok(())
+    }
+
+    /// The n*c line (black) and the n*m(R) curve (red), each where it is inside the plot.
+    fn draw_transition_lines<DB: DrawingBackend>(&self, chart: &mut MapChart<DB>) -> Result<()> {
+        let (y0, y1) = self.y;
         if self.nc_drawn {
             let line = ShapeStyle::from(&BLACK).stroke_width(3);
             chart
@@ -349,6 +431,11 @@ impl Drawing for MapDrawing {
                 .label("n*m(R) = n*c/(1+R)²")
                 .legend(move |(x, y)| Rectangle::new([(x, y - 1), (x + 16, y + 1)], red.filled()));
         }
+        Ok(())
+    }
+
+    /// The legend lines saying what is left out (entries without a mark).
+    fn draw_notes<'a, DB: DrawingBackend + 'a>(&self, chart: &mut MapChart<'a, DB>) -> Result<()> {
         for note in &self.notes {
             chart
                 .draw_series(std::iter::empty::<EmptyElement<(f64, f64), DB>>())
@@ -356,6 +443,12 @@ impl Drawing for MapDrawing {
                 .label(note.as_str())
                 .legend(|(x, y)| EmptyElement::at((x, y)));
         }
+        Ok(())
+    }
+
+    /// The legend, in the upper corner away from the n*c line.
+    fn draw_legend<'a, DB: DrawingBackend + 'a>(&self, chart: &mut MapChart<'a, DB>) -> Result<()> {
+        let (x0, x1) = self.x;
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.9))
@@ -369,8 +462,13 @@ impl Drawing for MapDrawing {
             })
             .draw()
             .map_err(err)?;
-        // Colour bar, in the paper's units.
-        let mut cb = ChartBuilder::on(&bar)
+        Ok(())
+    }
+
+    /// The colour bar, in the paper's units.
+    fn draw_colour_bar<DB: DrawingBackend>(&self, bar: &DrawingArea<DB, Shift>) -> Result<()> {
+        let span = self.span();
+        let mut cb = ChartBuilder::on(bar)
             .margin_top(44)
             .margin_bottom(60)
             .margin_right(10)

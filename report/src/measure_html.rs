@@ -6,7 +6,7 @@
 use super::figures::radius_label;
 use super::html::esc;
 use analysis::transitions::Located;
-use schemas::report::{Comparison, MuUsed, ReportSummary};
+use schemas::report::{Comparison, MeasuredExponents, MuUsed, RadiusLandmarks, ReportSummary, Transitions, WalkEntry};
 use std::fmt::Write as _;
 
 fn pm(v: f64, e: f64) -> String {
@@ -55,9 +55,19 @@ fn sides_cell(l: &Located) -> String {
     parts.join("<br>")
 }
 
+/// The section: the transitions table, the walk dimension per radius, the exponents
+/// combined from it, and the paper's landmarks.
 pub fn section(s: &ReportSummary) -> String {
+    let mut h = transitions_table(&s.transitions);
+    h.push_str(&walk_table(&s.walk_dimension));
+    h.push_str(&exponents_table(&s.exponents_measured));
+    h.push_str(&landmarks_table(&s.landmarks));
+    h
+}
+
+/// The located transitions beside the formulas: one row per radius's n*m, one for n*c.
+fn transitions_table(t: &Transitions) -> String {
     let mut h = String::new();
-    let t = &s.transitions;
     let mu = match t.mu {
         MuUsed::Given(m) => format!("μ = {m} (given with --mu)"),
         MuUsed::Fitted(_) => "μ fitted".into(),
@@ -98,10 +108,15 @@ pub fn section(s: &ReportSummary) -> String {
         comparison_cells(l.comparison.as_ref()),
         per.join("<br>")
     );
+    h
+}
 
+/// How d_w is measured, and its table: one row per radius.
+fn walk_table(walk: &[WalkEntry]) -> String {
+    let mut h = String::new();
     h.push_str("<h2>Walk dimension</h2>\n<p>γ<sub>∞</sub> is the least-squares slope of ln δr²<sub>∞</sub> against ln t over [max(100, T/10⁵), T/100] (at least a decade; T the run's last lag), δr²<sub>∞</sub> the mean of the mobile tasks' TA MSD; d<sub>w</sub> = 2/γ<sub>∞</sub>; errors by the delete-one jackknife over tasks. Drift: the slope of the window's second half minus that of its first (a plateau has none within its error).</p>\n");
     h.push_str("<table id=\"walk\"><tr><th>R</th><th>n*</th><th>d<sub>w</sub></th><th>window t</th><th>mobile / tasks</th><th>drift</th><th class=\"l\">point, or why none</th></tr>\n");
-    for w in &s.walk_dimension {
+    for w in walk {
         let (dw, window, drift) = match (&w.detail, w.d_w, w.err) {
             (Some(d), Some(v), Some(e)) => (
                 format!("{v:.3} ± {e:.3}"),
@@ -124,7 +139,12 @@ pub fn section(s: &ReportSummary) -> String {
         );
     }
     h.push_str("</table>\n");
-    let e = &s.exponents_measured;
+    h
+}
+
+/// d_w combined over radii, with z and mu from it, beside the paper's; or why none.
+fn exponents_table(e: &MeasuredExponents) -> String {
+    let mut h = String::new();
     match (&e.d_w, e.z, e.mu) {
         (Some(d), Some((z, ze)), Some((m, me))) => {
             let _ = writeln!(
@@ -146,9 +166,14 @@ pub fn section(s: &ReportSummary) -> String {
             );
         }
     }
+    h
+}
 
+/// The features the paper's claims name, one row per radius.
+fn landmarks_table(landmarks: &[RadiusLandmarks]) -> String {
+    let mut h = String::new();
     h.push_str("<h2>Features the paper's claims name</h2>\n<table id=\"landmarks\"><tr><th>R</th><th>largest D (n*, neighbours)</th><th>significant maxima of D(n*) (2σ)</th><th>near n*<sub>m</sub>: n*</th><th>MSD's first local maximum (t, δr², √δr², dip depth)</th><th>longest span of γ below 0.581 by 2σ</th></tr>\n");
-    for m in &s.landmarks {
+    for m in landmarks {
         let largest = m.d_largest.map_or("–".into(), |(v, lo, hi)| {
             format!("{:.3e} ± {:.1e} at {} ({} – {})", v.value, v.err, v.x, lo, hi)
         });

@@ -342,17 +342,56 @@ fn vline_label_anchor(tx: f64, x0: f64, x1: f64) -> (f64, HPos) {
     if tx > x0 + 0.6 * (x1 - x0) { (tx - 0.01 * (x1 - x0), HPos::Right) } else { (tx + 0.01 * (x1 - x0), HPos::Left) }
 }
 
-/// Draws `plot` on `area`.
+/// A plot's chart: both axes in axis units (`log10` of a log axis's values).
+type PlotChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<Ticked, Ticked>>;
+
+/// Drawable points `(x, y, y_lo, y_hi)` of each of a plot's series, in axis units.
+type SeriesPoints = [Vec<(f64, f64, f64, f64)>];
+
+/// Draws `plot` on `area`: axes, guide lines, notes, then the curves and their legend.
 pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot, page: Page) -> Result<()> {
     area.fill(&WHITE).map_err(err)?;
     let pts: Vec<Vec<(f64, f64, f64, f64)>> = plot.series.iter().map(|s| plot.transformed(s)).collect();
+    let (x, y) = plot_ranges(plot, &pts);
+    let mut chart = plot_chart(area, plot, x, y)?;
+    draw_hlines(&mut chart, plot, x, y)?;
+    draw_vlines(&mut chart, plot, x, y)?;
+    draw_notes(&mut chart, plot, x, y)?;
+    let mut any_label = false;
+    for (s, p) in plot.series.iter().zip(&pts) {
+        any_label |= draw_curve(&mut chart, s, p, plot.markers, page)?;
+    }
+    if any_label {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// The x and y ranges (axis units) over the points `pts` with their error bars and
+/// every guide line, so none is drawn clamped to an edge.
+fn plot_ranges(plot: &Plot, pts: &SeriesPoints) -> ((f64, f64), (f64, f64)) {
     let guide_x = plot.vlines.iter().filter_map(|(x, _)| axis(*x, plot.x_log));
     let guide_y = plot.hlines.iter().filter_map(|(y, _)| axis(*y, plot.y_log));
-    // Every guide line is inside the ranges (never drawn clamped to an edge).
     let xs: Vec<f64> = pts.iter().flatten().map(|p| p.0).chain(guide_x).collect();
-    let (x0, x1) = if xs.is_empty() { plot.empty_x } else { padded_range(xs.into_iter(), plot.x_log) };
-    let (y0, y1) =
-        padded_range(pts.iter().flatten().flat_map(|p| [p.1, p.2.max(p.1 - 1.0), p.3]).chain(guide_y), plot.y_log);
+    let x = if xs.is_empty() { plot.empty_x } else { padded_range(xs.into_iter(), plot.x_log) };
+    let y = padded_range(pts.iter().flatten().flat_map(|p| [p.1, p.2.max(p.1 - 1.0), p.3]).chain(guide_y), plot.y_log);
+    (x, y)
+}
+
+/// The chart over the ranges `(x0, x1)`, `(y0, y1)`, with its title, ticks, labels and mesh.
+fn plot_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    plot: &Plot,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> Result<PlotChart<'a, DB>> {
     let xt = Ticked::new(x0, x1, axis_ticks(x0, x1, plot.x_log));
     let yt = Ticked::new(y0, y1, axis_ticks(y0, y1, plot.y_log));
     let (xd, yd) = (label_digits(&xt.bold), label_digits(&yt.bold));
@@ -378,6 +417,16 @@ pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot,
         .bold_line_style(RGBColor(215, 215, 215))
         .draw()
         .map_err(err)?;
+    Ok(chart)
+}
+
+/// The horizontal guide lines, each labelled above its left end.
+fn draw_hlines<DB: DrawingBackend>(
+    chart: &mut PlotChart<DB>,
+    plot: &Plot,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> Result<()> {
     for (y, label) in &plot.hlines {
         if let Some(ty) = axis(*y, plot.y_log) {
             let s = ShapeStyle::from(&BLACK.mix(0.7)).stroke_width(1);
@@ -391,6 +440,16 @@ pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot,
                 .map_err(err)?;
         }
     }
+    Ok(())
+}
+
+/// The vertical guide lines, each labelled at its top (see [`vline_label_anchor`]).
+fn draw_vlines<DB: DrawingBackend>(
+    chart: &mut PlotChart<DB>,
+    plot: &Plot,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> Result<()> {
     for (x, label) in &plot.vlines {
         if let Some(tx) = axis(*x, plot.x_log) {
             let s = ShapeStyle::from(&BLACK.mix(0.7)).stroke_width(1);
@@ -402,6 +461,16 @@ pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot,
                 .map_err(err)?;
         }
     }
+    Ok(())
+}
+
+/// The plot's notes, centred one under another from the middle of the plot area.
+fn draw_notes<DB: DrawingBackend>(
+    chart: &mut PlotChart<DB>,
+    plot: &Plot,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> Result<()> {
     for (k, note) in plot.notes.iter().enumerate() {
         let style = TextStyle::from(("sans-serif", 15).into_font())
             .color(&RGBColor(160, 60, 0))
@@ -409,42 +478,39 @@ pub fn draw_plot<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, plot: &Plot,
         let y = 0.5 * (y0 + y1) - 0.06 * k as f64 * (y1 - y0);
         chart.draw_series(std::iter::once(Text::new(note.clone(), (0.5 * (x0 + x1), y), style))).map_err(err)?;
     }
-    let mut any_label = false;
-    for (s, p) in plot.series.iter().zip(&pts) {
-        if p.is_empty() {
-            continue;
-        }
-        let color = if s.partial { s.color.mix(0.45) } else { s.color.mix(1.0) };
-        let line = ShapeStyle::from(&color).stroke_width(CURVE_WIDTH);
-        let bar = ShapeStyle::from(&s.color.mix(if s.partial { 0.35 } else { 0.6 })).stroke_width(1);
-        chart
-            .draw_series(p.iter().filter(|q| q.3 > q.2).map(|q| ErrorBar::new_vertical(q.0, q.2, q.1, q.3, bar, 4)))
-            .map_err(err)?;
-        if plot.markers {
-            let marker = if s.partial { ShapeStyle::from(&s.color).stroke_width(1) } else { s.color.filled() };
-            chart.draw_series(p.iter().map(|q| Circle::new((q.0, q.1), 3, marker))).map_err(err)?;
-        }
-        let curve: Vec<(f64, f64)> = p.iter().map(|q| (q.0, q.1)).collect();
-        let pieces = thick_line_pieces(&curve, page, |q| chart.backend_coord(&q));
-        let series = chart.draw_series(pieces.into_iter().map(|c| PathElement::new(c.to_vec(), line))).map_err(err)?;
-        if !s.label.is_empty() {
-            any_label = true;
-            series
-                .label(s.label.clone())
-                .legend(move |(x, y)| Rectangle::new([(x, y - 4), (x + 16, y + 4)], color.filled()));
-        }
-    }
-    if any_label {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .label_font(("sans-serif", 13))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(err)?;
-    }
     Ok(())
+}
+
+/// One series `s` with its drawable points `p`: error bars, markers (when `markers`),
+/// the curve, and its legend entry. Returns whether it added a legend entry.
+fn draw_curve<DB: DrawingBackend>(
+    chart: &mut PlotChart<DB>,
+    s: &Series,
+    p: &[(f64, f64, f64, f64)],
+    markers: bool,
+    page: Page,
+) -> Result<bool> {
+    if p.is_empty() {
+        return Ok(false);
+    }
+    let color = if s.partial { s.color.mix(0.45) } else { s.color.mix(1.0) };
+    let line = ShapeStyle::from(&color).stroke_width(CURVE_WIDTH);
+    let bar = ShapeStyle::from(&s.color.mix(if s.partial { 0.35 } else { 0.6 })).stroke_width(1);
+    chart
+        .draw_series(p.iter().filter(|q| q.3 > q.2).map(|q| ErrorBar::new_vertical(q.0, q.2, q.1, q.3, bar, 4)))
+        .map_err(err)?;
+    if markers {
+        let marker = if s.partial { ShapeStyle::from(&s.color).stroke_width(1) } else { s.color.filled() };
+        chart.draw_series(p.iter().map(|q| Circle::new((q.0, q.1), 3, marker))).map_err(err)?;
+    }
+    let curve: Vec<(f64, f64)> = p.iter().map(|q| (q.0, q.1)).collect();
+    let pieces = thick_line_pieces(&curve, page, |q| chart.backend_coord(&q));
+    let series = chart.draw_series(pieces.into_iter().map(|c| PathElement::new(c.to_vec(), line))).map_err(err)?;
+    if s.label.is_empty() {
+        return Ok(false);
+    }
+    series.label(s.label.clone()).legend(move |(x, y)| Rectangle::new([(x, y - 4), (x + 16, y + 4)], color.filled()));
+    Ok(true)
 }
 
 /// Something that can draw itself on any plotters backend.

@@ -120,6 +120,10 @@ fn four_lags(h: &HistDoc) -> Vec<&HistRow> {
         .collect()
 }
 
+/// The least P(log10 |dr|) drawn, the log scale's floor: at 8 bins per decade, a bin
+/// holding 1/8000 of the pairs.
+const DRAWN_FROM: f64 = 1e-3;
+
 fn distribution_figure(
     dir: &Path,
     p: &PointReport,
@@ -130,13 +134,10 @@ fn distribution_figure(
     threshold: Option<&(f64, String)>,
 ) -> Result<Figure> {
     let rows = four_lags(h);
-    let mut plot = Plot::new(
-        &format!("P(log₁₀|Δr|, t), n* = {}, R = {rl}", p.density),
-        "|Δr| [σ]",
-        "P(log₁₀|Δr|, t)",
-        true,
-        false,
-    );
+    // A log scale, so that the populations' humps show beside the free circles' spike,
+    // which is ten times higher.
+    let mut plot =
+        Plot::new(&format!("P(log₁₀|Δr|, t), n* = {}, R = {rl}", p.density), "|Δr| [σ]", "P(log₁₀|Δr|, t)", true, true);
     // The bins any of the rows has pairs in, and one on either side.
     let filled = rows.iter().flat_map(|r| r.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(j, _)| j));
     let (lo, hi) = filled.fold((usize::MAX, 0), |(lo, hi), j| (lo.min(j), hi.max(j)));
@@ -151,15 +152,16 @@ fn distribution_figure(
             Series::new(
                 format!("t = {t} ({pairs} pairs)"),
                 curve_color(i, n),
-                log_density(&h.r_edges, row, bins.clone()),
+                log_density(&h.r_edges, row, bins.clone()).into_iter().filter(|q| q.1 >= DRAWN_FROM).collect(),
             )
         })
         .collect();
     let mut caption = format!(
         "Distribution of the time-averaged displacement length at four lags a decade apart, at the grid point \
          nearest {near} = {target:.4} (n* = {}, R = {rl}): per bin of |Δr| (log-spaced, {:.0} per decade), its \
-         pairs over all pairs at that lag and the bin's width in decades; pairs below 10⁻³ σ and above 10⁸ σ are \
-         left out. A trapped population stops moving (its hump stays put as t grows) and a mobile one spreads \
+         pairs over all pairs at that lag and the bin's width in decades, on a log scale from 10⁻³ per \
+         decade (pairs below 10⁻³ σ and above 10⁸ σ are left out). A trapped population stops moving (its \
+         hump stays put as t grows) and a mobile one spreads \
          (its hump moves right); tracers on a free circle for ever make a spike at the chord 2R|sin(t/2R)|.",
         p.density,
         1.0 / (h.r_edges[1] / h.r_edges[0]).log10()

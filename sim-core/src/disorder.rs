@@ -715,6 +715,9 @@ impl ObstacleSource for CellCache {
         self.visit_cells(cells, already_seen, visit);
     }
 
+    // Inlined into the flight search, so that its two closures fold into the cell loop:
+    // 3-10 % fewer instructions per event (BENCHMARKS.md, "inlining the cell visit").
+    #[inline(always)]
     fn visit_where(
         &mut self,
         region: Aabb,

@@ -138,10 +138,6 @@ fn distribution_figure(
     // which is ten times higher.
     let mut plot =
         Plot::new(&format!("P(log₁₀|Δr|, t), n* = {}, R = {rl}", p.density), "|Δr| [σ]", "P(log₁₀|Δr|, t)", true, true);
-    // The bins any of the rows has pairs in, and one on either side.
-    let filled = rows.iter().flat_map(|r| r.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(j, _)| j));
-    let (lo, hi) = filled.fold((usize::MAX, 0), |(lo, hi), j| (lo.min(j), hi.max(j)));
-    let bins = lo.saturating_sub(1)..=hi + 1;
     let n = rows.len();
     plot.series = rows
         .iter()
@@ -152,7 +148,7 @@ fn distribution_figure(
             Series::new(
                 format!("t = {t} ({pairs} pairs)"),
                 curve_color(i, n),
-                log_density(&h.r_edges, row, bins.clone()).into_iter().filter(|q| q.1 >= DRAWN_FROM).collect(),
+                log_density(&h.r_edges, row, 0..=h.r_edges.len()).into_iter().filter(|q| q.1 >= DRAWN_FROM).collect(),
             )
         })
         .collect();

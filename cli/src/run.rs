@@ -19,6 +19,7 @@ use host::platform::{Lifeline, Signal};
 use host::{refuse, refused};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Deserialize;
+use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -438,45 +439,67 @@ struct Progress {
     status_failing: bool,
 }
 
-/// Simulated time and events per second, smoothed over looks at least 2 s apart.
-#[derive(Default)]
+/// Simulated time and events per second over a trailing window. Workers report
+/// once per `checkpoint_every`, so the totals move in steps; a window holding two
+/// reports of each worker shows their rate, not the steps.
 struct Rates {
+    window: Duration,
     /// The simulated time of every task so far.
     sim: f64,
     has_events: bool,
-    sim_rate: f64,
-    ev_rate: Option<f64>,
-    /// When, and at what simulated time and events, the rates were last updated.
-    since: Option<(Instant, f64, Option<f64>)>,
+    /// The looks within the window, oldest first: when, simulated time, events.
+    looks: VecDeque<(Instant, f64, Option<f64>)>,
 }
 
 impl Rates {
-    fn update(&mut self, s: &Status) {
-        self.sim = s.points.iter().map(|p| p.simulated_time).sum();
-        self.has_events = s.events.is_some();
-        let now = Instant::now();
-        let Some((t0, sim0, ev0)) = self.since else {
-            self.since = Some((now, self.sim, s.events));
-            return;
-        };
-        let dt = now.duration_since(t0).as_secs_f64();
-        if dt >= 2.0 {
-            let r = (self.sim - sim0) / dt;
-            self.sim_rate = if self.sim_rate == 0.0 { r } else { 0.7 * self.sim_rate + 0.3 * r };
-            self.ev_rate = match (s.events, ev0) {
-                (Some(e), Some(e0)) => Some((e - e0) / dt),
-                _ => None,
-            };
-            self.since = Some((now, self.sim, s.events));
+    fn new(checkpoint_every: Duration) -> Rates {
+        Rates {
+            window: (2 * checkpoint_every).max(Duration::from_secs(20)),
+            sim: 0.0,
+            has_events: false,
+            looks: VecDeque::new(),
         }
     }
 
+    fn update(&mut self, s: &Status) {
+        self.record(Instant::now(), s.points.iter().map(|p| p.simulated_time).sum(), s.events);
+    }
+
+    fn record(&mut self, now: Instant, sim: f64, events: Option<f64>) {
+        self.sim = sim;
+        self.has_events = events.is_some();
+        self.looks.push_back((now, sim, events));
+        // Keep one look at or before the window's start, so the span covers it.
+        while self.looks.len() > 2 && now.duration_since(self.looks[1].0) >= self.window {
+            self.looks.pop_front();
+        }
+    }
+
+    /// Over the window (or since the first look, until one has passed), from looks
+    /// at least 2 s apart: (simulated time per second, events per second).
+    fn per_second(&self) -> Option<(f64, Option<f64>)> {
+        let (&(t0, sim0, ev0), &(t1, sim1, ev1)) = (self.looks.front()?, self.looks.back()?);
+        let dt = t1.duration_since(t0).as_secs_f64();
+        (dt >= 2.0).then(|| {
+            let events = match (ev1, ev0) {
+                (Some(e1), Some(e0)) => Some((e1 - e0) / dt),
+                _ => None,
+            };
+            ((sim1 - sim0) / dt, events)
+        })
+    }
+
+    fn sim_rate(&self) -> f64 {
+        self.per_second().map_or(0.0, |r| r.0)
+    }
+
     fn shown(&self) -> String {
-        match self.ev_rate {
-            Some(e) => format!("{e:.3e} events/s"),
+        match self.per_second() {
+            Some((_, Some(e))) => format!("{e:.3e} events/s"),
             // Until a second look gives a rate, in the unit that follows.
             None if self.has_events => "? events/s".to_string(),
-            None => format!("{:.3e} sim-time/s", self.sim_rate),
+            Some((sim, None)) => format!("{sim:.3e} sim-time/s"),
+            None => "? sim-time/s".to_string(),
         }
     }
 }
@@ -507,7 +530,7 @@ impl Progress {
             // than a twentieth of the time (a campaign so large that building it takes long).
             full_every: if tty { Duration::from_secs(2) } else { STATUS_LINE_EVERY },
             next_full: Instant::now(),
-            rates: Rates::default(),
+            rates: Rates::new(Duration::from_millis(plan.spec.checkpoint_every_ms())),
             last_line: Instant::now(),
             status_failing: false,
         }
@@ -552,11 +575,8 @@ impl Progress {
         let total = counts.total();
         let goal = self.per_task_time * total as f64;
         let sim = self.rates.sim;
-        let eta = if self.rates.sim_rate > 0.0 {
-            fmt_duration((goal - sim).max(0.0) / self.rates.sim_rate)
-        } else {
-            "?".into()
-        };
+        let sim_rate = self.rates.sim_rate();
+        let eta = if sim_rate > 0.0 { fmt_duration((goal - sim).max(0.0) / sim_rate) } else { "?".into() };
         // Leases no local worker holds: another machine's workers, or those of
         // workers that died (a killed run's): they come back to the queue when they
         // expire, and until then the local workers may wait idle.
@@ -747,4 +767,47 @@ fn sleep_unless(d: Duration, stop: &AtomicBool) {
 fn console_is_tty() -> bool {
     use std::io::IsTerminal;
     std::io::stderr().is_terminal()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two workers each report 60 s of work (6e8 events at 1e7 events/s) once a
+    /// minute, 30 s apart; the progress looks every 10 s.
+    #[test]
+    fn the_rate_is_the_workers_rate_not_the_steps_of_their_reports() {
+        let mut rates = Rates::new(Duration::from_secs(60));
+        let start = Instant::now();
+        let mut shown = Vec::new();
+        for look in 0..60u64 {
+            let secs = 10 * look;
+            let reports = (secs / 60 + 1) + (secs.saturating_sub(30) / 60 + u64::from(secs >= 30));
+            let events = 6e8 * reports as f64;
+            rates.record(start + Duration::from_secs(secs), 1e3 * events, Some(events));
+            if secs >= 120 {
+                shown.push(rates.per_second().and_then(|r| r.1).unwrap());
+            }
+        }
+        // Every 120 s window holds two reports of each worker: 2e7 events/s. Rates
+        // from single looks would read 0 or 6e7.
+        for e in &shown {
+            assert!((e / 2e7 - 1.0).abs() < 1e-9, "{e:.3e} events/s");
+        }
+        assert_eq!(rates.sim_rate(), 1e3 * shown.last().unwrap());
+    }
+
+    #[test]
+    fn without_two_looks_2_s_apart_the_rate_is_unknown() {
+        let mut rates = Rates::new(Duration::from_secs(60));
+        let start = Instant::now();
+        rates.record(start, 0.0, Some(0.0));
+        assert_eq!(rates.shown(), "? events/s");
+        rates.record(start + Duration::from_secs(1), 10.0, Some(100.0));
+        assert_eq!(rates.shown(), "? events/s");
+        assert_eq!(rates.sim_rate(), 0.0);
+        rates.record(start + Duration::from_secs(4), 40.0, Some(400.0));
+        assert_eq!(rates.shown(), "1.000e2 events/s");
+        assert_eq!(rates.sim_rate(), 10.0);
+    }
 }

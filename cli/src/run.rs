@@ -444,21 +444,14 @@ struct Progress {
 /// reports of each worker shows their rate, not the steps.
 struct Rates {
     window: Duration,
-    /// The simulated time of every task so far.
-    sim: f64,
-    has_events: bool,
-    /// The looks within the window, oldest first: when, simulated time, events.
+    /// The looks within the window, oldest first: when, the simulated time of every
+    /// task so far, events.
     looks: VecDeque<(Instant, f64, Option<f64>)>,
 }
 
 impl Rates {
     fn new(checkpoint_every: Duration) -> Rates {
-        Rates {
-            window: (2 * checkpoint_every).max(Duration::from_secs(20)),
-            sim: 0.0,
-            has_events: false,
-            looks: VecDeque::new(),
-        }
+        Rates { window: (2 * checkpoint_every).max(Duration::from_secs(20)), looks: VecDeque::new() }
     }
 
     fn update(&mut self, s: &Status) {
@@ -466,8 +459,6 @@ impl Rates {
     }
 
     fn record(&mut self, now: Instant, sim: f64, events: Option<f64>) {
-        self.sim = sim;
-        self.has_events = events.is_some();
         self.looks.push_back((now, sim, events));
         // Keep one look at or before the window's start, so the span covers it.
         while self.looks.len() > 2 && now.duration_since(self.looks[1].0) >= self.window {
@@ -489,6 +480,11 @@ impl Rates {
         })
     }
 
+    /// The simulated time of every task at the last look.
+    fn sim(&self) -> f64 {
+        self.looks.back().map_or(0.0, |l| l.1)
+    }
+
     fn sim_rate(&self) -> f64 {
         self.per_second().map_or(0.0, |r| r.0)
     }
@@ -497,7 +493,7 @@ impl Rates {
         match self.per_second() {
             Some((_, Some(e))) => format!("{e:.3e} events/s"),
             // Until a second look gives a rate, in the unit that follows.
-            None if self.has_events => "? events/s".to_string(),
+            None if self.looks.back().is_some_and(|l| l.2.is_some()) => "? events/s".to_string(),
             Some((sim, None)) => format!("{sim:.3e} sim-time/s"),
             None => "? sim-time/s".to_string(),
         }
@@ -574,7 +570,7 @@ impl Progress {
     fn show(&mut self, counts: Counts, live_workers: u64) {
         let total = counts.total();
         let goal = self.per_task_time * total as f64;
-        let sim = self.rates.sim;
+        let sim = self.rates.sim();
         let sim_rate = self.rates.sim_rate();
         let eta = if sim_rate > 0.0 { fmt_duration((goal - sim).max(0.0) / sim_rate) } else { "?".into() };
         // Leases no local worker holds: another machine's workers, or those of

@@ -79,14 +79,13 @@ fn mobile_threshold(pts: &[&PointReport], r: Radius) -> Option<(f64, String)> {
 }
 
 /// `(bin centre, P(log10 |dr|))` of a lag's row: the count over the pairs and the
-/// bin's width in decades, for the bins `bins` (within those between the first and
-/// last edges).
-fn log_density(edges: &[f64], row: &HistRow, bins: std::ops::RangeInclusive<usize>) -> Vec<(f64, f64, f64)> {
+/// bin's width in decades, for every bin between the first and last edges.
+fn log_density(edges: &[f64], row: &HistRow) -> Vec<(f64, f64, f64)> {
     let total: u64 = row.counts.iter().sum();
     if total == 0 {
         return Vec::new();
     }
-    (*bins.start().max(&1)..=*bins.end().min(&(edges.len() - 1)))
+    (1..edges.len())
         .map(|j| {
             let (lo, hi) = (edges[j - 1], edges[j]);
             let width = (hi / lo).log10();
@@ -148,7 +147,7 @@ fn distribution_figure(
             Series::new(
                 format!("t = {t} ({pairs} pairs)"),
                 curve_color(i, n),
-                log_density(&h.r_edges, row, 0..=h.r_edges.len()).into_iter().filter(|q| q.1 >= DRAWN_FROM).collect(),
+                log_density(&h.r_edges, row).into_iter().filter(|q| q.1 >= DRAWN_FROM).collect(),
             )
         })
         .collect();
@@ -235,9 +234,8 @@ mod tests {
     fn densities_integrate_to_the_weight_between_the_edges() {
         let edges: Vec<f64> = (0..=8).map(|i| 10f64.powf(-1.0 + i as f64 / 4.0)).collect();
         let r = row(1.0, vec![1, 0, 3, 4, 0, 0, 0, 2, 0, 5]);
-        let d = log_density(&edges, &r, 0..=9);
+        let d = log_density(&edges, &r);
         assert_eq!(d.len(), 8);
-        assert_eq!(log_density(&edges, &r, 2..=4).len(), 3);
         let integral: f64 = d.iter().map(|p| p.1 * 0.25).sum();
         assert!((integral - 9.0 / 15.0).abs() < 1e-12, "{integral}");
         // Bins wholly above 1.0 (edges[4]): bins 5..=9.

@@ -12,9 +12,11 @@
 //! f64), from an index guessed from `r^2`'s exponent bits: no square root or
 //! logarithm per pair.
 //!
-//! Counts are kept sparse, in memory as on the wire: per lag, its non-zero bins in
-//! increasing order. A tracer's state, a checkpoint and its parse then grow with the
-//! bins its pairs met, not with every bin of every lag.
+//! On the wire, counts are sparse: per lag, its non-zero bins in increasing order. In
+//! memory, per lag, the counts from its lowest to its highest non-zero bin, so that a
+//! pair is counted at an index (the sampler counts several pairs per event). Either
+//! way a tracer's state, a checkpoint and its parse grow with the bins its pairs met,
+//! not with every bin of every lag.
 //!
 //! It knows nothing of samplers, tracers or documents.
 
@@ -32,6 +34,62 @@ pub const LAST_EDGE_DECADE: i32 = 8;
 
 /// One lag's non-zero bins: `(bin, count)`, bins increasing, counts > 0.
 pub type SparseRow = Vec<(u32, u64)>;
+
+/// One lag's counts in memory: bins `first..first + counts.len()`, whose first and
+/// last counts are non-zero (a row only grows to take a positive count), so equal
+/// counts are equal rows.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Row {
+    first: u32,
+    counts: Vec<u64>,
+}
+
+impl Row {
+    #[inline]
+    fn add(&mut self, bin: u32, n: u64) {
+        match bin.checked_sub(self.first).map(|i| i as usize) {
+            Some(i) if i < self.counts.len() => self.counts[i] += n,
+            _ => self.grow_to_add(bin, n),
+        }
+    }
+
+    /// [`Row::add`] for a bin outside the row (`n > 0`).
+    #[cold]
+    fn grow_to_add(&mut self, bin: u32, n: u64) {
+        if self.counts.is_empty() {
+            self.first = bin;
+            self.counts.push(n);
+        } else if bin < self.first {
+            let before = (self.first - bin) as usize;
+            self.counts.splice(0..0, std::iter::repeat_n(0, before));
+            self.first = bin;
+            self.counts[0] = n;
+        } else {
+            self.counts.resize((bin - self.first) as usize, 0);
+            self.counts.push(n);
+        }
+    }
+
+    /// The non-zero bins, increasing.
+    fn non_zero(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+        (self.first..).zip(self.counts.iter().copied()).filter(|e| e.1 > 0)
+    }
+
+    /// A row from its non-zero bins (increasing, counts > 0).
+    fn of_sparse(sparse: &[(u32, u64)]) -> Row {
+        let mut row = Row::default();
+        for &(bin, count) in sparse {
+            row.add(bin, count);
+        }
+        row
+    }
+}
+
+impl Serialize for Row {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.non_zero())
+    }
+}
 
 /// The edges of one bins-per-decade setting, computed once per process.
 #[derive(Debug)]
@@ -117,7 +175,7 @@ pub enum HistogramError {
 #[serde(try_from = "HistogramText")]
 pub struct DisplacementHistogram {
     bins_per_decade: u32,
-    rows: Vec<SparseRow>,
+    rows: Vec<Row>,
     edges: Edges,
 }
 
@@ -159,7 +217,8 @@ impl TryFrom<HistogramText> for DisplacementHistogram {
                 return Err(HistogramError::ZeroCount { lag, bin });
             }
         }
-        Ok(DisplacementHistogram { bins_per_decade: t.bins_per_decade, rows: t.lags, edges: Edges(edges) })
+        let rows = t.lags.iter().map(|sparse| Row::of_sparse(sparse)).collect();
+        Ok(DisplacementHistogram { bins_per_decade: t.bins_per_decade, rows, edges: Edges(edges) })
     }
 }
 
@@ -168,7 +227,7 @@ impl Serialize for DisplacementHistogram {
         #[derive(Serialize)]
         struct Text<'a> {
             bins_per_decade: u32,
-            lags: &'a [SparseRow],
+            lags: &'a [Row],
         }
         Text { bins_per_decade: self.bins_per_decade, lags: &self.rows }.serialize(s)
     }
@@ -179,7 +238,7 @@ impl DisplacementHistogram {
     pub fn new(bins_per_decade: u32, lags: usize) -> DisplacementHistogram {
         DisplacementHistogram {
             bins_per_decade,
-            rows: vec![Vec::new(); lags],
+            rows: vec![Row::default(); lags],
             edges: Edges(BinEdges::of(bins_per_decade)),
         }
     }
@@ -196,9 +255,9 @@ impl DisplacementHistogram {
         self.rows.len()
     }
 
-    /// Lag `lag`'s non-zero bins.
-    pub fn row(&self, lag: usize) -> &[(u32, u64)] {
-        &self.rows[lag]
+    /// Lag `lag`'s non-zero bins, increasing.
+    pub fn row(&self, lag: usize) -> impl Iterator<Item = (u32, u64)> + '_ {
+        self.rows[lag].non_zero()
     }
 
     /// Counts a pair of lag `lag` with squared displacement `r2`.
@@ -214,11 +273,7 @@ impl DisplacementHistogram {
             return;
         }
         let bin = self.edges.0.bin_of(r2) as u32;
-        let row = &mut self.rows[lag];
-        match row.binary_search_by_key(&bin, |e| e.0) {
-            Ok(i) => row[i].1 += n,
-            Err(i) => row.insert(i, (bin, n)),
-        }
+        self.rows[lag].add(bin, n);
     }
 
     /// Adds `o`'s counts to these: the same counts whatever the order and grouping.
@@ -230,7 +285,9 @@ impl DisplacementHistogram {
             return Err(HistogramError::OtherLags(self.rows.len(), o.rows.len()));
         }
         for (a, b) in self.rows.iter_mut().zip(&o.rows) {
-            merge_row(a, b);
+            for (bin, count) in b.non_zero() {
+                a.add(bin, count);
+            }
         }
         Ok(())
     }
@@ -238,54 +295,23 @@ impl DisplacementHistogram {
     /// The pairs counted at lag `lag` (as u128: the counts of a damaged state, whose
     /// totals are being checked, may add up past u64).
     pub fn total(&self, lag: usize) -> u128 {
-        self.rows[lag].iter().map(|e| u128::from(e.1)).sum()
+        self.rows[lag].counts.iter().map(|&c| u128::from(c)).sum()
     }
 
     /// Bytes of memory its counts take (beside the struct itself).
     pub fn heap_bytes(&self) -> usize {
-        let row = std::mem::size_of::<SparseRow>();
-        self.rows.capacity() * row
-            + self.rows.iter().map(|r| r.capacity() * std::mem::size_of::<(u32, u64)>()).sum::<usize>()
+        self.rows.capacity() * std::mem::size_of::<Row>()
+            + self.rows.iter().map(|r| r.counts.capacity() * std::mem::size_of::<u64>()).sum::<usize>()
     }
 
     /// Lag `lag`'s counts, every bin (`K + 1` of them).
     pub fn dense_row(&self, lag: usize) -> Vec<u64> {
         let mut out = vec![0; self.edges.0.bins()];
-        for &(bin, count) in &self.rows[lag] {
+        for (bin, count) in self.rows[lag].non_zero() {
             out[bin as usize] = count;
         }
         out
     }
-}
-
-/// `a += b`, both sorted by bin.
-fn merge_row(a: &mut SparseRow, b: &[(u32, u64)]) {
-    if b.is_empty() {
-        return;
-    }
-    if a.is_empty() {
-        a.extend_from_slice(b);
-        return;
-    }
-    let mut out = Vec::with_capacity(a.len() + b.len());
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        let (x, y) = (a[i], b[j]);
-        if x.0 < y.0 {
-            out.push(x);
-            i += 1;
-        } else if y.0 < x.0 {
-            out.push(y);
-            j += 1;
-        } else {
-            out.push((x.0, x.1 + y.1));
-            i += 1;
-            j += 1;
-        }
-    }
-    out.extend_from_slice(&a[i..]);
-    out.extend_from_slice(&b[j..]);
-    *a = out;
 }
 
 /// A bound on the JSON of a histogram over lags `taus` whose lag `k` counts at most
@@ -430,6 +456,21 @@ mod tests {
     }
 
     #[test]
+    fn a_row_is_the_same_whichever_end_it_grows_from() {
+        let r2s = [4.0, 1e-10, 1e30, 4.0, 0.5];
+        let (mut up, mut down) = (DisplacementHistogram::new(8, 1), DisplacementHistogram::new(8, 1));
+        for &r2 in &r2s {
+            up.add(0, r2);
+        }
+        for &r2 in r2s.iter().rev() {
+            down.add(0, r2);
+        }
+        assert_eq!(up, down);
+        assert_eq!(up.row(0).collect::<Vec<_>>(), [(0, 1), (23, 1), (27, 2), (89, 1)]);
+        assert_eq!(up.total(0), 5);
+    }
+
+    #[test]
     fn json_is_sparse_and_reads_back_exactly() {
         let mut h = DisplacementHistogram::new(8, 3);
         h.add(0, 1e-10);
@@ -502,7 +543,7 @@ mod tests {
                     };
                     h.add_many(k, if bin == 0 { 0.0 } else { e.r2[bin - 1] }, count);
                 }
-                assert_eq!(h.row(k).len() as u64, entries);
+                assert_eq!(h.row(k).count() as u64, entries);
                 assert_eq!(h.total(k), u128::from(n));
             }
             let text = format!(",\"hist\":{}", serde_json::to_string(&h).unwrap());

@@ -39,8 +39,8 @@ fn check_exact_bins(h: &DisplacementHistogram, taus: &[f64], exact: impl Fn(f64)
     for (k, &t) in taus.iter().enumerate() {
         let (bins, on_edge) = allowed_bins(h.edges(), exact(t));
         on_edges += usize::from(on_edge);
-        assert!(!h.row(k).is_empty(), "{what}: no pair at lag {t}");
-        for &(bin, count) in h.row(k) {
+        assert!(h.row(k).next().is_some(), "{what}: no pair at lag {t}");
+        for (bin, count) in h.row(k) {
             assert!(
                 bins.contains(&(bin as usize)),
                 "{what}: {count} pairs at lag {t} in bin {bin}, not in {bins:?} (|dr| = {})",
@@ -105,7 +105,7 @@ fn assert_second_moment_bracketed(acc: &MsdAccumulator, what: &str) {
     let e = h.edges();
     for k in 0..acc.taus.len() {
         let (mut lo, mut hi) = (0.0, 0.0);
-        for &(bin, count) in h.row(k) {
+        for (bin, count) in h.row(k) {
             let bin = bin as usize;
             lo += count as f64 * if bin == 0 { 0.0 } else { e.r2[bin - 1] };
             hi += count as f64 * e.r2.get(bin).copied().unwrap_or(f64::INFINITY);
@@ -173,7 +173,7 @@ fn histograms_survive_checkpoints_and_threads_bit_for_bit() {
     }
     stopped.run(&mut cache, RunLimit::default(), &mut NoObserver);
     assert_eq!(stopped, straight);
-    assert!(straight.sampler().ta.hist.as_ref().is_some_and(|h| (0..h.lags()).any(|k| h.row(k).len() > 3)));
+    assert!(straight.sampler().ta.hist.as_ref().is_some_and(|h| (0..h.lags()).any(|k| h.row(k).count() > 3)));
 
     let runs: Vec<_> = [1, 3]
         .iter()

@@ -12,10 +12,11 @@
 //! f64), from an index guessed from `r^2`'s exponent bits: no square root or
 //! logarithm per pair.
 //!
-//! On the wire, counts are sparse: per lag, its non-zero bins in increasing order. In
-//! memory, per lag, the counts from its lowest to its highest non-zero bin, so that a
-//! pair is counted at an index (the sampler counts several pairs per event). Either
-//! way a tracer's state, a checkpoint and its parse grow with the bins its pairs met,
+//! On the wire, counts are sparse: per lag, its non-zero bins in increasing order,
+//! and a histogram read from text keeps that form, so its memory stays in proportion
+//! to the text. A lag counted into holds its counts from its lowest to its highest
+//! non-zero bin, so that a pair is counted at an index (the sampler counts several
+//! pairs per event). Either way, memory grows with the span of bins the pairs met,
 //! not with every bin of every lag.
 //!
 //! It knows nothing of samplers, tracers or documents.
@@ -35,53 +36,69 @@ pub const LAST_EDGE_DECADE: i32 = 8;
 /// One lag's non-zero bins: `(bin, count)`, bins increasing, counts > 0.
 pub type SparseRow = Vec<(u32, u64)>;
 
-/// One lag's counts in memory: bins `first..first + counts.len()`, whose first and
-/// last counts are non-zero (a row only grows to take a positive count), so equal
-/// counts are equal rows.
-#[derive(Clone, Debug, Default, PartialEq)]
-struct Row {
-    first: u32,
-    counts: Vec<u64>,
+/// One lag's counts in memory. As read from text, its non-zero bins, so that a
+/// document's memory stays in proportion to its length; once counted into, its
+/// counts from its lowest to its highest non-zero bin (both non-zero), so that a
+/// pair is counted at an index. Rows are equal when their non-zero bins are.
+#[derive(Clone, Debug)]
+enum Row {
+    Sparse(SparseRow),
+    Dense { first: u32, counts: Vec<u64> },
+}
+
+impl Default for Row {
+    fn default() -> Row {
+        Row::Dense { first: 0, counts: Vec::new() }
+    }
+}
+
+impl PartialEq for Row {
+    fn eq(&self, o: &Row) -> bool {
+        self.non_zero().eq(o.non_zero())
+    }
 }
 
 impl Row {
+    /// Counts `n > 0` pairs in bin `bin`.
     #[inline]
     fn add(&mut self, bin: u32, n: u64) {
-        match bin.checked_sub(self.first).map(|i| i as usize) {
-            Some(i) if i < self.counts.len() => self.counts[i] += n,
-            _ => self.grow_to_add(bin, n),
+        debug_assert!(n > 0, "a row only takes positive counts");
+        if let Row::Dense { first, counts } = self
+            && let Some(c) = bin.checked_sub(*first).and_then(|i| counts.get_mut(i as usize))
+        {
+            *c += n;
+            return;
         }
+        self.grow_to_add(bin, n);
     }
 
-    /// [`Row::add`] for a bin outside the row (`n > 0`).
+    /// [`Row::add`] for a bin outside the dense row, or to a sparse one: the row
+    /// made dense over its bins and `bin`, its memory exactly that.
     #[cold]
     fn grow_to_add(&mut self, bin: u32, n: u64) {
-        if self.counts.is_empty() {
-            self.first = bin;
-            self.counts.push(n);
-        } else if bin < self.first {
-            let before = (self.first - bin) as usize;
-            self.counts.splice(0..0, std::iter::repeat_n(0, before));
-            self.first = bin;
-            self.counts[0] = n;
-        } else {
-            self.counts.resize((bin - self.first) as usize, 0);
-            self.counts.push(n);
+        let (lo, hi) = self.non_zero().fold((bin, bin), |(lo, hi), (b, _)| (lo.min(b), hi.max(b)));
+        let mut counts = vec![0; (hi - lo) as usize + 1];
+        for (b, c) in self.non_zero().chain([(bin, n)]) {
+            counts[(b - lo) as usize] += c;
         }
+        *self = Row::Dense { first: lo, counts };
     }
 
     /// The non-zero bins, increasing.
     fn non_zero(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
-        (self.first..).zip(self.counts.iter().copied()).filter(|e| e.1 > 0)
+        let (sparse, first, counts): (&[(u32, u64)], u32, &[u64]) = match self {
+            Row::Sparse(sparse) => (sparse, 0, &[]),
+            Row::Dense { first, counts } => (&[], *first, counts),
+        };
+        let dense = (first..).zip(counts.iter().copied()).filter(|e| e.1 > 0);
+        sparse.iter().copied().chain(dense)
     }
 
-    /// A row from its non-zero bins (increasing, counts > 0).
-    fn of_sparse(sparse: &[(u32, u64)]) -> Row {
-        let mut row = Row::default();
-        for &(bin, count) in sparse {
-            row.add(bin, count);
+    fn heap_bytes(&self) -> usize {
+        match self {
+            Row::Sparse(sparse) => sparse.capacity() * std::mem::size_of::<(u32, u64)>(),
+            Row::Dense { counts, .. } => counts.capacity() * std::mem::size_of::<u64>(),
         }
-        row
     }
 }
 
@@ -217,7 +234,7 @@ impl TryFrom<HistogramText> for DisplacementHistogram {
                 return Err(HistogramError::ZeroCount { lag, bin });
             }
         }
-        let rows = t.lags.iter().map(|sparse| Row::of_sparse(sparse)).collect();
+        let rows = t.lags.into_iter().map(Row::Sparse).collect();
         Ok(DisplacementHistogram { bins_per_decade: t.bins_per_decade, rows, edges: Edges(edges) })
     }
 }
@@ -295,13 +312,12 @@ impl DisplacementHistogram {
     /// The pairs counted at lag `lag` (as u128: the counts of a damaged state, whose
     /// totals are being checked, may add up past u64).
     pub fn total(&self, lag: usize) -> u128 {
-        self.rows[lag].counts.iter().map(|&c| u128::from(c)).sum()
+        self.rows[lag].non_zero().map(|e| u128::from(e.1)).sum()
     }
 
     /// Bytes of memory its counts take (beside the struct itself).
     pub fn heap_bytes(&self) -> usize {
-        self.rows.capacity() * std::mem::size_of::<Row>()
-            + self.rows.iter().map(|r| r.counts.capacity() * std::mem::size_of::<u64>()).sum::<usize>()
+        self.rows.capacity() * std::mem::size_of::<Row>() + self.rows.iter().map(Row::heap_bytes).sum::<usize>()
     }
 
     /// Lag `lag`'s counts, every bin (`K + 1` of them).
@@ -468,6 +484,20 @@ mod tests {
         assert_eq!(up, down);
         assert_eq!(up.row(0).collect::<Vec<_>>(), [(0, 1), (23, 1), (27, 2), (89, 1)]);
         assert_eq!(up.total(0), 5);
+    }
+
+    #[test]
+    fn a_histogram_read_from_text_takes_memory_in_proportion_to_it() {
+        // Rows whose two bins lie at the ends of the range: dense, each would take
+        // 706 counts; read, two entries.
+        let row = "[[0,1],[705,1]]";
+        let text = format!(r#"{{"bins_per_decade":64,"lags":[{}]}}"#, vec![row; 10_000].join(","));
+        let h: DisplacementHistogram = serde_json::from_str(&text).unwrap();
+        assert!(h.heap_bytes() <= 8 * text.len(), "{} bytes of memory for {} of text", h.heap_bytes(), text.len());
+        let mut counted = DisplacementHistogram::new(64, 10_000);
+        counted.merge(&h).unwrap();
+        assert_eq!(counted, h);
+        assert_eq!(serde_json::to_string(&counted).unwrap(), text);
     }
 
     #[test]

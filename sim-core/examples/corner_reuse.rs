@@ -20,7 +20,9 @@ use sim_core::{Disorder, Tracer};
 use std::collections::HashSet;
 use std::process::ExitCode;
 
-/// A cell cache that records the disc of every corner scan it makes.
+/// A cell cache that records the disc of every corner scan it makes. Region visits
+/// take the trait's default path through `visit`, which visits the same cells, so
+/// the scans are the cache's own.
 struct Recording {
     cache: CellCache,
     scanned: Vec<ObstacleId>,
@@ -32,15 +34,6 @@ impl ObstacleSource for Recording {
     }
     fn visit(&mut self, region: Aabb, already_seen: Option<Aabb>, visit: impl FnMut(&Obstacle)) {
         self.cache.visit(region, already_seen, visit)
-    }
-    fn visit_where(
-        &mut self,
-        region: Aabb,
-        already_seen: Option<Aabb>,
-        keep: impl Fn(Vec2) -> bool,
-        visit: impl FnMut(&Obstacle),
-    ) {
-        self.cache.visit_where(region, already_seen, keep, visit)
     }
     fn visit_cells_where(
         &mut self,
@@ -103,9 +96,8 @@ fn main() -> ExitCode {
         }
     };
     let params = Params::new(Rule::WallFollow, density, Radius::Finite(radius), time);
-    let mut per_tracer = Vec::new();
     let mut task: HashSet<ObstacleId> = HashSet::new();
-    let (mut scans, mut events) = (0u64, 0u64);
+    let (mut scans, mut events, mut own_total) = (0u64, 0u64, 0u64);
     for j in 0..tracers {
         // As the farm seeds a task's tracers (`schemas::task_tracer_seeds`).
         let seeds = Seeds { disorder: task_seed, start: derive(task_seed, stream::START, j) };
@@ -122,7 +114,7 @@ fn main() -> ExitCode {
         let own: HashSet<ObstacleId> = source.scanned.iter().copied().collect();
         scans += source.scanned.len() as u64;
         events += tracer.counters().events;
-        per_tracer.push(own.len() as u64);
+        own_total += own.len() as u64;
         println!(
             "tracer {j}: {} events, {} scans, {} distinct discs, {} cells generated",
             tracer.counters().events,
@@ -132,7 +124,6 @@ fn main() -> ExitCode {
         );
         task.extend(own);
     }
-    let own_total: u64 = per_tracer.iter().sum();
     println!(
         "task: {events} events, {scans} scans ({:.3} per event); an unbounded store per tracer scans {own_total} ({:.1} %), shared by the task {} ({:.1} %)",
         scans as f64 / events as f64,

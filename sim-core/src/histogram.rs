@@ -286,11 +286,17 @@ impl DisplacementHistogram {
     /// Counts `n` pairs of lag `lag`, all with squared displacement `r2`.
     #[inline]
     pub fn add_many(&mut self, lag: usize, r2: f64, n: u64) {
-        if n == 0 {
-            return;
+        self.add_many_in_bin(lag, self.edges.0.bin_of(r2) as u32, n);
+    }
+
+    /// Counts `n` pairs of lag `lag` in bin `bin`, found before by
+    /// [`BinEdges::bin_of`] (for a displacement counted again and again).
+    #[inline]
+    pub(crate) fn add_many_in_bin(&mut self, lag: usize, bin: u32, n: u64) {
+        debug_assert!((bin as usize) < self.edges.0.bins(), "bin {bin} beyond the last");
+        if n > 0 {
+            self.rows[lag].add(bin, n);
         }
-        let bin = self.edges.0.bin_of(r2) as u32;
-        self.rows[lag].add(bin, n);
     }
 
     /// Adds `o`'s counts to these: the same counts whatever the order and grouping.

@@ -91,6 +91,13 @@ pub struct MsdAccumulator {
     pub hist: Option<DisplacementHistogram>,
 }
 
+/// A squared displacement and its histogram bin (0 without a histogram).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Binned {
+    r2: f64,
+    bin: u32,
+}
+
 /// Totals of one lag after folding in the orbit pairs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LagTotals {
@@ -135,6 +142,22 @@ impl MsdAccumulator {
         self.lags[k].add(r2);
         if let Some(h) = &mut self.hist {
             h.add(k, r2);
+        }
+    }
+
+    /// `r2` with its histogram bin found once, for [`MsdAccumulator::add_binned`].
+    pub(crate) fn binned(&self, r2: f64) -> Binned {
+        Binned { r2, bin: self.hist.as_ref().map_or(0, |h| h.edges().bin_of(r2) as u32) }
+    }
+
+    /// [`MsdAccumulator::add`] of a displacement binned by this accumulator's
+    /// [`MsdAccumulator::binned`]: the same counts, without the bin search.
+    #[inline]
+    pub(crate) fn add_binned(&mut self, k: usize, pair: Binned) {
+        self.lags[k].add(pair.r2);
+        if let Some(h) = &mut self.hist {
+            debug_assert_eq!(pair.bin as usize, h.edges().bin_of(pair.r2), "binned by another histogram");
+            h.add_many_in_bin(k, pair.bin, 1);
         }
     }
 
@@ -318,9 +341,10 @@ pub struct Sampler {
     pub ea: MsdAccumulator,
     pub ta: MsdAccumulator,
     finished: bool,
-    /// Per short lag: [`chord2`] on a wall and in flight (see [`Sampler::prepare`]).
+    /// Per short lag: [`chord2`] on a wall and in flight, binned for `ta` (see
+    /// [`Sampler::prepare`]).
     #[serde(skip)]
-    chords: Vec<[f64; 2]>,
+    chords: Vec<[Binned; 2]>,
 }
 
 impl PartialEq for Sampler {
@@ -513,7 +537,7 @@ impl Sampler {
                     let on_arc = arc.until.map_or(f64::INFINITY, |e| e.minus(t));
                     let kind = usize::from(!arc.on_wall);
                     while k < self.chords.len() && self.taus[k] < on_arc && t.add_f64(self.taus[k]).le(self.end) {
-                        self.ta.add(k, self.chords[k][kind]);
+                        self.ta.add_binned(k, self.chords[k][kind]);
                         k += 1;
                     }
                 }
@@ -539,13 +563,18 @@ impl Sampler {
     }
 
     /// Makes the short lags' chords, for a tracer whose flights have curvature
-    /// `curvature` (0: lines), unless made (a deserialised sampler has none).
+    /// `curvature` (0: lines), unless made (a deserialised sampler has none). Their
+    /// bins are `ta`'s histogram's, so `ta` must not be replaced afterwards.
     pub fn prepare(&mut self, curvature: f64) {
         if self.chords.len() == self.n_short() {
             return;
         }
         let in_flight = |tau: f64| if curvature > 0.0 { chord2(tau, 1.0 / curvature) } else { tau * tau };
-        self.chords = self.taus[..self.n_short()].iter().map(|&tau| [chord2(tau, 1.0), in_flight(tau)]).collect();
+        let ta = &self.ta;
+        self.chords = self.taus[..self.n_short()]
+            .iter()
+            .map(|&tau| [ta.binned(chord2(tau, 1.0)), ta.binned(in_flight(tau))])
+            .collect();
     }
 
     /// The tracer is on a free circle from `since` to the end of the run, with

@@ -72,14 +72,38 @@ impl Row {
         self.grow_to_add(bin, n);
     }
 
-    /// [`Row::add`] for a bin outside the dense row, or to a sparse one: the row
-    /// made dense over its bins and `bin`, its memory exactly that.
+    /// [`Row::add`] for a bin outside the dense row, or to a sparse one.
     #[cold]
     fn grow_to_add(&mut self, bin: u32, n: u64) {
-        let (lo, hi) = self.non_zero().fold((bin, bin), |(lo, hi), (b, _)| (lo.min(b), hi.max(b)));
+        self.cover(bin, bin);
+        self.add(bin, n);
+    }
+
+    /// Adds `o`'s counts, the row grown at most once to hold them.
+    fn merge(&mut self, o: &Row) {
+        let mut bins = o.non_zero();
+        let Some((lo, _)) = bins.next() else { return };
+        let hi = bins.last().map_or(lo, |e| e.0);
+        self.cover(lo, hi);
+        for (bin, count) in o.non_zero() {
+            self.add(bin, count);
+        }
+    }
+
+    /// Makes the row dense over its bins and `lo..=hi`, its memory exactly that,
+    /// unless it is already dense over them.
+    fn cover(&mut self, lo: u32, hi: u32) {
+        if let Row::Dense { first, counts } = self
+            && !counts.is_empty()
+            && *first <= lo
+            && (hi - *first) < counts.len() as u32
+        {
+            return;
+        }
+        let (lo, hi) = self.non_zero().fold((lo, hi), |(lo, hi), (b, _)| (lo.min(b), hi.max(b)));
         let mut counts = vec![0; (hi - lo) as usize + 1];
-        for (b, c) in self.non_zero().chain([(bin, n)]) {
-            counts[(b - lo) as usize] += c;
+        for (b, c) in self.non_zero() {
+            counts[(b - lo) as usize] = c;
         }
         *self = Row::Dense { first: lo, counts };
     }
@@ -308,9 +332,7 @@ impl DisplacementHistogram {
             return Err(HistogramError::OtherLags(self.rows.len(), o.rows.len()));
         }
         for (a, b) in self.rows.iter_mut().zip(&o.rows) {
-            for (bin, count) in b.non_zero() {
-                a.add(bin, count);
-            }
+            a.merge(b);
         }
         Ok(())
     }
